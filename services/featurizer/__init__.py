@@ -1,0 +1,1 @@
+"""hexfault.featurizer service package."""

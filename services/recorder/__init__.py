@@ -1,0 +1,1 @@
+"""hexfault.recorder service package."""

@@ -1,0 +1,1 @@
+"""hexfault.router service package."""

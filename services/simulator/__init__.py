@@ -1,0 +1,1 @@
+"""hexfault.simulator service package."""

@@ -1,0 +1,1 @@
+"""hexfault.stage1 service package."""

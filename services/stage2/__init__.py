@@ -1,0 +1,1 @@
+"""hexfault.stage2 service package."""
