@@ -21,7 +21,8 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "hexfault.commands",  # train, predict, benchmark, demo
     "hexfault.forest_cli",  # bench inference
     "hexfault.simulator.cli",  # simulate, sim
-    "hexfault.pipeline_cli",  # up, featurizer, stage1, stage2, recorder, router, replay, eval, mcap
+    "hexfault.recorder.cli",  # recorder, replay, mcap, router
+    "hexfault.pipeline_cli",  # up, featurizer, stage1, stage2, eval
 )
 
 
