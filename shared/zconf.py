@@ -1,0 +1,271 @@
+"""One helper that builds every hexfault Zenoh configuration, from a file and/or flags.
+
+Defaults (chosen for a robot behind an edge router; see ``docs/deploy.md``):
+
+- mode ``client``; clients connect to ``tcp/127.0.0.1:7447`` unless told otherwise;
+- a ``router`` or ``peer`` with no listen endpoint listens on loopback only
+  (``tcp/127.0.0.1:7447`` / ``tcp/127.0.0.1:0``), never on every interface by accident;
+- multicast scouting is OFF unless the config file explicitly sets
+  ``scouting/multicast/enabled`` (endpoints are always explicit).
+
+Flags override the file: ``--mode`` replaces the file's mode, ``--connect``/``--listen``
+replace the file's endpoint lists.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import logging
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+import zenoh
+from hexfault.errors import ConfigError
+
+log = logging.getLogger("hexfault.zconf")
+
+DEFAULT_PORT = 7447
+DEFAULT_CONNECT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
+DEFAULT_ROUTER_LISTEN = f"tcp/127.0.0.1:{DEFAULT_PORT}"
+DEFAULT_PEER_LISTEN = "tcp/127.0.0.1:0"
+MODES: tuple[str, ...] = ("client", "peer", "router")
+
+_zenoh_log_initialised = False
+
+
+def add_zenoh_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add ``--connect``, ``--listen``, ``--mode``, ``--zenoh-config`` to ``parser``."""
+    group = parser.add_argument_group("Zenoh")
+    group.add_argument(
+        "--connect", action="append", metavar="ENDPOINT", default=None,
+        help=f"endpoint to connect to, e.g. tcp/10.0.0.2:7447 (repeatable; default "
+        f"{DEFAULT_CONNECT} in client mode)",
+    )
+    group.add_argument(
+        "--listen", action="append", metavar="ENDPOINT", default=None,
+        help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable; routers default to "
+        f"{DEFAULT_ROUTER_LISTEN})",
+    )
+    group.add_argument(
+        "--mode", choices=MODES, default=None,
+        help="Zenoh session mode (default: the config file's, else client)",
+    )
+    group.add_argument(
+        "--zenoh-config", metavar="FILE", default=None,
+        help="Zenoh json5 config file; the flags above override it",
+    )
+    group.add_argument(
+        "--connect-timeout", type=float, metavar="S", default=None,
+        help="keep retrying the connection for S seconds at start-up (default: fail at once)",
+    )
+    return parser
+
+
+def config_from_args(args: argparse.Namespace, default_mode: str = "client") -> zenoh.Config:
+    """Build the Zenoh config from the flags added by :func:`add_zenoh_args`."""
+    return make_config(
+        mode=getattr(args, "mode", None) or None,
+        connect=getattr(args, "connect", None),
+        listen=getattr(args, "listen", None),
+        file=getattr(args, "zenoh_config", None),
+        connect_timeout_s=getattr(args, "connect_timeout", None),
+        default_mode=default_mode,
+    )
+
+
+def _insert(config: zenoh.Config, key: str, value: object) -> None:
+    try:
+        config.insert_json5(key, json.dumps(value))
+    except Exception as exc:  # zenoh.ZError: the value does not fit the key
+        raise ConfigError(f"invalid Zenoh setting {key}={value!r}: {exc}") from exc
+
+
+def make_config(
+    mode: str | None = None,
+    connect: Sequence[str] | None = None,
+    listen: Sequence[str] | None = None,
+    file: str | Path | None = None,
+    connect_timeout_s: float | None = None,
+    default_mode: str = "client",
+) -> zenoh.Config:
+    """Build a ``zenoh.Config``.
+
+    Args:
+        mode: ``client``, ``peer`` or ``router``; None keeps the file's mode, else ``default_mode``.
+        connect: endpoints to connect to (replace the file's); None keeps the file's, else the
+            default ``tcp/127.0.0.1:7447`` for clients.
+        listen: endpoints to listen on (replace the file's); None keeps the file's, else
+            loopback for routers and peers.
+        file: a Zenoh json5 config file.
+        connect_timeout_s: retry connecting for this long at open, s (None: Zenoh's default,
+            which fails at once when nothing is reachable).
+    """
+    if mode is not None and mode not in MODES:
+        raise ConfigError(f"invalid Zenoh mode {mode!r}: choose from {', '.join(MODES)}")
+    if file is not None:
+        path = Path(file)
+        if not path.is_file():
+            raise ConfigError(f"Zenoh config file not found: {path}")
+        try:
+            config = zenoh.Config.from_file(str(path))
+        except Exception as exc:
+            raise ConfigError(f"invalid Zenoh config file {path}: {exc}") from exc
+    else:
+        config = zenoh.Config()
+
+    file_mode = get_setting(config, "mode")
+    effective = mode or file_mode or default_mode
+    if effective not in MODES:
+        raise ConfigError(f"invalid Zenoh mode {effective!r} in {file}")
+    _insert(config, "mode", effective)
+
+    if get_setting(config, "scouting/multicast/enabled") is None:
+        # Unset in the file (or no file): never discover by multicast; endpoints are explicit.
+        _insert(config, "scouting/multicast/enabled", False)
+
+    if connect is not None:
+        _insert(config, "connect/endpoints", list(connect))
+    elif not _endpoints(config, "connect") and effective == "client":
+        _insert(config, "connect/endpoints", [DEFAULT_CONNECT])
+
+    if listen is not None:
+        _insert(config, "listen/endpoints", list(listen))
+    elif not _file_sets(config, "listen") and effective in ("router", "peer"):
+        default = DEFAULT_ROUTER_LISTEN if effective == "router" else DEFAULT_PEER_LISTEN
+        _insert(config, "listen/endpoints", [default])
+
+    if connect_timeout_s is not None:
+        if connect_timeout_s < 0:
+            raise ConfigError("--connect-timeout must be >= 0")
+        _insert(config, "connect/timeout_ms", int(connect_timeout_s * 1000))
+    return config
+
+
+def get_setting(config: zenoh.Config, key: str) -> object:
+    """A config value as a Python object (``Config.get_json`` returns JSON text; unset is None)."""
+    return json.loads(config.get_json(key))
+
+
+def _endpoints(config: zenoh.Config, section: str) -> list[str]:
+    value = get_setting(config, f"{section}/endpoints")
+    if isinstance(value, dict):  # per-mode form {"router": [...], "peer": [...]}
+        return [e for eps in value.values() for e in (eps or [])]
+    return list(value or [])
+
+
+def _file_sets(config: zenoh.Config, section: str) -> bool:
+    # Zenoh's built-in listen default is a per-mode dict on every interface ("tcp/[::]:7447");
+    # a file that sets listen endpoints gives a list.
+    value = get_setting(config, f"{section}/endpoints")
+    return isinstance(value, list)
+
+
+def endpoints_of(config: zenoh.Config) -> dict[str, list[str]]:
+    """``{"connect": [...], "listen": [...]}`` of a config, for logs and errors."""
+    return {"connect": _endpoints(config, "connect"), "listen": _endpoints(config, "listen")}
+
+
+def init_zenoh_logging(level: str = "error") -> None:
+    """Route Zenoh's own (Rust) logs to stderr at ``level`` unless RUST_LOG says otherwise."""
+    global _zenoh_log_initialised
+    if not _zenoh_log_initialised:
+        with contextlib.suppress(Exception):  # already initialised by another caller
+            zenoh.init_log_from_env_or(level)
+        _zenoh_log_initialised = True
+
+
+def open_raw(config: zenoh.Config) -> zenoh.Session:
+    """``zenoh.open`` with a clear :class:`ConfigError` when nothing is reachable."""
+    init_zenoh_logging()
+    try:
+        return zenoh.open(config)
+    except Exception as exc:  # zenoh.ZError ("Unable to connect to any of ...")
+        eps = endpoints_of(config)
+        raise ConfigError(
+            f"cannot open Zenoh session (mode {get_setting(config, 'mode')}, connect "
+            f"{eps['connect']}, listen {eps['listen']}): {exc}"
+        ) from exc
+
+
+@contextlib.contextmanager
+def open_session(
+    config: zenoh.Config, undeclare: Sequence[object] | None = None
+) -> Iterator[zenoh.Session]:
+    """Open a session and always close it, even on error.
+
+    Closing a session whose FIFO subscriber is not drained can hang, and a process that exits
+    with an open session can abort with a pyo3 panic, so the entities in ``undeclare`` (a
+    list the caller may append to while the block runs) are undeclared first, newest first.
+    """
+    session = open_raw(config)
+    tracked = undeclare if undeclare is not None else []
+    try:
+        yield session
+    finally:
+        for obj in reversed(list(tracked)):
+            with contextlib.suppress(Exception):
+                obj.undeclare()  # type: ignore[attr-defined]
+        try:
+            session.close()
+        except Exception as exc:  # closing must never mask the block's own error
+            log.warning("closing Zenoh session failed: %s", exc)
+
+
+def add_service_args(
+    parser: argparse.ArgumentParser,
+    *,
+    robot: str | None = None,
+    model: bool = False,
+) -> argparse.ArgumentParser:
+    """Add the common service flags: ``--config FILE`` plus the Zenoh flags, and optionally
+    ``--robot`` (``robot="one"`` a single id, ``robot="many"`` repeatable) and ``--model DIR``.
+
+    Call :func:`apply_config_file` on the parsed namespace to merge the ``--config`` file.
+    """
+    parser.add_argument(
+        "--config", metavar="FILE", default=None,
+        help="JSON file of settings named like the long flags (e.g. {\"connect\": "
+        "[\"tcp/10.0.0.2:7447\"], \"robot\": \"r1\"}); flags given on the command line win",
+    )
+    if robot == "one":
+        parser.add_argument("--robot", metavar="ID", default=None, help="robot id")
+    elif robot == "many":
+        parser.add_argument(
+            "--robot", metavar="ID", action="append", default=None,
+            help="robot id (repeatable; default: every robot)",
+        )
+    if model:
+        parser.add_argument("--model", metavar="DIR", default=None, help="model bundle directory")
+    add_zenoh_args(parser)
+    return parser
+
+
+def apply_config_file(
+    args: argparse.Namespace, parser: argparse.ArgumentParser
+) -> argparse.Namespace:
+    """Fill every setting not given on the command line from ``args.config`` (a JSON object).
+
+    Keys are flag names with ``-`` or ``_`` (``zenoh-config`` or ``zenoh_config``). Unknown
+    keys raise :class:`ConfigError`, so a typo in a deployed file is not silently ignored.
+    """
+    path = getattr(args, "config", None)
+    if not path:
+        return args
+    try:
+        data = json.loads(Path(path).read_text())
+    except FileNotFoundError as exc:
+        raise ConfigError(f"config file not found: {path}") from exc
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"invalid config file {path}: {exc}") from exc
+    if not isinstance(data, dict):
+        raise ConfigError(f"config file {path} must hold a JSON object")
+    dests = {a.dest for a in parser._actions}  # argparse has no public accessor for these
+    for raw_key, value in data.items():
+        key = str(raw_key).replace("-", "_")
+        if key not in dests or key in ("help", "config"):
+            raise ConfigError(f"config file {path}: unknown setting {raw_key!r}")
+        if getattr(args, key, None) == parser.get_default(key):
+            setattr(args, key, value)
+    return args

@@ -1,0 +1,180 @@
+"""Keys and payloads: round trips, every rejection rule, JSON Schemas agree with the classes."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import msgpack
+import pytest
+from hexfault import keys, messages
+from hexfault.errors import ConfigError, PayloadError
+from hexfault.telemetry import TelemetrySample
+
+
+def _examples() -> list[messages.Message]:
+    tel = TelemetrySample("r1", 1.5, 7, 0.1, 0.2, -0.3, 0.0, 0.1, 0.0, 0.01, 0.02, 1.0,
+                          0.0, 0.0, 0.1)  # gait_phase left NaN: allowed here
+    return [
+        messages.Telemetry.from_sample(tel, t_ingest_ns=123),
+        messages.Features(robot="r1", t=1.5, seq=7, feature_set="paper", values=[1.0, 2, 3.5],
+                          t_ingest_ns=5),
+        messages.Escalation(robot="r-2", t=2.0, seq=1, model="m1", xs=[0.1] * 4,
+                            p1=[0.5, 0.5], t_ingest_ns=9),
+        messages.Stage2Reply(robot="r1", seq=1, label=17, confidence=0.75, model="m1",
+                             worker="w1"),
+        messages.decision_for(-1, robot="r1", t=1.0, seq=2, confidence=0.9, stage=1, theta=0.6,
+                              model="m1", t_ingest_ns=1, t_decided_ns=2),
+        messages.decision_for(7, robot="r1", t=1.0, seq=3, confidence=0.4, stage=1, theta=0.6,
+                              model="m1", t_ingest_ns=1, degraded=True,
+                              reason="no-stage2-worker"),
+        messages.Truth(robot="r1", t=3.0, label=4, fault_mode="locked", onset=2.5),
+        messages.Truth(robot="r1", t=3.0, label=-1, fault_mode="none", onset=None),
+        messages.Health(service="stage1", instance="r1", t_ns=10, state="ok",
+                        counters={"received": 3}),
+    ]
+
+
+def _same(a: messages.Message, b: messages.Message) -> bool:
+    da, db = a.to_dict(), b.to_dict()
+    return da.keys() == db.keys() and all(
+        (isinstance(v, float) and math.isnan(v) and math.isnan(db[k])) or v == db[k]
+        for k, v in da.items()
+    )
+
+
+def test_keys_layout_and_validation():
+    assert keys.telemetry("r1") == "hexfault/r1/telemetry"
+    assert keys.fault("robot_A-2") == "hexfault/robot_A-2/fault"
+    assert keys.escalation("r1") == "hexfault/r1/escalation"
+    assert keys.health("stage2", "w1") == "hexfault/health/stage2/w1"
+    assert keys.alive("stage2", "w1") == "hexfault/alive/stage2/w1"
+    assert keys.ALL == "hexfault/**"
+    for bad in ["", "health", "alive", "a/b", "a*", "x" * 65, "é"]:
+        with pytest.raises(ConfigError):
+            keys.telemetry(bad)
+    assert keys.parse_robot_key("hexfault/r1/fault") == ("r1", "fault")
+    assert keys.parse_robot_key("hexfault/health/stage1") is None
+    assert keys.parse_service_key("hexfault/alive/stage2/w1") == ("alive", "stage2", "w1")
+
+
+@pytest.mark.parametrize("msg", _examples(), ids=lambda m: type(m).__name__)
+def test_round_trip_and_encoding(msg):
+    cls = type(msg)
+    back = cls.from_bytes(msg.to_bytes())
+    assert _same(back, msg)
+    assert messages.decode(msg.to_bytes()).__class__ is cls
+    assert str(cls.encoding()) == f"application/msgpack;{cls.SCHEMA}"
+    assert messages.schema_of_encoding(cls.encoding()) == cls.SCHEMA
+    assert messages.SCHEMAS[cls.SCHEMA] is cls
+
+
+def test_decision_for_fills_joint_fields():
+    d = messages.decision_for(14, robot="r", t=0.0, seq=0, confidence=1.0, stage=2, theta=0.5,
+                              model="m", t_ingest_ns=0)
+    assert (d.joint, d.leg, d.segment, d.fault) == (14, 4, "tibia", True)
+    h = messages.decision_for(-1, robot="r", t=0.0, seq=0, confidence=1.0, stage=1, theta=0.5,
+                              model="m", t_ingest_ns=0)
+    assert (h.joint, h.leg, h.segment, h.fault) == (None, None, None, False)
+    with pytest.raises(PayloadError):
+        messages.decision_for(18, robot="r", t=0.0, seq=0, confidence=1.0, stage=1, theta=0.5,
+                              model="m", t_ingest_ns=0)
+
+
+def _packed_decision(**changes) -> bytes:
+    d = _examples()[5].to_dict()
+    d.update(changes)
+    return msgpack.packb({k: v for k, v in d.items() if v is not _DROP})
+
+
+_DROP = object()
+
+
+@pytest.mark.parametrize(
+    "payload, match",
+    [
+        (b"\xc1garbage", "not msgpack"),
+        (b"", "not msgpack"),
+        (msgpack.packb([1, 2]), "not a map"),
+        (msgpack.packb({"a": 1}) + b"\x01", "not msgpack"),  # trailing bytes
+        (_packed_decision(schema="hexfault/decision/v2"), "unknown schema version"),
+        (_packed_decision(schema="hexfault/health/v1"), "expected schema"),
+        (_packed_decision(seq=_DROP), "missing"),
+        (_packed_decision(extra=1), "unknown field"),
+        (_packed_decision(seq="3"), "integer"),
+        (_packed_decision(seq=True), "integer"),
+        (_packed_decision(fault=1), "bool"),
+        (_packed_decision(confidence=float("nan")), "finite"),
+        (_packed_decision(t=float("inf")), "finite"),
+        (_packed_decision(confidence=1.5), r"\[0, 1\]"),
+        (_packed_decision(label=18), "-1..17"),
+        (_packed_decision(joint=3), "disagrees"),
+        (_packed_decision(stage=3), "1 or 2"),
+        (_packed_decision(reason="because"), "reason"),
+        (_packed_decision(robot="a/b"), "robot"),
+    ],
+)
+def test_decision_rejects_bad_payloads(payload, match):
+    with pytest.raises(PayloadError, match=match):
+        messages.Decision.from_bytes(payload)
+
+
+def test_nan_rules():
+    tel = _examples()[0]
+    assert math.isnan(messages.Telemetry.from_bytes(tel.to_bytes()).gait_phase)
+    d = tel.to_dict()
+    d["x"] = float("nan")
+    with pytest.raises(PayloadError, match="finite"):
+        messages.Telemetry.from_bytes(msgpack.packb(d))
+    f = _examples()[1].to_dict()
+    f["values"] = [1.0, float("nan")]
+    with pytest.raises(PayloadError, match="item 1"):
+        messages.Features.from_bytes(msgpack.packb(f))
+    # NaN never reaches JSON: it becomes null (JSON has no NaN).
+    assert json.loads(json.dumps(tel.to_json_dict(), allow_nan=False))["gait_phase"] is None
+
+
+def test_numpy_values_accepted():
+    np = pytest.importorskip("numpy")
+    f = messages.Features(robot="r1", t=0.0, seq=0, feature_set="paper",
+                          values=np.arange(3, dtype=np.float32), t_ingest_ns=0)
+    assert f.values == [0.0, 1.0, 2.0] and all(type(v) is float for v in f.values)
+    assert messages.Features.from_bytes(f.to_bytes()) == f
+
+
+def test_telemetry_sample_round_trip():
+    tel = _examples()[0]
+    s = tel.to_sample()
+    assert isinstance(s, TelemetrySample) and s.seq == 7 and s.robot == "r1"
+
+
+_JSON_TYPES = {"str": "string", "int": "integer", "float": "number", "bool": "boolean",
+               "float?": ["number", "null"], "opt_int": ["integer", "null"],
+               "opt_float": ["number", "null"], "opt_str": ["string", "null"],
+               "floats": "array", "counters": "object"}
+
+
+@pytest.mark.parametrize("name", sorted(messages.SCHEMAS))
+def test_json_schema_matches_dataclass(name):
+    cls = messages.SCHEMAS[name]
+    doc = messages.json_schema(name)
+    assert doc["$id"] == name
+    assert doc["additionalProperties"] is False
+    props = doc["properties"]
+    assert set(props) == {"schema", *cls.KINDS}
+    assert set(doc["required"]) == {"schema", *cls.KINDS}
+    assert props["schema"]["const"] == name
+    assert set(cls.KINDS) == {f.name for f in dataclasses.fields(cls)}
+    for field_name, kind in cls.KINDS.items():
+        assert props[field_name]["type"] == _JSON_TYPES[kind], field_name
+    # Every example instance of this schema satisfies the JSON Schema's types and enums.
+    for msg in _examples():
+        if msg.SCHEMA != name:
+            continue
+        for k, v in msg.to_json_dict().items():
+            p = props[k]
+            if "enum" in p:
+                assert v in p["enum"], k
+            if "minimum" in p:
+                assert p["minimum"] <= v <= p["maximum"], k

@@ -1,0 +1,119 @@
+"""zconf and the service runtime against a real router process."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import threading
+import time
+
+import pytest
+import zenoh
+from hexfault import keys, messages, zconf
+from hexfault.errors import ConfigError
+from hexfault.service import ServiceRuntime
+
+
+def test_make_config_defaults():
+    c = zconf.make_config()
+    assert zconf.get_setting(c, "mode") == "client"
+    assert zconf.get_setting(c, "scouting/multicast/enabled") is False
+    assert zconf.get_setting(c, "connect/endpoints") == [zconf.DEFAULT_CONNECT]
+    r = zconf.make_config(mode="router")
+    assert zconf.get_setting(r, "listen/endpoints") == [zconf.DEFAULT_ROUTER_LISTEN]
+    assert zconf.get_setting(r, "connect/endpoints") == []
+    with pytest.raises(ConfigError):
+        zconf.make_config(mode="bogus")
+
+
+def test_file_and_flags(tmp_path):
+    f = tmp_path / "z.json5"
+    f.write_text('// comment\n{ mode: "peer", connect: { endpoints: ["tcp/127.0.0.1:1"] },\n'
+                 ' scouting: { multicast: { enabled: true } } }\n')
+    c = zconf.make_config(file=f)
+    assert zconf.get_setting(c, "mode") == "peer"
+    assert zconf.get_setting(c, "connect/endpoints") == ["tcp/127.0.0.1:1"]
+    assert zconf.get_setting(c, "scouting/multicast/enabled") is True  # the file turned it on
+    c2 = zconf.make_config(mode="client", connect=["tcp/127.0.0.1:2"], file=f)
+    assert zconf.get_setting(c2, "mode") == "client"
+    assert zconf.get_setting(c2, "connect/endpoints") == ["tcp/127.0.0.1:2"]
+    with pytest.raises(ConfigError, match="not found"):
+        zconf.make_config(file=tmp_path / "missing.json5")
+    bad = tmp_path / "bad.json5"
+    bad.write_text("{ mode: ")
+    with pytest.raises(ConfigError, match="invalid Zenoh config"):
+        zconf.make_config(file=bad)
+
+
+def test_argparse_helpers(tmp_path):
+    p = argparse.ArgumentParser()
+    zconf.add_service_args(p, robot="one", model=True)
+    cfg = tmp_path / "svc.json"
+    cfg.write_text(json.dumps({"robot": "r9", "connect": ["tcp/127.0.0.1:3"], "mode": "peer"}))
+    args = zconf.apply_config_file(p.parse_args(["--config", str(cfg), "--robot", "r1"]), p)
+    assert args.robot == "r1"  # flag wins
+    assert args.connect == ["tcp/127.0.0.1:3"]  # file fills the rest
+    z = zconf.config_from_args(args)
+    assert zconf.get_setting(z, "mode") == "peer"
+    cfg.write_text(json.dumps({"robt": "x"}))
+    with pytest.raises(ConfigError, match="unknown setting"):
+        zconf.apply_config_file(p.parse_args(["--config", str(cfg)]), p)
+
+
+def test_open_session_unreachable_is_config_error():
+    from conftest import free_port
+
+    cfg = zconf.make_config(connect=[f"tcp/127.0.0.1:{free_port()}"])
+    with pytest.raises(ConfigError, match="cannot open Zenoh session"), zconf.open_session(cfg):
+        pass
+
+
+def test_runtime_health_liveliness_watchdog(router, zsession, caplog):
+    watcher = zsession(router.endpoint)
+    health: list[messages.Health] = []
+    alive_events: list[tuple[str, str]] = []
+    sub = watcher.declare_subscriber(
+        keys.health("stage1", "r1"), lambda s: health.append(messages.Health.from_bytes(s.payload))
+    )
+    live = watcher.liveliness().declare_subscriber(
+        "hexfault/alive/stage1/*",
+        lambda s: alive_events.append(
+            (str(s.key_expr), "PUT" if s.kind == zenoh.SampleKind.PUT else "DELETE")
+        ),
+    )
+    svc_session = zsession(router.endpoint)
+    rt = ServiceRuntime("stage1", "r1", svc_session, health_period_s=0.1)
+    try:
+        exp = rt.expect("features on hexfault/r1/features", within_s=0.3)
+        threads = [threading.Thread(target=lambda: [rt.incr("received") for _ in range(1000)])
+                   for _ in range(4)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        rt.set("queue_depth", 3)
+        rt.bad_input("hexfault/r1/features", "garbage")
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline and not any(h.state == "starved" for h in health):
+            time.sleep(0.05)
+        assert any(h.state == "starved" for h in health), [h.state for h in health]
+        assert any("no features on hexfault/r1/features for 0.3 s" in r.getMessage()
+                   for r in caplog.records)
+        exp.seen()
+        rt.check_watchdog()
+        assert rt.state == "ok"
+        last = health[-1]
+        assert last.counters["received"] == 4000 or rt.snapshot()["received"] == 4000
+    finally:
+        rt.close()
+        rt.close()  # idempotent
+    time.sleep(0.3)
+    assert health[-1].state == "stopped"
+    assert health[-1].counters["received"] == 4000
+    assert health[-1].counters["queue_depth"] == 3
+    assert health[-1].counters["dropped_bad_input"] == 1
+    kinds = [k for key, k in alive_events if key == "hexfault/alive/stage1/r1"]
+    assert kinds[:1] == ["PUT"] and kinds[-1] == "DELETE"
+    sub.undeclare()
+    live.undeclare()
+    assert isinstance(zenoh.Encoding("application/msgpack"), zenoh.Encoding)
