@@ -19,6 +19,7 @@ import contextlib
 import json
 import logging
 from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import zenoh
@@ -269,3 +270,36 @@ def apply_config_file(
         if getattr(args, key, None) == parser.get_default(key):
             setattr(args, key, value)
     return args
+
+
+@dataclass
+class ZenohSettings:
+    """The Zenoh part of a service config (what :func:`add_zenoh_args` parses).
+
+    Attributes:
+        mode: ``client``/``peer``/``router``; None: the file's, else client.
+        connect: endpoints to connect to; None: the file's, else ``tcp/127.0.0.1:7447``.
+        listen: endpoints to listen on; None: the file's, else loopback for routers/peers.
+        file: Zenoh json5 config file.
+        connect_timeout_s: retry the first connection for this long, s.
+    """
+
+    mode: str | None = None
+    connect: list[str] | None = None
+    listen: list[str] | None = None
+    file: str | None = None
+    connect_timeout_s: float | None = None
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> ZenohSettings:
+        """From a namespace parsed with :func:`add_zenoh_args`."""
+        return cls(
+            mode=getattr(args, "mode", None), connect=getattr(args, "connect", None),
+            listen=getattr(args, "listen", None), file=getattr(args, "zenoh_config", None),
+            connect_timeout_s=getattr(args, "connect_timeout", None),
+        )
+
+    def build(self, default_mode: str = "client") -> zenoh.Config:
+        """The ``zenoh.Config`` (see :func:`make_config`)."""
+        return make_config(self.mode, self.connect, self.listen, self.file,
+                           self.connect_timeout_s, default_mode)

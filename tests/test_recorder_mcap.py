@@ -1,0 +1,294 @@
+"""Recorder, replay and recover with real processes, a real router and real MCAP files."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import struct
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import msgpack
+import pytest
+import zenoh
+from conftest import PYTHON, stop_process
+from hexfault import keys, messages
+from hexfault.recorder import mcapio
+from hexfault.telemetry import TelemetrySample
+from mcap.reader import make_reader
+
+ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
+# Runs only this area's CLI registration, so the test does not depend on other areas' commands.
+CLI_SHIM = (
+    "import argparse, sys\n"
+    "from hexfault.recorder import cli\n"
+    "p = argparse.ArgumentParser(prog='hexfault')\n"
+    "cli.register(p.add_subparsers(dest='command'))\n"
+    "a = p.parse_args()\n"
+    "sys.exit(a.func(a))\n"
+)
+
+
+def _telemetry(robot: str, seq: int) -> messages.Telemetry:
+    s = TelemetrySample(robot, seq * 0.02, seq, 0.01 * seq, 0.0, -0.2, 0.1, 0.0, 0.0, 0.0, 0.0,
+                        0.5, 0.0, 0.0, 0.0, (seq % 50) / 50)
+    return messages.Telemetry.from_sample(s, t_ingest_ns=time.time_ns())
+
+
+def _decision(robot: str, seq: int) -> messages.Decision:
+    return messages.decision_for(seq % 19 - 1, robot=robot, t=seq * 0.1, seq=seq,
+                                 confidence=0.8, stage=1, theta=0.6, model="m",
+                                 t_ingest_ns=time.time_ns())
+
+
+class Recorder:
+    """A recorder subprocess plus a watcher of its health counters."""
+
+    def __init__(self, endpoint: str, out: Path, session: zenoh.Session, *extra: str) -> None:
+        self.health: list[messages.Health] = []
+        self._alive = threading.Event()
+        self._sub = session.declare_subscriber(
+            keys.health("recorder", "recorder"),
+            lambda s: self.health.append(messages.Health.from_bytes(s.payload)),
+        )
+        self._live = session.liveliness().declare_subscriber(
+            keys.alive("recorder", "recorder"),
+            lambda s: self._alive.set() if s.kind == zenoh.SampleKind.PUT else None,
+            history=True,
+        )
+        cmd = [PYTHON, "-m", "hexfault.recorder", "--connect", endpoint, "--out", str(out),
+               "--name", "recorder", "--log-level", "WARNING",
+               *extra]
+        self.proc = subprocess.Popen(cmd, env=ENV)
+        if not self._alive.wait(15):
+            stop_process(self.proc)
+            raise TimeoutError("recorder never became alive")
+
+    def counter(self, name: str) -> int:
+        return self.health[-1].counters.get(name, 0) if self.health else 0
+
+    def wait_recorded(self, n: int, timeout: float = 15.0) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.counter("recorded") >= n:
+                return
+            time.sleep(0.05)
+        raise TimeoutError(f"recorder recorded {self.counter('recorded')} < {n}")
+
+    def close(self) -> None:
+        self._sub.undeclare()
+        self._live.undeclare()
+        stop_process(self.proc)
+
+
+def _raw_messages(path: Path) -> list[tuple[str, str, bytes]]:
+    out = []
+    with open(path, "rb") as f:
+        for _schema, channel, msg in make_reader(f).iter_messages(log_time_order=False):
+            if channel.metadata.get(mcapio.META_KIND) == "raw":
+                out.append((channel.topic, channel.metadata[mcapio.META_ENCODING], msg.data))
+    return out
+
+
+def _count_chunks_independently(path: Path) -> int:
+    """Walk MCAP records by hand (opcode u8, length u64 LE) and count whole Chunk records."""
+    data = path.read_bytes()
+    pos, chunks = 8, 0
+    while pos + 9 <= len(data):
+        op = data[pos]
+        (length,) = struct.unpack_from("<Q", data, pos + 1)
+        if pos + 9 + length > len(data):
+            break
+        if op == 0x06:
+            chunks += 1
+        pos += 9 + length
+    return chunks
+
+
+def _published_only(items: list[tuple[str, str, bytes]]) -> list[tuple[str, str, bytes]]:
+    return [i for i in items if not i[0].startswith("hexfault/health/")]
+
+
+def test_record_exact_bytes_json_copies_garbage_and_sigterm(router, zsession, tmp_path):
+    session = zsession(router.endpoint)
+    rec = Recorder(router.endpoint, tmp_path, session, "--flush-interval", "0.2")
+    try:
+        sent: list[tuple[str, str, bytes]] = []
+
+        def put(key: str, payload: bytes, encoding: zenoh.Encoding) -> None:
+            session.put(key, payload, encoding=encoding)
+            sent.append((key, str(encoding), payload))
+
+        for i in range(200):
+            for robot in ("r1", "r2"):
+                t = _telemetry(robot, i)
+                put(keys.telemetry(robot), t.to_bytes(), t.encoding())
+            if i % 10 == 0:
+                d = _decision("r1", i)
+                put(keys.fault("r1"), d.to_bytes(), d.encoding())
+        garbage = [b"\xc1\xc1", b"", msgpack.packb({"schema": "hexfault/telemetry/v1"}),
+                   os.urandom(300)]
+        for g in garbage:
+            put(keys.telemetry("r1"), g, messages.Telemetry.encoding())
+        put(keys.truth("r1"), b"not even msgpack", zenoh.Encoding("text/plain"))
+        rec.wait_recorded(len(sent))
+        assert rec.proc.poll() is None, "recorder died on garbage"
+        assert rec.counter("undecodable") == len(garbage)
+        assert rec.counter("dropped_queue_full") == 0
+        rec.proc.send_signal(signal.SIGTERM)
+        assert rec.proc.wait(15) == 0
+    finally:
+        rec.close()
+    files = sorted(tmp_path.glob("*.mcap"))
+    assert len(files) == 1
+    recorded = _published_only(_raw_messages(files[0]))  # the seeking reader needs the footer
+    assert recorded == sent  # same keys, encodings, exact bytes, same order
+    # JSON copies: one per decodable payload on a JSON topic, equal to the decoded message.
+    with open(files[0], "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        json_msgs = [(c.topic, m.data) for _s, c, m in reader.iter_messages()
+                     if c.message_encoding == "json" and "/health/" not in c.topic]
+    decodable = [s for s in sent if messages.schema_of_encoding(s[1]) and _decodes(s[2])]
+    assert len(json_msgs) == len(decodable)
+    for (topic, data), (key, enc, raw) in zip(json_msgs, decodable, strict=True):
+        assert topic == key + "/json"
+        msg = messages.SCHEMAS[messages.schema_of_encoding(enc)].from_bytes(raw)
+        assert json.loads(data) == msg.to_json_dict()
+    schemas = {s.name: s for s in summary.schemas.values()}
+    assert json.loads(schemas["hexfault/decision/v1"].data)["$id"] == "hexfault/decision/v1"
+    assert schemas["hexfault/decision/v1"].encoding == "jsonschema"
+
+
+def _decodes(raw: bytes) -> bool:
+    try:
+        messages.decode(raw)
+        return True
+    except Exception:
+        return False
+
+
+def test_split_by_size(router, zsession, tmp_path):
+    session = zsession(router.endpoint)
+    rec = Recorder(router.endpoint, tmp_path, session, "--max-bytes", "20000",
+                   "--chunk-size", "4096", "--no-json")
+    try:
+        sent = []
+        for i in range(1500):
+            t = _telemetry("r1", i)
+            session.put(keys.telemetry("r1"), t.to_bytes(), encoding=t.encoding())
+            sent.append(t.to_bytes())
+        rec.wait_recorded(len(sent))
+        rec.proc.send_signal(signal.SIGINT)
+        assert rec.proc.wait(15) == 0
+    finally:
+        rec.close()
+    files = sorted(tmp_path.glob("*.mcap"))
+    assert len(files) >= 3, files
+    for f in files[:-1]:
+        assert f.stat().st_size < 20000 + 8192  # split once over the limit (+ one chunk/footer)
+    got = [d for f in files for topic, _e, d in _raw_messages(f) if topic.endswith("telemetry")]
+    assert got == sent
+    assert all(mcapio.info(f).finished for f in files)
+
+
+def test_sigkill_then_recover_gives_every_complete_chunk(router, zsession, tmp_path):
+    session = zsession(router.endpoint)
+    rec = Recorder(router.endpoint, tmp_path, session, "--flush-interval", "0.2",
+                   "--chunk-size", "8192", "--no-json")
+    sent = []
+    try:
+        for i in range(600):
+            t = _telemetry("r1", i)
+            session.put(keys.telemetry("r1"), t.to_bytes(), encoding=t.encoding())
+            sent.append(t.to_bytes())
+        rec.wait_recorded(600)
+        time.sleep(0.8)  # > flush interval: everything so far is in complete chunks
+        for i in range(600, 650):
+            t = _telemetry("r1", i)
+            session.put(keys.telemetry("r1"), t.to_bytes(), encoding=t.encoding())
+            sent.append(t.to_bytes())
+        rec.wait_recorded(650)
+        rec.proc.send_signal(signal.SIGKILL)
+        rec.proc.wait(10)
+    finally:
+        rec.close()
+    [broken] = sorted(tmp_path.glob("*.mcap"))
+    with open(broken, "rb") as f, pytest.raises(Exception):  # noqa: B017 - no footer
+        list(make_reader(f).iter_messages())
+    fixed = tmp_path / "fixed.mcap.out"
+    report = mcapio.recover(broken, fixed)
+    assert not report.finished
+    assert report.complete_chunks == _count_chunks_independently(broken)
+    got = [d for topic, _e, d in _raw_messages(fixed) if topic.endswith("telemetry")]
+    assert 600 <= len(got) <= 650
+    assert got == sent[: len(got)]  # a prefix, identical bytes
+    # The CLI entry point gives the same counts.
+    out = subprocess.run(
+        [PYTHON, "-c", CLI_SHIM, "mcap", "recover", str(broken), "-o", str(tmp_path / "cli.out"),
+         "--json"], env=ENV, capture_output=True, text=True,
+    )
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["messages"] == report.messages
+
+
+def test_replay_publishes_identical_bytes(router, zsession, tmp_path):
+    session = zsession(router.endpoint)
+    rec = Recorder(router.endpoint, tmp_path / "rec", session, "--flush-interval", "0.2")
+    sent: dict[str, list[bytes]] = {"r1": [], "r2": []}
+    try:
+        for i in range(50):
+            for robot in ("r1", "r2"):
+                t = _telemetry(robot, i)
+                session.put(keys.telemetry(robot), t.to_bytes(), encoding=t.encoding())
+                sent[robot].append(t.to_bytes())
+            d = _decision("r1", i)
+            session.put(keys.fault("r1"), d.to_bytes(), encoding=d.encoding())
+            time.sleep(0.01)  # ~0.5 s of recording: original timing is observable
+        rec.wait_recorded(150)
+        rec.proc.send_signal(signal.SIGTERM)
+        assert rec.proc.wait(15) == 0
+    finally:
+        rec.close()
+    [log] = sorted((tmp_path / "rec").glob("*.mcap"))
+
+    got: list[tuple[str, str, bytes]] = []
+    sub = session.declare_subscriber(
+        "hexfault/*/telemetry",
+        lambda s: got.append((str(s.key_expr), str(s.encoding), s.payload.to_bytes())),
+    )
+    try:
+        def run(*flags: str) -> float:
+            got.clear()
+            t0 = time.monotonic()
+            p = subprocess.run([PYTHON, "-m", "hexfault.recorder.replay", str(log),
+                                "--connect", router.endpoint, "--no-progress", *flags],
+                               env=ENV, capture_output=True, text=True, timeout=60)
+            assert p.returncode == 0, p.stderr
+            time.sleep(0.3)
+            return time.monotonic() - t0
+
+        run("--fast")
+        assert [g[2] for g in got if g[0] == keys.telemetry("r1")] == sent["r1"]
+        assert [g[2] for g in got if g[0] == keys.telemetry("r2")] == sent["r2"]
+        assert {g[1] for g in got} == {str(messages.Telemetry.encoding())}
+
+        run("--fast", "--robot", "r2")
+        assert [g[2] for g in got] == sent["r2"]
+
+        # Original timing: the recording spans >= 0.5 s; at --rate 0.5 replay takes >= 1 s.
+        span = _span_s(log)
+        assert span >= 0.45
+        elapsed = run("--rate", "0.5")
+        assert elapsed >= 2 * span * 0.9
+        assert len(got) == 100
+    finally:
+        sub.undeclare()
+
+
+def _span_s(path: Path) -> float:
+    fi = mcapio.info(path)
+    return (fi.end_ns - fi.start_ns) / 1e9
