@@ -292,6 +292,13 @@ def load_csv(
         raise DataFormatError(f"{path}: not UTF-8 text ({exc})") from exc
     ds = _parse(text, str(path))
     ds.sha256 = digest
+    if text and not text.endswith(("\n", "\r")) and len(ds) and ds.lines is not None:
+        # A writer killed mid-row can leave a last row that still parses (a cut number).
+        log.warning(
+            "%s: file does not end with a newline: the last row (line %d) may be truncated",
+            path,
+            int(ds.lines[-1]),
+        )
     return _postprocess(ds, drop_boundary=drop_boundary, boundary_k=boundary_k, sort=sort)
 
 

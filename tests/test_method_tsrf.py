@@ -1,0 +1,226 @@
+"""TSRF: theta matches beta on held-out data, gating, stage-2 class list, determinism; the other
+five models; the bundle round trip and tamper refusal."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hexfault.evaluation import metrics, split
+from hexfault.models import (
+    MODEL_NAMES,
+    PhysicsAppender,
+    TwoStageRandomForest,
+    kde_threshold,
+    make_model,
+    predict_gated,
+)
+from hexfault.synthetic import generate
+from sklearn.ensemble import RandomForestClassifier
+from sklearn.preprocessing import MinMaxScaler
+
+
+@pytest.fixture(scope="module")
+def data() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    ds = generate(runs_per_class=3, duration_s=5.0, sample_interval_s=0.05, seed=11)
+    sp = split(ds, "random", 0)
+    return ds.paper[sp.train], ds.labels[sp.train], ds.paper[sp.test], ds.labels[sp.test]
+
+
+@pytest.fixture(scope="module")
+def fitted(data) -> tuple:
+    xtr, ytr, xte, yte = data
+    pipe = make_model("TSRF", random_state=3, n_estimators=40, beta=0.2, max_rounds=2)
+    pipe.fit(xtr, ytr)
+    return pipe, xte, yte
+
+
+def test_pipeline_shape_and_learned_attributes(fitted) -> None:
+    pipe, xte, _ = fitted
+    assert [name for name, _ in pipe.steps] == ["scale", "clf"]
+    scaler, clf = pipe.steps[0][1], pipe.steps[1][1]
+    assert isinstance(scaler, MinMaxScaler) and scaler.feature_range == (-1, 1)
+    assert isinstance(clf, TwoStageRandomForest)
+    assert clf.classes_.tolist() == list(range(-1, 18))
+    assert isinstance(clf.stage1_, RandomForestClassifier)
+    assert isinstance(clf.stage2_, RandomForestClassifier)
+    assert np.array_equal(clf.stage2_.classes_, clf.classes_)
+    assert clf.stage2_.n_features_in_ == 9 + 19
+    assert clf.n_features_in_ == 9
+    assert 1 <= len(clf.history_) <= 3
+    assert 0.0 < clf.theta_ < 1.0
+    proba = pipe.predict_proba(xte)
+    assert proba.shape == (xte.shape[0], 19)
+    np.testing.assert_allclose(proba.sum(axis=1), 1.0)
+
+
+def test_theta_sends_beta_share_of_held_out_rows_to_stage2(fitted) -> None:
+    pipe, xte, _ = fitted
+    clf = pipe.steps[1][1]
+    xs = pipe.steps[0][1].transform(xte)
+    share = float(np.mean(clf.stage1_proba(xs).max(axis=1) <= clf.theta_))
+    assert abs(share - clf.beta) < 0.05, (share, clf.theta_)
+    assert abs(clf.stage2_share_val_ - clf.beta) < 0.05
+
+
+def test_gated_prediction_uses_stage2_exactly_for_low_confidence(fitted) -> None:
+    pipe, xte, _ = fitted
+    clf = pipe.steps[1][1]
+    xs = pipe.steps[0][1].transform(xte)
+    p1 = clf.stage1_proba(xs)
+    low = p1.max(axis=1) <= clf.theta_
+    assert 0 < low.sum() < low.size
+    pred, conf, stage = clf.predict_gated(xs)
+    assert np.array_equal(stage == 2, low)
+    p2 = clf.stage2_proba(xs[low], p1[low])
+    assert np.array_equal(pred[low], clf.classes_[p2.argmax(axis=1)])
+    assert np.array_equal(pred[~low], clf.classes_[p1[~low].argmax(axis=1)])
+    np.testing.assert_array_equal(conf[low], p2.max(axis=1))
+    np.testing.assert_array_equal(conf[~low], p1[~low].max(axis=1))
+    assert np.all(conf[~low] > clf.theta_)
+    # The pipeline-level helper and predict() agree with the gate.
+    pp, pc, ps = predict_gated(pipe, xte)
+    assert np.array_equal(pp, pred) and np.array_equal(ps, stage)
+    assert np.array_equal(pipe.predict(xte), pred)
+
+
+def test_stage2_differs_from_stage1_somewhere(fitted) -> None:
+    # Otherwise the gate would be untestable: stage 2 must be a different model.
+    pipe, xte, _ = fitted
+    clf = pipe.steps[1][1]
+    xs = pipe.steps[0][1].transform(xte)
+    p1 = clf.stage1_proba(xs)
+    p2 = clf.stage2_proba(xs, p1)
+    assert np.any(p1.argmax(axis=1) != p2.argmax(axis=1))
+
+
+def test_same_seed_same_model_different_seed_different(data) -> None:
+    xtr, ytr, xte, _ = data
+    kw = {"n_estimators": 8, "max_rounds": 1}
+    a = make_model("TSRF", random_state=5, **kw).fit(xtr, ytr).predict_proba(xte)
+    b = make_model("TSRF", random_state=5, **kw).fit(xtr, ytr).predict_proba(xte)
+    c = make_model("TSRF", random_state=6, **kw).fit(xtr, ytr).predict_proba(xte)
+    assert a.tobytes() == b.tobytes()
+    assert a.tobytes() != c.tobytes()
+
+
+def test_resampling_that_drops_classes_keeps_every_class() -> None:
+    y = np.repeat(np.arange(-1, 18), 10)
+    clf = TwoStageRandomForest(alpha=50.0)
+    clf.classes_ = np.unique(y)
+    eps = (y == 3).astype(float)  # only class-3 samples are "errors": the draw is ~all class 3
+    idx = clf._resample(eps, y, np.random.default_rng(0))
+    assert np.array_equal(np.unique(y[idx]), clf.classes_)
+
+
+def test_heavy_feedback_still_gives_full_stage2_classes(data) -> None:
+    xtr, ytr, _, _ = data
+    clf = TwoStageRandomForest(n_estimators=5, alpha=40.0, max_rounds=3, patience=10)
+    clf.fit(MinMaxScaler((-1, 1)).fit_transform(xtr), ytr)
+    assert np.array_equal(clf.stage2_.classes_, clf.classes_)
+    assert len(clf.history_) == 4
+
+
+def test_invalid_parameters_and_inputs_raise(data) -> None:
+    xtr, ytr, _, _ = data
+    for bad in ({"beta": 0.0}, {"beta": 1.5}, {"n_folds": 1}, {"alpha": -1.0}):
+        with pytest.raises(ValueError):
+            TwoStageRandomForest(n_estimators=2, **bad).fit(xtr, ytr)
+    with pytest.raises(ValueError):
+        TwoStageRandomForest(n_estimators=2).fit(xtr[:5], np.array([0, 0, 0, 0, 1]))
+    fitted = TwoStageRandomForest(n_estimators=2, max_rounds=0).fit(xtr, ytr)
+    with pytest.raises(ValueError):
+        fitted.predict(xtr[:, :5])
+    with pytest.raises(ValueError):
+        fitted.predict(np.full((2, 9), np.nan))
+
+
+def test_kde_threshold_hits_beta_on_continuous_data() -> None:
+    conf = np.random.default_rng(0).beta(5, 2, size=4000)
+    theta, kde = kde_threshold(conf, 0.1)
+    assert kde is not None
+    assert abs(np.mean(conf <= theta) - 0.1) < 0.02
+    theta_c, kde_c = kde_threshold(np.full(10, 0.7), 0.1)
+    assert kde_c is None and theta_c == pytest.approx(0.7)
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES)
+def test_every_model_learns_something(data, name: str) -> None:
+    xtr, ytr, xte, yte = data
+    params = {"n_estimators": 10} if name in ("SGRF", "PFRF", "TSRF") else {}
+    pipe = make_model(name, random_state=0, **params).fit(xtr, ytr)
+    assert pipe.steps[-2][0] == "scale"
+    acc = metrics(yte, pipe.predict(xte))["accuracy"]
+    assert acc > 3 / 19, f"{name} at chance: {acc}"  # 19 balanced classes: chance ~0.053
+    proba = pipe.predict_proba(xte)
+    assert proba.shape[1] == 19
+
+
+def test_pfrf_appends_five_physics_columns(data) -> None:
+    xtr, ytr, _, _ = data
+    pipe = make_model("PFRF", n_estimators=3).fit(xtr, ytr)
+    assert isinstance(pipe.steps[0][1], PhysicsAppender)
+    assert pipe.steps[-1][1].n_features_in_ == 14
+    with pytest.raises(ValueError):
+        make_model("XGB")
+
+
+def test_metrics_on_hand_made_predictions() -> None:
+    y = np.array([-1, -1, 0, 0, 1, 1])
+    p = np.array([-1, 0, 0, 0, 1, -1])
+    m = metrics(y, p)
+    assert m["accuracy"] == pytest.approx(4 / 6)
+    # One-vs-rest: healthy sens 1/2 spec 3/4; class 0 sens 1 spec 3/4; class 1 sens 1/2 spec 1.
+    assert m["sensitivity"] == pytest.approx((0.5 + 1 + 0.5) / 3)
+    assert m["specificity"] == pytest.approx((0.75 + 0.75 + 1.0) / 3)
+    assert m["detection_sensitivity"] == pytest.approx(3 / 4)  # one fault called healthy
+    assert m["detection_specificity"] == pytest.approx(1 / 2)  # one healthy called a fault
+    assert m["per_class_recall"]["0"] == 1.0 and m["per_class_recall"]["5"] is None
+    assert len(m["classes_absent"]) == 16
+    assert np.asarray(m["confusion"]).sum() == 6
+
+
+# ------------------------------------------------------------------------------ bundle
+def test_bundle_round_trip_gives_identical_predictions_and_tamper_is_refused(
+    tmp_path: Path,
+) -> None:
+    from hexfault.bundle import load_bundle
+    from hexfault.commands import train_bundle
+    from hexfault.dataset import load_csv, write_csv
+    from hexfault.errors import BundleError
+    from hexfault.features import feature_matrix
+
+    ds = load_csv(write_csv(tmp_path / "d.csv", generate(2, 3.0, 0.05, seed=4)))
+    out = tmp_path / "model"
+    res = train_bundle(ds, out, seed=1, n_estimators=12)
+    assert res["theta"] > 0
+    bundle = load_bundle(out)
+    assert bundle.feature_set == "paper" and bundle.classes.tolist() == list(range(-1, 18))
+    assert bundle.sample_interval_s == pytest.approx(0.05)
+    assert bundle.manifest["train_data_sha256"] == ds.sha256
+    # Refit the same model in memory: same seed and data -> the same forests.
+    pipe = make_model("TSRF", random_state=1, n_estimators=12).fit(ds.paper, ds.labels)
+    x = feature_matrix(generate(1, 3.0, 0.05, seed=99), "paper")
+    assert bundle.theta == pipe.steps[-1][1].theta_
+    for got, want in zip(bundle.predict(x), predict_gated(pipe, x), strict=True):
+        assert np.array_equal(got, want)
+
+    # A flipped byte in a forest file is refused.
+    forest_file = sorted((out / "stage2").iterdir())[0]
+    raw = bytearray(forest_file.read_bytes())
+    raw[-1] ^= 0xFF
+    forest_file.write_bytes(bytes(raw))
+    with pytest.raises(BundleError):
+        load_bundle(out)
+    raw[-1] ^= 0xFF
+    forest_file.write_bytes(bytes(raw))
+    load_bundle(out)
+    # An edited manifest (theta lowered to send nothing to stage 2) is refused.
+    mpath = out / "manifest.json"
+    manifest = json.loads(mpath.read_text())
+    manifest["theta"] = 0.0
+    mpath.write_text(json.dumps(manifest))
+    with pytest.raises(BundleError):
+        load_bundle(out)
