@@ -1,0 +1,107 @@
+"""``hexfault benchmark``, ``train`` and ``predict`` end to end, as real subprocesses, on a small
+generated dataset."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hexfault.dataset import HEADER, write_csv
+from hexfault.synthetic import generate
+
+
+def _hexfault(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
+    proc = subprocess.run(
+        [sys.executable, "-m", "hexfault", "--log-level", "WARNING", *args],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    if check and proc.returncode != 0:
+        raise AssertionError(f"hexfault {args} failed ({proc.returncode}):\n{proc.stderr}")
+    return proc
+
+
+@pytest.fixture(scope="module")
+def runs_csv(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("data") / "runs.csv"
+    return write_csv(path, generate(runs_per_class=2, duration_s=3.0, seed=5))
+
+
+def test_benchmark_all_protocols_writes_sane_report(runs_csv: Path, tmp_path: Path) -> None:
+    out = tmp_path / "report"
+    proc = _hexfault(
+        "benchmark", "--data", str(runs_csv), "--protocol", "all", "--out", str(out),
+        "--seeds", "0,1", "--n-estimators", "6", "--quiet",
+    )
+    for model in ("LR", "KNN", "DT", "SGRF", "PFRF", "TSRF"):
+        assert model in proc.stdout
+    res = json.loads((out / "results.json").read_text())
+    assert set(res["protocols"]) == {"random", "temporal", "group"}
+    assert res["data"]["sha256"] and res["data"]["n_rows"] == 19 * 2 * 60
+    assert res["machine"]["cpu_count"] >= 1
+    for proto, pr in res["protocols"].items():
+        assert len(pr["runs"]) == 2 * 6
+        for entry in pr["runs"]:
+            for part in ("train", "test"):
+                m = entry[part]
+                for key in ("accuracy", "sensitivity", "specificity"):
+                    assert 0.0 <= m[key] <= 1.0, (proto, entry["model"], part, key)
+                assert np.asarray(m["confusion"]).sum() == entry[f"n_{part}"]
+        s = pr["summary"]["SGRF"]["test"]["accuracy"]
+        assert s["std"] is not None and s["mean"] > 1.5 / 19, (proto, s)
+        tsrf = [e for e in pr["runs"] if e["model"] == "TSRF"]
+        assert all(0.0 < e["tsrf"]["stage2_share_test"] < 0.5 for e in tsrf)
+    # Group protocol really holds runs out: no test run appears in training.
+    assert "runs held out" in res["protocols"]["group"]["split_note"]
+    md = (out / "results.md").read_text()
+    assert "Table 2" in md and "Table 3" in md and "side by side" in md
+    for proto in ("random", "temporal", "group"):
+        for name in (f"fig3_models_{proto}.png", f"fig4_per_joint_{proto}.png",
+                     f"confusion_{proto}_TSRF.png", f"confusion_{proto}_LR.png"):
+            assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+
+
+def test_train_then_predict_adds_columns(runs_csv: Path, tmp_path: Path) -> None:
+    model = tmp_path / "model"
+    proc = _hexfault("train", "--data", str(runs_csv), "--out", str(model), "--n-estimators", "8")
+    assert "theta" in proc.stdout
+    assert (model / "manifest.json").is_file()
+    other = write_csv(tmp_path / "other.csv", generate(runs_per_class=1, duration_s=2.0, seed=77))
+    pred_csv = tmp_path / "pred.csv"
+    _hexfault("predict", "--model", str(model), "--data", str(other), "--out", str(pred_csv))
+    with open(pred_csv, newline="") as f:
+        rows = list(csv.reader(f))
+    with open(other, newline="") as f:
+        src = list(csv.reader(f))
+    assert rows[0] == [*src[0], "predicted", "confidence", "stage"]
+    assert len(rows) == len(src)
+    assert [r[: len(src[0])] for r in rows[1:]] == src[1:]  # input rows echoed unchanged
+    stages = {r[-1] for r in rows[1:]}
+    assert stages <= {"1", "2"} and "1" in stages
+    assert all(-1 <= int(r[-3]) <= 17 and 0.0 < float(r[-2]) <= 1.0 for r in rows[1:])
+    # Without --out the same table goes to stdout.
+    proc = _hexfault("predict", "--model", str(model), "--data", str(other))
+    assert list(csv.reader(proc.stdout.splitlines())) == rows
+
+
+def test_bad_input_gives_clear_error_and_exit_2(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.csv"
+    bad.write_text(",".join(HEADER) + "\n19,0,0,0,0,0,0,0,0,0\n")
+    proc = _hexfault("benchmark", "--data", str(bad), "--out", str(tmp_path / "r"), check=False)
+    assert proc.returncode == 2
+    assert "error" in proc.stderr and "line 2" in proc.stderr
+    proc = _hexfault("predict", "--model", str(tmp_path / "nope"), "--data", str(bad),
+                     check=False)
+    assert proc.returncode == 2 and "error" in proc.stderr
+
+
+def test_help_explains_commands() -> None:
+    for cmd in ("benchmark", "train", "predict", "demo"):
+        proc = _hexfault(cmd, "--help")
+        assert "usage" in proc.stdout and len(proc.stdout) > 300
