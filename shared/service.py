@@ -73,6 +73,8 @@ class ServiceRuntime:
         session: an open ``zenoh.Session`` (the caller owns and closes it after :meth:`close`).
         health_period_s: health publication period, s.
         start: declare the token and start the health thread now.
+        stop: use this event as :attr:`stop` (e.g. one whose signal handlers were installed
+            before the session was opened, so an early SIGTERM is not lost).
     """
 
     def __init__(
@@ -82,6 +84,7 @@ class ServiceRuntime:
         session: zenoh.Session,
         health_period_s: float = 1.0,
         start: bool = True,
+        stop: threading.Event | None = None,
     ) -> None:
         if health_period_s <= 0:
             raise ValueError("health_period_s must be > 0")
@@ -89,7 +92,7 @@ class ServiceRuntime:
         self.instance = keys.validate_name(instance, "instance")
         self.session = session
         self.health_period_s = float(health_period_s)
-        self.stop = threading.Event()
+        self.stop = stop if stop is not None else threading.Event()
         self.log = logging.getLogger(f"hexfault.{service}")
         self.counters: dict[str, int] = {name: 0 for name in STANDARD_COUNTERS}
         self.health_key = keys.health(service, instance)

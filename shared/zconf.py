@@ -152,7 +152,7 @@ def get_setting(config: zenoh.Config, key: str) -> object:
 def _endpoints(config: zenoh.Config, section: str) -> list[str]:
     value = get_setting(config, f"{section}/endpoints")
     if isinstance(value, dict):  # per-mode form {"router": [...], "peer": [...]}
-        return [e for eps in value.values() for e in (eps or [])]
+        return list(value.get(str(get_setting(config, "mode") or "peer")) or [])
     return list(value or [])
 
 
@@ -262,10 +262,16 @@ def apply_config_file(
         raise ConfigError(f"invalid config file {path}: {exc}") from exc
     if not isinstance(data, dict):
         raise ConfigError(f"config file {path} must hold a JSON object")
-    dests = {a.dest for a in parser._actions}  # argparse has no public accessor for these
+    # Every long option name (and dest) -> dest; argparse has no public accessor for these.
+    names: dict[str, str] = {}
+    for action in parser._actions:
+        names[action.dest] = action.dest
+        for opt in action.option_strings:
+            if opt.startswith("--"):
+                names[opt[2:].replace("-", "_")] = action.dest
     for raw_key, value in data.items():
-        key = str(raw_key).replace("-", "_")
-        if key not in dests or key in ("help", "config"):
+        key = names.get(str(raw_key).replace("-", "_"))
+        if key is None or key in ("help", "config"):
             raise ConfigError(f"config file {path}: unknown setting {raw_key!r}")
         if getattr(args, key, None) == parser.get_default(key):
             setattr(args, key, value)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import logging
 import queue
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,7 +20,7 @@ import zenoh
 from hexfault import keys, zconf
 from hexfault.errors import ConfigError
 from hexfault.recorder import mcapio
-from hexfault.service import ServiceRuntime
+from hexfault.service import ServiceRuntime, install_signal_handlers
 
 log = logging.getLogger("hexfault.recorder")
 
@@ -85,11 +86,14 @@ def main(config: RecorderConfig) -> int:
         flush_interval_s=config.flush_interval_s, json_topics=config.json_topics,
     )
     code = 0
+    # Handlers first: a SIGTERM that arrives while the session opens still stops us cleanly.
+    stop = threading.Event()
+    install_signal_handlers(stop)
     with zconf.open_session(config.zenoh.build()) as session:
         # start=False: the liveliness token appears only once the subscriber is declared, so
         # "recorder alive" means "recording".
         rt = ServiceRuntime("recorder", config.name, session, config.health_period_s,
-                            start=False)
+                            start=False, stop=stop)
         own_health = rt.health_key
         what = f"messages on {config.key}"
         rt.expect(what, config.expect_within_s)
@@ -109,7 +113,6 @@ def main(config: RecorderConfig) -> int:
         sub: zenoh.Subscriber | None = None
         undeclared = False
         try:
-            rt.install_signal_handlers()
             sub = session.declare_subscriber(config.key, on_sample)
             rt.start()
             log.info("recording %s into %s", config.key, config.out_dir)
@@ -173,7 +176,10 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     parser.add_argument("--no-json", action="store_true", help="record raw bytes only")
     parser.add_argument("--queue-size", type=int, default=100_000, metavar="N",
                         help="receive queue bound, samples (overflow is counted and dropped)")
-    parser.add_argument("--name", default="recorder", help="instance name (default recorder)")
+    parser.add_argument("--instance", "--name", dest="name", default="recorder", metavar="NAME",
+                        help="instance name in health/liveliness keys (default recorder)")
+    parser.add_argument("--health-period", type=float, default=1.0, metavar="S",
+                        help="health publication period, s (default 1)")
     parser.add_argument("--expect-within", type=float, default=10.0, metavar="S",
                         help="log an ERROR if nothing arrives for S s (default 10)")
     parser.add_argument("--config", metavar="FILE", default=None,
@@ -190,6 +196,6 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         out_dir=Path(args.out or "recordings"), key=args.key, prefix=args.prefix,
         max_bytes=args.max_bytes, max_seconds=args.max_seconds, chunk_size=args.chunk_size,
         flush_interval_s=args.flush_interval, json_topics=topics, queue_size=args.queue_size,
-        name=args.name, expect_within_s=args.expect_within,
+        name=args.name, expect_within_s=args.expect_within, health_period_s=args.health_period,
         zenoh=zconf.ZenohSettings.from_args(args),
     )

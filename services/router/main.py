@@ -8,11 +8,12 @@ from __future__ import annotations
 
 import argparse
 import logging
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
 from hexfault import keys, zconf
-from hexfault.service import ServiceRuntime
+from hexfault.service import ServiceRuntime, install_signal_handlers
 
 log = logging.getLogger("hexfault.router")
 
@@ -44,9 +45,12 @@ def main(config: RouterConfig) -> int:
         default_mode="router",
     )
     eps = zconf.endpoints_of(zc)
+    # Handlers first: a SIGTERM that arrives while the session opens still stops us cleanly.
+    stop = threading.Event()
+    install_signal_handlers(stop)
     with zconf.open_session(zc) as session:
-        with ServiceRuntime("router", config.name, session, config.health_period_s) as rt:
-            rt.install_signal_handlers()
+        with ServiceRuntime("router", config.name, session, config.health_period_s,
+                            stop=stop) as rt:
             # "listening" is printed to stderr once the session is open: tests and `hexfault up`
             # wait for the TCP port instead of parsing logs.
             log.info("router %s listening on %s, linked to %s", config.name,
@@ -79,7 +83,8 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     )
     parser.add_argument("--zenoh-config", metavar="FILE", default=None,
                         help="Zenoh json5 config file; the flags override it")
-    parser.add_argument("--name", default="edge", help="router instance name (default edge)")
+    parser.add_argument("--instance", "--name", dest="name", default="edge", metavar="NAME",
+                        help="instance name in health/liveliness keys (default edge)")
     parser.add_argument("--health-period", type=float, default=1.0, metavar="S",
                         help="health publication period, s (default 1)")
     return parser
