@@ -21,6 +21,8 @@ from hexfault.telemetry import TelemetrySample
 from mcap.reader import make_reader
 
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
+# Test publishers block instead of dropping under a burst (Zenoh's put default is DROP).
+BLOCK = zenoh.CongestionControl.BLOCK
 # Runs only this area's CLI registration, so the test does not depend on other areas' commands.
 CLI_SHIM = (
     "import argparse, sys\n"
@@ -30,6 +32,10 @@ CLI_SHIM = (
     "a = p.parse_args()\n"
     "sys.exit(a.func(a))\n"
 )
+
+
+def _put(session: zenoh.Session, key: str, msg: messages.Message) -> None:
+    session.put(key, msg.to_bytes(), encoding=msg.encoding(), congestion_control=BLOCK)
 
 
 def _telemetry(robot: str, seq: int) -> messages.Telemetry:
@@ -119,7 +125,7 @@ def test_record_exact_bytes_json_copies_garbage_and_sigterm(router, zsession, tm
         sent: list[tuple[str, str, bytes]] = []
 
         def put(key: str, payload: bytes, encoding: zenoh.Encoding) -> None:
-            session.put(key, payload, encoding=encoding)
+            session.put(key, payload, encoding=encoding, congestion_control=BLOCK)
             sent.append((key, str(encoding), payload))
 
         for i in range(200):
@@ -179,7 +185,7 @@ def test_split_by_size(router, zsession, tmp_path):
         sent = []
         for i in range(1500):
             t = _telemetry("r1", i)
-            session.put(keys.telemetry("r1"), t.to_bytes(), encoding=t.encoding())
+            _put(session, keys.telemetry("r1"), t)
             sent.append(t.to_bytes())
         rec.wait_recorded(len(sent))
         rec.proc.send_signal(signal.SIGINT)
@@ -203,13 +209,13 @@ def test_sigkill_then_recover_gives_every_complete_chunk(router, zsession, tmp_p
     try:
         for i in range(600):
             t = _telemetry("r1", i)
-            session.put(keys.telemetry("r1"), t.to_bytes(), encoding=t.encoding())
+            _put(session, keys.telemetry("r1"), t)
             sent.append(t.to_bytes())
         rec.wait_recorded(600)
         time.sleep(0.8)  # > flush interval: everything so far is in complete chunks
         for i in range(600, 650):
             t = _telemetry("r1", i)
-            session.put(keys.telemetry("r1"), t.to_bytes(), encoding=t.encoding())
+            _put(session, keys.telemetry("r1"), t)
             sent.append(t.to_bytes())
         rec.wait_recorded(650)
         rec.proc.send_signal(signal.SIGKILL)
@@ -243,10 +249,12 @@ def test_replay_publishes_identical_bytes(router, zsession, tmp_path):
         for i in range(50):
             for robot in ("r1", "r2"):
                 t = _telemetry(robot, i)
-                session.put(keys.telemetry(robot), t.to_bytes(), encoding=t.encoding())
+                session.put(keys.telemetry(robot), t.to_bytes(), encoding=t.encoding(),
+                            congestion_control=BLOCK)
                 sent[robot].append(t.to_bytes())
             d = _decision("r1", i)
-            session.put(keys.fault("r1"), d.to_bytes(), encoding=d.encoding())
+            session.put(keys.fault("r1"), d.to_bytes(), encoding=d.encoding(),
+                        congestion_control=BLOCK)
             time.sleep(0.01)  # ~0.5 s of recording: original timing is observable
         rec.wait_recorded(150)
         rec.proc.send_signal(signal.SIGTERM)

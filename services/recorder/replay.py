@@ -127,7 +127,11 @@ def replay(cfg: ReplayConfig, session: zenoh.Session, stop: threading.Event) -> 
                             break
                     pub = publishers.get(key)
                     if pub is None:
-                        pub = session.declare_publisher(key)
+                        # BLOCK: --fast must not lose samples to a full transmit queue
+                        # (put's default congestion control is DROP).
+                        pub = session.declare_publisher(
+                            key, congestion_control=zenoh.CongestionControl.BLOCK
+                        )
                         publishers[key] = pub
                         matching_budget -= _wait_matching(pub, matching_budget, stop)
                     pub.put(msg.data, encoding=zenoh.Encoding(encoding))
