@@ -22,6 +22,8 @@ Protocols
   tests. Only the rows at the cut are neighbours.
 - ``group``: whole runs are held out (20 % of each class's runs, at least one, chosen by seed);
   a class with a single run stays in training and is absent from the test split (reported).
+  A run's class is its fault label (rows before a fault's onset are labelled -1 in simulator
+  data; a run with no faulty row is a healthy run).
 """
 
 from __future__ import annotations
@@ -157,8 +159,14 @@ def split(ds: Dataset, protocol: str, seed: int = 0) -> Split:
             raise DataFormatError(f"{ds.source}: group protocol needs a run column")
         rng = np.random.default_rng(seed)
         runs = ds.run
-        uniq, first = np.unique(runs, return_index=True)
-        run_label = ds.labels[first]
+        uniq, inverse = np.unique(runs, return_inverse=True)
+        # A run's class is its fault (a faulty run is labelled -1 before the fault's onset).
+        run_label = np.array(
+            [
+                int(ds.labels[inverse == g].max()) if np.any(ds.labels[inverse == g] >= 0) else -1
+                for g in range(uniq.size)
+            ]
+        )
         test_runs: list[Any] = []
         single: list[int] = []
         for c in np.unique(run_label):

@@ -68,3 +68,15 @@ def test_synthetic_generator_is_deterministic() -> None:
     assert a.paper.tobytes() == b.paper.tobytes()
     assert a.paper.tobytes() != c.paper.tobytes()
     assert np.all(np.isfinite(a.paper))
+
+
+def test_group_split_uses_the_fault_label_of_runs_with_a_late_onset(ds: Dataset) -> None:
+    labels = ds.labels.copy()
+    for r in np.unique(ds.run):
+        rows = np.nonzero(ds.run == r)[0]
+        labels[rows[:5]] = -1  # healthy until the fault's onset, like the simulator's runs
+    late = Dataset(labels=labels, paper=ds.paper, run=ds.run, t=ds.t)
+    sp = split(late, "group", 0)
+    test_runs = set(late.run[sp.test])
+    assert len(test_runs) == 19
+    assert set(late.labels[sp.test]) == set(range(-1, 18))
