@@ -32,6 +32,14 @@ CLI_SHIM = (
     "a = p.parse_args()\n"
     "sys.exit(a.func(a))\n"
 )
+# The same, printing our errors the way `hexfault` does (exit 2, one line on stderr).
+CLI_SHIM_CATCH = CLI_SHIM.replace(
+    "sys.exit(a.func(a))\n",
+    "from hexfault.errors import HexfaultError\n"
+    "try:\n    sys.exit(a.func(a))\n"
+    "except HexfaultError as e:\n    print('hexfault: error:', e, file=sys.stderr)\n"
+    "    sys.exit(2)\n",
+)
 
 
 def _put(session: zenoh.Session, key: str, msg: messages.Message) -> None:
@@ -293,8 +301,48 @@ def test_replay_publishes_identical_bytes(router, zsession, tmp_path):
         elapsed = run("--rate", "0.5")
         assert elapsed >= 2 * span * 0.9
         assert len(got) == 100
+
+        # --loop replays until SIGINT, which stops it cleanly (exit 0).
+        got.clear()
+        p = subprocess.Popen([PYTHON, "-m", "hexfault.recorder.replay", str(log), "--loop",
+                              "--rate", "4", "--connect", router.endpoint, "--no-progress"],
+                             env=ENV, stderr=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + 20
+        while len(got) < 250 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        p.send_signal(signal.SIGINT)
+        _out, err = p.communicate(timeout=15)
+        assert p.returncode == 0, err
+        assert len(got) >= 250  # more than two passes of 100
+        assert [g[2] for g in got[:100]] == [g[2] for g in got[100:200]]
     finally:
         sub.undeclare()
+
+
+def test_bad_files_are_clear_errors(tmp_path):
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"definitely not mcap")
+    for argv in (["mcap", "info", str(junk)], ["mcap", "recover", str(junk), "-o",
+                                                 str(tmp_path / "o.mcap")],
+                 ["mcap", "info", str(tmp_path / "missing.mcap")]):
+        p = subprocess.run([PYTHON, "-c", CLI_SHIM_CATCH, *argv], env=ENV,
+                           capture_output=True, text=True)
+        assert p.returncode == 2, (argv, p.stderr)
+        assert "error:" in p.stderr and "Traceback" not in p.stderr
+    # An MCAP cut inside its first chunk: info and recover report zero complete chunks.
+    w = mcapio.RecordingWriter(tmp_path / "w", chunk_size=1 << 20)
+    for i in range(100):
+        t = _telemetry("r1", i)
+        w.write(keys.telemetry("r1"), str(t.encoding()), t.to_bytes(), time.time_ns())
+    path = w.current_path
+    w.close()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[:200])
+    fi = mcapio.info(cut)
+    assert (fi.finished, fi.messages, fi.chunks) == (False, 0, 0)
+    report = mcapio.recover(cut, tmp_path / "cut-fixed.mcap")
+    assert (report.messages, report.complete_chunks) == (0, 0)
+    assert mcapio.info(tmp_path / "cut-fixed.mcap").finished
 
 
 def _span_s(path: Path) -> float:
