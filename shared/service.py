@@ -204,7 +204,7 @@ class ServiceRuntime:
     @property
     def state(self) -> str:
         """``starved`` while an expected input is silent, else the state set by the service."""
-        if any(e.silent for e in self._expectations.values()):
+        if any(e.silent for e in list(self._expectations.values())):
             return "starved"
         return self._state
 

@@ -136,6 +136,9 @@ def main(config: RecorderConfig) -> int:
         except OSError as exc:
             log.error("writing the recording failed: %s", exc)
             code = 1
+        except Exception:  # noqa: BLE001 - a bug must still leave a finished file behind
+            log.exception("recorder failed; finishing the current file")
+            code = 1
         finally:
             if sub is not None and not undeclared:
                 sub.undeclare()
