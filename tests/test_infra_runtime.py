@@ -117,3 +117,32 @@ def test_runtime_health_liveliness_watchdog(router, zsession, caplog):
     sub.undeclare()
     live.undeclare()
     assert isinstance(zenoh.Encoding("application/msgpack"), zenoh.Encoding)
+
+
+def test_connect_timeout_waits_for_a_late_router():
+    from conftest import free_port, start_router, stop_process
+
+    port = free_port()
+    cfg = zconf.make_config(connect=[f"tcp/127.0.0.1:{port}"], connect_timeout_s=10)
+    assert zconf.get_setting(cfg, "connect/timeout_ms") == 10000
+    opened: list[float] = []
+    errors: list[BaseException] = []
+
+    def client() -> None:
+        try:
+            with zconf.open_session(cfg):
+                opened.append(time.monotonic())
+        except BaseException as exc:  # noqa: BLE001 - reported by the assertion below
+            errors.append(exc)
+
+    t = threading.Thread(target=client)
+    t.start()
+    time.sleep(1.0)
+    assert not opened and not errors  # still waiting: nothing listens yet
+    r = start_router(port)
+    try:
+        t.join(15)
+        assert not errors, errors
+        assert opened
+    finally:
+        stop_process(r.proc)
