@@ -41,11 +41,7 @@ HEALTHY = -1
 REASONS: tuple[str, ...] = ("", "no-stage2-worker", "stage2-timeout", "stage2-error")
 HEALTH_STATES: tuple[str, ...] = ("starting", "ok", "degraded", "starved", "stopping", "stopped")
 
-# Field kinds used by the validator. "float?" allows NaN; "opt_*" allows None.
-_KINDS = (
-    "str", "int", "float", "float?", "bool", "opt_int", "opt_float", "opt_str",
-    "floats", "counters",
-)
+# Field kinds (see _VALIDATORS): "float?" allows NaN; "opt_*" allows None.
 
 M = TypeVar("M", bound="Message")
 _ROBOT_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
@@ -55,55 +51,98 @@ def _fail(schema: str, name: str, why: str) -> PayloadError:
     return PayloadError(f"{schema}: field {name!r} {why}")
 
 
+def _tname(value: Any) -> str:
+    return type(value).__name__
+
+
+def _v_str(schema: str, name: str, value: Any) -> Any:
+    if type(value) is not str and not isinstance(value, str):
+        raise _fail(schema, name, f"must be a string, got {_tname(value)}")
+    return value
+
+
+def _v_bool(schema: str, name: str, value: Any) -> Any:
+    if type(value) is not bool:
+        raise _fail(schema, name, f"must be a bool, got {_tname(value)}")
+    return value
+
+
+def _v_int(schema: str, name: str, value: Any) -> Any:
+    if type(value) is not int and (isinstance(value, bool) or not isinstance(value, int)):
+        raise _fail(schema, name, f"must be an integer, got {_tname(value)}")
+    return value
+
+
+def _to_float(schema: str, name: str, value: Any) -> float:
+    if type(value) is float:  # the common case, checked first for speed
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise _fail(schema, name, f"must be a number, got {_tname(value)}")
+    return float(value)
+
+
+def _v_float(schema: str, name: str, value: Any) -> Any:
+    v = _to_float(schema, name, value)
+    if not _isfinite(v):
+        raise _fail(schema, name, f"must be finite, got {v}")
+    return v
+
+
+def _v_float_nan(schema: str, name: str, value: Any) -> Any:
+    v = _to_float(schema, name, value)
+    if _isinf(v):
+        raise _fail(schema, name, f"must be finite or NaN, got {v}")
+    return v
+
+
+def _v_floats(schema: str, name: str, value: Any) -> Any:
+    if hasattr(value, "tolist") and not isinstance(value, (list, tuple)):
+        value = value.tolist()  # numpy arrays from the featurizer / bundle
+    if not isinstance(value, (list, tuple)):
+        raise _fail(schema, name, f"must be a list of numbers, got {_tname(value)}")
+    if all(type(item) is float for item in value):
+        if all(map(_isfinite, value)):
+            return value if type(value) is list else list(value)
+    out = []
+    for i, item in enumerate(value):
+        if isinstance(item, bool) or not isinstance(item, (int, float)):
+            raise _fail(schema, name, f"item {i} must be a number")
+        v = float(item)
+        if not _isfinite(v):
+            raise _fail(schema, name, f"item {i} must be finite, got {v}")
+        out.append(v)
+    return out
+
+
+def _v_counters(schema: str, name: str, value: Any) -> Any:
+    if not isinstance(value, dict):
+        raise _fail(schema, name, "must be a map of string to integer")
+    for k, v in value.items():
+        if not isinstance(k, str) or isinstance(v, bool) or not isinstance(v, int):
+            raise _fail(schema, name, "must be a map of string to integer")
+    return dict(value)
+
+
+def _optional(check: Any) -> Any:
+    def v(schema: str, name: str, value: Any) -> Any:
+        return None if value is None else check(schema, name, value)
+
+    return v
+
+
+_isfinite = math.isfinite
+_isinf = math.isinf
+_VALIDATORS: dict[str, Any] = {
+    "str": _v_str, "int": _v_int, "float": _v_float, "float?": _v_float_nan, "bool": _v_bool,
+    "floats": _v_floats, "counters": _v_counters,
+    "opt_int": _optional(_v_int), "opt_float": _optional(_v_float),
+    "opt_str": _optional(_v_str),
+}
+
+
 def _check(schema: str, name: str, kind: str, value: Any) -> Any:
     """Validate one field value of ``kind`` and return it normalised (ints to float etc.)."""
-    if kind.startswith("opt_"):
-        if value is None:
-            return None
-        kind = kind[4:]
-    if kind == "str":
-        if not isinstance(value, str):
-            raise _fail(schema, name, f"must be a string, got {type(value).__name__}")
-        return value
-    if kind == "bool":
-        if not isinstance(value, bool):
-            raise _fail(schema, name, f"must be a bool, got {type(value).__name__}")
-        return value
-    if kind == "int":
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise _fail(schema, name, f"must be an integer, got {type(value).__name__}")
-        return value
-    if kind in ("float", "float?"):
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise _fail(schema, name, f"must be a number, got {type(value).__name__}")
-        v = float(value)
-        if kind == "float?" and math.isnan(v):
-            return v
-        if not math.isfinite(v):
-            raise _fail(schema, name, f"must be finite, got {v}")
-        return v
-    if kind == "floats":
-        if hasattr(value, "tolist") and not isinstance(value, (list, tuple)):
-            value = value.tolist()  # numpy arrays from the featurizer / bundle
-        if not isinstance(value, (list, tuple)):
-            raise _fail(schema, name, f"must be a list of numbers, got {type(value).__name__}")
-        out = []
-        for i, item in enumerate(value):
-            if isinstance(item, bool) or not isinstance(item, (int, float)):
-                raise _fail(schema, name, f"item {i} must be a number")
-            v = float(item)
-            if not math.isfinite(v):
-                raise _fail(schema, name, f"item {i} must be finite, got {v}")
-            out.append(v)
-        return out
-    if kind == "counters":
-        if not isinstance(value, dict):
-            raise _fail(schema, name, "must be a map of string to integer")
-        for k, v in value.items():
-            if not isinstance(k, str) or isinstance(v, bool) or not isinstance(v, int):
-                raise _fail(schema, name, "must be a map of string to integer")
-        return dict(value)
-    raise AssertionError(f"unknown field kind {kind}")  # programming error, not user input
+    return _VALIDATORS[kind](schema, name, value)
 
 
 class Message:
@@ -117,9 +156,12 @@ class Message:
     KINDS: ClassVar[dict[str, str]]
 
     def __post_init__(self) -> None:
+        schema = self.SCHEMA
         for name, kind in self.KINDS.items():
-            value = _check(self.SCHEMA, name, kind, getattr(self, name))
-            object.__setattr__(self, name, value)
+            value = getattr(self, name)
+            checked = _VALIDATORS[kind](schema, name, value)
+            if checked is not value:  # normalised (int -> float, array -> list)
+                object.__setattr__(self, name, checked)
         robot = getattr(self, "robot", None)
         if robot is not None and not _ROBOT_RE.fullmatch(robot):
             raise _fail(self.SCHEMA, "robot", f"must match [A-Za-z0-9_-]{{1,64}}, got {robot!r}")
