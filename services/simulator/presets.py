@@ -1,0 +1,152 @@
+"""Per-run variation of the simulated data sets, drawn from a seed.
+
+``paper`` reproduces the paper's set-up: the fault is present from the start, the robot walks
+straight ahead from the same start point with the nominal gait on flat ground, and the sensors
+are nearly perfect (1 mm, 0.1 deg). ``realistic`` is the harder set the issue asks for, at or
+beyond every required minimum:
+
+============================ ====================================================
+gait frequency               nominal (1 Hz) x U(0.8, 1.2)
+stride                       nominal (0.30 rad) x U(0.8, 1.2)
+turning rate                 U(-0.1, 0.1)
+body height                  U(0.118, 0.132) m
+initial heading              U(0, 360 deg)
+start point                  U(-2, 2) m each axis (rough: shifted so the walk stays on the
+                             height field)
+terrain                      rough (bumps up to 2-4 cm) in 40% of the runs, else flat
+friction                     1.0 x U(0.7, 1.3)
+payload                      U(0, 0.3) x body mass (1 kg)
+position noise               sigma U(5, 8) mm
+attitude noise               sigma U(0.5, 0.8) deg
+velocity / rate noise        sigma 0.01-0.02 m/s, 0.01-0.02 rad/s
+fault onset                  U(0.2, 0.6) x run duration (mid-walk)
+============================ ====================================================
+
+Every run's parameters come from ``SeedSequence([seed, label + 1, run_index])``, so a run does
+not depend on how many runs or jobs there are.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from hexfault.errors import ConfigError
+from hexfault.simulator.gait import GaitParams
+from hexfault.simulator.sim import FAULT_MODES, FaultSpec, NoiseParams, RunConfig
+
+PRESETS: tuple[str, ...] = ("paper", "realistic")
+NOMINAL = GaitParams()
+DEFAULT_RUNS_PER_CLASS = {"paper": 1, "realistic": 10}
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """Which run to simulate: class label, index within the class, and its config."""
+
+    run_id: int
+    label: int
+    index: int
+    config: RunConfig
+    duration_s: float
+
+
+def run_config(
+    preset: str,
+    label: int,
+    index: int,
+    seed: int,
+    duration_s: float,
+    fault_modes: tuple[str, ...] = ("locked",),
+    onset_s: float | None = None,
+) -> RunConfig:
+    """The config of run ``index`` of class ``label`` (-1 healthy, 0..17) under ``preset``.
+
+    ``onset_s`` overrides the preset's onset (s); ``fault_modes`` are drawn uniformly.
+    """
+    if preset not in PRESETS:
+        raise ConfigError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
+    for mode in fault_modes:
+        if mode not in FAULT_MODES:
+            raise ConfigError(f"unknown fault mode {mode!r}; choose from {', '.join(FAULT_MODES)}")
+    ss = np.random.SeedSequence([int(seed), label + 1, int(index)])
+    run_seed = int(ss.generate_state(1)[0])
+    rng = np.random.default_rng(ss)
+    if preset == "paper":
+        fault = None
+        if label >= 0:
+            fault = FaultSpec(label, 0.0 if onset_s is None else onset_s, fault_modes[0])
+        return RunConfig(
+            seed=run_seed,
+            noise=NoiseParams(
+                position_m=0.001,
+                velocity_mps=0.005,
+                attitude_rad=math.radians(0.1),
+                rate_radps=0.005,
+            ),
+            fault=fault,
+        )
+    gait = GaitParams(
+        frequency_hz=NOMINAL.frequency_hz * rng.uniform(0.8, 1.2),
+        stride_rad=NOMINAL.stride_rad * rng.uniform(0.8, 1.2),
+        turn=rng.uniform(-0.1, 0.1),
+        height_m=rng.uniform(0.118, 0.132),
+    )
+    heading = rng.uniform(0.0, 2 * math.pi)
+    rough = rng.random() < 0.4
+    start = rng.uniform(-2.0, 2.0, size=2)
+    if rough:
+        # Start behind the centre so the walk crosses the 24 m height field (at most ~0.25 m/s).
+        back = min(0.125 * duration_s, 9.0)
+        start = start / 2 - back * np.array([math.cos(heading), math.sin(heading)])
+    noise = NoiseParams(
+        position_m=rng.uniform(0.005, 0.008),
+        velocity_mps=rng.uniform(0.01, 0.02),
+        attitude_rad=math.radians(rng.uniform(0.5, 0.8)),
+        rate_radps=rng.uniform(0.01, 0.02),
+    )
+    friction = rng.uniform(0.7, 1.3)
+    payload = rng.uniform(0.0, 0.3) * 1.0
+    bump = rng.uniform(0.02, 0.04)
+    phase0 = rng.random()
+    onset = rng.uniform(0.2, 0.6) * duration_s if onset_s is None else onset_s
+    mode = fault_modes[int(rng.integers(len(fault_modes)))]
+    fault = FaultSpec(label, float(onset), mode) if label >= 0 else None
+    return RunConfig(
+        seed=run_seed,
+        gait=gait,
+        gait_phase0=float(phase0),
+        heading_rad=float(heading),
+        start_xy=(float(start[0]), float(start[1])),
+        terrain="rough" if rough else "flat",
+        bump_height_m=float(bump),
+        friction=float(friction),
+        payload_kg=float(payload),
+        noise=noise,
+        fault=fault,
+    )
+
+
+def run_specs(
+    preset: str,
+    runs_per_class: int,
+    duration_s: float,
+    seed: int,
+    fault_modes: tuple[str, ...] = ("locked",),
+    labels: tuple[int, ...] = tuple(range(-1, 18)),
+) -> list[RunSpec]:
+    """All runs of a data set, ordered by class (-1 first) then index.
+
+    Run ids: ``(label + 1) * runs_per_class + index``.
+    """
+    if runs_per_class < 1:
+        raise ConfigError(f"runs per class must be >= 1, got {runs_per_class}")
+    specs = []
+    for label in labels:
+        for index in range(runs_per_class):
+            cfg = run_config(preset, label, index, seed, duration_s, fault_modes)
+            specs.append(
+                RunSpec((label + 1) * runs_per_class + index, label, index, cfg, duration_s)
+            )
+    return specs

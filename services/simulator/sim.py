@@ -1,0 +1,407 @@
+"""MuJoCo simulation of the hexapod with injected joint faults.
+
+Timing: physics at :data:`PHYSICS_DT_S` (2 ms), joint targets updated every
+:data:`CONTROL_STEPS` physics steps (10 ms), telemetry every ``telemetry_period_ms`` (20 ms =
+50 Hz by default). The robot stands and ramps its gait up for ``settle_s`` before telemetry
+time 0, so every run starts from a steady walk.
+
+World frame of the model: x = north, y = west, z = up (m). Telemetry is reported the way a
+MAVLink autopilot does: LOCAL_POSITION_NED (x north, y east, z down) and ATTITUDE (roll, pitch,
+yaw of the body's forward-right-down axes in NED). Noise is added per sample and the values are
+rounded to float32, as MAVLink carries them, so offline datasets see exactly what a live
+consumer decodes.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import mujoco
+import numpy as np
+from hexfault.errors import ConfigError
+from hexfault.simulator.gait import N_JOINTS, Gait, GaitParams
+
+MODEL_PATH = Path(__file__).with_name("hexapod.xml")
+PHYSICS_DT_S = 0.002
+CONTROL_STEPS = 5
+FAULT_MODES: tuple[str, ...] = ("locked", "passive", "weak")
+HEALTHY = -1
+
+
+@dataclass(frozen=True)
+class FaultSpec:
+    """One injected joint fault.
+
+    Attributes:
+        joint: 0..17 (joint ``j`` = leg ``j // 3``, segment ``j % 3``).
+        onset_s: telemetry time of onset, s (0 = from the start, as in the paper's data).
+        mode: ``locked`` (motor paused: the joint holds its angle at onset), ``passive`` (no
+            torque: it swings freely) or ``weak`` (gain scaled by ``strength``).
+        strength: gain fraction for ``weak`` (0..1).
+    """
+
+    joint: int
+    onset_s: float = 0.0
+    mode: str = "locked"
+    strength: float = 0.25
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.joint < N_JOINTS:
+            raise ConfigError(f"fault joint must be 0..17, got {self.joint}")
+        if self.mode not in FAULT_MODES:
+            raise ConfigError(f"fault mode must be one of {', '.join(FAULT_MODES)}: {self.mode!r}")
+        if not (self.onset_s >= 0 and math.isfinite(self.onset_s)):
+            raise ConfigError(f"fault onset must be a finite time >= 0 s, got {self.onset_s}")
+        if not 0.0 <= self.strength <= 1.0:
+            raise ConfigError(f"weak fault strength must be in [0, 1], got {self.strength}")
+
+
+@dataclass(frozen=True)
+class NoiseParams:
+    """Sensor noise, Gaussian standard deviations per telemetry sample."""
+
+    position_m: float = 0.005
+    velocity_mps: float = 0.01
+    attitude_rad: float = math.radians(0.5)
+    rate_radps: float = 0.01
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything that defines one simulated run (same config -> same telemetry).
+
+    Attributes:
+        seed: seed of the run's noise and terrain.
+        gait: gait parameters.
+        gait_phase0: gait phase at simulation start, cycles.
+        heading_rad: initial heading, rad, counter-clockwise from north (world x).
+        start_xy: initial (north, west) position, m.
+        terrain: ``flat`` or ``rough``.
+        bump_height_m: peak-to-peak height of rough terrain, m.
+        friction: sliding friction coefficient of feet and ground.
+        payload_kg: extra mass on the body, kg.
+        noise: sensor noise.
+        fault: the injected fault, or ``None`` for a healthy run.
+        telemetry_period_ms: telemetry period, ms (20 = 50 Hz).
+        settle_s: standing + gait ramp-up before telemetry time 0, s.
+    """
+
+    seed: int = 0
+    gait: GaitParams = field(default_factory=GaitParams)
+    gait_phase0: float = 0.0
+    heading_rad: float = 0.0
+    start_xy: tuple[float, float] = (0.0, 0.0)
+    terrain: str = "flat"
+    bump_height_m: float = 0.03
+    friction: float = 1.0
+    payload_kg: float = 0.0
+    noise: NoiseParams = field(default_factory=NoiseParams)
+    fault: FaultSpec | None = None
+    telemetry_period_ms: int = 20
+    settle_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.terrain not in ("flat", "rough"):
+            raise ConfigError(f"terrain must be 'flat' or 'rough', got {self.terrain!r}")
+        if self.telemetry_period_ms <= 0 or (self.telemetry_period_ms * 1000) % 2000:
+            raise ConfigError(
+                "telemetry period must be a positive multiple of 2 ms (the physics step), "
+                f"got {self.telemetry_period_ms} ms"
+            )
+
+
+@dataclass
+class RawTick:
+    """Ground-truth body state at one telemetry tick (model world frame, before noise)."""
+
+    t_ms: int
+    qpos7: np.ndarray
+    qvel6: np.ndarray
+    gait_phase: float
+    label: int
+
+
+def _terrain(rng: np.random.Generator, nrow: int, ncol: int) -> np.ndarray:
+    """Random smooth bumps in [0, 1] on an ``nrow x ncol`` grid (about 0.3 m wide)."""
+    from scipy.ndimage import gaussian_filter, zoom
+
+    coarse = rng.random((nrow // 8 + 2, ncol // 8 + 2))
+    fine = zoom(coarse, 8, order=3)[:nrow, :ncol]
+    fine = gaussian_filter(fine, 1.5)
+    fine -= fine.min()
+    peak = fine.max()
+    return fine / peak if peak > 0 else fine
+
+
+class HexapodSim:
+    """One hexapod in MuJoCo, stepped one telemetry tick at a time.
+
+    ``tick()`` advances to the next telemetry time and returns the true state; the fault is
+    applied at the first control update at or after its onset. Use :func:`observe` to turn
+    ticks into noisy telemetry.
+    """
+
+    def __init__(self, config: RunConfig, model_xml: Path = MODEL_PATH) -> None:
+        self.config = config
+        self.model = mujoco.MjModel.from_xml_path(str(model_xml))
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        if m.nu != N_JOINTS:
+            raise ConfigError(f"model has {m.nu} actuators, expected {N_JOINTS}")
+        m.opt.timestep = PHYSICS_DT_S
+        self.rng = np.random.default_rng(config.seed)
+        self._setup_world()
+        self.gait = Gait(config.gait, config.gait_phase0)
+        self._qadr = np.array([m.jnt_qposadr[m.actuator_trnid[j, 0]] for j in range(N_JOINTS)])
+        self._kp = m.actuator_gainprm[:, 0].copy()
+        self._kv = -m.actuator_biasprm[:, 2].copy()
+        self._ctrl_dt = PHYSICS_DT_S * CONTROL_STEPS
+        self._ctrl_per_tick = round(config.telemetry_period_ms / 1000 / self._ctrl_dt)
+        if self._ctrl_per_tick * self._ctrl_dt * 1000 != config.telemetry_period_ms:
+            # Keep telemetry on control boundaries: fall back to 2 ms control for odd periods.
+            self._ctrl_dt = PHYSICS_DT_S
+            self._ctrl_per_tick = round(config.telemetry_period_ms / 2)
+        self._steps_per_ctrl = round(self._ctrl_dt / PHYSICS_DT_S)
+        self._ctrl_index = 0  # control updates done since simulation start
+        self._tick_index = 0  # telemetry ticks emitted
+        self.fault_active = False
+        self._place_robot()
+        # Stand and ramp the gait up before telemetry time 0.
+        settle_ctrl = round(config.settle_s / self._ctrl_dt)
+        self._run_controls(settle_ctrl)
+
+    # -- set-up -------------------------------------------------------------------------------
+    def _setup_world(self) -> None:
+        m, c = self.model, self.config
+        floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+        rough = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "rough")
+        torso = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "torso")
+        terrain_rng = np.random.default_rng([c.seed, 1])
+        if c.terrain == "rough":
+            nrow, ncol = int(m.hfield_nrow[0]), int(m.hfield_ncol[0])
+            m.hfield_data[:] = _terrain(terrain_rng, nrow, ncol).ravel()
+            m.hfield_size[0, 2] = c.bump_height_m
+            m.geom_pos[rough, 2] = -c.bump_height_m / 2  # mean ground level near z = 0
+            m.geom_contype[floor] = m.geom_conaffinity[floor] = 0
+            m.geom_contype[rough], m.geom_conaffinity[rough] = 1, 2
+        else:
+            m.geom_contype[rough] = m.geom_conaffinity[rough] = 0
+        m.geom_friction[:, 0] = c.friction
+        if c.payload_kg > 0:
+            scale = (m.body_mass[torso] + c.payload_kg) / m.body_mass[torso]
+            m.body_mass[torso] *= scale
+            m.body_inertia[torso] *= scale
+
+    def _ground_height(self, x: float, y: float) -> float:
+        m, c = self.model, self.config
+        if c.terrain != "rough":
+            return 0.0
+        sx, sy = m.hfield_size[0, 0], m.hfield_size[0, 1]
+        nrow, ncol = int(m.hfield_nrow[0]), int(m.hfield_ncol[0])
+        col = int(round((x + sx) / (2 * sx) * (ncol - 1)))
+        row = int(round((y + sy) / (2 * sy) * (nrow - 1)))
+        col, row = min(max(col, 0), ncol - 1), min(max(row, 0), nrow - 1)
+        rough = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "rough")
+        return float(m.hfield_data[row * ncol + col] * c.bump_height_m + m.geom_pos[rough, 2])
+
+    def _place_robot(self) -> None:
+        c, d = self.config, self.data
+        x, y = c.start_xy
+        z = self._ground_height(x, y) + c.gait.height_m + 0.01
+        half = c.heading_rad / 2
+        d.qpos[0:7] = [x, y, z, math.cos(half), 0.0, 0.0, math.sin(half)]
+        targets = self.gait.targets(np.array([0.0]))[0]
+        d.qpos[self._qadr] = targets
+        d.ctrl[:] = targets
+        mujoco.mj_forward(self.model, d)
+
+    # -- faults -------------------------------------------------------------------------------
+    def _apply_fault(self) -> None:
+        f = self.config.fault
+        assert f is not None
+        m, d, j = self.model, self.data, f.joint
+        if f.mode == "locked":
+            # The motor pauses: the joint holds the angle it has now (a stiff joint constraint),
+            # and the actuator stops producing torque.
+            m.eq_data[j, 0] = d.qpos[self._qadr[j]]
+            m.eq_data[j, 1:5] = 0.0
+            d.eq_active[j] = 1
+            m.actuator_gainprm[j, 0] = 0.0
+            m.actuator_biasprm[j, 1:3] = 0.0
+        elif f.mode == "passive":
+            m.actuator_gainprm[j, 0] = 0.0
+            m.actuator_biasprm[j, 1:3] = 0.0
+        else:  # weak
+            m.actuator_gainprm[j, 0] = self._kp[j] * f.strength
+            m.actuator_biasprm[j, 1] = -self._kp[j] * f.strength
+            m.actuator_biasprm[j, 2] = -self._kv[j] * f.strength
+        self.fault_active = True
+
+    # -- stepping -----------------------------------------------------------------------------
+    def _sim_time_of_ctrl(self, k: np.ndarray | int) -> np.ndarray:
+        return np.asarray(k, dtype=float) * self._ctrl_dt
+
+    def _run_controls(self, n: int) -> None:
+        if n <= 0:
+            return
+        m, d = self.model, self.data
+        t = self._sim_time_of_ctrl(np.arange(self._ctrl_index, self._ctrl_index + n))
+        targets = self.gait.targets(t)
+        fault = self.config.fault
+        onset_sim = None if fault is None else fault.onset_s + self.config.settle_s
+        for i in range(n):
+            if onset_sim is not None and not self.fault_active and t[i] >= onset_sim - 1e-9:
+                self._apply_fault()
+            d.ctrl[:] = targets[i]
+            mujoco.mj_step(m, d, self._steps_per_ctrl)
+        self._ctrl_index += n
+
+    @property
+    def telemetry_time_s(self) -> float:
+        """Telemetry time of the next tick, s."""
+        return self._tick_index * self.config.telemetry_period_ms / 1000.0
+
+    def label_at(self, t_s: float) -> int:
+        """Ground-truth label at telemetry time ``t_s`` (s): -1 before onset, else the joint."""
+        f = self.config.fault
+        if f is None or t_s < f.onset_s - 1e-9:
+            return HEALTHY
+        return f.joint
+
+    def tick(self) -> RawTick:
+        """Advance to the next telemetry time and return the true body state there.
+
+        Tick 0 is the state at telemetry time 0 (end of settling); tick ``k`` is
+        ``k * telemetry_period_ms`` later.
+        """
+        if self._tick_index > 0:
+            self._run_controls(self._ctrl_per_tick)
+        t_ms = self._tick_index * self.config.telemetry_period_ms
+        # Control updates happen at the start of a control interval, so the fault is in force
+        # for a sample exactly at onset only if it was applied by then.
+        label = self.label_at(t_ms / 1000.0) if self.fault_active else HEALTHY
+        sim_t = self._sim_time_of_ctrl(self._ctrl_index)
+        raw = RawTick(
+            t_ms=t_ms,
+            qpos7=self.data.qpos[0:7].copy(),
+            qvel6=self.data.qvel[0:6].copy(),
+            gait_phase=float(self.gait.phase(sim_t)),
+            label=label,
+        )
+        self._tick_index += 1
+        return raw
+
+    def ticks(self, duration_s: float) -> Iterator[RawTick]:
+        """Ticks from telemetry time 0 up to and including ``duration_s`` (s)."""
+        n = int(math.floor(duration_s * 1000 / self.config.telemetry_period_ms + 1e-9)) + 1
+        for _ in range(n):
+            yield self.tick()
+
+    def joint_angles(self) -> np.ndarray:
+        """Current 18 joint angles, rad."""
+        return self.data.qpos[self._qadr].copy()
+
+
+@dataclass
+class Telemetry:
+    """Noisy telemetry of one run as columns (NED, SI units) plus per-sample ground truth.
+
+    ``t`` s, ``x y z`` m (NED), ``vx vy vz`` m/s, ``roll pitch yaw`` rad, ``rollspeed
+    pitchspeed yawspeed`` rad/s, ``gait_phase`` cycles. ``label`` is the truth, never sent.
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    z: np.ndarray
+    vx: np.ndarray
+    vy: np.ndarray
+    vz: np.ndarray
+    roll: np.ndarray
+    pitch: np.ndarray
+    yaw: np.ndarray
+    rollspeed: np.ndarray
+    pitchspeed: np.ndarray
+    yawspeed: np.ndarray
+    gait_phase: np.ndarray
+    label: np.ndarray
+
+
+def _quat_to_ned_euler(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """World(NWU)-from-body(FLU) quaternions ``(n, 4)`` w,x,y,z -> NED roll, pitch, yaw (rad)."""
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    # Rotation matrix entries of R (body FLU -> world NWU).
+    r00 = 1 - 2 * (y * y + z * z)
+    r10 = 2 * (x * y + w * z)
+    r20 = 2 * (x * z - w * y)
+    r21 = 2 * (y * z + w * x)
+    r22 = 1 - 2 * (x * x + y * y)
+    # R_ned_frd = T R T with T = diag(1, -1, -1): entries (1,0), (2,0), (2,1) flip sign.
+    roll = np.arctan2(r21, r22)
+    pitch = -np.arcsin(np.clip(-r20, -1.0, 1.0))
+    yaw = np.arctan2(-r10, r00)
+    return roll, pitch, yaw
+
+
+def observe(ticks: list[RawTick], noise: NoiseParams, rng: np.random.Generator) -> Telemetry:
+    """Turn true ticks into noisy, float32-rounded NED telemetry (see the module docstring)."""
+    n = len(ticks)
+    qpos = np.array([tk.qpos7 for tk in ticks]).reshape(n, 7)
+    qvel = np.array([tk.qvel6 for tk in ticks]).reshape(n, 6)
+    roll, pitch, yaw = _quat_to_ned_euler(qpos[:, 3:7])
+
+    def noisy(a: np.ndarray, sigma: float) -> np.ndarray:
+        return a + rng.normal(0.0, sigma, size=n) if sigma > 0 else a
+
+    def f32(a: np.ndarray) -> np.ndarray:
+        return np.asarray(a, dtype=np.float32).astype(np.float64)
+
+    # Draw the noise in a fixed order so the same seed gives the same telemetry.
+    x = noisy(qpos[:, 0], noise.position_m)
+    y = noisy(-qpos[:, 1], noise.position_m)
+    z = noisy(-qpos[:, 2], noise.position_m)
+    vx = noisy(qvel[:, 0], noise.velocity_mps)
+    vy = noisy(-qvel[:, 1], noise.velocity_mps)
+    vz = noisy(-qvel[:, 2], noise.velocity_mps)
+    roll = noisy(roll, noise.attitude_rad)
+    pitch = noisy(pitch, noise.attitude_rad)
+    yaw = noisy(yaw, noise.attitude_rad)
+    yaw = np.mod(yaw + np.pi, 2 * np.pi) - np.pi
+    p = noisy(qvel[:, 3], noise.rate_radps)
+    q = noisy(-qvel[:, 4], noise.rate_radps)
+    r = noisy(-qvel[:, 5], noise.rate_radps)
+    return Telemetry(
+        t=np.array([tk.t_ms for tk in ticks], dtype=np.int64) / 1000.0,
+        x=f32(x),
+        y=f32(y),
+        z=f32(z),
+        vx=f32(vx),
+        vy=f32(vy),
+        vz=f32(vz),
+        roll=f32(roll),
+        pitch=f32(pitch),
+        yaw=f32(yaw),
+        rollspeed=f32(p),
+        pitchspeed=f32(q),
+        yawspeed=f32(r),
+        gait_phase=f32(np.array([tk.gait_phase for tk in ticks])),
+        label=np.array([tk.label for tk in ticks], dtype=np.int64),
+    )
+
+
+def simulate_run(config: RunConfig, duration_s: float) -> Telemetry:
+    """Simulate one run for ``duration_s`` (s) of telemetry time and return its telemetry."""
+    if not (duration_s > 0 and math.isfinite(duration_s)):
+        raise ConfigError(f"duration must be a positive number of seconds, got {duration_s}")
+    sim = HexapodSim(config)
+    ticks = list(sim.ticks(duration_s))
+    noise_rng = np.random.default_rng([config.seed, 2])
+    return observe(ticks, config.noise, noise_rng)
+
+
+def with_fault(config: RunConfig, fault: FaultSpec | None) -> RunConfig:
+    """A copy of ``config`` with another fault (or none)."""
+    return replace(config, fault=fault)
