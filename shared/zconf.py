@@ -263,19 +263,46 @@ def apply_config_file(
     if not isinstance(data, dict):
         raise ConfigError(f"config file {path} must hold a JSON object")
     # Every long option name (and dest) -> dest; argparse has no public accessor for these.
-    names: dict[str, str] = {}
+    actions: dict[str, argparse.Action] = {}
     for action in parser._actions:
-        names[action.dest] = action.dest
+        actions[action.dest] = action
         for opt in action.option_strings:
             if opt.startswith("--"):
-                names[opt[2:].replace("-", "_")] = action.dest
+                actions[opt[2:].replace("-", "_")] = action
     for raw_key, value in data.items():
-        key = names.get(str(raw_key).replace("-", "_"))
-        if key is None or key in ("help", "config"):
+        action = actions.get(str(raw_key).replace("-", "_"))
+        if action is None or action.dest in ("help", "config"):
             raise ConfigError(f"config file {path}: unknown setting {raw_key!r}")
-        if getattr(args, key, None) == parser.get_default(key):
-            setattr(args, key, value)
+        if getattr(args, action.dest, None) == parser.get_default(action.dest):
+            setattr(args, action.dest, _coerce(action, value, f"config file {path}: {raw_key}"))
     return args
+
+
+def _coerce(action: argparse.Action, value: object, where: str) -> object:
+    """Convert a JSON value the way argparse would convert the flag's text."""
+    if isinstance(action, argparse._AppendAction):
+        items = value if isinstance(value, list) else [value]
+        return [_coerce_one(action, v, where) for v in items]
+    if isinstance(action, (argparse._StoreTrueAction, argparse._StoreFalseAction)):
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where} must be true or false")
+        return value
+    if value is None:
+        return None
+    return _coerce_one(action, value, where)
+
+
+def _coerce_one(action: argparse.Action, value: object, where: str) -> object:
+    if isinstance(value, (dict, list)):
+        raise ConfigError(f"{where} must be a single value")
+    if action.type is not None and not isinstance(value, bool):
+        try:
+            value = action.type(value)  # type: ignore[misc]
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"{where}: {exc}") from exc
+    if action.choices is not None and value not in action.choices:
+        raise ConfigError(f"{where} must be one of {', '.join(map(str, action.choices))}")
+    return value
 
 
 @dataclass

@@ -55,6 +55,16 @@ def test_argparse_helpers(tmp_path):
     assert args.connect == ["tcp/127.0.0.1:3"]  # file fills the rest
     z = zconf.config_from_args(args)
     assert zconf.get_setting(z, "mode") == "peer"
+    p.add_argument("--rate", type=float, default=10.0)
+    p.add_argument("--dry", action="store_true")
+    cfg.write_text(json.dumps({"connect": "tcp/127.0.0.1:4", "rate": 5, "dry": True,
+                               "zenoh-config": None}))
+    args = zconf.apply_config_file(p.parse_args(["--config", str(cfg)]), p)
+    assert (args.connect, args.rate, args.dry) == (["tcp/127.0.0.1:4"], 5.0, True)
+    for bad in ({"mode": "sideways"}, {"rate": "fast"}, {"dry": "yes"}, {"robot": ["a"]}):
+        cfg.write_text(json.dumps(bad))
+        with pytest.raises(ConfigError):
+            zconf.apply_config_file(p.parse_args(["--config", str(cfg)]), p)
     cfg.write_text(json.dumps({"robt": "x"}))
     with pytest.raises(ConfigError, match="unknown setting"):
         zconf.apply_config_file(p.parse_args(["--config", str(cfg)]), p)
