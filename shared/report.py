@@ -140,10 +140,10 @@ def _figures(results: dict[str, Any], out: Path) -> list[Path]:
             ax.bar(np.arange(len(models)) + (k - 1) * width, means, width, yerr=stds,
                    label=title, capsize=2)
         ax.set_xticks(np.arange(len(models)), models)
-        ax.set_ylim(0, 1.05)
+        ax.set_ylim(0, 1.18)
         ax.set_ylabel("test score (macro one-vs-rest)")
         ax.set_title(f"Six models, protocol {proto} (cf. paper Fig. 3)")
-        ax.legend(loc="lower right", fontsize=8)
+        ax.legend(loc="upper center", ncol=3, fontsize=8)
         fig.tight_layout()
         p = out / f"fig3_models_{proto}.png"
         fig.savefig(p, dpi=100)
