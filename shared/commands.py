@@ -343,7 +343,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--features", choices=FEATURE_SETS, default="paper", help="feature set")
     p.add_argument("--models", default=",".join(MODEL_NAMES), help="comma list of models")
     p.add_argument(
-        "--n-estimators", type=_positive_int, default=None, help="trees per forest (default 100)"
+        "--n-estimators", type=_positive_int, default=None, help="trees per forest (None: 100)"
     )
     p.add_argument("--n-jobs", type=int, default=None, help="parallel jobs for forests and KNN")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -363,10 +363,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, required=True, help="bundle folder to write")
     p.add_argument("--features", choices=FEATURE_SETS, default="paper", help="feature set")
     p.add_argument("--seed", type=int, default=0, help="random seed")
-    p.add_argument("--n-estimators", type=_positive_int, default=None, help="trees per forest")
-    p.add_argument("--beta", type=float, default=None, help="share sent to stage 2 (0.1)")
     p.add_argument(
-        "--sample-interval", type=float, default=None, help="sample interval in s (default: t)"
+        "--n-estimators", type=_positive_int, default=None, help="trees per forest (None: 100)"
+    )
+    p.add_argument("--beta", type=float, default=None, help="share sent to stage 2 (None: 0.1)")
+    p.add_argument(
+        "--sample-interval",
+        type=float,
+        default=None,
+        help="sample interval, s (None: median step of the t column)",
     )
     p.add_argument("--n-jobs", type=int, default=None, help="parallel jobs for the forests")
     p.set_defaults(func=cmd_train)
