@@ -3,7 +3,8 @@
 Every leg gets, per actuated signal, an amplitude, a phase and a duty cycle; the waves are
 smoothed by circular convolution with a Gaussian kernel (as in the pexod controller) and tabled
 once per run, so the control loop only interpolates. The tibia follows the femur (``tibia =
--femur``: the shank stays vertical while the thigh lifts), so all 18 joints move: a joint that
+-femur + tibia_rad * protraction``: the shank stays near vertical while the thigh lifts and
+tilts in and out through the stance), so all 18 joints move: a joint that
 holds still anyway would show nothing when its motor pauses.
 
 Angles are rad, time s, frequencies Hz. The gait phase ``phi`` (cycles, in [0, 1)) is that of
@@ -49,6 +50,9 @@ class GaitParams:
         swing_duty: fraction of the cycle a leg is in the air (0.5 for a tripod).
         smoothing: Gaussian smoothing width of the square waves, cycles.
         ramp_s: the amplitudes ramp from 0 to full over this time after start, s.
+        tibia_rad: amplitude of the tibia's own sweep with the coxa protraction signal, rad:
+            the shank tilts in and out through the stance, so the tibia bears on the stance
+            phase too (a tibia that only moved in the air would hide a locked tibia).
     """
 
     frequency_hz: float = 1.0
@@ -59,6 +63,7 @@ class GaitParams:
     swing_duty: float = 0.42
     smoothing: float = 0.03
     ramp_s: float = 0.5
+    tibia_rad: float = 0.30
 
     def femur_stance_rad(self) -> float:
         """Femur angle (rad, tip down) that puts the hips ``height_m`` above the feet."""
@@ -117,5 +122,5 @@ class Gait:
         femur = self._femur0 - self.params.lift_rad * lift * ramp
         out[:, 0::3] = self._coxa_gain * prot * ramp
         out[:, 1::3] = femur
-        out[:, 2::3] = -femur
+        out[:, 2::3] = -femur + self.params.tibia_rad * prot * ramp
         return out

@@ -280,9 +280,9 @@ class HexapodSim:
         if self._tick_index > 0:
             self._run_controls(self._ctrl_per_tick)
         t_ms = self._tick_index * self.config.telemetry_period_ms
-        # Control updates happen at the start of a control interval, so the fault is in force
-        # for a sample exactly at onset only if it was applied by then.
-        label = self.label_at(t_ms / 1000.0) if self.fault_active else HEALTHY
+        # The label is the state by time (faulty from onset on); the physics applies the fault
+        # at the first control update at or after onset, i.e. right after this sample.
+        label = self.label_at(t_ms / 1000.0)
         sim_t = self._sim_time_of_ctrl(self._ctrl_index)
         raw = RawTick(
             t_ms=t_ms,
@@ -353,31 +353,37 @@ def observe(ticks: list[RawTick], noise: NoiseParams, rng: np.random.Generator) 
     qvel = np.array([tk.qvel6 for tk in ticks]).reshape(n, 6)
     roll, pitch, yaw = _quat_to_ned_euler(qpos[:, 3:7])
 
-    def noisy(a: np.ndarray, sigma: float) -> np.ndarray:
-        return a + rng.normal(0.0, sigma, size=n) if sigma > 0 else a
+    # One row of 12 standard normals per sample, drawn sample by sample, so simulating a run
+    # in one batch or tick by tick (live) consumes the generator identically.
+    z = rng.standard_normal((n, 12))
+    sig = np.array(
+        [noise.position_m] * 3
+        + [noise.velocity_mps] * 3
+        + [noise.attitude_rad] * 3
+        + [noise.rate_radps] * 3
+    )
+    e = z * sig
 
     def f32(a: np.ndarray) -> np.ndarray:
         return np.asarray(a, dtype=np.float32).astype(np.float64)
 
-    # Draw the noise in a fixed order so the same seed gives the same telemetry.
-    x = noisy(qpos[:, 0], noise.position_m)
-    y = noisy(-qpos[:, 1], noise.position_m)
-    z = noisy(-qpos[:, 2], noise.position_m)
-    vx = noisy(qvel[:, 0], noise.velocity_mps)
-    vy = noisy(-qvel[:, 1], noise.velocity_mps)
-    vz = noisy(-qvel[:, 2], noise.velocity_mps)
-    roll = noisy(roll, noise.attitude_rad)
-    pitch = noisy(pitch, noise.attitude_rad)
-    yaw = noisy(yaw, noise.attitude_rad)
-    yaw = np.mod(yaw + np.pi, 2 * np.pi) - np.pi
-    p = noisy(qvel[:, 3], noise.rate_radps)
-    q = noisy(-qvel[:, 4], noise.rate_radps)
-    r = noisy(-qvel[:, 5], noise.rate_radps)
+    x = qpos[:, 0] + e[:, 0]
+    y = -qpos[:, 1] + e[:, 1]
+    z_ = -qpos[:, 2] + e[:, 2]
+    vx = qvel[:, 0] + e[:, 3]
+    vy = -qvel[:, 1] + e[:, 4]
+    vz = -qvel[:, 2] + e[:, 5]
+    roll = roll + e[:, 6]
+    pitch = pitch + e[:, 7]
+    yaw = np.mod(yaw + e[:, 8] + np.pi, 2 * np.pi) - np.pi
+    p = qvel[:, 3] + e[:, 9]
+    q = -qvel[:, 4] + e[:, 10]
+    r = -qvel[:, 5] + e[:, 11]
     return Telemetry(
         t=np.array([tk.t_ms for tk in ticks], dtype=np.int64) / 1000.0,
         x=f32(x),
         y=f32(y),
-        z=f32(z),
+        z=f32(z_),
         vx=f32(vx),
         vy=f32(vy),
         vz=f32(vz),

@@ -1,0 +1,228 @@
+"""``hexfault simulate`` (data sets) and ``hexfault sim`` (live MAVLink telemetry)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import re
+import signal
+import sys
+import threading
+from dataclasses import replace
+from types import FrameType
+
+from hexfault.errors import ConfigError
+
+log = logging.getLogger("hexfault.simulator")
+
+_FAULT_RE = re.compile(r"^\s*(\d+)\s*(?:@\s*([0-9]*\.?[0-9]+)\s*s?)?\s*$")
+
+
+def parse_fault(text: str) -> tuple[int, float]:
+    """``"7@5s"`` -> (joint 7, onset 5.0 s); ``"7"`` -> onset 0 (faulty from the start)."""
+    m = _FAULT_RE.match(text)
+    if not m:
+        raise ConfigError(f"--fault must look like J@Ts (e.g. 7@5s) or J, got {text!r}")
+    joint = int(m.group(1))
+    if not 0 <= joint <= 17:
+        raise ConfigError(f"--fault joint must be 0..17, got {joint}")
+    return joint, float(m.group(2)) if m.group(2) else 0.0
+
+
+def _positive(kind: type) -> object:
+    def conv(text: str) -> object:
+        try:
+            v = kind(text)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from exc
+        if not v > 0:
+            raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+        return v
+
+    return conv
+
+
+def _modes(text: str) -> tuple[str, ...]:
+    from hexfault.simulator.sim import FAULT_MODES
+
+    modes = tuple(m.strip() for m in text.split(",") if m.strip())
+    bad = [m for m in modes if m not in FAULT_MODES]
+    if not modes or bad:
+        raise argparse.ArgumentTypeError(
+            f"fault modes must be a comma list of {', '.join(FAULT_MODES)}, got {text!r}"
+        )
+    return modes
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``simulate`` and ``sim`` to the ``hexfault`` command."""
+    p = subparsers.add_parser(
+        "simulate",
+        help="generate a fault data set with the MuJoCo hexapod (paper CSV + extended features)",
+        description=(
+            "Simulate the 18-joint hexapod walking with a tripod gait, one class per joint fault "
+            "plus healthy, and write the paper's CSV format (Label, X..slop(z)) followed by run, "
+            "t, fault_mode, onset and the extended feature columns. Rows are every "
+            "--sample-interval seconds of 50 Hz telemetry, computed by the same featurizer the "
+            "live pipeline uses. --preset paper: fault from the start, straight walk, nominal "
+            "gait, near-perfect sensors, one run per class. --preset realistic: random heading, "
+            "gait frequency/stride +-20%, rough terrain in 40%% of runs, payload, friction, "
+            "sensor noise >= 5 mm / 0.5 deg, mid-walk onset. Same --seed, same file, byte for "
+            "byte, whatever --jobs is."
+        ),
+    )
+    p.add_argument("--out", required=True, help="output CSV path")
+    p.add_argument("--preset", choices=["paper", "realistic"], default="realistic")
+    p.add_argument(
+        "--runs-per-class",
+        type=_positive(int),
+        default=None,
+        help="runs per class (19 classes; default: 1 for paper, 10 for realistic)",
+    )
+    p.add_argument(
+        "--duration", type=_positive(float), default=60.0, help="seconds per run (default 60)"
+    )
+    p.add_argument(
+        "--sample-interval",
+        type=_positive(float),
+        default=1.0,
+        help="seconds between rows (default 1, as in the paper)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of everything (default 0)")
+    p.add_argument(
+        "--fault-modes",
+        type=_modes,
+        default=("locked",),
+        help="comma list of locked,passive,weak drawn per run (default locked, the paper's)",
+    )
+    p.add_argument("--jobs", type=_positive(int), default=2, help="worker processes (default 2)")
+    p.add_argument(
+        "--raw", default=None, help="also save full-rate telemetry of every run to this .npz"
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_simulate)
+
+    s = subparsers.add_parser(
+        "sim",
+        help="run the hexapod live and send MAVLink 2 telemetry (UDP/serial and/or .tlog)",
+        description=(
+            "Walk one simulated hexapod in real time (or --speed times faster) and send MAVLink "
+            "2: HEARTBEAT at 1 Hz, and per sample NAMED_VALUE_FLOAT 'gait_ph' (gait phase), "
+            "ATTITUDE and LOCAL_POSITION_NED at --rate Hz. Ground truth never goes into the "
+            "telemetry: --truth writes it as JSON lines (robot, t, label, fault_mode, onset) at "
+            "start, at the fault's onset and every second. Stops on Ctrl-C/SIGTERM or after "
+            "--duration."
+        ),
+    )
+    s.add_argument("--mavlink", default=None, help="pymavlink URL, e.g. udpout:127.0.0.1:14550")
+    s.add_argument("--baud", type=int, default=115200, help="baud rate for a serial --mavlink")
+    s.add_argument("--tlog", default=None, help="also write the packets to this .tlog")
+    s.add_argument("--truth", default=None, help="write ground truth to this .jsonl")
+    s.add_argument("--rate", type=_positive(float), default=50.0, help="telemetry Hz (default 50)")
+    s.add_argument("--fault", default=None, help="J@Ts: joint J (0..17) fails at T s (J: from 0)")
+    s.add_argument(
+        "--fault-mode", choices=["locked", "passive", "weak"], default="locked",
+        help="fault kind (default locked, the paper's)",
+    )  # fmt: skip
+    s.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        help="simulated seconds per wall second (default 1; 0 = as fast as possible)",
+    )
+    s.add_argument("--duration", type=_positive(float), default=None, help="stop after S s")
+    s.add_argument("--robot-id", type=int, default=1, help="MAVLink system id 1..255 (default 1)")
+    s.add_argument("--robot", default=None, help="robot name in truth records (robot<id>)")
+    s.add_argument("--seed", type=int, default=0, help="seed of the robot's variation and noise")
+    s.add_argument(
+        "--preset",
+        choices=["paper", "realistic"],
+        default="realistic",
+        help="variation of gait, heading, payload, friction, noise (default realistic)",
+    )
+    s.add_argument(
+        "--terrain", choices=["flat", "rough"], default="flat",
+        help="ground (default flat: the rough height field is 24 m wide, for runs < ~90 s)",
+    )  # fmt: skip
+    s.set_defaults(func=cmd_sim)
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    """Generate a data set."""
+    from hexfault.dataset import write_csv
+    from hexfault.simulator.dataset import simulate_dataset
+    from hexfault.simulator.presets import DEFAULT_RUNS_PER_CLASS
+
+    rpc = args.runs_per_class or DEFAULT_RUNS_PER_CLASS[args.preset]
+    ds = simulate_dataset(
+        preset=args.preset,
+        runs_per_class=rpc,
+        duration_s=args.duration,
+        sample_interval_s=args.sample_interval,
+        seed=args.seed,
+        fault_modes=args.fault_modes,
+        jobs=args.jobs,
+        progress=not args.no_progress,
+        raw_out=args.raw,
+    )
+    path = write_csv(args.out, ds)
+    log.info("wrote %d rows (%d runs x 19 classes) to %s", ds.n, rpc, path)
+    print(f"{path}: {ds.n} rows, {rpc * 19} runs, preset {args.preset}, seed {args.seed}")
+    return 0
+
+
+def _install_stop(stop: threading.Event) -> None:
+    def handler(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    """Run one robot live."""
+    from hexfault.simulator.live import JsonlTruthWriter, LiveSimConfig, run_live
+    from hexfault.simulator.mavlink_io import MavlinkSender
+    from hexfault.simulator.presets import run_config
+    from hexfault.simulator.sim import FaultSpec
+
+    if args.mavlink is None and args.tlog is None:
+        raise ConfigError("give --mavlink URL and/or --tlog PATH (where should telemetry go?)")
+    if args.speed < 0:
+        raise ConfigError(f"--speed must be >= 0, got {args.speed}")
+    fault = None
+    label = -1
+    if args.fault is not None:
+        joint, onset = parse_fault(args.fault)
+        fault = FaultSpec(joint, onset, args.fault_mode)
+        label = joint
+    run = run_config(args.preset, label, 0, args.seed, args.duration or 60.0)
+    run = replace(run, fault=fault, terrain=args.terrain)
+    robot = args.robot or f"robot{args.robot_id}"
+    cfg = LiveSimConfig(
+        run=run, robot=robot, rate_hz=args.rate, speed=args.speed, duration_s=args.duration
+    )
+    cfg.period_ms()  # validate the rate before opening anything
+    stop = threading.Event()
+    _install_stop(stop)
+    truth = JsonlTruthWriter(args.truth) if args.truth else None
+    try:
+        with MavlinkSender(args.mavlink, args.robot_id, args.tlog, baud=args.baud) as sender:
+            what = "none" if fault is None else f"{fault.mode} joint {fault.joint}@{fault.onset_s}s"
+            log.info(
+                "robot %s (system %d): %s at %g Hz, speed %g, fault %s",
+                robot, args.robot_id, args.mavlink or "-", args.rate, args.speed, what,
+            )  # fmt: skip
+            stats = run_live(cfg, stop, sender.send_sample, truth, heartbeat=sender.heartbeat)
+            sent = sender.packets_sent
+            errors = sender.send_errors
+    finally:
+        if truth is not None:
+            truth.close()
+    print(
+        f"sim {robot}: {stats.samples} samples, {stats.sim_time_s:.2f} s simulated in "
+        f"{stats.wall_time_s:.2f} s, {sent} packets ({errors} send errors), "
+        f"{stats.late_ticks} late ticks",
+        file=sys.stderr,
+    )
+    return 0

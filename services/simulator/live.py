@@ -1,0 +1,222 @@
+"""Live simulation: the hexapod walks in real time (or faster) and emits telemetry samples.
+
+:func:`run_live` is the Python API (``hexfault up`` calls it); ``hexfault sim`` wraps it with a
+MAVLink sender. Telemetry goes to ``sink``; ground truth goes only to ``truth_sink``, a
+separate channel, as :class:`TruthRecord`\\ s: one at start, one at every state change (the
+fault's onset) and one per second of telemetry time. ``hexfault sim --truth PATH.jsonl`` writes
+them as JSON lines (:class:`JsonlTruthWriter`); the launcher can publish them on Zenoh with any
+callable of the same signature.
+
+The telemetry is the same as :func:`hexfault.simulator.sim.simulate_run` gives for the same
+:class:`RunConfig` (same noise stream, tick by tick), so a live run can be checked against an
+offline one.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from types import TracebackType
+from typing import TextIO
+
+import numpy as np
+from hexfault.errors import ConfigError
+from hexfault.simulator.sim import HEALTHY, HexapodSim, RunConfig, observe
+from hexfault.telemetry import TelemetrySample
+
+log = logging.getLogger("hexfault.simulator.live")
+
+
+@dataclass(frozen=True)
+class TruthRecord:
+    """Ground truth of one robot at one instant.
+
+    Attributes:
+        robot: robot id.
+        t: telemetry time, s.
+        label: -1 healthy, else the faulty joint 0..17.
+        fault_mode: ``none``, ``locked``, ``passive`` or ``weak`` (the configured fault, also
+            before its onset).
+        onset: the fault's onset time, s (``None`` for a healthy run).
+    """
+
+    robot: str
+    t: float
+    label: int
+    fault_mode: str
+    onset: float | None
+
+    def to_json(self) -> str:
+        """One JSON object (no NaN: a missing onset is ``null``)."""
+        return json.dumps(asdict(self), separators=(",", ":"))
+
+
+TruthSink = Callable[[TruthRecord], None]
+TelemetrySink = Callable[[TelemetrySample], None]
+
+
+class JsonlTruthWriter:
+    """A truth sink writing one JSON object per line, flushed per record."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._f: TextIO | None = open(self.path, "w", encoding="utf-8")  # noqa: SIM115
+        self.records = 0
+
+    def __call__(self, rec: TruthRecord) -> None:
+        if self._f is None:
+            return
+        self._f.write(rec.to_json() + "\n")
+        self._f.flush()
+        self.records += 1
+
+    def close(self) -> None:
+        """Close the file (idempotent)."""
+        if self._f is not None:
+            self._f.close()
+            self._f = None
+
+    def __enter__(self) -> JsonlTruthWriter:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+@dataclass
+class LiveSimConfig:
+    """Configuration of one live simulated robot.
+
+    Attributes:
+        run: the robot, its variation and its fault (:class:`RunConfig`); its
+            ``telemetry_period_ms`` is set from ``rate_hz``.
+        robot: robot id put into samples and truth records.
+        rate_hz: telemetry rate, Hz (the period must be a whole multiple of 2 ms: 50, 100,
+            125, 250, 25 ... Hz).
+        speed: simulated seconds per wall-clock second (1 = real time); 0 = as fast as possible.
+        duration_s: stop after this much telemetry time, s (``None``: until ``stop`` is set).
+    """
+
+    run: RunConfig = field(default_factory=RunConfig)
+    robot: str = "robot1"
+    rate_hz: float = 50.0
+    speed: float = 1.0
+    duration_s: float | None = None
+
+    def period_ms(self) -> int:
+        """Telemetry period, ms."""
+        if not (self.rate_hz > 0 and math.isfinite(self.rate_hz)):
+            raise ConfigError(f"telemetry rate must be > 0 Hz, got {self.rate_hz}")
+        period = 1000.0 / self.rate_hz
+        if abs(period - round(period)) > 1e-9 or round(period) % 2:
+            raise ConfigError(
+                f"telemetry rate {self.rate_hz} Hz gives a {period:g} ms period; it must be a "
+                "whole, even number of ms (the physics step is 2 ms): e.g. 25, 50, 100, 125, 250"
+            )
+        return int(round(period))
+
+
+@dataclass
+class LiveStats:
+    """What a live run did."""
+
+    samples: int = 0
+    sim_time_s: float = 0.0
+    wall_time_s: float = 0.0
+    late_ticks: int = 0
+
+
+def run_live(
+    config: LiveSimConfig,
+    stop: threading.Event,
+    sink: TelemetrySink,
+    truth_sink: TruthSink | None = None,
+    heartbeat: Callable[[], None] | None = None,
+) -> LiveStats:
+    """Walk the robot, calling ``sink`` with each telemetry sample at the configured pace.
+
+    Returns when ``stop`` is set or ``duration_s`` is reached. ``heartbeat`` (optional) is
+    called once per second of telemetry time, starting at time 0.
+    """
+    if not (config.speed >= 0 and math.isfinite(config.speed)):
+        raise ConfigError(f"speed must be >= 0 (0 = as fast as possible), got {config.speed}")
+    period_ms = config.period_ms()
+    run = config.run
+    if run.telemetry_period_ms != period_ms:
+        from dataclasses import replace
+
+        run = replace(run, telemetry_period_ms=period_ms)
+    sim = HexapodSim(run)
+    rng = np.random.default_rng([run.seed, 2])
+    fault = run.fault
+    mode = "none" if fault is None else fault.mode
+    onset = None if fault is None else fault.onset_s
+    stats = LiveStats()
+    last_label: int | None = None
+    next_truth_s = 0.0
+    next_hb_s = 0.0
+    n_max = (
+        None
+        if config.duration_s is None
+        else int(math.floor(config.duration_s * 1000 / period_ms + 1e-9)) + 1
+    )
+    wall0 = time.monotonic()
+    k = 0
+    while not stop.is_set() and (n_max is None or k < n_max):
+        tick = sim.tick()
+        tel = observe([tick], run.noise, rng)
+        t = float(tel.t[0])
+        if config.speed > 0:
+            delay = wall0 + t / config.speed - time.monotonic()
+            if delay > 0:
+                if stop.wait(delay):
+                    break
+            elif delay < -0.1:
+                stats.late_ticks += 1
+        if heartbeat is not None and t >= next_hb_s - 1e-9:
+            heartbeat()
+            next_hb_s += 1.0
+        sample = TelemetrySample(
+            robot=config.robot,
+            t=t,
+            seq=k,
+            x=float(tel.x[0]),
+            y=float(tel.y[0]),
+            z=float(tel.z[0]),
+            vx=float(tel.vx[0]),
+            vy=float(tel.vy[0]),
+            vz=float(tel.vz[0]),
+            roll=float(tel.roll[0]),
+            pitch=float(tel.pitch[0]),
+            yaw=float(tel.yaw[0]),
+            rollspeed=float(tel.rollspeed[0]),
+            pitchspeed=float(tel.pitchspeed[0]),
+            yawspeed=float(tel.yawspeed[0]),
+            gait_phase=float(tel.gait_phase[0]),
+        )
+        label = int(tel.label[0])
+        if truth_sink is not None and (label != last_label or t >= next_truth_s - 1e-9):
+            truth_sink(TruthRecord(config.robot, t, label, mode, onset))
+            last_label = label
+            while next_truth_s <= t + 1e-9:
+                next_truth_s += 1.0
+        sink(sample)
+        stats.samples += 1
+        stats.sim_time_s = t
+        k += 1
+    stats.wall_time_s = time.monotonic() - wall0
+    if last_label is not None and last_label != HEALTHY:
+        log.info("robot %s ended with joint %d faulty (%s)", config.robot, last_label, mode)
+    return stats
