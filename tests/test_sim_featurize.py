@@ -1,0 +1,143 @@
+"""The streaming featurizer equals the offline one; extended features are invariant."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from hexfault.errors import ConfigError
+from hexfault.extended import BLOCK_FIELDS, EXTENDED_COLUMNS, extended_features, window_start
+from hexfault.featurize import StreamingFeaturizer, offline_rows
+from hexfault.simulator.dataset import telemetry_block
+from hexfault.simulator.presets import run_config
+from hexfault.simulator.sim import simulate_run
+from hexfault.telemetry import TelemetrySample
+
+
+@pytest.fixture(scope="module")
+def block() -> np.ndarray:
+    cfg = run_config("realistic", 4, 0, seed=5, duration_s=12.0)
+    return telemetry_block(simulate_run(cfg, 12.0))
+
+
+def _samples(block: np.ndarray, robot: str = "r1") -> list[TelemetrySample]:
+    return [
+        TelemetrySample(robot, *row[:1], k, *row[1:])  # type: ignore[misc]
+        for k, row in enumerate(block.tolist())
+    ]
+
+
+@pytest.mark.parametrize("feature_set", ["paper", "paper+physics", "extended"])
+@pytest.mark.parametrize("interval", [1.0, 0.5])
+def test_online_equals_offline(block, feature_set: str, interval: float) -> None:
+    rows, t = offline_rows(block, feature_set, interval, t0=0.0)
+    assert rows.shape[0] >= 8
+    f = StreamingFeaturizer(feature_set, interval)
+    online: dict[float, np.ndarray] = {}
+    calls = 0
+    for s in _samples(block):
+        f.push(s)
+        if s.seq % 5 == 0:  # the live service asks at 10 Hz while samples come at 50 Hz
+            calls += 1
+            fv = f.features_now()
+            if fv is not None:
+                online[fv.t] = fv.values
+                assert fv.columns == tuple(f.columns)
+                assert fv.seq == s.seq
+    assert calls > 0
+    for row, tk in zip(rows, t, strict=True):
+        assert tk in online, f"no online vector at t={tk}"
+        # identical, not merely close
+        assert np.array_equal(online[tk], row)
+
+
+def test_offline_rows_from_samples_equal_block(block) -> None:
+    a, ta = offline_rows(block, "extended", 1.0)
+    b, tb = offline_rows(_samples(block), "extended", 1.0)
+    assert np.array_equal(a, b) and np.array_equal(ta, tb)
+    assert a.shape[1] == len(EXTENDED_COLUMNS)
+
+
+def _transform(block: np.ndarray, yaw_offset: float, dn: float, de: float) -> np.ndarray:
+    """The same walk started elsewhere and facing another way (NED, yaw clockwise)."""
+    out = block.copy()
+    f = {n: i for i, n in enumerate(BLOCK_FIELDS)}
+    c, s = math.cos(yaw_offset), math.sin(yaw_offset)
+    x, y = block[:, f["x"]], block[:, f["y"]]
+    out[:, f["x"]] = c * x - s * y + dn
+    out[:, f["y"]] = s * x + c * y + de
+    vx, vy = block[:, f["vx"]], block[:, f["vy"]]
+    out[:, f["vx"]] = c * vx - s * vy
+    out[:, f["vy"]] = s * vx + c * vy
+    out[:, f["yaw"]] = np.mod(block[:, f["yaw"]] + yaw_offset + math.pi, 2 * math.pi) - math.pi
+    return out
+
+
+def test_extended_is_invariant_to_start_and_heading(block) -> None:
+    moved = _transform(block, 2.1, 37.0, -12.0)
+    a, _ = offline_rows(block, "extended", 1.0)
+    b, _ = offline_rows(moved, "extended", 1.0)
+    np.testing.assert_allclose(a, b, rtol=1e-7, atol=1e-9)
+    # while the paper's features are not
+    pa, _ = offline_rows(block, "paper", 1.0)
+    pb, _ = offline_rows(moved, "paper", 1.0)
+    assert not np.allclose(pa, pb)
+
+
+def test_window_is_whole_cycles() -> None:
+    phase = np.mod(np.arange(0, 400) * 0.0173, 1.0)
+    start = window_start(phase, 2)
+    assert start is not None
+    advance = (len(phase) - 1 - start) * 0.0173
+    assert advance >= 2 and advance - 0.0173 < 2
+    assert window_start(phase[:100], 2) is None  # 1.7 cycles only
+    with_nan = phase.copy()
+    with_nan[-20] = np.nan
+    assert window_start(with_nan, 2) is None
+
+
+def test_extended_needs_gait_phase(block) -> None:
+    f = {n: i for i, n in enumerate(BLOCK_FIELDS)}
+    nophase = block.copy()
+    nophase[:, f["gait_phase"]] = np.nan
+    assert extended_features(nophase) is None
+    fz = StreamingFeaturizer("extended", 1.0)
+    for s in _samples(nophase):
+        fz.push(s)
+    assert fz.features_now() is None
+    # the paper set does not need it
+    fp = StreamingFeaturizer("paper", 1.0)
+    for s in _samples(nophase):
+        fp.push(s)
+    assert fp.features_now() is not None
+
+
+def test_bad_samples_are_dropped_and_counted(block) -> None:
+    samples = _samples(block[:300])
+    f = StreamingFeaturizer("paper", 1.0)
+    for s in samples[:200]:
+        f.push(s)
+    good = f.features_now()
+    assert good is not None
+    f.push(replace(samples[200], x=float("nan")))
+    f.push(replace(samples[200], roll=float("inf")))
+    f.push(samples[150])  # older than the newest
+    assert f.counters["dropped_bad"] == 2
+    assert f.counters["dropped_order"] == 1
+    again = f.features_now()
+    assert again is not None and again.seq == good.seq and np.array_equal(again.values, good.values)
+    # a gap clears the history: nothing computable until a whole interval has passed again
+    f.push(replace(samples[299], t=samples[199].t + 5.0))
+    assert f.counters["gaps"] == 1
+    assert f.features_now() is None
+
+
+def test_bad_parameters_are_refused() -> None:
+    with pytest.raises(ConfigError):
+        StreamingFeaturizer("pixels", 1.0)
+    with pytest.raises(ConfigError):
+        StreamingFeaturizer("paper", 0.0)
+    with pytest.raises(ConfigError):
+        offline_rows(np.zeros((5, 3)), "paper", 1.0)
