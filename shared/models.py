@@ -217,7 +217,7 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
         check_classification_targets(y)
         self.classes_ = np.unique(y)
         if self.classes_.size < 2:
-            raise ValueError("TwoStageRandomForest needs at least two classes")
+            raise ValueError("TwoStageRandomForest needs at least two classes, got 1 class")
         counts = np.array([np.count_nonzero(y == c) for c in self.classes_])
         if counts.min() < 2:
             raise ValueError(
@@ -368,7 +368,8 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
 
     def predict(self, X: np.ndarray) -> np.ndarray:  # noqa: N803
         """Gated class predictions."""
-        return self.classes_[self.predict_proba(X).argmax(axis=1)]
+        proba = self.predict_proba(X)  # first: it raises NotFittedError before fit
+        return self.classes_[proba.argmax(axis=1)]
 
     def predict_gated(self, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(pred, confidence, stage)``: class, max probability of the answering stage, 1 or 2."""

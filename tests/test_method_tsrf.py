@@ -224,3 +224,13 @@ def test_bundle_round_trip_gives_identical_predictions_and_tamper_is_refused(
     mpath.write_text(json.dumps(manifest))
     with pytest.raises(BundleError):
         load_bundle(out)
+
+
+def test_tsrf_passes_scikit_learn_estimator_checks() -> None:
+    import warnings
+
+    from sklearn.utils.estimator_checks import check_estimator
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        check_estimator(TwoStageRandomForest(n_estimators=3, max_rounds=1))
