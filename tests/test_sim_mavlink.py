@@ -1,0 +1,154 @@
+"""MAVLink telemetry: real UDP on loopback, real .tlog files, real pymavlink decoding."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+from hexfault.errors import DataFormatError
+from hexfault.simulator.live import LiveSimConfig, run_live
+from hexfault.simulator.mavlink_io import MavlinkSender, TelemetryReader
+from hexfault.simulator.presets import run_config
+from hexfault.simulator.sim import FaultSpec, simulate_run
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink import mavutil  # noqa: E402
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_sim_process_sends_mavlink_at_the_requested_rate(tmp_path) -> None:
+    port = _free_udp_port()
+    rx = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="common")
+    truth = tmp_path / "truth.jsonl"
+    proc = subprocess.Popen(
+        [
+            sys.executable, "-m", "hexfault.simulator", "sim",
+            "--mavlink", f"udpout:127.0.0.1:{port}", "--rate", "50", "--fault", "7@1.5s",
+            "--duration", "3", "--robot-id", "7", "--truth", str(truth), "--seed", "4",
+        ],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    counts: dict[str, int] = {}
+    arrivals: list[float] = []
+    boot_ms: list[int] = []
+    deadline = time.monotonic() + 60
+    try:
+        while time.monotonic() < deadline:
+            msg = rx.recv_match(blocking=True, timeout=0.5)
+            if msg is None:
+                if proc.poll() is not None:
+                    break
+                continue
+            mtype = msg.get_type()
+            counts[mtype] = counts.get(mtype, 0) + 1
+            assert msg.get_srcSystem() == 7
+            if mtype == "ATTITUDE":
+                arrivals.append(time.monotonic())
+                boot_ms.append(msg.time_boot_ms)
+            if mtype == "HEARTBEAT":
+                assert msg.type == mavutil.mavlink.MAV_TYPE_GROUND_QUADRUPED
+            if mtype == "NAMED_VALUE_FLOAT":
+                assert msg.name == "gait_ph" and 0.0 <= msg.value < 1.0
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        rx.close()
+    assert proc.returncode == 0, err
+    # MAVLink 2 frames of exactly the documented messages; ground truth is not in there.
+    assert set(counts) == {"HEARTBEAT", "ATTITUDE", "LOCAL_POSITION_NED", "NAMED_VALUE_FLOAT"}
+    assert counts["ATTITUDE"] >= 140 and counts["LOCAL_POSITION_NED"] == counts["ATTITUDE"]
+    assert counts["HEARTBEAT"] >= 3
+    assert np.all(np.diff(boot_ms) == 20)  # 50 Hz in the robot's clock
+    wall_rate = (len(arrivals) - 1) / (arrivals[-1] - arrivals[0])
+    assert 45 <= wall_rate <= 55, wall_rate  # and in real time
+    records = [json.loads(line) for line in truth.read_text().splitlines()]
+    assert records[0]["label"] == -1 and records[0]["onset"] == 1.5
+    change = [r for r in records if r["label"] == 7]
+    assert change and change[0]["t"] == pytest.approx(1.5)
+    assert {r["robot"] for r in records} == {"robot7"}
+
+
+def test_tlog_round_trips_to_the_offline_telemetry(tmp_path) -> None:
+    cfg = run_config("realistic", 3, 0, seed=9, duration_s=4.0)
+    tlog = tmp_path / "run.tlog"
+    with MavlinkSender(None, system_id=3, tlog=tlog) as sender:
+        stats = run_live(
+            LiveSimConfig(run=cfg, robot="r3", speed=0.0, duration_s=4.0),
+            threading.Event(),
+            sender.send_sample,
+            heartbeat=sender.heartbeat,
+        )
+    assert stats.samples == 201
+    with TelemetryReader(str(tlog)) as reader:
+        samples = list(reader)
+        counters = dict(reader.counters)
+    assert counters["bad_data"] == 0 and counters["unpaired"] == 0
+    assert len(samples) == 201
+    assert [s.seq for s in samples] == list(range(201))
+    assert {s.robot for s in samples} == {"robot3"}
+    tel = simulate_run(cfg, 4.0)
+    for name in ("t", "x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw",
+                 "rollspeed", "pitchspeed", "yawspeed", "gait_phase"):  # fmt: skip
+        got = np.array([getattr(s, name) for s in samples])
+        assert np.array_equal(got, getattr(tel, name)), name
+
+
+def test_reader_counts_garbage_and_keeps_going() -> None:
+    port = _free_udp_port()
+    reader = TelemetryReader(f"udpin:127.0.0.1:{port}", robot="rx")
+    try:
+        cfg = run_config("paper", 2, 0, seed=1, duration_s=1.0)
+        sender = MavlinkSender(f"udpout:127.0.0.1:{port}", system_id=2)
+        junk = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        got = []
+
+        def sink(s) -> None:  # noqa: ANN001
+            if s.seq % 10 == 5:
+                junk.sendto(b"\xfd\x09garbage-not-mavlink" + bytes(range(40)), ("127.0.0.1", port))
+            sender.send_sample(s)
+
+        run_live(LiveSimConfig(run=cfg, speed=0.0, duration_s=1.0), threading.Event(), sink)
+        deadline = time.monotonic() + 10
+        while len(got) < 51 and time.monotonic() < deadline:
+            s = reader.read(0.5)
+            if s is not None:
+                got.append(s)
+        sender.close()
+        junk.close()
+    finally:
+        reader.close()
+    assert len(got) == 51
+    assert reader.counters["bad_data"] > 0
+    assert all(s.robot == "rx" for s in got)
+    reader.close()  # idempotent
+
+
+def test_reader_refuses_a_missing_file(tmp_path) -> None:
+    with pytest.raises(DataFormatError):
+        TelemetryReader(str(tmp_path / "nope.tlog"))
+
+
+def test_fault_flag_is_validated() -> None:
+    from hexfault.errors import ConfigError
+    from hexfault.simulator.cli import parse_fault
+
+    assert parse_fault("7@5s") == (7, 5.0)
+    assert parse_fault("12@0.5") == (12, 0.5)
+    assert parse_fault("3") == (3, 0.0)
+    for bad in ("18@1s", "x@1", "7@-1s"):
+        with pytest.raises(ConfigError):
+            parse_fault(bad)
+    FaultSpec(0)
