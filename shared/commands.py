@@ -102,7 +102,8 @@ def _add_data_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--sort",
         action="store_true",
-        help="sort rows by (run, t) before use (needs a t column); logged",
+        help="sort rows by (run, t), or without t recover the order by chaining positions "
+        "(each row starts where the previous row's step ends); logged",
     )
 
 

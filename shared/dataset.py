@@ -31,7 +31,8 @@ Two properties of real logs are *detected and reported*, never silently fixed:
   order. Without ``t`` the rows are checked for chaining: in a time-ordered file row ``k + 1``
   starts where row ``k``'s step ends (``X[k] + slop(x)[k] == X[k+1]``, likewise ``Z``). The
   result is :attr:`Dataset.in_time_order` plus a warning; ``sort=True`` sorts rows by
-  ``(run, t)`` (needs ``t``) and logs it.
+  ``(run, t)``, or without ``t`` recovers the order by chaining (:func:`chain_order`), and
+  logs it.
 """
 
 from __future__ import annotations
@@ -262,6 +263,66 @@ def _order_problem(ds: Dataset) -> str | None:
     return None
 
 
+def chain_order(ds: Dataset) -> tuple[np.ndarray, int]:
+    """Recover time order without a ``t`` column by chaining rows; ``(order, n_chains)``.
+
+    Row ``k`` ends at ``(X + slop(x), Z - slop(z))``; its successor is the row (same run when
+    there is a run column) that starts there, within 5 % of the median step. Where two rows
+    claim one successor the closer wins. Chains are emitted whole, in order of their earliest
+    file row, so an already ordered file keeps its order. Rows whose successor is ambiguous or
+    missing end a chain; nothing is dropped.
+    """
+    from scipy.spatial import cKDTree
+
+    n = len(ds)
+    p = ds.paper
+    start = np.column_stack([p[:, 0], p[:, 2]])
+    end = np.column_stack([p[:, 0] + p[:, 3], p[:, 2] - p[:, 8]])
+    step = np.hypot(p[:, 3], p[:, 8])
+    tol = 0.05 * float(np.median(step)) + 1e-9
+    succ = np.full(n, -1, dtype=np.int64)
+    best = np.full(n, np.inf)  # distance of the row currently claiming each successor
+    runs = ds.run_ids()
+    for idx in _group_slices(runs):
+        tree = cKDTree(start[idx])
+        bound = tol + 1e-9 * float(np.abs(end[idx]).max())  # float rounding of large X, Z
+        dist, j = tree.query(end[idx], k=2, distance_upper_bound=bound)
+        for a in range(idx.size):
+            for d, b in zip(dist[a], j[a], strict=True):
+                if not np.isfinite(d) or b == a:
+                    continue
+                src, dst = idx[a], idx[b]
+                if d < best[dst]:
+                    if best[dst] < np.inf:
+                        succ[succ == dst] = -1  # the previous, farther claimant loses it
+                    succ[src], best[dst] = dst, d
+                break
+    has_pred = np.zeros(n, dtype=bool)
+    has_pred[succ[succ >= 0]] = True
+    order: list[int] = []
+    seen = np.zeros(n, dtype=bool)
+    heads = [i for i in range(n) if not has_pred[i]]
+    n_chains = 0
+    for head in heads + list(range(n)):  # the second pass picks up pure cycles, if any
+        if seen[head]:
+            continue
+        n_chains += 1
+        k = head
+        while k >= 0 and not seen[k]:
+            seen[k] = True
+            order.append(k)
+            k = int(succ[k])
+    # Chains in order of their earliest file row keep an ordered file unchanged.
+    chains: list[list[int]] = []
+    for k in order:
+        if not chains or k != int(succ[chains[-1][-1]]):
+            chains.append([k])
+        else:
+            chains[-1].append(k)
+    chains.sort(key=min)
+    return np.array([k for c in chains for k in c], dtype=np.int64), len(chains)
+
+
 def load_csv(
     path: str | Path,
     *,
@@ -275,7 +336,8 @@ def load_csv(
         path: the CSV file.
         drop_boundary: drop run-boundary rows (rule in the module docstring); logged.
         boundary_k: the boundary rule's multiple of the per-run median step.
-        sort: sort rows by ``(run, t)`` (stable; needs a ``t`` column); logged.
+        sort: sort rows by ``(run, t)``, or by chaining positions when there is no ``t``
+            (:func:`chain_order`); logged.
 
     Raises:
         DataFormatError: on any format problem, naming the file line.
@@ -383,12 +445,14 @@ def _postprocess(ds: Dataset, *, drop_boundary: bool, boundary_k: float, sort: b
         raise DataFormatError(f"{ds.source}: no data rows")
     assert ds.lines is not None
     if sort:
-        if ds.t is None:
-            raise DataFormatError(f"{ds.source}: sort needs a 't' column")
-        run = ds.run_ids()
-        order = np.lexsort((ds.t, run))
+        if ds.t is not None:
+            order = np.lexsort((ds.t, ds.run_ids()))
+            how = "(run, t)"
+        else:
+            order, n_chains = chain_order(ds)
+            how = f"chaining positions (no t column; {n_chains} chains)"
         if np.any(order != np.arange(len(ds))):
-            log.warning("%s: sorted %d rows by (run, t) as requested", ds.source, len(ds))
+            log.warning("%s: sorted %d rows by %s as requested", ds.source, len(ds), how)
         digest, src = ds.sha256, ds.source
         ds = ds.subset(order)
         ds.sha256, ds.source = digest, src

@@ -197,8 +197,23 @@ def test_rows_out_of_time_order_without_t_detected_by_chaining(tmp_path: Path) -
     perm = np.random.default_rng(0).permutation(len(rows))
     shuffled = load_csv(_write(tmp_path, [HEAD, *[rows[i] for i in perm]], "s.csv"))
     assert not shuffled.in_time_order
-    with pytest.raises(DataFormatError, match="sort needs a 't' column"):
-        load_csv(tmp_path / "s.csv", sort=True)
+    recovered = load_csv(tmp_path / "s.csv", sort=True)
+    assert recovered.in_time_order
+    assert recovered.paper.tobytes() == ordered.paper.tobytes()
+
+
+def test_order_of_many_separate_runs_recovered_by_chaining(tmp_path: Path) -> None:
+    ds = generate(runs_per_class=2, duration_s=2.0, sample_interval_s=0.05, seed=8)
+    bare = Dataset(labels=ds.labels, paper=ds.paper)  # no run, no t: like the published log
+    perm = np.random.default_rng(1).permutation(len(bare))
+    path = write_csv(tmp_path / "shuffled.csv", bare.subset(perm))
+    back = load_csv(path, sort=True)
+    assert back.in_time_order
+    # Every original run comes back contiguous and in its own time order.
+    pos = {row.tobytes(): k for k, row in enumerate(back.paper)}
+    for r in np.unique(ds.run):
+        where = np.array([pos[row.tobytes()] for row in ds.paper[ds.run == r]])
+        assert np.all(np.diff(where) == 1), r
 
 
 def test_dataset_rejects_inconsistent_shapes() -> None:
