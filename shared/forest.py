@@ -9,15 +9,17 @@ Layout (all plain arrays, see :meth:`CompactForest.save`)
 ---------------------------------------------------------
 Each tree is renumbered in pre-order, so the left child of an internal node ``i`` is always
 ``i + 1`` and only the right child is stored. Trees are concatenated; ``roots[t]`` is the index
-of tree ``t``'s root.
+of tree ``t``'s root. A node is one 12-byte record of the structured array ``nodes`` (one
+cache access per visited node, which measured faster than one array per field):
 
 ============= ========= ================================================================
-array         dtype     meaning per node
+field         dtype     meaning
 ============= ========= ================================================================
-feature       int16     split feature ``>= 0``; ``-1`` impure leaf; ``-2`` pure leaf
 threshold     float32   split threshold, rounded DOWN to float32 (see "Exactness")
-right         int32     right child (internal); CSR row (impure leaf); class (pure leaf)
+right         int32     right child (internal); class (pure leaf); CSR row (impure leaf)
+feature       int16     split feature (0 at leaves, so a branch-free step can read it)
 missing_left  uint8     1 if a NaN goes to the left child (scikit-learn's learned rule)
+kind          uint8     0 internal node, 1 pure leaf, 2 impure leaf
 ============= ========= ================================================================
 
 Impure leaves keep their class distribution as sparse ``(class, probability)`` pairs in CSR
@@ -62,21 +64,27 @@ FOREST_FORMAT = "hexfault-compact-forest"
 FOREST_FORMAT_VERSION = 1
 """Version of the on-disk layout; loading any other version is refused."""
 
-LEAF_IMPURE = -1
-"""``feature`` value of a leaf whose distribution is stored in the CSR leaf table."""
+INTERNAL = 0
+"""``kind`` of a split node."""
 
-LEAF_PURE = -2
-"""``feature`` value of a leaf with all its probability on one class (stored in ``right``)."""
+LEAF_PURE = 1
+"""``kind`` of a leaf with all its probability on one class (the class index is ``right``)."""
+
+LEAF_IMPURE = 2
+"""``kind`` of a leaf whose distribution is row ``right`` of the CSR leaf table."""
+
+NODE_DTYPE = np.dtype(
+    [("threshold", "<f4"), ("right", "<i4"), ("feature", "<i2"), ("missing_left", "u1"),
+     ("kind", "u1")]
+)
+"""One tree node, 12 bytes (see the module docstring)."""
 
 BACKEND_ENV = "HEXFAULT_FOREST_BACKEND"
 """Environment variable forcing a backend: ``numba`` or ``numpy`` (default: best available)."""
 
 ARRAY_NAMES: tuple[str, ...] = (
     "roots",
-    "feature",
-    "threshold",
-    "right",
-    "missing_left",
+    "nodes",
     "leaf_ptr",
     "leaf_class",
     "leaf_prob",
@@ -86,10 +94,7 @@ ARRAY_NAMES: tuple[str, ...] = (
 
 _DTYPES: dict[str, np.dtype] = {
     "roots": np.dtype("<i4"),
-    "feature": np.dtype("<i2"),
-    "threshold": np.dtype("<f4"),
-    "right": np.dtype("<i4"),
-    "missing_left": np.dtype("u1"),
+    "nodes": NODE_DTYPE,
     "leaf_ptr": np.dtype("<i4"),
     "leaf_class": np.dtype("<i2"),
     "leaf_prob": np.dtype("<f8"),
@@ -182,7 +187,7 @@ class CompactForest:
         self._validate()
         self.n_trees = int(self.roots.shape[0])
         self.n_classes = int(self.classes.shape[0])
-        self.n_nodes = int(self.feature.shape[0])
+        self.n_nodes = int(self.nodes.shape[0])
         self.backend = backend or default_backend()
         if self.backend not in ("numba", "numpy"):
             raise ValueError(f"unknown backend {self.backend!r} (use 'numba' or 'numpy')")
@@ -191,22 +196,21 @@ class CompactForest:
         # Tuple of arrays handed to the compiled kernels in a fixed order.
         self._kernel_args = (
             self.roots,
-            self.feature,
-            self.threshold,
-            self.right,
-            self.missing_left,
+            self.nodes,
             self.leaf_ptr,
             self.leaf_class,
             self.leaf_prob,
         )
-        self._fallback_depth: int | None = None
+        # Per-field views of the node records, for the numpy fallback and for inspection.
+        self.feature = self.nodes["feature"]
+        self.threshold = self.nodes["threshold"]
+        self.right = self.nodes["right"]
+        self.missing_left = self.nodes["missing_left"]
+        self.kind = self.nodes["kind"]
 
     # Declared for type checkers; set from ``arrays`` in __init__.
     roots: np.ndarray
-    feature: np.ndarray
-    threshold: np.ndarray
-    right: np.ndarray
-    missing_left: np.ndarray
+    nodes: np.ndarray
     leaf_ptr: np.ndarray
     leaf_class: np.ndarray
     leaf_prob: np.ndarray
@@ -246,7 +250,8 @@ class CompactForest:
         if n_features > _MAX_FEATURES:
             raise ValueError(f"at most {_MAX_FEATURES} features are supported")
 
-        feats, thrs, rights, misses, roots = [], [], [], [], []
+        node_blocks: list[np.ndarray] = []
+        roots: list[int] = []
         ptr: list[int] = [0]
         leaf_cls: list[np.ndarray] = []
         leaf_p: list[np.ndarray] = []
@@ -261,41 +266,34 @@ class CompactForest:
             new_id[order] = np.arange(order.shape[0])
             left = t.children_left[order]
             is_leaf = left == -1
-            f = t.feature[order].astype(np.int16)
-            thr = round_down_float32(t.threshold[order])
-            r = np.where(is_leaf, 0, new_id[np.where(is_leaf, 0, t.children_right[order])])
-            miss = np.asarray(t.missing_go_to_left, dtype=np.uint8)[order]
+            block = np.zeros(order.shape[0], dtype=NODE_DTYPE)
+            internal = ~is_leaf
+            block["feature"][internal] = t.feature[order][internal]
+            block["threshold"][internal] = round_down_float32(t.threshold[order][internal])
+            block["right"][internal] = new_id[t.children_right[order][internal]] + offset
+            block["missing_left"][internal] = np.asarray(t.missing_go_to_left,
+                                                         dtype=np.uint8)[order][internal]
             vals = value[order]
             for i in np.flatnonzero(is_leaf):
                 nz = np.flatnonzero(vals[i])
                 if nz.shape[0] == 1 and vals[i, nz[0]] == 1.0:
-                    f[i] = LEAF_PURE
-                    r[i] = cmap[nz[0]]
+                    block["kind"][i] = LEAF_PURE
+                    block["right"][i] = cmap[nz[0]]
                 else:
-                    f[i] = LEAF_IMPURE
-                    r[i] = n_impure
+                    block["kind"][i] = LEAF_IMPURE
+                    block["right"][i] = n_impure
                     n_impure += 1
                     leaf_cls.append(cmap[nz].astype(np.int16))
                     leaf_p.append(vals[i, nz])
                     ptr.append(ptr[-1] + nz.shape[0])
-            thr[is_leaf] = 0.0
-            miss[is_leaf] = 0
-            internal = ~is_leaf
-            r[internal] += offset
             roots.append(offset)
-            feats.append(f)
-            thrs.append(thr)
-            rights.append(r)
-            misses.append(miss)
+            node_blocks.append(block)
             offset += order.shape[0]
             if offset > _MAX_NODES:
                 raise ValueError("forest too large for 32-bit node indices")
         arrays = {
             "roots": np.asarray(roots, dtype=np.int32),
-            "feature": np.concatenate(feats).astype(np.int16),
-            "threshold": np.concatenate(thrs).astype(np.float32),
-            "right": np.concatenate(rights).astype(np.int32),
-            "missing_left": np.concatenate(misses).astype(np.uint8),
+            "nodes": np.concatenate(node_blocks),
             "leaf_ptr": np.asarray(ptr, dtype=np.int32),
             "leaf_class": (
                 np.concatenate(leaf_cls) if leaf_cls else np.zeros(0, np.int16)
@@ -323,8 +321,9 @@ class CompactForest:
         if np.array_equal(new, self.classes):
             return self
         arrays = {name: np.array(arr) for name, arr in self._arrays.items()}
-        pure = arrays["feature"] == LEAF_PURE
-        arrays["right"][pure] = pos[arrays["right"][pure]]
+        right = arrays["nodes"]["right"]
+        pure = arrays["nodes"]["kind"] == LEAF_PURE
+        right[pure] = pos[right[pure]]
         arrays["leaf_class"] = pos[arrays["leaf_class"]].astype(np.int16)
         arrays["classes"] = new
         return CompactForest(arrays, self.n_features, backend=self.backend)
@@ -338,11 +337,8 @@ class CompactForest:
             if arr.dtype != dt or arr.ndim != 1:
                 raise BundleError(f"compact forest array {name!r}: expected 1-D {dt}, got "
                                   f"{arr.ndim}-D {arr.dtype}")
-        n_nodes = a["feature"].shape[0]
-        for name in ("threshold", "right", "missing_left"):
-            if a[name].shape[0] != n_nodes:
-                raise BundleError(f"compact forest array {name!r} has {a[name].shape[0]} "
-                                  f"entries, expected {n_nodes}")
+        nodes = a["nodes"]
+        n_nodes = nodes.shape[0]
         roots = a["roots"]
         n_classes = a["classes"].shape[0]
         if roots.shape[0] == 0 or n_nodes == 0 or n_classes == 0:
@@ -364,28 +360,32 @@ class CompactForest:
             raise BundleError("compact forest: leaf class index out of range")
         if nnz and not np.all(np.isfinite(a["leaf_prob"])):
             raise BundleError("compact forest: non-finite leaf probability")
-        feat = a["feature"]
-        right = a["right"].astype(np.int64)
+        feat = nodes["feature"]
+        kind = nodes["kind"]
+        right = nodes["right"].astype(np.int64)
         idx = np.arange(n_nodes, dtype=np.int64)
         tree_end = np.empty(n_nodes, dtype=np.int64)
         bounds = np.append(roots.astype(np.int64), n_nodes)
         for k in range(roots.shape[0]):
             tree_end[bounds[k] : bounds[k + 1]] = bounds[k + 1]
-        internal = feat >= 0
-        if np.any(feat < LEAF_PURE) or np.any(feat[internal] >= self.n_features):
+        if np.any(kind > LEAF_IMPURE):
+            raise BundleError("compact forest: unknown node kind")
+        internal = kind == INTERNAL
+        # Every node's feature is read by the branch-free step, leaves included.
+        if np.any(feat < 0) or np.any(feat >= self.n_features):
             raise BundleError("compact forest: split feature index out of range")
         # Children strictly after their parent and inside the same tree: traversal must end.
         if np.any(idx[internal] + 1 >= tree_end[internal]) or np.any(
             (right[internal] <= idx[internal] + 1) | (right[internal] >= tree_end[internal])
         ):
             raise BundleError("compact forest: child index out of range")
-        pure = feat == LEAF_PURE
+        pure = kind == LEAF_PURE
         if np.any((right[pure] < 0) | (right[pure] >= n_classes)):
             raise BundleError("compact forest: pure-leaf class out of range")
-        impure = feat == LEAF_IMPURE
+        impure = kind == LEAF_IMPURE
         if np.any((right[impure] < 0) | (right[impure] >= n_impure)):
             raise BundleError("compact forest: leaf row out of range")
-        if np.any(np.isnan(a["threshold"][internal])):
+        if np.any(np.isnan(nodes["threshold"][internal])):
             raise BundleError("compact forest: NaN split threshold")
 
     # ------------------------------------------------------------------ evaluation
@@ -456,7 +456,7 @@ class CompactForest:
         n = X32.shape[0]
         node = np.broadcast_to(self.roots, (n, self.n_trees)).copy()
         rows = np.broadcast_to(np.arange(n)[:, None], node.shape)
-        active = self.feature[node] >= 0
+        active = self.kind[node] == INTERNAL
         while active.any():
             nd = node[active]
             f = self.feature[nd].astype(np.intp)
@@ -464,7 +464,7 @@ class CompactForest:
             thr = self.threshold[nd]
             go_left = (v <= thr) | (np.isnan(v) & (self.missing_left[nd] == 1))
             node[active] = np.where(go_left, nd + 1, self.right[nd])
-            active = self.feature[node] >= 0
+            active = self.kind[node] == INTERNAL
         return node
 
     def _proba_numpy(self, X: np.ndarray, out: np.ndarray) -> None:
@@ -475,9 +475,8 @@ class CompactForest:
         ptr = self.leaf_ptr
         for t in range(self.n_trees):
             leaf = leaves[:, t]
-            f = self.feature[leaf]
             r = self.right[leaf]
-            pure = f == LEAF_PURE
+            pure = self.kind[leaf] == LEAF_PURE
             contrib = np.zeros_like(out)
             contrib[rows[pure], r[pure]] = 1.0
             imp_rows = rows[~pure]

@@ -1,12 +1,19 @@
 """Compiled kernels of :mod:`hexfault.forest` (numba, ``cache=True``).
 
 Importing this module fails if numba is missing; :mod:`hexfault.forest` then uses its numpy
-fallback. Kernels never allocate and never raise: they return a status code the Python wrapper
-turns into ``ValueError``, so the hot path stays one dispatch. ``fastmath`` is off on purpose:
-the results must round exactly like numpy/scikit-learn (no FMA contraction, IEEE NaN rules).
+fallback. Kernels never raise: they return a status code that the Python wrapper turns into
+``ValueError``, so the hot path stays one dispatch. ``fastmath`` is off on purpose: results
+must round exactly like numpy/scikit-learn (no FMA contraction, IEEE NaN rules).
 
-Array arguments follow the order of ``CompactForest._kernel_args``: ``roots, feature,
-threshold, right, missing_left, leaf_ptr, leaf_class, leaf_prob``.
+Why the traversal looks like this (measured, see ``docs/inference.md``): walking one tree at a
+time spends most of its time in mispredicted branches and in waiting for one node load after
+another. :func:`_walk` instead advances every still-active tree of the forest by one level per
+sweep with a branch-free step (``select`` instead of ``if``), so the node loads of different
+trees are independent and overlap in the memory system; trees that reached their leaf are
+compacted out of the active list.
+
+Array arguments follow ``CompactForest._kernel_args``: ``roots, nodes, leaf_ptr, leaf_class,
+leaf_prob`` (``nodes`` is the structured array of :data:`hexfault.forest.NODE_DTYPE`).
 """
 
 from __future__ import annotations
@@ -18,81 +25,122 @@ Array = np.ndarray
 
 _OPTS = {"cache": True, "nogil": True, "fastmath": False, "boundscheck": False}
 
-
-@njit(**_OPTS)
-def _leaf(x: Array, root: int, feature: Array, threshold: Array, right: Array,
-        missing_left: Array) -> int:
-    """Index of the leaf reached by row ``x`` (float64, cast to float32 like scikit-learn)."""
-    i = root
-    f = feature[i]
-    while f >= 0:
-        v = np.float32(x[f])
-        if v <= threshold[i]:
-            i = i + 1
-        elif v > threshold[i]:
-            i = right[i]
-        elif missing_left[i]:  # neither <= nor >: v is NaN
-            i = i + 1
-        else:
-            i = right[i]
-        f = feature[i]
-    return i
+_BLOCK = 64
+"""Rows walked in lockstep through one tree by the batch kernel."""
 
 
 @njit(**_OPTS)
-def _accumulate(i: int, feature: Array, right: Array, leaf_ptr: Array, leaf_class: Array,
-        leaf_prob: Array, out: Array) -> None:
+def _step(x: Array, nodes: Array, i: int) -> tuple[int, int]:
+    """``(next node, 1 if i was internal)`` for row ``x`` at node ``i``, branch-free.
+
+    A leaf stays where it is. ``x`` is float64 and compared as float32, like scikit-learn.
+    """
+    nd = nodes[i]
+    v = np.float32(x[nd.feature])
+    # v <= t: left; v > t: right; NaN (neither): the side learned by scikit-learn.
+    left = (v <= nd.threshold) | ((v != v) & (nd.missing_left != 0))
+    inner = nd.kind == 0
+    nxt = (i + 1) * left + nd.right * (1 - left)
+    return nxt * inner + i * (1 - inner), inner
+
+
+@njit(**_OPTS)
+def _walk(x: Array, roots: Array, nodes: Array, leaf: Array, active: Array) -> None:
+    """``leaf[t]`` = leaf reached by ``x`` in tree ``t``, all trees advanced in lockstep."""
+    n_act = roots.shape[0]
+    for t in range(n_act):
+        leaf[t] = roots[t]
+        active[t] = t
+    while n_act > 0:
+        # Compact the active list without a branch: a tree found at a leaf is not kept.
+        w = 0
+        for a in range(n_act):
+            t = active[a]
+            nxt, inner = _step(x, nodes, leaf[t])
+            leaf[t] = nxt
+            active[w] = t
+            w += inner
+        n_act = w
+
+
+@njit(**_OPTS)
+def _add_leaf(i: int, nodes: Array, leaf_ptr: Array, leaf_class: Array, leaf_prob: Array,
+              out: Array) -> None:
     """Add leaf ``i``'s class distribution to ``out`` (1-D, n_classes)."""
-    if feature[i] == -2:
-        out[right[i]] += 1.0
+    nd = nodes[i]
+    if nd.kind == 1:
+        out[nd.right] += 1.0
     else:
-        r = right[i]
-        for k in range(leaf_ptr[r], leaf_ptr[r + 1]):
+        for k in range(leaf_ptr[nd.right], leaf_ptr[nd.right + 1]):
             out[leaf_class[k]] += leaf_prob[k]
 
 
 @njit(**_OPTS)
-def _proba_into(x: Array, roots: Array, feature: Array, threshold: Array, right: Array,
-        missing_left: Array, leaf_ptr: Array, leaf_class: Array, leaf_prob: Array,
-        out: Array) -> None:
+def _proba_into(x: Array, roots: Array, nodes: Array, leaf_ptr: Array, leaf_class: Array,
+                leaf_prob: Array, out: Array) -> None:
+    """``out = P(class | x)``: sum of leaf distributions in tree order, then / n_trees."""
+    n_trees = roots.shape[0]
+    leaf = np.empty(n_trees, dtype=np.int64)
+    active = np.empty(n_trees, dtype=np.int64)
+    _walk(x, roots, nodes, leaf, active)
     for c in range(out.shape[0]):
         out[c] = 0.0
-    for t in range(roots.shape[0]):
-        i = _leaf(x, roots[t], feature, threshold, right, missing_left)
-        _accumulate(i, feature, right, leaf_ptr, leaf_class, leaf_prob, out)
-    n = np.float64(roots.shape[0])
+    for t in range(n_trees):  # tree order, as scikit-learn accumulates
+        _add_leaf(leaf[t], nodes, leaf_ptr, leaf_class, leaf_prob, out)
+    n = np.float64(n_trees)
     for c in range(out.shape[0]):
         out[c] = out[c] / n
 
 
 @njit(**_OPTS)
-def proba_one_checked(x: Array, roots: Array, feature: Array, threshold: Array, right: Array,
-        missing_left: Array, leaf_ptr: Array, leaf_class: Array, leaf_prob: Array,
-        out: Array) -> int:
-    """``out[:] = P(class | x)`` for one row; returns 1 (``out`` untouched) if ``x`` has inf."""
+def leaves_one(x: Array, roots: Array, nodes: Array, leaf: Array) -> None:
+    """``leaf[t]`` = node index of the leaf ``x`` reaches in tree ``t`` (for tests)."""
+    active = np.empty(roots.shape[0], dtype=np.int64)
+    _walk(x, roots, nodes, leaf, active)
+
+
+@njit(**_OPTS)
+def proba_one_checked(x: Array, roots: Array, nodes: Array, leaf_ptr: Array,
+                      leaf_class: Array, leaf_prob: Array, out: Array) -> int:
+    """``out = P(class | x)`` for one row; returns 1 (``out`` untouched) if ``x`` has inf."""
     for j in range(x.shape[0]):
         if np.isinf(x[j]):
             return 1
-    _proba_into(x, roots, feature, threshold, right, missing_left, leaf_ptr, leaf_class,
-                leaf_prob, out)
+    _proba_into(x, roots, nodes, leaf_ptr, leaf_class, leaf_prob, out)
     return 0
 
 
 @njit(**_OPTS)
-def proba_batch(X: Array, roots: Array, feature: Array, threshold: Array, right: Array,
-        missing_left: Array, leaf_ptr: Array, leaf_class: Array, leaf_prob: Array,
-        out: Array) -> None:
+def proba_batch(X: Array, roots: Array, nodes: Array, leaf_ptr: Array, leaf_class: Array,
+                leaf_prob: Array, out: Array) -> None:
     """``out`` (zeroed, n_rows x n_classes) = probabilities of every row of ``X``.
 
-    Tree-major loop: one tree's nodes stay in cache while all rows pass through it. Each
-    output cell still receives its trees' contributions in tree order, like scikit-learn.
+    Tree-major: one tree's nodes stay in cache while blocks of :data:`_BLOCK` rows walk it in
+    lockstep (branch-free, like :func:`_walk`). Each output cell still receives its trees'
+    contributions in tree order, like scikit-learn.
     """
     n_rows = X.shape[0]
+    pos = np.empty(_BLOCK, dtype=np.int64)
+    active = np.empty(_BLOCK, dtype=np.int64)
     for t in range(roots.shape[0]):
         root = roots[t]
-        for r in range(n_rows):
-            i = _leaf(X[r], root, feature, threshold, right, missing_left)
-            _accumulate(i, feature, right, leaf_ptr, leaf_class, leaf_prob, out[r])
+        for r0 in range(0, n_rows, _BLOCK):
+            m = min(_BLOCK, n_rows - r0)
+            n_act = m
+            for k in range(m):
+                pos[k] = root
+                active[k] = k
+            while n_act > 0:
+                w = 0
+                for a in range(n_act):
+                    k = active[a]
+                    nxt, inner = _step(X[r0 + k], nodes, pos[k])
+                    pos[k] = nxt
+                    active[w] = k
+                    w += inner
+                n_act = w
+            for k in range(m):
+                _add_leaf(pos[k], nodes, leaf_ptr, leaf_class, leaf_prob, out[r0 + k])
     n = np.float64(roots.shape[0])
     for r in range(n_rows):
         for c in range(out.shape[1]):
@@ -100,11 +148,20 @@ def proba_batch(X: Array, roots: Array, feature: Array, threshold: Array, right:
 
 
 @njit(**_OPTS)
+def _argmax(p: Array) -> int:
+    """First index of the maximum, like ``np.argmax``."""
+    best = 0
+    for c in range(1, p.shape[0]):
+        if p[c] > p[best]:
+            best = c
+    return best
+
+
+@njit(**_OPTS)
 def scaled_proba_one(x: Array, scale: Array, offset: Array, clip_lo: float, clip_hi: float,
-        do_clip: bool, xs: Array, roots: Array, feature: Array, threshold: Array, right: Array,
-        missing_left: Array, leaf_ptr: Array, leaf_class: Array, leaf_prob: Array,
-        out: Array) -> int:
-    """Stage-1 hot path: ``xs = x * scale + offset`` (MinMaxScaler.transform), then ``out``.
+                     do_clip: bool, xs: Array, roots: Array, nodes: Array, leaf_ptr: Array,
+                     leaf_class: Array, leaf_prob: Array, out: Array) -> int:
+    """Stage-1 hot path: ``xs = x * scale + offset`` (MinMaxScaler.transform), ``out = P1``.
 
     Returns ``argmax out`` (first maximum), or -1 if ``x`` or ``xs`` has a non-finite value.
     The multiply and the add round separately, exactly as MinMaxScaler's ``X *= scale_;
@@ -117,27 +174,18 @@ def scaled_proba_one(x: Array, scale: Array, offset: Array, clip_lo: float, clip
         s = v * scale[j]
         s = s + offset[j]
         if do_clip:
-            if s < clip_lo:
-                s = clip_lo
-            elif s > clip_hi:
-                s = clip_hi
+            s = min(max(s, clip_lo), clip_hi)
         if not np.isfinite(s):
             return -1
         xs[j] = s
-    _proba_into(xs, roots, feature, threshold, right, missing_left, leaf_ptr, leaf_class,
-                leaf_prob, out)
-    best = 0
-    for c in range(1, out.shape[0]):
-        if out[c] > out[best]:
-            best = c
-    return best
+    _proba_into(xs, roots, nodes, leaf_ptr, leaf_class, leaf_prob, out)
+    return _argmax(out)
 
 
 @njit(**_OPTS)
-def stacked_proba_one(xs: Array, p1: Array, roots: Array, feature: Array, threshold: Array,
-        right: Array, missing_left: Array, leaf_ptr: Array, leaf_class: Array, leaf_prob: Array,
-        xe: Array, out: Array) -> int:
-    """Stage-2 hot path: ``xe = [xs, p1]``, ``out = P2(class | xe)``; argmax or -1 if non-finite."""
+def stacked_proba_one(xs: Array, p1: Array, roots: Array, nodes: Array, leaf_ptr: Array,
+                      leaf_class: Array, leaf_prob: Array, xe: Array, out: Array) -> int:
+    """Stage-2 hot path: ``xe = [xs, p1]``, ``out = P2``; argmax, or -1 if non-finite input."""
     d = xs.shape[0]
     for j in range(d):
         if not np.isfinite(xs[j]):
@@ -147,10 +195,5 @@ def stacked_proba_one(xs: Array, p1: Array, roots: Array, feature: Array, thresh
         if not np.isfinite(p1[j]):
             return -1
         xe[d + j] = p1[j]
-    _proba_into(xe, roots, feature, threshold, right, missing_left, leaf_ptr, leaf_class,
-                leaf_prob, out)
-    best = 0
-    for c in range(1, out.shape[0]):
-        if out[c] > out[best]:
-            best = c
-    return best
+    _proba_into(xe, roots, nodes, leaf_ptr, leaf_class, leaf_prob, out)
+    return _argmax(out)

@@ -192,7 +192,7 @@ def test_feature_schema_mismatch_refused(saved: Path, tmp_path: Path) -> None:
         load_bundle(b)
 
 
-@pytest.mark.parametrize("victim", ["stage1/forest.threshold.npy", "stage2/forest.json",
+@pytest.mark.parametrize("victim", ["stage1/forest.nodes.npy", "stage2/forest.json",
                                     "stage1/forest.leaf_prob.npy"])
 def test_corrupted_or_truncated_files_refused(saved: Path, tmp_path: Path, victim: str) -> None:
     b = _copy(saved, tmp_path)

@@ -58,7 +58,7 @@ def test_random_forest_shapes(n_classes: int, params: dict) -> None:
     Xt, _ = _data(300, 6, n_classes, seed=99)
     _assert_same(cf, rf, Xt)
     if params.get("min_samples_split") == 10**6:
-        assert np.all(cf.feature < 0)  # every tree is one leaf
+        assert np.all(cf.kind != 0)  # every tree is one leaf
 
 
 def test_classes_missing_from_bootstrap_and_sample_weights() -> None:
@@ -176,6 +176,6 @@ def test_leaves_are_compact() -> None:
     cf = CompactForest.from_sklearn(rf)
     n_leaves = sum(int(e.tree_.n_leaves) for e in rf.estimators_)
     assert cf.n_nodes == sum(int(e.tree_.node_count) for e in rf.estimators_)
-    assert int((cf.feature == -2).sum()) + cf.leaf_ptr.shape[0] - 1 == n_leaves
+    assert int((cf.kind == 1).sum()) + cf.leaf_ptr.shape[0] - 1 == n_leaves
     dense_value_bytes = sum(e.tree_.value.nbytes for e in rf.estimators_)
     assert cf.nbytes < 0.15 * dense_value_bytes

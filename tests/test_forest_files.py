@@ -35,28 +35,28 @@ def test_round_trip_mmap_no_pickle(tmp_path: Path, fitted) -> None:
     for a in ARRAY_NAMES:  # plain arrays: loadable with pickle forbidden
         np.load(d / f"f.{a}.npy", allow_pickle=False)
     cf = CompactForest.load(d, "f", mmap=True)
-    assert isinstance(cf.feature, np.memmap) and not cf.feature.flags.writeable
+    assert isinstance(cf.nodes, np.memmap) and not cf.nodes.flags.writeable
     assert np.array_equal(cf.predict_proba(Xt), rf.predict_proba(Xt))
     cf2 = CompactForest.load(d, "f", mmap=False)
-    assert not isinstance(cf2.feature, np.memmap)
+    assert not isinstance(cf2.nodes, np.memmap)
     assert np.array_equal(cf2.predict_proba(Xt), rf.predict_proba(Xt))
 
 
 def test_truncated_file_refused(tmp_path: Path, fitted) -> None:
     d = _saved(tmp_path, fitted[0])
-    p = d / "f.threshold.npy"
+    p = d / "f.nodes.npy"
     p.write_bytes(p.read_bytes()[:-7])
-    with pytest.raises(BundleError, match=r"f\.threshold\.npy.*truncated"):
+    with pytest.raises(BundleError, match=r"f\.nodes\.npy.*truncated"):
         CompactForest.load(d, "f")
 
 
 def test_flipped_byte_refused(tmp_path: Path, fitted) -> None:
     d = _saved(tmp_path, fitted[0])
-    p = d / "f.right.npy"
+    p = d / "f.nodes.npy"
     raw = bytearray(p.read_bytes())
     raw[-3] ^= 0x40
     p.write_bytes(bytes(raw))
-    with pytest.raises(BundleError, match=r"f\.right\.npy.*SHA-256"):
+    with pytest.raises(BundleError, match=r"f\.nodes\.npy.*SHA-256"):
         CompactForest.load(d, "f")
 
 
@@ -96,15 +96,28 @@ def _rewrite(d: Path, name: str, arr: np.ndarray) -> None:
     (d / "f.json").write_text(json.dumps(h))
 
 
+def _field(name: str, func):
+    """Mutation of one field of the node records."""
+
+    def mutate(nodes: np.ndarray) -> np.ndarray:
+        nodes = nodes.copy()
+        nodes[name] = func(nodes[name], nodes["kind"])
+        return nodes
+
+    return mutate
+
+
 @pytest.mark.parametrize(
     "name,mutate,message",
     [
-        ("right", lambda a: np.where(a > 0, a + 10**6, a).astype(a.dtype), "out of range"),
-        ("right", lambda a: np.zeros_like(a), "out of range"),  # a cycle back to the root
-        ("feature", lambda a: np.where(a >= 0, 99, a).astype(a.dtype), "feature index"),
+        ("nodes", _field("right", lambda a, k: np.where(k == 0, a + 10**6, a)), "out of range"),
+        ("nodes", _field("right", lambda a, k: np.zeros_like(a)), "out of range"),  # a cycle
+        ("nodes", _field("feature", lambda a, k: np.where(k == 0, 99, a)), "feature index"),
+        ("nodes", _field("kind", lambda a, k: np.where(k == 1, 7, a)), "node kind"),
+        ("nodes", _field("kind", lambda a, k: np.zeros_like(a)), "out of range"),  # no leaves
         ("leaf_class", lambda a: a + 50, "class index"),
         ("roots", lambda a: a[::-1].copy(), "roots"),
-        ("threshold", lambda a: a.astype(np.float64), "expected 1-D"),
+        ("leaf_prob", lambda a: a.astype(np.float32), "expected 1-D"),
     ],
 )
 def test_structurally_invalid_arrays_refused_even_with_valid_hash(
@@ -112,8 +125,7 @@ def test_structurally_invalid_arrays_refused_even_with_valid_hash(
 ) -> None:
     d = _saved(tmp_path, fitted[0])
     arr = np.load(d / f"f.{name}.npy")
-    if name == "leaf_class" and arr.shape[0] == 0:
-        pytest.skip("no impure leaves")
+    assert arr.shape[0] > 0
     _rewrite(d, name, mutate(arr))
     with pytest.raises(BundleError, match=message):
         CompactForest.load(d, "f")
