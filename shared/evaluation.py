@@ -321,10 +321,28 @@ def run_benchmark(
                     if name == "TSRF":
                         xs = model[:-1].transform(x[sp.test])
                         _, _, stage = clf.predict_gated(xs)
+                        yt = y[sp.test]
+                        p1 = clf.stage1_proba(xs)
+                        pred1 = clf.classes_[p1.argmax(axis=1)]
+                        low = stage == 2
+                        pred2_low = (
+                            clf.classes_[clf.stage2_proba(xs[low], p1[low]).argmax(axis=1)]
+                            if low.any()
+                            else np.empty(0, dtype=yt.dtype)
+                        )
                         entry["tsrf"] = {
                             "theta": float(clf.theta_),
                             "beta": float(clf.beta),
-                            "stage2_share_test": float(np.mean(stage == 2)),
+                            "stage2_share_test": float(np.mean(low)),
+                            # What stage 2 adds: accuracy of stage 1 alone, and of each stage
+                            # on the rows the gate sends to stage 2.
+                            "stage1_only_test_accuracy": float(np.mean(pred1 == yt)),
+                            "low_conf_stage1_accuracy": (
+                                float(np.mean(pred1[low] == yt[low])) if low.any() else None
+                            ),
+                            "low_conf_stage2_accuracy": (
+                                float(np.mean(pred2_low == yt[low])) if low.any() else None
+                            ),
                             "stage2_share_val": float(clf.stage2_share_val_),
                             "best_round": int(clf.best_round_),
                             "history": clf.history_,
@@ -357,6 +375,12 @@ def _summarise(per_run: list[dict[str, Any]], models: Sequence[str]) -> dict[str
         s["fit_s"] = _mean_std([e["fit_s"] for e in entries])
         if name == "TSRF":
             s["theta"] = _mean_std([e["tsrf"]["theta"] for e in entries])
-            s["stage2_share_test"] = _mean_std([e["tsrf"]["stage2_share_test"] for e in entries])
+            for key in (
+                "stage2_share_test",
+                "stage1_only_test_accuracy",
+                "low_conf_stage1_accuracy",
+                "low_conf_stage2_accuracy",
+            ):
+                s[key] = _mean_std([e["tsrf"][key] for e in entries])
         out[name] = s
     return out

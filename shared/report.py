@@ -97,7 +97,10 @@ def markdown(results: dict[str, Any]) -> str:
             out += [
                 f"TSRF: theta {_ms(tsrf['theta'])}, share of test rows answered by stage 2 "
                 f"{_ms(tsrf['stage2_share_test'])} (beta "
-                f"{pr['runs'][[r['model'] for r in pr['runs']].index('TSRF')]['tsrf']['beta']}).",
+                f"{pr['runs'][[r['model'] for r in pr['runs']].index('TSRF')]['tsrf']['beta']}). "
+                f"Stage 1 alone: test accuracy {_ms(tsrf['stage1_only_test_accuracy'])}. On the "
+                f"rows sent to stage 2: stage-1 accuracy {_ms(tsrf['low_conf_stage1_accuracy'])}"
+                f", stage-2 accuracy {_ms(tsrf['low_conf_stage2_accuracy'])}.",
                 "",
             ]
         out += [

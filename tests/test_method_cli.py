@@ -57,6 +57,10 @@ def test_benchmark_all_protocols_writes_sane_report(runs_csv: Path, tmp_path: Pa
         assert s["std"] is not None and s["mean"] > 1.5 / 19, (proto, s)
         tsrf = [e for e in pr["runs"] if e["model"] == "TSRF"]
         assert all(0.0 < e["tsrf"]["stage2_share_test"] < 0.5 for e in tsrf)
+        for e in tsrf:
+            for key in ("stage1_only_test_accuracy", "low_conf_stage1_accuracy",
+                        "low_conf_stage2_accuracy"):
+                assert 0.0 <= e["tsrf"][key] <= 1.0, key
     # Group protocol really holds runs out: no test run appears in training.
     assert "runs held out" in res["protocols"]["group"]["split_note"]
     md = (out / "results.md").read_text()
