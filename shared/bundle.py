@@ -324,7 +324,7 @@ class _BundleMeta:
                               "n_features")
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Stage1Decision:
     """Stage-1 result for one sample.
 

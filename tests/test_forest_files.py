@@ -35,10 +35,11 @@ def test_round_trip_mmap_no_pickle(tmp_path: Path, fitted) -> None:
     for a in ARRAY_NAMES:  # plain arrays: loadable with pickle forbidden
         np.load(d / f"f.{a}.npy", allow_pickle=False)
     cf = CompactForest.load(d, "f", mmap=True)
-    assert isinstance(cf.nodes, np.memmap) and not cf.nodes.flags.writeable
+    # a read-only view of the mapped file (a plain ndarray: numba dispatches faster on it)
+    assert isinstance(cf.nodes.base, np.memmap) and not cf.nodes.flags.writeable
     assert np.array_equal(cf.predict_proba(Xt), rf.predict_proba(Xt))
     cf2 = CompactForest.load(d, "f", mmap=False)
-    assert not isinstance(cf2.nodes, np.memmap)
+    assert not isinstance(cf2.nodes.base, np.memmap) and cf2.nodes.flags.writeable
     assert np.array_equal(cf2.predict_proba(Xt), rf.predict_proba(Xt))
 
 
