@@ -27,7 +27,7 @@ from typing import TextIO
 
 import numpy as np
 from hexfault.errors import ConfigError
-from hexfault.simulator.sim import HEALTHY, HexapodSim, RunConfig, observe
+from hexfault.simulator.sim import HEALTHY, HexapodSim, RunConfig, Telemetry, observe
 from hexfault.telemetry import TelemetrySample
 
 log = logging.getLogger("hexfault.simulator.live")
@@ -138,6 +138,16 @@ class LiveStats:
     late_ticks: int = 0
 
 
+_AHEAD = 5  # ticks simulated ahead of emission (100 ms at 50 Hz)
+
+
+def _samples(tel: Telemetry, robot: str, seq0: int) -> list[TelemetrySample]:
+    cols = [tel.t, tel.x, tel.y, tel.z, tel.vx, tel.vy, tel.vz, tel.roll, tel.pitch, tel.yaw,
+            tel.rollspeed, tel.pitchspeed, tel.yawspeed, tel.gait_phase]  # fmt: skip
+    rows = np.column_stack(cols).tolist()
+    return [TelemetrySample(robot, r[0], seq0 + i, *r[1:]) for i, r in enumerate(rows)]
+
+
 def run_live(
     config: LiveSimConfig,
     stop: threading.Event,
@@ -174,10 +184,21 @@ def run_live(
     )
     wall0 = time.monotonic()
     k = 0
+    pending: list[TelemetrySample] = []
+    labels: list[int] = []
     while not stop.is_set() and (n_max is None or k < n_max):
-        tick = sim.tick()
-        tel = observe([tick], run.noise, rng)
-        t = float(tel.t[0])
+        if not pending:
+            # Simulate a short block ahead (the gait is open loop, nothing external steers it)
+            # and observe it in one go: far cheaper than tick by tick, same values.
+            n = _AHEAD if n_max is None else min(_AHEAD, n_max - k)
+            tel = observe([sim.tick() for _ in range(n)], run.noise, rng)
+            pending = _samples(tel, config.robot, k)
+            labels = tel.label.tolist()
+            pending.reverse()
+            labels.reverse()
+        sample = pending.pop()
+        label = int(labels.pop())
+        t = sample.t
         if config.speed > 0:
             delay = wall0 + t / config.speed - time.monotonic()
             if delay > 0:
@@ -188,25 +209,6 @@ def run_live(
         if heartbeat is not None and t >= next_hb_s - 1e-9:
             heartbeat()
             next_hb_s += 1.0
-        sample = TelemetrySample(
-            robot=config.robot,
-            t=t,
-            seq=k,
-            x=float(tel.x[0]),
-            y=float(tel.y[0]),
-            z=float(tel.z[0]),
-            vx=float(tel.vx[0]),
-            vy=float(tel.vy[0]),
-            vz=float(tel.vz[0]),
-            roll=float(tel.roll[0]),
-            pitch=float(tel.pitch[0]),
-            yaw=float(tel.yaw[0]),
-            rollspeed=float(tel.rollspeed[0]),
-            pitchspeed=float(tel.pitchspeed[0]),
-            yawspeed=float(tel.yawspeed[0]),
-            gait_phase=float(tel.gait_phase[0]),
-        )
-        label = int(tel.label[0])
         if truth_sink is not None and (label != last_label or t >= next_truth_s - 1e-9):
             truth_sink(TruthRecord(config.robot, t, label, mode, onset))
             last_label = label

@@ -166,6 +166,8 @@ class HexapodSim:
             self._ctrl_per_tick = round(config.telemetry_period_ms / 2)
         self._steps_per_ctrl = round(self._ctrl_dt / PHYSICS_DT_S)
         self._ctrl_index = 0  # control updates done since simulation start
+        self._tcache = np.empty((0, N_JOINTS))
+        self._tcache_first = 0
         self._tick_index = 0  # telemetry ticks emitted
         self.fault_active = False
         self._place_robot()
@@ -244,12 +246,25 @@ class HexapodSim:
     def _sim_time_of_ctrl(self, k: np.ndarray | int) -> np.ndarray:
         return np.asarray(k, dtype=float) * self._ctrl_dt
 
+    def _targets(self, first: int, n: int) -> np.ndarray:
+        """Joint targets of control updates ``first .. first + n - 1``, tabled in blocks.
+
+        Computing the gait for many updates at once is much cheaper than one at a time (the
+        live path asks for two per telemetry tick); the values are the same either way.
+        """
+        c0 = self._tcache_first
+        if first < c0 or first + n > c0 + self._tcache.shape[0]:
+            span = max(n, 256)
+            self._tcache = self.gait.targets(self._sim_time_of_ctrl(np.arange(first, first + span)))
+            self._tcache_first = c0 = first
+        return self._tcache[first - c0 : first - c0 + n]
+
     def _run_controls(self, n: int) -> None:
         if n <= 0:
             return
         m, d = self.model, self.data
         t = self._sim_time_of_ctrl(np.arange(self._ctrl_index, self._ctrl_index + n))
-        targets = self.gait.targets(t)
+        targets = self._targets(self._ctrl_index, n)
         fault = self.config.fault
         onset_sim = None if fault is None else fault.onset_s + self.config.settle_s
         for i in range(n):

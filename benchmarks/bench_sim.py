@@ -1,0 +1,135 @@
+"""Simulator speed: times real time per core, live path per tick, and a full data set on 2 cores.
+
+Writes ``benchmarks/results/sim.json``. Run: ``.venv/bin/python benchmarks/bench_sim.py``
+(``--quick`` for a smaller data set when iterating; the README quotes the full run).
+
+Measured:
+* ``per_core``: one 60 s run simulated on one core (``simulate_run``: physics at 2 ms, control
+  at 10 ms, 50 Hz telemetry, noise), flat and rough terrain, as simulated seconds per wall
+  second (target >= 50x);
+* ``live_tick``: the live path (``run_live`` at ``--speed 0``, one observe per tick) into a
+  MAVLink sender writing a tlog, times real time;
+* ``dataset``: ``simulate_dataset`` of 19 classes x 10 runs x 60 s (realistic preset) with 2
+  worker processes, wall time (target < 300 s), and the rows it produced.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import os
+import platform
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+
+def machine() -> dict[str, object]:
+    """Machine facts stored with the numbers."""
+    load = os.getloadavg() if hasattr(os, "getloadavg") else None
+    return {
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "processor": platform.processor() or platform.machine(),
+        "cpu_count": os.cpu_count(),
+        "mujoco": mujoco.__version__,
+        "numpy": np.__version__,
+        "load_average_at_start": load,
+    }
+
+
+def per_core(duration_s: float, terrain: str) -> dict[str, float]:
+    from dataclasses import replace
+
+    from hexfault.simulator.presets import run_config
+    from hexfault.simulator.sim import simulate_run
+
+    cfg = replace(run_config("realistic", 7, 0, seed=1, duration_s=duration_s), terrain=terrain)
+    t0 = time.perf_counter()
+    tel = simulate_run(cfg, duration_s)
+    wall = time.perf_counter() - t0
+    simulated = duration_s + cfg.settle_s
+    return {
+        "terrain": terrain,
+        "simulated_s": simulated,
+        "wall_s": round(wall, 3),
+        "x_real_time": round(simulated / wall, 1),
+        "samples": int(tel.t.size),
+    }
+
+
+def live_tick(duration_s: float) -> dict[str, float]:
+    from hexfault.simulator.live import LiveSimConfig, run_live
+    from hexfault.simulator.mavlink_io import MavlinkSender
+    from hexfault.simulator.presets import run_config
+
+    cfg = run_config("realistic", 7, 0, seed=1, duration_s=duration_s)
+    with tempfile.TemporaryDirectory() as tmp:
+        with MavlinkSender(None, 1, Path(tmp) / "b.tlog") as sender:
+            stats = run_live(
+                LiveSimConfig(run=cfg, speed=0.0, duration_s=duration_s),
+                threading.Event(),
+                sender.send_sample,
+                heartbeat=sender.heartbeat,
+            )
+    return {
+        "simulated_s": stats.sim_time_s,
+        "wall_s": round(stats.wall_time_s, 3),
+        "x_real_time": round(stats.sim_time_s / stats.wall_time_s, 1),
+        "us_per_tick": round(1e6 * stats.wall_time_s / stats.samples, 1),
+    }
+
+
+def dataset(runs_per_class: int, duration_s: float, jobs: int) -> dict[str, float]:
+    from hexfault.simulator.dataset import simulate_dataset
+
+    t0 = time.perf_counter()
+    ds = simulate_dataset("realistic", runs_per_class, duration_s, seed=0, jobs=jobs)
+    wall = time.perf_counter() - t0
+    simulated = 19 * runs_per_class * duration_s
+    return {
+        "classes": 19,
+        "runs_per_class": runs_per_class,
+        "duration_s": duration_s,
+        "jobs": jobs,
+        "wall_s": round(wall, 1),
+        "rows": int(ds.n),
+        "aggregate_x_real_time": round(simulated / wall, 1),
+        "target_wall_s": 300,
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="2 runs per class instead of 10")
+    ap.add_argument("--out", default=str(Path(__file__).with_name("results") / "sim.json"))
+    args = ap.parse_args()
+    result: dict[str, object] = {
+        "benchmark": "sim",
+        "date_utc": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
+        "machine": machine(),
+        "note": (
+            "The machine is shared by other work while this runs; load_average_at_start says "
+            "how busy it was. Wall times include worker start-up."
+        ),
+    }
+    result["per_core"] = [per_core(60.0, "flat"), per_core(60.0, "rough")]
+    print(json.dumps(result["per_core"]), file=sys.stderr)
+    result["live_tick"] = live_tick(30.0)
+    print(json.dumps(result["live_tick"]), file=sys.stderr)
+    result["dataset"] = dataset(2 if args.quick else 10, 60.0, 2)
+    print(json.dumps(result["dataset"]), file=sys.stderr)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
+    print(f"wrote {args.out}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
