@@ -1,0 +1,349 @@
+"""The featurizer service: robot telemetry in, model feature vectors out.
+
+Sources:
+
+- ``mavlink:<url>``: MAVLink 2 from one robot through pymavlink (``udpin:HOST:PORT``, a serial
+  device, or a ``.tlog`` file), read by :class:`hexfault.simulator.mavlink_io.TelemetryReader`.
+  Every sample is also published on ``hexfault/<robot>/telemetry`` (the recorder keeps it and
+  ``hexfault replay`` can feed it back through ``--source zenoh``).
+- ``zenoh``: :class:`~hexfault.messages.Telemetry` on ``hexfault/<robot>/telemetry`` of the
+  given robots, or of every robot (``hexfault/*/telemetry``); state is kept per robot.
+
+Per robot a :class:`hexfault.featurize.StreamingFeaturizer` (the same code that builds the
+training rows) receives every sample. A :class:`~hexfault.messages.Features` vector is
+published on ``hexfault/<robot>/features`` at the first sample at least ``1 / rate`` s of
+*source* time after the previous vector, computed at that sample. Counting in source time (not
+wall time) makes the output a pure function of the telemetry: a replay of a recording gives
+the very same vectors, hence the same decisions. The vector carries that sample's
+``t_ingest_ns`` (when it entered hexfault), from which the pipeline latency is measured.
+
+Bad telemetry (not msgpack, wrong fields, NaN, a robot id that disagrees with its key, a sample
+not newer than the previous one) is dropped and counted (``dropped_bad_input``), never fatal.
+A sample more than :data:`RESTART_BACKWARDS_S` older than the previous one starts the robot's
+history over (a new run or a looping replay), counted in ``restarts``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import logging
+import threading
+import time
+from dataclasses import dataclass
+
+import zenoh
+from hexfault import keys, zconf
+from hexfault.bundle import read_manifest
+from hexfault.errors import ConfigError, PayloadError
+from hexfault.featurize import FEATURE_SETS, StreamingFeaturizer, columns_of
+from hexfault.featurizer.config import DEFAULT_RATE_HZ, FeaturizerConfig
+from hexfault.messages import Features, Telemetry
+from hexfault.pipeline_cli import ZenohOptions, default_instance
+from hexfault.service import ServiceRuntime
+from hexfault.telemetry import TelemetrySample
+
+log = logging.getLogger("hexfault.featurizer")
+
+SERVICE = "featurizer"
+RESTART_BACKWARDS_S = 1.0
+"""Source time going back more than this (s) restarts the robot's history."""
+_EMIT_EPS_S = 1e-6
+
+
+@dataclass
+class _Counts:
+    pushed: int = 0
+    dropped: int = 0
+
+
+class RobotStream:
+    """Feature state of one robot: push samples, get a :class:`Features` when one is due."""
+
+    def __init__(
+        self,
+        robot: str,
+        feature_set: str,
+        sample_interval_s: float,
+        rate_hz: float,
+        window_s: float | None = None,
+    ) -> None:
+        self.robot = robot
+        self.feature_set = feature_set
+        self.sample_interval_s = sample_interval_s
+        self.window_s = window_s
+        self.period_s = 1.0 / rate_hz
+        self.lock = threading.Lock()
+        self.restarts = 0
+        self._new()
+
+    def _new(self) -> None:
+        self.sf = StreamingFeaturizer(self.feature_set, self.sample_interval_s, self.window_s)
+        self.next_t: float | None = None
+        self.last_t: float | None = None
+
+    def push(self, sample: TelemetrySample, t_ingest_ns: int) -> tuple[Features | None, bool]:
+        """Add one sample; returns ``(vector or None, accepted)``."""
+        with self.lock:
+            if self.last_t is not None and sample.t < self.last_t - RESTART_BACKWARDS_S:
+                log.info("robot %s: source time went back %.3f s -> %.3f s: starting over",
+                         self.robot, self.last_t, sample.t)
+                self.restarts += 1
+                self._new()
+            c = self.sf.counters
+            before = c["dropped_bad"] + c["dropped_order"]
+            self.sf.push(sample)
+            if c["dropped_bad"] + c["dropped_order"] != before:
+                return None, False
+            self.last_t = sample.t
+            if self.next_t is not None and sample.t < self.next_t - _EMIT_EPS_S:
+                return None, True
+            fv = self.sf.features_now()
+            if fv is None:
+                return None, True  # not computable yet (history too short): try next sample
+            self.next_t = sample.t + self.period_s
+            return (
+                Features(robot=self.robot, t=fv.t, seq=fv.seq, feature_set=fv.feature_set,
+                         values=fv.values.tolist(), t_ingest_ns=t_ingest_ns),
+                True,
+            )
+
+
+class Featurizer:
+    """Per-robot streams plus publication; thread-safe; :meth:`on_sample` never raises."""
+
+    def __init__(self, config: FeaturizerConfig, session: zenoh.Session,
+                 runtime: ServiceRuntime) -> None:
+        self.config = config
+        self.session = session
+        self.rt = runtime
+        self._streams: dict[str, RobotStream] = {}
+        self._feature_pubs: dict[str, zenoh.Publisher] = {}
+        self._telemetry_pubs: dict[str, zenoh.Publisher] = {}
+        self._lock = threading.Lock()
+        self.robots = frozenset(config.robots)
+
+    def _stream(self, robot: str) -> RobotStream:
+        s = self._streams.get(robot)
+        if s is None:
+            with self._lock:
+                s = self._streams.get(robot)
+                if s is None:
+                    c = self.config
+                    s = RobotStream(robot, c.feature_set, c.sample_interval_s, c.rate_hz,
+                                    c.window_s)
+                    self._feature_pubs[robot] = self.rt.track(self.session.declare_publisher(
+                        keys.features(robot), encoding=Features.encoding()))
+                    self._streams[robot] = s
+                    log.info("robot %s: first telemetry sample", robot)
+        return s
+
+    def telemetry_publisher(self, robot: str) -> zenoh.Publisher:
+        """The publisher of ``hexfault/<robot>/telemetry`` (MAVLink source)."""
+        pub = self._telemetry_pubs.get(robot)
+        if pub is None:
+            pub = self.rt.track(self.session.declare_publisher(
+                keys.telemetry(robot), encoding=Telemetry.encoding()))
+            self._telemetry_pubs[robot] = pub
+        return pub
+
+    def on_sample(self, sample: TelemetrySample, t_ingest_ns: int, where: str) -> None:
+        """Featurize one sample of ``sample.robot`` and publish a vector when one is due."""
+        rt = self.rt
+        rt.incr("received")
+        if self.robots and sample.robot not in self.robots:
+            rt.incr("dropped_other_robot")
+            return
+        stream = self._stream(sample.robot)
+        try:
+            feats, accepted = stream.push(sample, t_ingest_ns)
+        except Exception as exc:  # noqa: BLE001 - a feature bug must not stop the robot's stream
+            rt.bad_input(where, f"featurizer failed: {exc!r}")
+            return
+        rt.set("restarts", sum(s.restarts for s in self._streams.values()))
+        if not accepted:
+            rt.bad_input(where, f"sample seq {sample.seq} t={sample.t} is non-finite or not "
+                         "newer than the previous one")
+            return
+        if feats is None:
+            return
+        try:
+            self._feature_pubs[sample.robot].put(feats.to_bytes())
+        except Exception as exc:  # noqa: BLE001 - session closing
+            rt.incr("publish_failed")
+            log.warning("could not publish features of %s: %s", sample.robot, exc)
+            return
+        rt.incr("published")
+
+    def on_zenoh(self, sample: zenoh.Sample) -> None:
+        """Subscriber callback for ``hexfault/<robot>/telemetry``."""
+        key = str(sample.key_expr)
+        try:
+            msg = Telemetry.from_bytes(sample.payload)
+            parsed = keys.parse_robot_key(key)
+            if parsed is None or parsed != (msg.robot, keys.TELEMETRY):
+                raise PayloadError(f"telemetry of robot {msg.robot!r} arrived on key {key!r}")
+        except PayloadError as exc:
+            self.rt.incr("received")
+            self.rt.bad_input(key, exc)
+            return
+        self.on_sample(msg.to_sample(), msg.t_ingest_ns, key)
+
+
+def _mavlink_loop(url: str, robot: str, fz: Featurizer, rt: ServiceRuntime, what: str,
+                  ended: threading.Event) -> None:
+    """Read MAVLink until stopped or the source ends (a finished ``.tlog``)."""
+    from hexfault.simulator.mavlink_io import TelemetryReader
+
+    pub = fz.telemetry_publisher(robot) if fz.config.publish_telemetry else None
+    key = keys.telemetry(robot)
+    reader = None
+    try:
+        reader = TelemetryReader(url, robot)
+        fz.reader = reader  # type: ignore[attr-defined]  # main() closes it to unblock us
+        for sample in reader:
+            if rt.stop.is_set():
+                break
+            t_ingest = time.time_ns()
+            rt.seen(what)
+            if pub is not None:
+                try:
+                    msg = Telemetry.from_sample(sample, t_ingest)
+                except PayloadError as exc:  # NaN in a field: counted in on_sample below
+                    log.debug("not republishing sample %d: %s", sample.seq, exc)
+                else:
+                    pub.put(msg.to_bytes())
+                    rt.incr("telemetry_published")
+            fz.on_sample(sample, t_ingest, key)
+        log.info("MAVLink source %s ended", url)
+    except Exception as exc:  # noqa: BLE001 - report and stop the service cleanly
+        if not rt.stop.is_set():
+            log.error("MAVLink source %s failed: %s", url, exc)
+    finally:
+        if reader is not None:
+            with contextlib.suppress(Exception):
+                reader.close()
+        ended.set()
+
+
+def main(config: FeaturizerConfig) -> int:
+    """Run the featurizer until SIGINT/SIGTERM (or the end of a ``.tlog``); returns 0."""
+    columns_of(config.feature_set)  # raises ConfigError on an unknown set
+    for r in config.robots:
+        keys.validate_robot_id(r)
+    mavlink_url = None
+    if config.source.startswith("mavlink:"):
+        mavlink_url = config.source[len("mavlink:"):]
+        if len(config.robots) != 1 or not mavlink_url:
+            raise ConfigError("a MAVLink source needs a URL and exactly one --robot")
+    elif config.source != "zenoh":
+        raise ConfigError(f"unknown source {config.source!r}: use 'zenoh' or 'mavlink:<url>'")
+    if not config.rate_hz > 0:
+        raise ConfigError("--rate must be > 0 Hz")
+    zc = config.zenoh.to_config()
+    with zconf.open_session(zc) as session:
+        rt = ServiceRuntime(SERVICE, config.instance, session, config.health_period_s)
+        try:
+            rt.install_signal_handlers()
+            fz = Featurizer(config, session, rt)
+            ended = threading.Event()
+            if mavlink_url is not None:
+                what = f"MAVLink telemetry from {mavlink_url}"
+                rt.expect(what, config.expect_within_s)
+                thread = threading.Thread(
+                    target=_mavlink_loop, name="mavlink",
+                    args=(mavlink_url, config.robots[0], fz, rt, what, ended), daemon=True,
+                )
+                thread.start()
+            else:
+                sub_keys = [keys.telemetry(r) for r in config.robots] or [keys.ALL_TELEMETRY]
+                what = f"telemetry on {', '.join(sub_keys)}"
+                rt.expect(what, config.expect_within_s)
+
+                def on_zenoh(sample: zenoh.Sample) -> None:
+                    rt.seen(what)
+                    fz.on_zenoh(sample)
+
+                for k in sub_keys:
+                    rt.track(session.declare_subscriber(k, on_zenoh))
+                thread = None
+            log.info("featurizer: %s -> %s features (interval %.3f s) at %.1f Hz per robot",
+                     config.source, config.feature_set, config.sample_interval_s,
+                     config.rate_hz)
+            while not rt.stop.wait(0.2):
+                if ended.is_set():
+                    break
+            rt.set_state("stopping")
+            reader = getattr(fz, "reader", None)
+            if reader is not None:
+                with contextlib.suppress(Exception):
+                    reader.close()
+            if thread is not None:
+                thread.join(timeout=3.0)
+        finally:
+            rt.close()
+    return 0
+
+
+def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
+    """Flags of the featurizer (``python -m hexfault.featurizer`` and ``hexfault featurizer``)."""
+    if parser is None:
+        parser = argparse.ArgumentParser(prog="python -m hexfault.featurizer")
+    parser.description = (
+        "Turn robot telemetry into the model's feature vectors: reads MAVLink "
+        "(--source mavlink:udpin:127.0.0.1:14550, a serial device or a .tlog) or "
+        "hexfault/<robot>/telemetry on Zenoh (--source zenoh), and publishes feature vectors "
+        "on hexfault/<robot>/features at --rate Hz of source time."
+    )
+    zconf.add_service_args(parser, robot="many", model=True)
+    parser.add_argument(
+        "--source", default="zenoh", metavar="SRC",
+        help="'zenoh' (default) or 'mavlink:<pymavlink url>' (then exactly one --robot)",
+    )
+    parser.add_argument("--feature-set", choices=FEATURE_SETS, default=None,
+                        help="feature set (default: the model's, else paper)")
+    parser.add_argument("--sample-interval", type=float, default=None, metavar="S",
+                        help="sample interval, s (default: the model's, else 1.0)")
+    parser.add_argument("--rate", type=float, default=DEFAULT_RATE_HZ, metavar="HZ",
+                        help=f"feature vectors per second per robot (default {DEFAULT_RATE_HZ})")
+    parser.add_argument("--window", type=float, default=None, metavar="S",
+                        help="longest extended-feature window, s (default: the featurizer's)")
+    parser.add_argument("--no-publish-telemetry", action="store_true",
+                        help="with a MAVLink source, do not republish samples on Zenoh")
+    parser.add_argument("--instance", default=None, metavar="NAME",
+                        help="name in health/liveliness keys (default: the robot id)")
+    parser.add_argument("--expect-within", type=float, default=5.0, metavar="S",
+                        help="report 'starved' when no telemetry came for S s (default 5)")
+    parser.add_argument("--health-period", type=float, default=1.0, metavar="S",
+                        help="health publication period, s (default 1)")
+    return parser
+
+
+def config_from_args(
+    args: argparse.Namespace, parser: argparse.ArgumentParser
+) -> FeaturizerConfig:
+    """Merge ``--config`` into the flags and build a :class:`FeaturizerConfig`."""
+    zconf.apply_config_file(args, parser)
+    feature_set, interval = args.feature_set, args.sample_interval
+    if args.model:
+        manifest = read_manifest(args.model)
+        feature_set = feature_set or str(manifest["feature_set"])
+        interval = interval or float(manifest["sample_interval_s"])
+        if feature_set != manifest["feature_set"]:
+            raise ConfigError(f"--feature-set {feature_set} but the model uses "
+                              f"{manifest['feature_set']}")
+    robots = args.robot or []
+    if isinstance(robots, str):
+        robots = [robots]
+    for r in robots:
+        keys.validate_robot_id(r)
+    if args.expect_within <= 0 or args.health_period <= 0:
+        raise ConfigError("--expect-within and --health-period must be > 0")
+    instance = args.instance or (robots[0] if len(robots) == 1 else default_instance(SERVICE))
+    return FeaturizerConfig(
+        source=args.source, robots=list(robots), feature_set=feature_set or "paper",
+        sample_interval_s=interval or 1.0, model=args.model, rate_hz=args.rate,
+        window_s=args.window, publish_telemetry=not args.no_publish_telemetry,
+        instance=instance, zenoh=ZenohOptions.from_args(args),
+        expect_within_s=args.expect_within, health_period_s=args.health_period,
+    )

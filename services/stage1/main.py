@@ -1,0 +1,447 @@
+"""The stage-1 service: P1 for every feature vector, theta gating, async stage-2 escalation.
+
+For every :class:`~hexfault.messages.Features` on ``hexfault/<robot>/features`` it computes
+``P1`` with the stage-1 half of the bundle and publishes exactly one
+:class:`~hexfault.messages.Decision` on ``hexfault/<robot>/fault``:
+
+- ``max P1 > theta``: the stage-1 answer at once (``stage: 1``);
+- otherwise, if a stage-2 worker is alive (liveliness tokens ``hexfault/alive/stage2/*``), an
+  escalation query ``hexfault/<robot>/escalation`` (target ``BEST_MATCHING``: one worker) with
+  a deadline; the reply becomes the decision (``stage: 2``). The query is asynchronous (a
+  callback handler), so the subscriber thread never waits for stage 2;
+- no worker alive: the stage-1 answer at once, ``degraded: true``, reason
+  ``no-stage2-worker``; a timeout or an error reply: the stage-1 answer, degraded, reason
+  ``stage2-timeout`` / ``stage2-error``.
+
+Each open escalation is finalised exactly once under a lock (the first of: a reply, an error,
+the end of the query, a local expiry a little after the deadline, or shutdown), so every
+accepted feature vector gets exactly one decision. Input that cannot be scored (bad msgpack,
+NaN, a robot id that disagrees with its key, another feature set or width than the model's) is
+counted and logged and gets no decision.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import zenoh
+from hexfault import keys, zconf
+from hexfault.bundle import Stage1Decision, Stage1Model, load_stage1
+from hexfault.errors import ConfigError, PayloadError
+from hexfault.messages import Decision, Escalation, Features, Stage2Reply, decision_for
+from hexfault.pipeline_cli import ZenohOptions, default_instance
+from hexfault.service import ServiceRuntime
+from hexfault.stage1.config import DEFAULT_STAGE2_TIMEOUT_S, Stage1Config
+
+log = logging.getLogger("hexfault.stage1")
+
+SERVICE = "stage1"
+#: Extra time after the Zenoh deadline before an escalation is expired locally, s.
+EXPIRY_GRACE_S = 0.5
+
+
+@dataclass
+class _Pending:
+    """One open escalation (times: ``sent`` monotonic s)."""
+
+    id: int
+    feats: Features
+    s1: Stage1Decision
+    sent: float
+    done: bool = False
+
+
+class _RateLimitedLog:
+    """Log a recurring warning at most once per ``period_s`` s, with the count since."""
+
+    def __init__(self, period_s: float = 1.0) -> None:
+        self.period_s = period_s
+        self._last: dict[str, float] = {}
+        self._n: dict[str, int] = {}
+
+    def warn(self, kind: str, msg: str, *args: object) -> None:
+        now = time.monotonic()
+        self._n[kind] = self._n.get(kind, 0) + 1
+        if now - self._last.get(kind, -1e9) >= self.period_s:
+            self._last[kind] = now
+            log.warning(msg + " (%d so far)", *args, self._n[kind])
+
+
+class Gate:
+    """The stage-1 decision logic, independent of how messages travel.
+
+    Args:
+        model: the stage-1 half of a bundle.
+        runtime: counters (and the stop event) of the service.
+        publish: sends one :class:`Decision` (to ``hexfault/<robot>/fault``).
+        escalate: sends one :class:`Escalation` and calls ``on_reply(ok_bytes | None,
+            err_text | None)`` per reply and ``on_done()`` when the query ends; must not block.
+        stage2_alive: True while at least one stage-2 worker's liveliness token exists.
+        robots: accepted robot ids (empty: any).
+    """
+
+    def __init__(
+        self,
+        model: Stage1Model,
+        runtime: ServiceRuntime,
+        publish: Callable[[Decision], None],
+        escalate: Callable[[Escalation, Callable[[bytes | None, str | None], None],
+                            Callable[[], None]], None],
+        stage2_alive: Callable[[], bool],
+        timeout_s: float = DEFAULT_STAGE2_TIMEOUT_S,
+        robots: frozenset[str] = frozenset(),
+    ) -> None:
+        self.model = model
+        self.rt = runtime
+        self.publish = publish
+        self.escalate = escalate
+        self.stage2_alive = stage2_alive
+        self.timeout_s = float(timeout_s)
+        self.robots = robots
+        self._lock = threading.Lock()
+        self._pending: dict[int, _Pending] = {}
+        self._ids = itertools.count()
+        self._warn = _RateLimitedLog()
+
+    # -- input ---------------------------------------------------------------------------
+    def on_features(self, key: str, payload: object) -> None:
+        """Handle one feature vector (never raises)."""
+        rt = self.rt
+        rt.incr("received")
+        try:
+            feats = Features.from_bytes(payload)
+            parsed = keys.parse_robot_key(key)
+            if parsed is None or parsed != (feats.robot, keys.FEATURES):
+                raise PayloadError(f"features of robot {feats.robot!r} arrived on key {key!r}")
+        except PayloadError as exc:
+            rt.bad_input(key, exc)
+            return
+        if self.robots and feats.robot not in self.robots:
+            rt.incr("dropped_other_robot")
+            return
+        m = self.model
+        if feats.feature_set != m.feature_set or len(feats.values) != m.n_features:
+            rt.incr("dropped_mismatch")
+            self._warn.warn(
+                "mismatch", "dropped features of %s: feature set %r with %d values, model %s "
+                "wants %r with %d", feats.robot, feats.feature_set, len(feats.values),
+                m.model_id, m.feature_set, m.n_features,
+            )
+            return
+        try:
+            s1 = m.decide_one(np.asarray(feats.values, dtype=np.float64))
+        except ValueError as exc:  # non-finite after scaling: count, never crash
+            rt.bad_input(key, exc)
+            return
+        if not s1.escalate:
+            self._decide(feats, s1.label, s1.confidence, stage=1)
+            return
+        if not self.stage2_alive():
+            self._decide(feats, s1.label, s1.confidence, stage=1, reason="no-stage2-worker")
+            return
+        self._send(feats, s1)
+
+    def _send(self, feats: Features, s1: Stage1Decision) -> None:
+        entry = _Pending(next(self._ids), feats, s1, time.monotonic())
+        with self._lock:
+            self._pending[entry.id] = entry
+            depth = len(self._pending)
+        self.rt.set("queue_depth", depth)
+        esc = Escalation(robot=feats.robot, t=feats.t, seq=feats.seq, model=self.model.model_id,
+                         xs=s1.xs.tolist(), p1=s1.p1.tolist(), t_ingest_ns=feats.t_ingest_ns)
+        self.rt.incr("escalated")
+        try:
+            self.escalate(
+                esc,
+                lambda ok, err, e=entry: self._on_reply(e, ok, err),
+                lambda e=entry: self._on_done(e),
+            )
+        except Exception as exc:  # Zenoh refused the query: answer alone now
+            self._warn.warn("send", "escalation of %s/%d could not be sent: %s", feats.robot,
+                            feats.seq, exc)
+            self._finish(entry, reason="stage2-error")
+
+    # -- stage-2 outcomes ----------------------------------------------------------------------
+    def _on_reply(self, entry: _Pending, ok: bytes | None, err: str | None) -> None:
+        if ok is None:
+            text = err or ""
+            reason = "stage2-timeout" if "timeout" in text.lower() else "stage2-error"
+            if reason == "stage2-error":
+                self._warn.warn("err", "stage 2 answered %s/%d with an error: %s",
+                                entry.feats.robot, entry.feats.seq, text[:200])
+            self._finish(entry, reason=reason)
+            return
+        try:
+            rep = Stage2Reply.from_bytes(ok)
+            if rep.robot != entry.feats.robot or rep.seq != entry.feats.seq:
+                raise PayloadError(f"reply for {rep.robot}/{rep.seq}")
+            if rep.model != self.model.model_id:
+                raise PayloadError(f"reply from model {rep.model}")
+        except PayloadError as exc:
+            self.rt.incr("stage2_bad_reply")
+            self._warn.warn("bad", "bad stage-2 reply to %s/%d: %s", entry.feats.robot,
+                            entry.feats.seq, exc)
+            self._finish(entry, reason="stage2-error")
+            return
+        self._finish(entry, label=rep.label, confidence=rep.confidence, stage=2)
+
+    def _on_done(self, entry: _Pending) -> None:
+        # The query ended with no usable reply: nobody matched (the last worker just left).
+        self._finish(entry, reason="no-stage2-worker")
+
+    def expire(self, now: float | None = None) -> int:
+        """Finish escalations open longer than deadline + grace (a lost reply); return count."""
+        now = time.monotonic() if now is None else now
+        limit = self.timeout_s + EXPIRY_GRACE_S
+        with self._lock:
+            old = [e for e in self._pending.values() if now - e.sent > limit]
+        n = 0
+        for e in old:
+            if self._finish(e, reason="stage2-timeout"):
+                n += 1
+        if n:
+            self.rt.incr("expired_locally", n)
+        return n
+
+    def open_escalations(self) -> int:
+        """Escalations waiting for stage 2."""
+        with self._lock:
+            return len(self._pending)
+
+    def finish_all(self) -> int:
+        """Give every open escalation its degraded stage-1 answer (shutdown); return count."""
+        with self._lock:
+            left = list(self._pending.values())
+        return sum(self._finish(e, reason="stage2-timeout") for e in left)
+
+    # -- output -------------------------------------------------------------------------------
+    def _finish(
+        self,
+        entry: _Pending,
+        *,
+        label: int | None = None,
+        confidence: float | None = None,
+        stage: int = 1,
+        reason: str = "",
+    ) -> bool:
+        with self._lock:
+            if entry.done:
+                return False
+            entry.done = True
+            self._pending.pop(entry.id, None)
+            depth = len(self._pending)
+        self.rt.set("queue_depth", depth)
+        if label is None:
+            label, confidence = entry.s1.label, entry.s1.confidence
+        self._decide(entry.feats, label, float(confidence), stage=stage, reason=reason)
+        return True
+
+    def _decide(
+        self, feats: Features, label: int, confidence: float, *, stage: int, reason: str = ""
+    ) -> None:
+        rt = self.rt
+        d = decision_for(
+            label, robot=feats.robot, t=feats.t, seq=feats.seq,
+            confidence=min(max(confidence, 0.0), 1.0), stage=stage, theta=self.model.theta,
+            model=self.model.model_id, t_ingest_ns=feats.t_ingest_ns,
+            degraded=bool(reason), reason=reason,
+        )
+        try:
+            self.publish(d)
+        except Exception as exc:  # a put failing (session closing) must not kill the service
+            rt.incr("publish_failed")
+            self._warn.warn("pub", "could not publish a decision: %s", exc)
+            return
+        rt.incr("published")
+        rt.incr(f"decided_stage{stage}")
+        if reason:
+            rt.incr("degraded")
+            rt.incr("degraded_" + reason.replace("-", "_"))
+
+
+class _Stage2Watch:
+    """The set of live stage-2 workers, from liveliness tokens ``hexfault/alive/stage2/*``."""
+
+    def __init__(self, session: zenoh.Session, runtime: ServiceRuntime) -> None:
+        self._alive: set[str] = set()
+        self._lock = threading.Lock()
+        self.rt = runtime
+        self.sub = session.liveliness().declare_subscriber(
+            keys.ALIVE_STAGE2, self._on_sample, history=True
+        )
+        # Seed synchronously so the first feature vectors do not see an empty set while the
+        # history is still on its way.
+        try:
+            for reply in session.liveliness().get(keys.ALIVE_STAGE2, timeout=1.0):
+                if reply.ok is not None:
+                    with self._lock:
+                        self._alive.add(str(reply.ok.key_expr))
+        except Exception as exc:  # noqa: BLE001 - the subscriber will still catch up
+            log.debug("liveliness get failed: %s", exc)
+        self._report()
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        with self._lock:
+            before = len(self._alive)
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._alive.add(key)
+            else:
+                self._alive.discard(key)
+            after = len(self._alive)
+        if before != after:
+            log.info("stage-2 worker %s %s: %d alive", key.rsplit("/", 1)[-1],
+                     "up" if sample.kind == zenoh.SampleKind.PUT else "gone", after)
+            self._report()
+
+    def _report(self) -> None:
+        with self._lock:
+            n = len(self._alive)
+        self.rt.set("stage2_workers", n)
+        self.rt.set_state("ok" if n else "degraded")
+
+    def __call__(self) -> bool:
+        with self._lock:
+            return bool(self._alive)
+
+
+def main(config: Stage1Config) -> int:
+    """Run stage 1 until SIGINT/SIGTERM; returns 0 on a clean stop."""
+    for r in config.robots:
+        keys.validate_robot_id(r)
+    keys.validate_name(config.instance, "instance")
+    if config.stage2_timeout_s <= 0:
+        raise ConfigError("--stage2-timeout must be > 0")
+    model = load_stage1(config.model)
+    zc = config.zenoh.to_config()
+    with zconf.open_session(zc) as session:
+        rt = ServiceRuntime(SERVICE, config.instance, session, config.health_period_s,
+                            start=False)
+        try:
+            rt.install_signal_handlers()
+            # Warm the (possibly compiled) forest up before any feature vector arrives.
+            model.decide_one(np.zeros(model.n_features))
+            publishers: dict[str, zenoh.Publisher] = {}
+            pub_lock = threading.Lock()
+
+            def publish(d: Decision) -> None:
+                pub = publishers.get(d.robot)
+                if pub is None:
+                    with pub_lock:
+                        pub = publishers.get(d.robot)
+                        if pub is None:
+                            pub = session.declare_publisher(
+                                keys.fault(d.robot), encoding=Decision.encoding()
+                            )
+                            publishers[d.robot] = rt.track(pub)
+                pub.put(d.to_bytes())
+
+            timeout = config.stage2_timeout_s
+
+            def escalate(
+                esc: Escalation,
+                on_reply: Callable[[bytes | None, str | None], None],
+                on_done: Callable[[], None],
+            ) -> None:
+                def cb(reply: zenoh.Reply) -> None:
+                    if reply.ok is not None:
+                        on_reply(reply.ok.payload.to_bytes(), None)
+                    else:
+                        on_reply(None, reply.err.payload.to_string())
+
+                session.get(
+                    keys.escalation(esc.robot), zenoh.handlers.Callback(cb, on_done),
+                    payload=esc.to_bytes(), encoding=Escalation.encoding(),
+                    target=zenoh.QueryTarget.BEST_MATCHING, timeout=timeout,
+                )
+
+            watch = _Stage2Watch(session, rt)
+            rt.track(watch.sub)
+            gate = Gate(model, rt, publish, escalate, watch, timeout,
+                        frozenset(config.robots))
+            subs_keys = [keys.features(r) for r in config.robots] or [keys.ALL_FEATURES]
+            what = f"feature vectors on {', '.join(subs_keys)}"
+            rt.expect(what, config.expect_within_s)
+
+            def on_sample(sample: zenoh.Sample) -> None:
+                rt.seen(what)
+                gate.on_features(str(sample.key_expr), sample.payload)
+
+            subs = [session.declare_subscriber(k, on_sample) for k in subs_keys]
+            rt.start()
+            watch._report()  # start() set the state to ok; reflect the workers seen so far
+            log.info("stage 1 on %s: model %s (%s, theta %.4f), stage-2 deadline %.0f ms, "
+                     "%d stage-2 worker(s) alive", ", ".join(subs_keys), model.model_id,
+                     model.feature_set, model.theta, timeout * 1e3,
+                     rt.snapshot().get("stage2_workers", 0))
+            while not rt.stop.wait(0.05):
+                gate.expire()
+            rt.set_state("stopping")
+            # Drain: no new input, then let open escalations finish or give them their
+            # degraded answer, so every accepted vector still gets its one decision.
+            for s in subs:
+                s.undeclare()
+            deadline = time.monotonic() + config.drain_timeout_s
+            while gate.open_escalations() and time.monotonic() < deadline:
+                time.sleep(0.01)
+            n = gate.finish_all()
+            if n:
+                log.warning("%d escalation(s) still open at shutdown: answered degraded", n)
+        finally:
+            rt.close()
+    return 0
+
+
+def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
+    """Flags of stage 1 (``python -m hexfault.stage1`` and ``hexfault stage1``)."""
+    if parser is None:
+        parser = argparse.ArgumentParser(prog="python -m hexfault.stage1")
+    parser.description = (
+        "Stage 1 of the Two-Stage Random Forest: computes P1 for every feature vector on "
+        "hexfault/<robot>/features and publishes one decision per vector on "
+        "hexfault/<robot>/fault. When max P1 <= theta it asks a stage-2 worker "
+        "(asynchronously, with a deadline); with no worker alive, or no answer in time, it "
+        "answers alone and marks the decision degraded."
+    )
+    zconf.add_service_args(parser, robot="many", model=True)
+    parser.add_argument(
+        "--stage2-timeout", type=float, default=DEFAULT_STAGE2_TIMEOUT_S, metavar="S",
+        help=f"escalation deadline, s (default {DEFAULT_STAGE2_TIMEOUT_S})",
+    )
+    parser.add_argument("--instance", default=None, metavar="NAME",
+                        help="name in health/liveliness keys (default: the robot id)")
+    parser.add_argument("--expect-within", type=float, default=5.0, metavar="S",
+                        help="report 'starved' when no feature vector came for S s (default 5)")
+    parser.add_argument("--health-period", type=float, default=1.0, metavar="S",
+                        help="health publication period, s (default 1)")
+    parser.add_argument("--drain-timeout", type=float, default=1.0, metavar="S",
+                        help="on SIGINT/SIGTERM wait this long for open escalations (default 1)")
+    return parser
+
+
+def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Stage1Config:
+    """Merge ``--config`` into the flags and build a :class:`Stage1Config`."""
+    zconf.apply_config_file(args, parser)
+    if not args.model:
+        raise ConfigError("--model DIR is required (a bundle written by `hexfault train`)")
+    robots = args.robot or []
+    if isinstance(robots, str):  # a config file may give one id
+        robots = [robots]
+    for r in robots:
+        keys.validate_robot_id(r)
+    if args.expect_within <= 0 or args.health_period <= 0 or args.drain_timeout < 0:
+        raise ConfigError("--expect-within and --health-period must be > 0, --drain-timeout >= 0")
+    instance = args.instance or (robots[0] if len(robots) == 1 else default_instance(SERVICE))
+    return Stage1Config(
+        model=args.model, robots=list(robots), instance=instance,
+        zenoh=ZenohOptions.from_args(args), stage2_timeout_s=args.stage2_timeout,
+        expect_within_s=args.expect_within, health_period_s=args.health_period,
+        drain_timeout_s=args.drain_timeout,
+    )
