@@ -168,7 +168,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the pipeline subcommands to the ``hexfault`` command."""
     for entry in ENTRIES:
         p = subparsers.add_parser(entry.name, help=entry.help, description=entry.help)
-        entry.build(p)
+        try:
+            entry.build(p)
+        except ModuleNotFoundError as exc:
+            # Only a module of this package still being written; never a missing dependency.
+            if not (exc.name or "").startswith("hexfault."):
+                raise
+            p.description = f"(not available in this build: {exc.name} is missing)"
 
         def func(args: argparse.Namespace, _e: _Entry = entry,
                  _p: argparse.ArgumentParser = p) -> int:
