@@ -362,6 +362,8 @@ class Stage1Model(_BundleMeta):
             raise BundleError("stage-1 forest width differs from n_features")
         self.forest = forest
         self._fast = forest.backend == "numba" and _nb is not None
+        # Compile or load the kernels now (numba cache: ~0.1-2 s), not on the first sample.
+        self.decide_one(np.zeros(self.n_features))
 
     def scale(self, x_raw: np.ndarray) -> np.ndarray:
         """``MinMaxScaler.transform``: ``x * scale_ + min_`` (then clipped if the scaler was)."""
@@ -424,6 +426,7 @@ class Stage2Model(_BundleMeta):
             raise BundleError("stage-2 forest width differs from n_features + n_classes")
         self.forest = forest
         self._fast = forest.backend == "numba" and _nb is not None
+        self.decide_one(np.zeros(self.n_features), np.full(self.n_classes, 1.0 / self.n_classes))
 
     def proba(self, xs: np.ndarray, p1: np.ndarray) -> np.ndarray:
         """Stage-2 probabilities ``P2`` of ``[xs, p1]`` (1-D row pair or 2-D batches)."""

@@ -52,6 +52,29 @@ def make_data(n_rows: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     return x, y
 
 
+def _naive_kernel() -> Callable[..., None]:
+    """The textbook compiled loop, kept as the measured alternative: one tree at a time,
+    ``if``/``else`` at every node, one array per node field (feature, threshold, left, right).
+    """
+    from numba import njit
+
+    @njit(cache=True, nogil=True)
+    def naive(x: np.ndarray, roots: np.ndarray, feature: np.ndarray, threshold: np.ndarray,
+              right: np.ndarray, kind: np.ndarray, out: np.ndarray) -> None:
+        out[:] = 0.0
+        for t in range(roots.shape[0]):
+            i = roots[t]
+            while kind[i] == 0:
+                if np.float32(x[feature[i]]) <= threshold[i]:
+                    i = i + 1
+                else:
+                    i = right[i]
+            out[right[i]] += 1.0  # pure leaves only (true of the benchmark forests)
+        out /= roots.shape[0]
+
+    return naive
+
+
 def _timeit_us(fn: Callable[[int], object], n: int) -> np.ndarray:
     """Per-call times in µs of ``fn(i)`` for ``i`` in ``range(n)``."""
     out = np.empty(n, dtype=np.float64)
@@ -296,12 +319,25 @@ def run(
         fb = CompactForest.load(path / "stage1", "forest", backend="numpy")
         n_fb = max(20, single_calls // 50)
         t_fb = _timeit_us(lambda i: fb.predict_proba_one(xs[i]), n_fb)
+        alternatives: dict[str, Any] = {}
+        if NUMBA_AVAILABLE and s1.forest.leaf_ptr.shape[0] == 1:
+            naive = _naive_kernel()
+            f = s1.forest
+            arrs = tuple(np.ascontiguousarray(a) for a in (f.feature, f.threshold, f.right,
+                                                           f.kind))
+            out = np.empty(f.n_classes)
+            naive(xs[0], f.roots, *arrs, out)
+            assert np.array_equal(out, f.predict_proba_one(xs[0]))
+            t_naive = _timeit_us(lambda i: naive(xs[i % batch_rows], f.roots, *arrs, out),
+                                 single_calls)
+            alternatives["per_tree_branchy_loop_separate_arrays"] = _stats(t_naive)
         results["single"] = {
             "stage1_decide_one": _stats(t_s1),
             "stage1_forest_predict_proba_one": _stats(t_forest),
             "stage2_decide_one": _stats(t_s2),
             "sklearn_predict_proba_one_row": _stats(t_sk),
             "numpy_fallback_predict_proba_one": _stats(t_fb),
+            "alternatives": alternatives,
         }
 
         # ---- batch of 10k rows
@@ -360,12 +396,16 @@ def summary(results: dict[str, Any]) -> str:
         f"  stage 2 decide_one      median {s['stage2_decide_one']['median_us']:9.1f} us",
         f"  numpy fallback one row  median "
         f"{s['numpy_fallback_predict_proba_one']['median_us']:9.1f} us",
-        f"  batch 10k               {results['batch10k_us_per_row']:.2f} us/row vs "
+        f"  batch {results['config']['batch_rows']:<6d}          "
+        f"{results['batch10k_us_per_row']:.2f} us/row vs "
         f"scikit-learn {results['sklearn_batch10k_us_per_row']:.2f} us/row "
         f"(x{results['speedup_batch']})",
         f"  bundle                  {results['bundle_bytes'] / 1e6:.1f} MB vs pickled forests "
         f"{results['sklearn_pickle_bytes'] / 1e6:.1f} MB ({results['bundle_over_pickle']:.1%})",
     ]
+    for name, st in s.get("alternatives", {}).items():
+        lines.append(f"  alternative: {name}  median {st['median_us']:.1f} us  "
+                     f"p99 {st['p99_us']:.1f} us (forest only, no scaling)")
     if "rss" in results:
         r = results["rss"]
         lines.append(f"  stage-1 process RSS     {r['stage1_loop_process']['VmRSS_kB'] / 1024:.1f} "
