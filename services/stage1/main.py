@@ -233,6 +233,10 @@ class Gate:
     ) -> bool:
         with self._lock:
             if entry.done:
+                if stage == 2 or reason == "stage2-error":
+                    # A second answer to one escalation: counted, so a test can prove there
+                    # are none (each query must reach exactly one worker).
+                    self.rt.incr("stage2_extra_replies")
                 return False
             entry.done = True
             self._pending.pop(entry.id, None)
