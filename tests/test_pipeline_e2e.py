@@ -1,0 +1,164 @@
+"""End to end: MuJoCo hexapod with a mid-walk locked fault -> MAVLink/UDP -> featurizer ->
+stage 1 -> stage 2 -> recorder, all started by ``hexfault up`` as separate processes; then
+the recording is scored, checked for completeness, and replayed through a fresh pipeline,
+which must give the recorded decisions again.
+
+The model is the cached default model of ``hexfault up`` (trained on simulated data on first
+use, about a minute; ``$HEXFAULT_CACHE`` chooses where it is kept).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+
+import pytest
+import zenoh
+from conftest import PYTHON, free_port, start_router, stop_process
+from hexfault import keys, messages, zconf
+from hexfault.logeval import evaluate, iter_raw, mcap_files
+
+ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
+FAULT_JOINT = 7
+ONSET_S = 4.0
+DURATION_S = 14.0
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def default_model() -> Path:
+    from hexfault.default_model import ensure_default_model
+
+    return ensure_default_model(progress=False)
+
+
+@pytest.fixture(scope="module")
+def recording(default_model, tmp_path_factory) -> Path:
+    rec = tmp_path_factory.mktemp("rec")
+    port = free_port()
+    proc = subprocess.run(
+        [PYTHON, "-m", "hexfault", "up", "--listen", f"tcp/127.0.0.1:{port}", "--robots", "1",
+         "--fault", f"{FAULT_JOINT}@{ONSET_S}s", "--duration", str(DURATION_S), "--record",
+         str(rec), "--model", str(default_model), "--no-view"],
+        env=ENV, capture_output=True, text=True, timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return rec
+
+
+def _messages(rec: Path) -> list[tuple[str, str, bytes]]:
+    return [m for f in mcap_files([rec]) for m in iter_raw(f)]
+
+
+def test_fault_named_after_onset(recording):
+    rep = evaluate([recording])
+    (r1,) = rep.robots
+    assert r1.robot == "r1" and r1.decisions > 50
+    (onset,) = r1.onsets
+    assert onset["joint"] == FAULT_JOINT and onset["onset_s"] == pytest.approx(ONSET_S)
+    assert onset["time_to_detect_s"] is not None and onset["time_to_detect_s"] < 3.0
+    decisions = [messages.Decision.from_bytes(d) for t, e, d in _messages(recording)
+                 if t == keys.fault("r1") and e == "msgpack"]
+    late = [d for d in decisions if d.t >= ONSET_S + 2.0]
+    early = [d for d in decisions if d.t < ONSET_S]
+    assert late and early
+    # The fault topic names the right joint (leg 2 femur) once the fault has settled in ...
+    assert sum(d.joint == FAULT_JOINT for d in late) / len(late) >= 0.7
+    assert all(d.leg == 2 and d.segment == "femur" for d in late if d.joint == FAULT_JOINT)
+    # ... and says healthy before it.
+    assert sum(not d.fault for d in early) / len(early) >= 0.7
+    assert not any(d.degraded for d in decisions)
+
+
+def test_recording_holds_every_message(recording):
+    msgs = _messages(recording)
+    count = Counter(t for t, e, _ in msgs if e == "msgpack")
+    last_health: dict[str, messages.Health] = {}
+    for t, e, d in msgs:
+        if e == "msgpack" and t.startswith("hexfault/health/"):
+            last_health[t] = messages.Health.from_bytes(d)
+    fz = last_health[keys.health("featurizer", "r1")]
+    s1 = last_health[keys.health("stage1", "r1")]
+    # Services stop before the recorder, so their final ("stopped") health is in the file.
+    assert fz.state == "stopped" and s1.state == "stopped"
+    assert count[keys.telemetry("r1")] == fz.counters["telemetry_published"] > 500
+    assert count[keys.features("r1")] == fz.counters["published"]
+    assert count[keys.fault("r1")] == s1.counters["published"] == s1.counters["received"]
+    assert count[keys.truth("r1")] >= 2
+    # Foxglove copies exist next to the exact bytes.
+    assert count[keys.fault("r1")] == sum(1 for t, e, _ in msgs if t == keys.fault("r1") + "/json")
+
+
+def test_replay_reproduces_decisions(recording, default_model, tmp_path):
+    recorded = {}
+    for t, e, d in _messages(recording):
+        if t == keys.fault("r1") and e == "msgpack":
+            dec = messages.Decision.from_bytes(d)
+            recorded[dec.seq] = dec
+    router = start_router()
+    ep = router.endpoint
+    logs = []
+
+    def spawn(name: str, *argv: str) -> subprocess.Popen:
+        fh = open(tmp_path / f"{name}.log", "ab")  # noqa: SIM115
+        logs.append(fh)
+        return subprocess.Popen([PYTHON, "-m", *argv, "--connect", ep], env=ENV, stdout=fh,
+                                stderr=fh, stdin=subprocess.DEVNULL)
+
+    procs = [
+        spawn("stage2", "hexfault.stage2", "--model", str(default_model), "--instance", "w1"),
+        spawn("stage1", "hexfault.stage1", "--model", str(default_model), "--robot", "r1"),
+        spawn("featurizer", "hexfault.featurizer", "--model", str(default_model), "--robot",
+              "r1", "--source", "zenoh"),
+    ]
+    replayed: dict[int, messages.Decision] = {}
+    lock = threading.Lock()
+
+    def on_fault(s: zenoh.Sample) -> None:
+        d = messages.Decision.from_bytes(s.payload)
+        with lock:
+            assert d.seq not in replayed
+            replayed[d.seq] = d
+
+    session = zconf.open_raw(zconf.make_config(connect=[ep]))
+    try:
+        sub = session.declare_subscriber(keys.fault("r1"), on_fault)
+        want = {keys.alive("stage2", "w1"), keys.alive("stage1", "r1"),
+                keys.alive("featurizer", "r1")}
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            alive = {str(r.ok.key_expr) for r in
+                     session.liveliness().get(keys.ALL_ALIVE, timeout=1) if r.ok is not None}
+            if want <= alive:
+                break
+            time.sleep(0.1)
+        time.sleep(0.3)
+        files = [str(f) for f in mcap_files([recording])]
+        rp = subprocess.run(
+            [PYTHON, "-m", "hexfault", "replay", *files, "--topic", "telemetry", "--rate", "4",
+             "--wait-matching", "10", "--no-progress", "--connect", ep],
+            env=ENV, capture_output=True, text=True, timeout=60,
+        )
+        assert rp.returncode == 0, rp.stderr[-2000:]
+        deadline = time.monotonic() + 10
+        while len(replayed) < len(recorded) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(0.3)
+        sub.undeclare()
+    finally:
+        session.close()
+        codes = [stop_process(p) for p in procs]
+        stop_process(router.proc)
+        for fh in logs:
+            fh.close()
+    assert codes == [0, 0, 0]
+    assert sorted(replayed) == sorted(recorded)
+    for seq, live in recorded.items():
+        again = replayed[seq]
+        assert (again.t, again.label, again.stage, again.confidence) == (
+            live.t, live.label, live.stage, live.confidence), seq
