@@ -86,7 +86,8 @@ def sample_interval(ds: Dataset, given: float | None) -> float:
             steps.append(np.diff(t))
     if not steps:
         raise ConfigError("cannot infer the sample interval: pass --sample-interval SECONDS")
-    dt = float(np.median(np.concatenate(steps)))
+    # Rounded to 1 ns: t = k * dt in float carries representation error (0.04999999999999982).
+    dt = round(float(np.median(np.concatenate(steps))), 9)
     if not dt > 0:
         raise ConfigError("cannot infer a positive sample interval from t")
     return dt

@@ -198,7 +198,7 @@ def test_bundle_round_trip_gives_identical_predictions_and_tamper_is_refused(
     assert res["theta"] > 0
     bundle = load_bundle(out)
     assert bundle.feature_set == "paper" and bundle.classes.tolist() == list(range(-1, 18))
-    assert bundle.sample_interval_s == pytest.approx(0.05)
+    assert bundle.sample_interval_s == 0.05
     assert bundle.manifest["train_data_sha256"] == ds.sha256
     # Refit the same model in memory: same seed and data -> the same forests.
     pipe = make_model("TSRF", random_state=1, n_estimators=12).fit(ds.paper, ds.labels)
