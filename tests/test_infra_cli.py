@@ -1,0 +1,45 @@
+"""The infrastructure subcommands through the real `hexfault` dispatcher."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+import pytest
+from hexfault import keys, messages
+from hexfault.recorder import mcapio
+
+
+def _hexfault(*argv: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "hexfault", *argv], capture_output=True,
+                          text=True, timeout=60)
+
+
+@pytest.mark.parametrize("argv", [["router"], ["recorder"], ["replay"], ["mcap", "recover"]])
+def test_help(argv):
+    p = _hexfault(*argv, "--help")
+    assert p.returncode == 0, p.stderr
+    assert "usage: hexfault " + " ".join(argv) in p.stdout
+
+
+def test_mcap_info_and_recover_via_cli(tmp_path):
+    w = mcapio.RecordingWriter(tmp_path / "rec", chunk_size=2048)
+    for i in range(300):
+        d = messages.decision_for(i % 19 - 1, robot="r1", t=i * 0.1, seq=i, confidence=0.9,
+                                  stage=1, theta=0.5, model="m", t_ingest_ns=1)
+        w.write(keys.fault("r1"), str(d.encoding()), d.to_bytes(), time.time_ns())
+    path = w.current_path
+    w.close()
+    p = _hexfault("mcap", "info", str(path))
+    assert p.returncode == 0, p.stderr
+    assert "hexfault/r1/fault " in p.stdout and "finished" in p.stdout
+    broken = tmp_path / "broken.mcap"
+    broken.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    p = _hexfault("mcap", "recover", str(broken), "-o", str(tmp_path / "fixed.mcap"))
+    assert p.returncode == 0, p.stderr
+    assert "complete chunks" in p.stdout
+    p = _hexfault("mcap", "info", str(tmp_path / "nope.mcap"))
+    assert p.returncode == 2 and "hexfault mcap: error: no such file" in p.stderr
+    p = _hexfault("replay", str(tmp_path / "nope.mcap"))
+    assert p.returncode == 2 and "no such file" in p.stderr
