@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import hashlib
 import io
 import logging
 import sys
@@ -182,15 +183,23 @@ def train_bundle(
         "n_rows": len(ds),
         "seed": seed,
     }
+    if ds.sha256:
+        data_hash, hash_of = ds.sha256, "file bytes"
+    else:
+        # An in-memory table (e.g. straight from the simulator) has no file to hash.
+        h = hashlib.sha256(np.ascontiguousarray(ds.labels, dtype=np.int64).tobytes())
+        h.update(np.ascontiguousarray(x, dtype=np.float64).tobytes())
+        data_hash, hash_of = h.hexdigest(), "labels (int64) + feature matrix (float64) bytes"
     save_bundle(
         out,
         model,
         feature_set=feature_set,
         feature_columns=feature_columns(feature_set),
         sample_interval_s=dt,
-        train_data_sha256=ds.sha256,
+        train_data_sha256=data_hash,
         metrics=result,
         extra={
+            "train_data_sha256_of": hash_of,
             "source": ds.source,
             "dropped_boundary_lines": len(ds.dropped_lines),
             "tsrf_params": {k: v for k, v in clf.get_params().items() if k != "n_jobs"},
