@@ -74,6 +74,10 @@ class RecorderConfig:
             raise ConfigError(f"unknown --json-topics {sorted(unknown)}; choose from "
                               f"{', '.join(mcapio.JSON_TOPICS_DEFAULT)}")
         keys.validate_name(self.name, "recorder name")
+        try:
+            zenoh.KeyExpr(self.key)
+        except Exception as exc:  # zenoh.ZError: not a canonical key expression
+            raise ConfigError(f"invalid --key {self.key!r}: {exc}") from exc
 
 
 def main(config: RecorderConfig) -> int:
