@@ -28,65 +28,59 @@ _OPTS = {"cache": True, "nogil": True, "fastmath": False, "boundscheck": False}
 _BLOCK = 64
 """Rows walked in lockstep through one tree by the batch kernel."""
 
+# The per-node and per-leaf code below is written out inline on purpose: as helper functions
+# taking the arrays, every call paid numba's reference counting on each array argument,
+# which cost more than the arithmetic (measured: 4.2 us vs 1.0 us to add 100 leaves, 16 us
+# vs 12.5 us for a whole 100-tree sample).
+
 
 @njit(**_OPTS)
-def _step(x: Array, nodes: Array, i: int) -> tuple[int, int]:
-    """``(next node, 1 if i was internal)`` for row ``x`` at node ``i``, branch-free.
+def _walk(x: Array, roots: Array, nodes: Array, leaf: Array) -> None:
+    """``leaf[t]`` = leaf reached by row ``x`` in tree ``t``; all trees advance in lockstep.
 
-    A leaf stays where it is. ``x`` is float64 and compared as float32, like scikit-learn.
+    ``x`` is float64 and compared as float32, like scikit-learn. Each sweep moves every
+    still-active tree one level down with a branch-free step and compacts the active list
+    without a branch (a tree found at a leaf is not kept).
     """
-    nd = nodes[i]
-    v = np.float32(x[nd.feature])
-    # v <= t: left; v > t: right; NaN (neither): the side learned by scikit-learn.
-    left = (v <= nd.threshold) | ((v != v) & (nd.missing_left != 0))
-    inner = nd.kind == 0
-    nxt = (i + 1) * left + nd.right * (1 - left)
-    return nxt * inner + i * (1 - inner), inner
-
-
-@njit(**_OPTS)
-def _walk(x: Array, roots: Array, nodes: Array, leaf: Array, active: Array) -> None:
-    """``leaf[t]`` = leaf reached by ``x`` in tree ``t``, all trees advanced in lockstep."""
     n_act = roots.shape[0]
+    active = np.empty(n_act, dtype=np.int64)
     for t in range(n_act):
         leaf[t] = roots[t]
         active[t] = t
     while n_act > 0:
-        # Compact the active list without a branch: a tree found at a leaf is not kept.
         w = 0
         for a in range(n_act):
             t = active[a]
-            nxt, inner = _step(x, nodes, leaf[t])
-            leaf[t] = nxt
+            i = leaf[t]
+            nd = nodes[i]
+            v = np.float32(x[nd.feature])
+            # v <= t: left; v > t: right; NaN (neither): the side learned by scikit-learn.
+            left = (v <= nd.threshold) | ((v != v) & (nd.missing_left != 0))
+            inner = nd.kind == 0
+            nxt = (i + 1) * left + nd.right * (1 - left)
+            leaf[t] = nxt * inner + i * (1 - inner)  # a leaf stays where it is
             active[w] = t
             w += inner
         n_act = w
 
 
 @njit(**_OPTS)
-def _add_leaf(i: int, nodes: Array, leaf_ptr: Array, leaf_class: Array, leaf_prob: Array,
-              out: Array) -> None:
-    """Add leaf ``i``'s class distribution to ``out`` (1-D, n_classes)."""
-    nd = nodes[i]
-    if nd.kind == 1:
-        out[nd.right] += 1.0
-    else:
-        for k in range(leaf_ptr[nd.right], leaf_ptr[nd.right + 1]):
-            out[leaf_class[k]] += leaf_prob[k]
-
-
-@njit(**_OPTS)
 def _proba_into(x: Array, roots: Array, nodes: Array, leaf_ptr: Array, leaf_class: Array,
                 leaf_prob: Array, out: Array) -> None:
-    """``out = P(class | x)``: sum of leaf distributions in tree order, then / n_trees."""
+    """``out = P(class | x)``: leaf distributions summed in tree order, then / n_trees."""
     n_trees = roots.shape[0]
     leaf = np.empty(n_trees, dtype=np.int64)
-    active = np.empty(n_trees, dtype=np.int64)
-    _walk(x, roots, nodes, leaf, active)
+    _walk(x, roots, nodes, leaf)
     for c in range(out.shape[0]):
         out[c] = 0.0
     for t in range(n_trees):  # tree order, as scikit-learn accumulates
-        _add_leaf(leaf[t], nodes, leaf_ptr, leaf_class, leaf_prob, out)
+        nd = nodes[leaf[t]]
+        r = nd.right
+        if nd.kind == 1:
+            out[r] += 1.0
+        else:
+            for k in range(leaf_ptr[r], leaf_ptr[r + 1]):
+                out[leaf_class[k]] += leaf_prob[k]
     n = np.float64(n_trees)
     for c in range(out.shape[0]):
         out[c] = out[c] / n
@@ -95,8 +89,7 @@ def _proba_into(x: Array, roots: Array, nodes: Array, leaf_ptr: Array, leaf_clas
 @njit(**_OPTS)
 def leaves_one(x: Array, roots: Array, nodes: Array, leaf: Array) -> None:
     """``leaf[t]`` = node index of the leaf ``x`` reaches in tree ``t`` (for tests)."""
-    active = np.empty(roots.shape[0], dtype=np.int64)
-    _walk(x, roots, nodes, leaf, active)
+    _walk(x, roots, nodes, leaf)
 
 
 @njit(**_OPTS)
@@ -116,8 +109,8 @@ def proba_batch(X: Array, roots: Array, nodes: Array, leaf_ptr: Array, leaf_clas
     """``out`` (zeroed, n_rows x n_classes) = probabilities of every row of ``X``.
 
     Tree-major: one tree's nodes stay in cache while blocks of :data:`_BLOCK` rows walk it in
-    lockstep (branch-free, like :func:`_walk`). Each output cell still receives its trees'
-    contributions in tree order, like scikit-learn.
+    lockstep (the same branch-free step as :func:`_walk`). Each output cell still receives
+    its trees' contributions in tree order, like scikit-learn.
     """
     n_rows = X.shape[0]
     pos = np.empty(_BLOCK, dtype=np.int64)
@@ -134,13 +127,24 @@ def proba_batch(X: Array, roots: Array, nodes: Array, leaf_ptr: Array, leaf_clas
                 w = 0
                 for a in range(n_act):
                     k = active[a]
-                    nxt, inner = _step(X[r0 + k], nodes, pos[k])
-                    pos[k] = nxt
+                    i = pos[k]
+                    nd = nodes[i]
+                    v = np.float32(X[r0 + k, nd.feature])
+                    left = (v <= nd.threshold) | ((v != v) & (nd.missing_left != 0))
+                    inner = nd.kind == 0
+                    nxt = (i + 1) * left + nd.right * (1 - left)
+                    pos[k] = nxt * inner + i * (1 - inner)
                     active[w] = k
                     w += inner
                 n_act = w
             for k in range(m):
-                _add_leaf(pos[k], nodes, leaf_ptr, leaf_class, leaf_prob, out[r0 + k])
+                nd = nodes[pos[k]]
+                r = nd.right
+                if nd.kind == 1:
+                    out[r0 + k, r] += 1.0
+                else:
+                    for j in range(leaf_ptr[r], leaf_ptr[r + 1]):
+                        out[r0 + k, leaf_class[j]] += leaf_prob[j]
     n = np.float64(roots.shape[0])
     for r in range(n_rows):
         for c in range(out.shape[1]):
