@@ -30,7 +30,9 @@ import contextlib
 import logging
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import zenoh
 from hexfault import keys, zconf
@@ -44,6 +46,15 @@ from hexfault.service import ServiceRuntime
 from hexfault.telemetry import TelemetrySample
 
 log = logging.getLogger("hexfault.featurizer")
+
+
+def _direct(fn: Callable[[Any], None]) -> zenoh.handlers.Callback:
+    """A callback run on Zenoh's own receive thread (``indirect=False``).
+
+    The default hands every sample to a separate Python thread first; running it in place saves
+    that hop (about a tenth of a millisecond here) and our handlers never block for long.
+    """
+    return zenoh.handlers.Callback(fn, indirect=False)
 
 SERVICE = "featurizer"
 RESTART_BACKWARDS_S = 1.0
@@ -265,7 +276,7 @@ def main(config: FeaturizerConfig) -> int:
                     fz.on_zenoh(sample)
 
                 for k in sub_keys:
-                    rt.track(session.declare_subscriber(k, on_zenoh))
+                    rt.track(session.declare_subscriber(k, _direct(on_zenoh)))
                 thread = None
             log.info("featurizer: %s -> %s features (interval %.3f s) at %.1f Hz per robot",
                      config.source, config.feature_set, config.sample_interval_s,

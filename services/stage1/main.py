@@ -29,6 +29,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import zenoh
@@ -41,6 +42,15 @@ from hexfault.service import ServiceRuntime
 from hexfault.stage1.config import DEFAULT_STAGE2_TIMEOUT_S, Stage1Config
 
 log = logging.getLogger("hexfault.stage1")
+
+
+def _direct(fn: Callable[[Any], None]) -> zenoh.handlers.Callback:
+    """A callback run on Zenoh's own receive thread (``indirect=False``).
+
+    The default hands every sample to a separate Python thread first; running it in place saves
+    that hop (about a tenth of a millisecond here) and our handlers never block for long.
+    """
+    return zenoh.handlers.Callback(fn, indirect=False)
 
 SERVICE = "stage1"
 #: Extra time after the Zenoh deadline before an escalation is expired locally, s.
@@ -361,7 +371,8 @@ def main(config: Stage1Config) -> int:
                         on_reply(None, reply.err.payload.to_string())
 
                 session.get(
-                    keys.escalation(esc.robot), zenoh.handlers.Callback(cb, on_done),
+                    keys.escalation(esc.robot),
+                    zenoh.handlers.Callback(cb, on_done, indirect=False),
                     payload=esc.to_bytes(), encoding=Escalation.encoding(),
                     target=zenoh.QueryTarget.BEST_MATCHING, timeout=timeout,
                 )
@@ -378,7 +389,7 @@ def main(config: Stage1Config) -> int:
                 rt.seen(what)
                 gate.on_features(str(sample.key_expr), sample.payload)
 
-            subs = [session.declare_subscriber(k, on_sample) for k in subs_keys]
+            subs = [session.declare_subscriber(k, _direct(on_sample)) for k in subs_keys]
             rt.start()
             watch._report()  # start() set the state to ok; reflect the workers seen so far
             log.info("stage 1 on %s: model %s (%s, theta %.4f), stage-2 deadline %.0f ms, "

@@ -17,6 +17,8 @@ import argparse
 import logging
 import threading
 import time
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import zenoh
@@ -29,6 +31,15 @@ from hexfault.service import ServiceRuntime
 from hexfault.stage2.config import Stage2Config
 
 log = logging.getLogger("hexfault.stage2")
+
+
+def _direct(fn: Callable[[Any], None]) -> zenoh.handlers.Callback:
+    """A callback run on Zenoh's own receive thread (``indirect=False``).
+
+    The default hands every sample to a separate Python thread first; running it in place saves
+    that hop (about a tenth of a millisecond here) and our handlers never block for long.
+    """
+    return zenoh.handlers.Callback(fn, indirect=False)
 
 SERVICE = "stage2"
 _TEXT = zenoh.Encoding("text/plain")
@@ -134,7 +145,7 @@ def main(config: Stage2Config) -> int:
             worker = Stage2Worker(model, rt, config.instance)
             worker.warm_up()
             queryable = session.declare_queryable(
-                keys.ALL_ESCALATION, worker.on_query, complete=True
+                keys.ALL_ESCALATION, _direct(worker.on_query), complete=True
             )
             # The token goes up only once the queryable exists, so stage 1 never counts a
             # worker alive that could not answer yet.

@@ -1,0 +1,362 @@
+"""Pipeline benchmark: telemetry in -> decision out latency, and no loss, at fleet load.
+
+Set-up (every part its own process, real Zenoh over loopback through a Python router):
+
+    this process  --Telemetry 50 Hz x N robots-->  featurizer (one per robot)
+                  --Features 10 Hz-->  stage 1 (one per robot)  <--escalation-->  stage 2 (1)
+                  --Decision-->  collector process (subscribes hexfault/*/fault)
+
+The telemetry is MuJoCo-simulated walking (``realistic`` preset, a different class per robot,
+so faults and escalations occur), replayed at its real rate with ``t_ingest_ns`` stamped at
+publication. Latency is ``arrival at the collector - t_ingest_ns`` of the telemetry sample that
+triggered the feature vector (wall clock, same machine), i.e. featurizer + stage 1 (+ stage 2
+for escalated vectors) + three Zenoh hops through the router. The first ``--warmup`` seconds
+are not counted.
+
+No loss: per robot, the feature vectors the featurizer reports as published (its final
+health counters) must equal the decisions the collector received, each seq exactly once.
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_pipeline.py              # 10 robots, 60 s
+    .venv/bin/python benchmarks/bench_pipeline.py --full       # 10 robots, 10 minutes
+    .venv/bin/python benchmarks/bench_pipeline.py --robots 2 --duration 20 --out /tmp/x.json
+
+Results go to ``benchmarks/results/pipeline.json`` (with machine info and date).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import datetime as dt
+import json
+import os
+import platform
+import socket
+import statistics
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+PYTHON = sys.executable
+RESULTS = REPO / "benchmarks" / "results" / "pipeline.json"
+ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _pct(values: list[float], q: float) -> float | None:
+    if not values:
+        return None
+    return float(np.percentile(np.asarray(values), q))
+
+
+def _summary(ms: list[float]) -> dict[str, float | int | None]:
+    return {
+        "n": len(ms),
+        "median_ms": _pct(ms, 50), "p90_ms": _pct(ms, 90), "p99_ms": _pct(ms, 99),
+        "max_ms": max(ms) if ms else None,
+        "mean_ms": statistics.fmean(ms) if ms else None,
+    }
+
+
+# ---------------------------------------------------------------------------- collector
+def collector(endpoint: str, out: str, duration_s: float) -> int:
+    """Child process: record every decision's arrival and the services' last health."""
+    import zenoh
+    from hexfault import keys, zconf
+    from hexfault.messages import Decision, Health
+
+    rows: list[tuple[str, int, int, bool, int, float, int]] = []
+    health: dict[str, dict] = {}
+    lock = threading.Lock()
+    stop = threading.Event()
+
+    def on_fault(s: zenoh.Sample) -> None:
+        now = time.time_ns()
+        d = Decision.from_bytes(s.payload)
+        with lock:
+            rows.append((d.robot, d.seq, d.stage, d.degraded, now - d.t_ingest_ns, d.t,
+                         d.t_decided_ns - d.t_ingest_ns))
+
+    def on_health(s: zenoh.Sample) -> None:
+        h = Health.from_bytes(s.payload)
+        with lock:
+            health[str(s.key_expr)] = {"state": h.state, "counters": h.counters}
+
+    with zconf.open_session(zconf.make_config(connect=[endpoint])) as session:
+        subs = [session.declare_subscriber(keys.ALL_FAULT, on_fault),
+                session.declare_subscriber(keys.ALL_HEALTH, on_health)]
+        token = session.liveliness().declare_token(keys.alive("bench", "collector"))
+        import signal
+
+        signal.signal(signal.SIGTERM, lambda *a: stop.set())
+        stop.wait(duration_s)
+        token.undeclare()
+        for s in subs:
+            s.undeclare()
+    with lock:
+        Path(out).write_text(json.dumps({"rows": rows, "health": health}))
+    return 0
+
+
+# ---------------------------------------------------------------------------- telemetry
+def simulated_telemetry(robots: list[str], duration_s: float, seed: int) -> dict[str, list]:
+    """Per robot a list of TelemetrySample (robot k walks class ``k - 2``: -1, 0, 1, ...)."""
+    from hexfault.simulator.presets import run_config
+    from hexfault.simulator.sim import simulate_run
+    from hexfault.telemetry import TelemetrySample
+
+    out = {}
+    for k, r in enumerate(robots):
+        label = (k % 19) - 1
+        cfg = run_config("realistic", label, k, seed, duration_s, ("locked",), onset_s=5.0)
+        tel = simulate_run(cfg, duration_s)
+        out[r] = [
+            TelemetrySample(
+                robot=r, t=float(tel.t[i]), seq=i, x=float(tel.x[i]), y=float(tel.y[i]),
+                z=float(tel.z[i]), vx=float(tel.vx[i]), vy=float(tel.vy[i]),
+                vz=float(tel.vz[i]), roll=float(tel.roll[i]), pitch=float(tel.pitch[i]),
+                yaw=float(tel.yaw[i]), rollspeed=float(tel.rollspeed[i]),
+                pitchspeed=float(tel.pitchspeed[i]), yawspeed=float(tel.yawspeed[i]),
+                gait_phase=float(tel.gait_phase[i]),
+            )
+            for i in range(tel.t.size)
+        ]
+    return out
+
+
+def _machine() -> dict[str, object]:
+    import zenoh
+
+    info: dict[str, object] = {
+        "platform": platform.platform(), "python": platform.python_version(),
+        "cpu_count": os.cpu_count(), "processor": platform.processor() or platform.machine(),
+    }
+    with contextlib.suppress(Exception):
+        from importlib.metadata import version
+
+        info["eclipse-zenoh"] = version("eclipse-zenoh")
+    with contextlib.suppress(OSError):
+        info["loadavg_at_start"] = os.getloadavg()
+    del zenoh
+    return info
+
+
+def run(args: argparse.Namespace) -> dict[str, object]:
+    """Run the benchmark; return the results dict."""
+    from hexfault import keys, zconf
+    from hexfault.default_model import ensure_default_model
+    from hexfault.messages import Telemetry
+
+    model = Path(args.model) if args.model else ensure_default_model(progress=True)
+    robots = [f"b{k}" for k in range(1, args.robots + 1)]
+    sim_s = min(args.duration, args.sim_seconds)
+    print(f"simulating {len(robots)} x {sim_s:.0f} s of telemetry ...", file=sys.stderr)
+    samples = simulated_telemetry(robots, sim_s, args.seed)
+    n_run = min(len(v) for v in samples.values())
+    period = 1.0 / args.rate
+
+    port = _free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    logdir = Path(args.log_dir)
+    logdir.mkdir(parents=True, exist_ok=True)
+    procs: list[tuple[str, subprocess.Popen]] = []
+
+    def spawn(name: str, argv: list[str]) -> None:
+        fh = open(logdir / f"{name}.log", "wb")  # noqa: SIM115 - lives as long as the child
+        procs.append((name, subprocess.Popen([PYTHON, *argv], env=ENV, stdout=fh, stderr=fh,
+                                             stdin=subprocess.DEVNULL)))
+
+    conn = ["--connect", ep, "--connect-timeout", "10"]
+    spawn("router", ["-m", "hexfault.router", "--listen", ep, "--name", "bench",
+                     "--log-level", "WARNING"])
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline:
+        with contextlib.suppress(OSError), socket.create_connection(("127.0.0.1", port), 0.2):
+            break
+        time.sleep(0.05)
+    collect_out = logdir / "collector.json"
+    total = args.duration + 30.0
+    spawn("collector", [__file__, "--collector", ep, str(collect_out), str(total)])
+    spawn("stage2", ["-m", "hexfault.stage2", "--model", str(model), "--instance", "w1", *conn])
+    want = {keys.alive("stage2", "w1"), keys.alive("bench", "collector")}
+    for r in robots:
+        spawn(f"stage1-{r}", ["-m", "hexfault.stage1", "--model", str(model), "--robot", r,
+                              "--stage2-timeout", str(args.stage2_timeout), *conn])
+        spawn(f"featurizer-{r}", ["-m", "hexfault.featurizer", "--model", str(model),
+                                  "--robot", r, "--source", "zenoh", "--rate",
+                                  str(args.features_rate), *conn])
+        want |= {keys.alive("stage1", r), keys.alive("featurizer", r)}
+    result: dict[str, object] = {}
+    try:
+        with zconf.open_session(zconf.make_config(connect=[ep], connect_timeout_s=10)) as sess:
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < 60:
+                alive = {str(x.ok.key_expr) for x in
+                         sess.liveliness().get(keys.ALL_ALIVE, timeout=1) if x.ok is not None}
+                if want <= alive:
+                    break
+                time.sleep(0.2)
+            else:
+                raise RuntimeError(f"not alive: {sorted(want - alive)}")
+            time.sleep(0.5)
+            pubs = {r: sess.declare_publisher(keys.telemetry(r), encoding=Telemetry.encoding())
+                    for r in robots}
+            n_ticks = int(args.duration * args.rate)
+            print(f"publishing {len(robots)} robots x {args.rate:g} Hz for {args.duration:g} s",
+                  file=sys.stderr)
+            sent = dict.fromkeys(robots, 0)
+            late = 0
+            start = time.perf_counter()
+            # Robots are not synchronised: robot k publishes k/N of a period after robot 0.
+            offsets = [k * period / len(robots) for k in range(len(robots))]
+            for tick in range(n_ticks):
+                lap, i = divmod(tick, n_run)
+                for k, r in enumerate(robots):
+                    target = start + tick * period + offsets[k]
+                    delay = target - time.perf_counter()
+                    if delay > 0:
+                        time.sleep(delay)
+                    elif delay < -period:
+                        late += 1
+                    s = samples[r][i]
+                    # Later laps continue the clock and the sequence numbers.
+                    msg = Telemetry(robot=r, t=s.t + lap * (n_run * period),
+                                    seq=tick, x=s.x, y=s.y, z=s.z, vx=s.vx, vy=s.vy, vz=s.vz,
+                                    roll=s.roll, pitch=s.pitch, yaw=s.yaw,
+                                    rollspeed=s.rollspeed, pitchspeed=s.pitchspeed,
+                                    yawspeed=s.yawspeed, gait_phase=s.gait_phase,
+                                    t_ingest_ns=time.time_ns())
+                    pubs[r].put(msg.to_bytes())
+                    sent[r] += 1
+            wall = time.perf_counter() - start
+            time.sleep(1.0)
+            for p in pubs.values():
+                p.undeclare()
+        # Stop featurizers and stage 1s first so their final health is collected.
+        for name, p in procs:
+            if name.startswith(("featurizer", "stage1", "stage2")):
+                p.terminate()
+        for name, p in procs:
+            if name.startswith(("featurizer", "stage1", "stage2")):
+                p.wait(20)
+        time.sleep(1.5)
+        coll = next(p for n, p in procs if n == "collector")
+        coll.terminate()
+        coll.wait(30)
+        data = json.loads(collect_out.read_text())
+    finally:
+        for _name, p in reversed(procs):
+            if p.poll() is None:
+                p.terminate()
+                try:
+                    p.wait(10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+    rows = data["rows"]
+    health = data["health"]
+    warm = args.warmup
+    lat_all, lat_s1, lat_s2, to_decided, last_hop = [], [], [], [], []
+    per_robot = {}
+    for r in robots:
+        mine = [x for x in rows if x[0] == r]
+        seqs = [x[1] for x in mine]
+        fz = health.get(keys.health("featurizer", r), {}).get("counters", {})
+        s1 = health.get(keys.health("stage1", r), {}).get("counters", {})
+        per_robot[r] = {
+            "telemetry_sent": sent[r],
+            "featurizer_received": fz.get("received"),
+            "features_published": fz.get("published"),
+            "stage1_received": s1.get("received"),
+            "decisions_published": s1.get("published"),
+            "decisions_received": len(mine),
+            "unique_seqs": len(set(seqs)),
+            "escalated": s1.get("escalated"),
+            "degraded": s1.get("degraded"),
+            "dropped_bad_input": (fz.get("dropped_bad_input", 0) or 0)
+            + (s1.get("dropped_bad_input", 0) or 0),
+            "no_loss": fz.get("received") == sent[r]
+            and fz.get("published") == s1.get("received") == s1.get("published") == len(mine)
+            == len(set(seqs)),
+        }
+        for _r, _seq, stage, _degraded, lat_ns, t, decided_ns in mine:
+            if t < warm:
+                continue
+            ms = lat_ns / 1e6
+            lat_all.append(ms)
+            (lat_s2 if stage == 2 else lat_s1).append(ms)
+            if stage == 1:
+                to_decided.append(decided_ns / 1e6)
+                last_hop.append(ms - decided_ns / 1e6)
+    result = {
+        "benchmark": "pipeline",
+        "date_utc": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
+        "machine": _machine(),
+        "config": {
+            "robots": len(robots), "telemetry_rate_hz": args.rate,
+            "features_rate_hz": args.features_rate, "duration_s": args.duration,
+            "warmup_s": warm, "stage2_timeout_s": args.stage2_timeout,
+            "model": str(model), "processes": "router, 1 stage2, per robot 1 featurizer + "
+            "1 stage1, 1 collector; telemetry published by the benchmark process",
+        },
+        "publisher": {"wall_s": wall, "late_ticks": late},
+        "latency": {
+            "all": _summary(lat_all), "stage1_answered": _summary(lat_s1),
+            "through_stage2": _summary(lat_s2),
+            # Breakdown of the stage-1 answers: ingest -> stage 1 has decided (featurizer,
+            # two hops, stage 1), and the decision's hop to the collector.
+            "stage1_ingest_to_decided": _summary(to_decided),
+            "stage1_decided_to_arrival": _summary(last_hop),
+        },
+        "targets": {"median_all_ms": 1.0, "p99_all_ms": 5.0, "median_stage2_ms": 2.0},
+        "no_loss": all(v["no_loss"] for v in per_robot.values()),
+        "per_robot": per_robot,
+    }
+    return result
+
+
+def main() -> int:
+    """Parse flags and run (or act as the collector child process)."""
+    if len(sys.argv) >= 2 and sys.argv[1] == "--collector":
+        return collector(sys.argv[2], sys.argv[3], float(sys.argv[4]))
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--robots", type=int, default=10, help="robots (default 10)")
+    p.add_argument("--rate", type=float, default=50.0, help="telemetry Hz per robot (50)")
+    p.add_argument("--features-rate", type=float, default=10.0,
+                   help="feature vectors per robot per second (10)")
+    p.add_argument("--duration", type=float, default=60.0, help="publishing time, s (60)")
+    p.add_argument("--full", action="store_true", help="the issue's 10-minute run")
+    p.add_argument("--warmup", type=float, default=5.0,
+                   help="source seconds not counted in the latency (5)")
+    p.add_argument("--sim-seconds", type=float, default=60.0,
+                   help="simulated telemetry per robot, s; looped when shorter (60)")
+    p.add_argument("--stage2-timeout", type=float, default=0.05, help="s (0.05)")
+    p.add_argument("--model", default=None, help="bundle (default: the cached default model)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--log-dir", default=str(REPO / "out" / "bench_pipeline_logs"))
+    p.add_argument("--out", default=str(RESULTS), help=f"results JSON (default {RESULTS})")
+    args = p.parse_args()
+    if args.full:
+        args.duration = 600.0
+    res = run(args)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(res, indent=2) + "\n")
+    lat = res["latency"]
+    print(json.dumps({"latency": lat, "no_loss": res["no_loss"]}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
