@@ -282,3 +282,35 @@ print("fallback-ok", b.stage1.forest.backend)
                          timeout=120)
     assert out.returncode == 0, out.stderr
     assert "fallback-ok numpy" in out.stdout
+
+
+class _FakeTSRF:
+    """The attributes save_bundle reads, with a stage-1 forest that never saw one class."""
+
+    def __init__(self, stage1, stage2, classes, theta: float) -> None:
+        self.stage1_, self.stage2_, self.classes_, self.theta_ = stage1, stage2, classes, theta
+        self.beta = 0.2
+
+
+def test_stage_forest_fitted_on_a_subset_of_classes(tmp_path: Path) -> None:
+    from sklearn.ensemble import RandomForestClassifier
+    from sklearn.pipeline import Pipeline
+    from sklearn.preprocessing import MinMaxScaler
+
+    X, y = _data(600, 4)
+    scaler = MinMaxScaler(feature_range=(-1, 1)).fit(X)
+    xs = scaler.transform(X)
+    classes = np.unique(y)
+    keep = y != classes[2]  # stage 1 never sees the third class
+    s1 = RandomForestClassifier(n_estimators=5, random_state=0).fit(xs[keep], y[keep])
+    p1 = np.zeros((xs.shape[0], classes.shape[0]))
+    p1[:, np.searchsorted(classes, s1.classes_)] = s1.predict_proba(xs)
+    s2 = RandomForestClassifier(n_estimators=5, random_state=0).fit(np.hstack([xs, p1]), y)
+    pipe = Pipeline([("scale", scaler), ("clf", _FakeTSRF(s1, s2, classes, 0.5))])
+    path = save_bundle(tmp_path / "m", pipe, feature_set="t", feature_columns=COLUMNS,
+                       sample_interval_s=0.02, train_data_sha256="0", metrics={})
+    b = load_bundle(path)
+    got = b.stage1.proba(xs)
+    assert got.shape == p1.shape and np.all(got[:, 2] == 0.0)
+    assert np.max(np.abs(got - p1)) <= 1e-12
+    assert np.max(np.abs(b.stage2.proba(xs, p1) - s2.predict_proba(np.hstack([xs, p1])))) <= 1e-12
