@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 from hexfault.errors import BundleError
-from hexfault.forest import NUMBA_AVAILABLE, CompactForest, _sha256_file
+from hexfault.forest import NUMBA_AVAILABLE, CompactForest, _sha256_file, as_kernel_row
 
 BUNDLE_SCHEMA = "hexfault-bundle"
 """The ``schema`` string of every bundle manifest."""
@@ -280,6 +280,11 @@ def _load_forest(path: Path, manifest: dict[str, Any], stage: str) -> CompactFor
     name = str(info.get("name", FOREST_NAME))
     files = manifest["files"]
     prefix = f"{sub}/"
+    if not isinstance(files, dict) or any(
+        not isinstance(k, str) or ".." in Path(k).parts or Path(k).is_absolute() for k in files
+    ):
+        raise BundleError(f"{path / MANIFEST_NAME}: 'files' must map relative paths inside "
+                          "the bundle to hashes")
     listed = {k: v for k, v in files.items() if k.startswith(prefix)}
     if not listed:
         raise BundleError(f"{path / MANIFEST_NAME}: lists no files for {stage}")
@@ -395,8 +400,7 @@ class Stage1Model(_BundleMeta):
         if x.shape != (self.n_features,):
             raise ValueError(f"expected one raw feature row of shape ({self.n_features},), got "
                              f"{x.shape}")
-        if x.dtype != np.float64:
-            x = x.astype(np.float64)
+        x = as_kernel_row(x)
         xs = np.empty(self.n_features, dtype=np.float64)
         p1 = np.empty(self.n_classes, dtype=np.float64)
         if self._fast:
@@ -455,8 +459,8 @@ class Stage2Model(_BundleMeta):
             raise ValueError(f"expected xs of shape ({self.n_features},) and p1 of shape "
                              f"({self.n_classes},), got {xs.shape} and {p1.shape}")
         if self._fast:
-            xs = xs.astype(np.float64, copy=False)
-            p1 = p1.astype(np.float64, copy=False)
+            xs = as_kernel_row(xs)
+            p1 = as_kernel_row(p1)
             xe = np.empty(self.n_features + self.n_classes, dtype=np.float64)
             p2 = np.empty(self.n_classes, dtype=np.float64)
             best = _nb.stacked_proba_one(xs, p1, *self.forest._kernel_args, xe, p2)

@@ -130,6 +130,23 @@ def round_down_float32(t: np.ndarray) -> np.ndarray:
     return t32
 
 
+def as_kernel_row(x: np.ndarray) -> np.ndarray:
+    """``x`` as a writable, C-contiguous float64 array (a copy only when it is not one).
+
+    numba compiles one specialisation per array type, and read-only (e.g. ``np.frombuffer``
+    of a message payload) or strided arrays are other types: without this the first such
+    sample would pay a compilation on the hot path.
+    """
+    if (
+        type(x) is not np.ndarray
+        or x.dtype != np.float64
+        or not x.flags.c_contiguous
+        or not x.flags.writeable
+    ):
+        return np.array(x, dtype=np.float64)
+    return x
+
+
 def _sha256_file(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as fh:
@@ -426,8 +443,7 @@ class CompactForest:
         x = np.asarray(x)
         if x.shape != (self.n_features,):
             raise ValueError(f"expected x of shape ({self.n_features},), got {x.shape}")
-        if x.dtype != np.float64:
-            x = x.astype(np.float64)
+        x = as_kernel_row(x)
         out = np.empty(self.n_classes, dtype=np.float64)
         if self.backend == "numba":
             if _nb.proba_one_checked(x, *self._kernel_args, out) != 0:

@@ -314,3 +314,46 @@ def test_stage_forest_fitted_on_a_subset_of_classes(tmp_path: Path) -> None:
     assert got.shape == p1.shape and np.all(got[:, 2] == 0.0)
     assert np.max(np.abs(got - p1)) <= 1e-12
     assert np.max(np.abs(b.stage2.proba(xs, p1) - s2.predict_proba(np.hstack([xs, p1])))) <= 1e-12
+
+
+@pytest.mark.skipif(not NUMBA_AVAILABLE, reason="numba path only")
+def test_hot_path_takes_readonly_and_strided_rows_without_recompiling(saved: Path) -> None:
+    from hexfault import forest_numba
+
+    s1, s2 = load_stage1(saved), load_stage2(saved)  # loading warms the kernels
+    n1 = len(forest_numba.scaled_proba_one.signatures)
+    n2 = len(forest_numba.stacked_proba_one.signatures)
+    X, _ = _data(20, 6)
+    ref = [s1.decide_one(x.copy()) for x in X]
+    for i, x in enumerate(X):
+        ro = np.frombuffer(x.tobytes(), dtype=np.float64)  # read-only, like a decoded payload
+        strided = np.repeat(x, 2)[::2]
+        for row in (ro, strided, x.astype(np.float32).astype(np.float64)):
+            d = s1.decide_one(row)
+            assert (d.label, d.confidence) == (ref[i].label, ref[i].confidence)
+        ro_xs = np.frombuffer(d.xs.tobytes(), dtype=np.float64)
+        ro_p1 = np.frombuffer(d.p1.tobytes(), dtype=np.float64)
+        assert s2.decide_one(ro_xs, ro_p1) == s2.decide_one(d.xs, d.p1)
+    assert len(forest_numba.scaled_proba_one.signatures) == n1
+    assert len(forest_numba.stacked_proba_one.signatures) == n2
+
+
+def test_decide_one_is_thread_safe(saved: Path) -> None:
+    from concurrent.futures import ThreadPoolExecutor
+
+    s1 = load_stage1(saved)
+    X, _ = _data(400, 7)
+    ref = [(d.label, d.confidence) for d in map(s1.decide_one, X)]
+    with ThreadPoolExecutor(4) as pool:
+        got = list(pool.map(lambda x: (lambda d: (d.label, d.confidence))(s1.decide_one(x)), X))
+    assert got == ref
+
+
+def test_manifest_file_paths_must_stay_inside(saved: Path, tmp_path: Path) -> None:
+    b = _copy(saved, tmp_path)
+    m = json.loads((b / "manifest.json").read_text())
+    m["files"]["stage1/../../outside"] = "0" * 64
+    m["model_id"] = bundle_mod._content_id(m)
+    (b / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(BundleError, match="relative paths inside"):
+        load_stage1(b)
