@@ -367,6 +367,11 @@ class Stage1Model(_BundleMeta):
             raise BundleError("stage-1 forest width differs from n_features")
         self.forest = forest
         self._fast = forest.backend == "numba" and _nb is not None
+        # Prepared once so the hot path does no attribute chasing or conversions.
+        self._row_shape = (self.n_features,)
+        self._labels = [int(c) for c in self.classes]
+        self._scale_args = (self.scale_, self.min_, lo, hi, self.clip)
+        self._kernel_args = forest._kernel_args
         # Compile or load the kernels now (numba cache: ~0.1-2 s), not on the first sample.
         self.decide_one(np.zeros(self.n_features))
 
@@ -397,18 +402,14 @@ class Stage1Model(_BundleMeta):
         Raises ``ValueError`` on a wrong shape or a non-finite raw or scaled value.
         """
         x = np.asarray(x_raw)
-        if x.shape != (self.n_features,):
+        if x.shape != self._row_shape:
             raise ValueError(f"expected one raw feature row of shape ({self.n_features},), got "
                              f"{x.shape}")
         x = as_kernel_row(x)
         xs = np.empty(self.n_features, dtype=np.float64)
         p1 = np.empty(self.n_classes, dtype=np.float64)
         if self._fast:
-            f = self.forest
-            lo, hi = self.feature_range
-            best = _nb.scaled_proba_one(
-                x, self.scale_, self.min_, lo, hi, self.clip, xs, *f._kernel_args, p1
-            )
+            best = _nb.scaled_proba_one(x, *self._scale_args, xs, *self._kernel_args, p1)
             if best < 0:
                 raise ValueError("non-finite value in the raw or scaled features")
         else:
@@ -417,8 +418,8 @@ class Stage1Model(_BundleMeta):
             _check_finite(xs, "scaled features")
             p1 = self.forest.predict_proba_one(xs)
             best = int(np.argmax(p1))
-        conf = float(p1[best])
-        return Stage1Decision(int(self.classes[best]), conf, conf <= self.theta, xs, p1)
+        conf = p1.item(best)
+        return Stage1Decision(self._labels[best], conf, conf <= self.theta, xs, p1)
 
 
 class Stage2Model(_BundleMeta):
