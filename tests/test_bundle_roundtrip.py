@@ -357,3 +357,23 @@ def test_manifest_file_paths_must_stay_inside(saved: Path, tmp_path: Path) -> No
     (b / "manifest.json").write_text(json.dumps(m))
     with pytest.raises(BundleError, match="relative paths inside"):
         load_stage1(b)
+
+
+def test_stage1_needs_neither_sklearn_nor_scipy(saved: Path) -> None:
+    """The robot side loads and runs stage 1 with only numpy (+ numba) installed."""
+    code = f"""
+import sys
+for name in ("sklearn", "scipy"):
+    sys.modules[name] = None  # any import of them now fails
+import numpy as np
+from hexfault.bundle import load_stage1, load_stage2
+d = load_stage1({str(saved)!r}).decide_one(np.ones(6))
+label, conf = load_stage2({str(saved)!r}).decide_one(d.xs, d.p1)
+assert not any(m.startswith(("sklearn", "scipy")) and sys.modules[m] is not None
+               for m in sys.modules)
+print("ok", d.label, label)
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith("ok")
