@@ -106,6 +106,23 @@ def test_bad_input_gives_clear_error_and_exit_2(tmp_path: Path) -> None:
 
 
 def test_help_explains_commands() -> None:
-    for cmd in ("benchmark", "train", "predict", "demo"):
-        proc = _hexfault(cmd, "--help")
-        assert "usage" in proc.stdout and len(proc.stdout) > 300
+    proc = _hexfault("benchmark", "--help")
+    assert "usage: hexfault benchmark" in proc.stdout and "--protocol" in proc.stdout
+    # The other three in one process (each start imports the whole package).
+    script = (
+        "import argparse\n"
+        "from hexfault.cli import build_parser\n"
+        "p = build_parser()\n"
+        "sub = next(a for a in p._actions if isinstance(a, argparse._SubParsersAction))\n"
+        "for c in ('train', 'predict', 'demo'):\n"
+        "    print('=====', c)\n"
+        "    print(sub.choices[c].format_help())\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, check=True, timeout=120
+    ).stdout
+    parts = dict(chunk.split("\n", 1) for chunk in out.split("===== ")[1:])
+    assert set(parts) == {"train", "predict", "demo"}
+    for cmd, text in parts.items():
+        assert f"usage: hexfault {cmd}" in text and len(text) > 300, cmd
+    assert "SYNTHETIC" in parts["demo"]
