@@ -272,13 +272,16 @@ def test_replay_publishes_identical_bytes(router, zsession, tmp_path):
     [log] = sorted((tmp_path / "rec").glob("*.mcap"))
 
     got: list[tuple[str, str, bytes]] = []
+    arrivals: list[float] = []
     sub = session.declare_subscriber(
         "hexfault/*/telemetry",
-        lambda s: got.append((str(s.key_expr), str(s.encoding), s.payload.to_bytes())),
+        lambda s: (got.append((str(s.key_expr), str(s.encoding), s.payload.to_bytes())),
+                   arrivals.append(time.monotonic())),
     )
     try:
         def run(*flags: str) -> float:
             got.clear()
+            arrivals.clear()
             t0 = time.monotonic()
             p = subprocess.run([PYTHON, "-m", "hexfault.recorder.replay", str(log),
                                 "--connect", router.endpoint, "--no-progress", *flags],
@@ -296,11 +299,12 @@ def test_replay_publishes_identical_bytes(router, zsession, tmp_path):
         assert [g[2] for g in got] == sent["r2"]
 
         # Original timing: the recording spans >= 0.5 s; at --rate 0.5 replay takes >= 1 s.
-        span = _span_s(log)
+        span = _telemetry_span_s(log)
         assert span >= 0.45
-        elapsed = run("--rate", "0.5")
-        assert elapsed >= 2 * span * 0.9
+        run("--rate", "0.5")
         assert len(got) == 100
+        # First to last arrival: the recorded span stretched by 1/rate (minus scheduling jitter).
+        assert arrivals[-1] - arrivals[0] >= 2 * span * 0.9
 
         # --loop replays until SIGINT, which stops it cleanly (exit 0).
         got.clear()
@@ -345,6 +349,8 @@ def test_bad_files_are_clear_errors(tmp_path):
     assert mcapio.info(tmp_path / "cut-fixed.mcap").finished
 
 
-def _span_s(path: Path) -> float:
-    fi = mcapio.info(path)
-    return (fi.end_ns - fi.start_ns) / 1e9
+def _telemetry_span_s(path: Path) -> float:
+    """Receive-time span of the telemetry channels only (what a default replay publishes)."""
+    times = [m.log_time for _s, c, m in mcapio.iter_file(path)
+             if c.topic.endswith("/telemetry")]
+    return (max(times) - min(times)) / 1e9
