@@ -163,7 +163,10 @@ def train_bundle(
         params["beta"] = beta
     model = make_model("TSRF", random_state=seed, **params)
     t0 = time.perf_counter()
-    model.fit(x, ds.labels)
+    try:
+        model.fit(x, ds.labels)
+    except ValueError as exc:
+        raise DataFormatError(f"cannot train TSRF on {ds.source}: {exc}") from exc
     fit_s = time.perf_counter() - t0
     clf = model.steps[-1][1]
     train_m = metrics(ds.labels, model.predict(x))

@@ -301,7 +301,15 @@ def run_benchmark(
                     )
                     t0 = time.perf_counter()
                     xm = x_pfrf if name == "PFRF" else x
-                    model.fit(xm[sp.train], y[sp.train])
+                    try:
+                        model.fit(xm[sp.train], y[sp.train])
+                    except ValueError as exc:
+                        # Too little data for a model (e.g. a class with one row) is a data
+                        # problem, reported as such rather than as a traceback.
+                        raise DataFormatError(
+                            f"{name} cannot be fitted on the {proto!r} training split "
+                            f"(seed {seed}, {sp.train.size} rows): {exc}"
+                        ) from exc
                     fit_s = time.perf_counter() - t0
                     t0 = time.perf_counter()
                     pred_te = model.predict(xm[sp.test])

@@ -103,6 +103,14 @@ def test_bad_input_gives_clear_error_and_exit_2(tmp_path: Path) -> None:
     proc = _hexfault("predict", "--model", str(tmp_path / "nope"), "--data", str(bad),
                      check=False)
     assert proc.returncode == 2 and "error" in proc.stderr
+    # Too little data for TSRF (one class has only two rows) is an error message, not a crash.
+    ds = generate(runs_per_class=1, duration_s=1.0, seed=0)
+    rows = np.nonzero(ds.labels == 5)[0]
+    rare = write_csv(tmp_path / "rare.csv", ds.subset(np.setdiff1d(np.arange(len(ds)), rows[2:])))
+    proc = _hexfault("benchmark", "--data", str(rare), "--out", str(tmp_path / "r"),
+                     "--models", "TSRF", "--n-estimators", "2", "--quiet", check=False)
+    assert proc.returncode == 2 and "cannot be fitted" in proc.stderr
+    assert "Traceback" not in proc.stderr
 
 
 def test_help_explains_commands() -> None:
