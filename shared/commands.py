@@ -129,7 +129,10 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
         n_jobs=args.n_jobs,
         progress=not args.quiet,
     )
-    files = write_report(results, args.out)
+    try:
+        files = write_report(results, args.out)
+    except OSError as exc:
+        raise ConfigError(f"cannot write the report to {args.out}: {exc}") from exc
     print(text_table(results))
     print(f"wrote {len(files)} files to {args.out}/ (results.json, results.md, figures)")
     return 0
