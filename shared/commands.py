@@ -118,6 +118,10 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
     """Run the six-model benchmark and write the report."""
     from hexfault.report import text_table, write_report
 
+    try:  # fail before an hour of fitting, not after
+        Path(args.out).mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"cannot write the report to {args.out}: {exc}") from exc
     ds = _load(args)
     results = run_benchmark(
         ds,
