@@ -47,6 +47,9 @@ REPO = Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
 RESULTS = REPO / "benchmarks" / "results" / "pipeline.json"
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
+# A bare Zenoh round trip through the same router, for scale: the collector echoes pings.
+PING = "hexfault/bench-ping/ping"
+PONG = "hexfault/bench-ping/pong"
 
 
 def _free_port() -> int:
@@ -97,6 +100,8 @@ def collector(endpoint: str, out: str, duration_s: float) -> int:
     with zconf.open_session(zconf.make_config(connect=[endpoint])) as session:
         subs = [session.declare_subscriber(keys.ALL_FAULT, on_fault),
                 session.declare_subscriber(keys.ALL_HEALTH, on_health)]
+        pong = session.declare_publisher(PONG, express=True)
+        subs.append(session.declare_subscriber(PING, lambda s: pong.put(s.payload.to_bytes())))
         token = session.liveliness().declare_token(keys.alive("bench", "collector"))
         import signal
 
@@ -105,9 +110,29 @@ def collector(endpoint: str, out: str, duration_s: float) -> int:
         token.undeclare()
         for s in subs:
             s.undeclare()
+        pong.undeclare()
     with lock:
         Path(out).write_text(json.dumps({"rows": rows, "health": health}))
     return 0
+
+
+def ping(session: object, n: int) -> list[float]:
+    """Round trips (ms) of ``n`` 100-byte messages: here -> router -> collector -> back."""
+    got = threading.Event()
+    sub = session.declare_subscriber(PONG, lambda s: got.set())
+    pub = session.declare_publisher(PING, express=True)
+    time.sleep(0.5)
+    out = []
+    for _ in range(n):
+        got.clear()
+        t0 = time.perf_counter()
+        pub.put(b"x" * 100)
+        if got.wait(1.0):
+            out.append((time.perf_counter() - t0) * 1e3)
+        time.sleep(0.002)
+    sub.undeclare()
+    pub.undeclare()
+    return out
 
 
 # ---------------------------------------------------------------------------- telemetry
@@ -211,8 +236,18 @@ def run(args: argparse.Namespace) -> dict[str, object]:
             else:
                 raise RuntimeError(f"not alive: {sorted(want - alive)}")
             time.sleep(0.5)
-            pubs = {r: sess.declare_publisher(keys.telemetry(r), encoding=Telemetry.encoding())
+            pubs = {r: sess.declare_publisher(keys.telemetry(r), encoding=Telemetry.encoding(),
+                                           express=True)
                     for r in robots}
+            # Start only once every featurizer's subscription has reached this publisher:
+            # samples put before that would be lost on the way, and counted as loss.
+            t_match = time.monotonic()
+            while not all(p.matching_status.matching for p in pubs.values()):
+                if time.monotonic() - t_match > 20:
+                    raise RuntimeError("featurizers never matched the telemetry publishers")
+                time.sleep(0.05)
+            time.sleep(0.2)
+            rtt = ping(sess, 300)
             n_ticks = int(args.duration * args.rate)
             print(f"publishing {len(robots)} robots x {args.rate:g} Hz for {args.duration:g} s",
                   file=sys.stderr)
@@ -319,6 +354,9 @@ def run(args: argparse.Namespace) -> dict[str, object]:
             "stage1_ingest_to_decided": _summary(to_decided),
             "stage1_decided_to_arrival": _summary(last_hop),
         },
+        # For scale, under the same load just before the run: one message to the collector
+        # and back through the router (two hops; the stage-1 path has three, plus compute).
+        "zenoh_round_trip_via_router": _summary(rtt),
         "targets": {"median_all_ms": 1.0, "p99_all_ms": 5.0, "median_stage2_ms": 2.0},
         "no_loss": all(v["no_loss"] for v in per_robot.values()),
         "per_robot": per_robot,

@@ -144,7 +144,7 @@ class Featurizer:
                     s = RobotStream(robot, c.feature_set, c.sample_interval_s, c.rate_hz,
                                     c.window_s)
                     self._feature_pubs[robot] = self.rt.track(self.session.declare_publisher(
-                        keys.features(robot), encoding=Features.encoding()))
+                        keys.features(robot), encoding=Features.encoding(), express=True))
                     self._streams[robot] = s
                     log.info("robot %s: first telemetry sample", robot)
         return s
@@ -154,7 +154,7 @@ class Featurizer:
         pub = self._telemetry_pubs.get(robot)
         if pub is None:
             pub = self.rt.track(self.session.declare_publisher(
-                keys.telemetry(robot), encoding=Telemetry.encoding()))
+                keys.telemetry(robot), encoding=Telemetry.encoding(), express=True))
             self._telemetry_pubs[robot] = pub
         return pub
 

@@ -352,7 +352,7 @@ def main(config: Stage1Config) -> int:
                         pub = publishers.get(d.robot)
                         if pub is None:
                             pub = session.declare_publisher(
-                                keys.fault(d.robot), encoding=Decision.encoding()
+                                keys.fault(d.robot), encoding=Decision.encoding(), express=True
                             )
                             publishers[d.robot] = rt.track(pub)
                 pub.put(d.to_bytes())
@@ -374,7 +374,7 @@ def main(config: Stage1Config) -> int:
                     keys.escalation(esc.robot),
                     zenoh.handlers.Callback(cb, on_done, indirect=False),
                     payload=esc.to_bytes(), encoding=Escalation.encoding(),
-                    target=zenoh.QueryTarget.BEST_MATCHING, timeout=timeout,
+                    target=zenoh.QueryTarget.BEST_MATCHING, timeout=timeout, express=True,
                 )
 
             watch = _Stage2Watch(session, rt)

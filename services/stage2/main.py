@@ -101,7 +101,7 @@ class Stage2Worker:
             key = str(query.key_expr)
             data, ok = self.answer(key, query.payload)
             if ok:
-                query.reply(query.key_expr, data, encoding=Stage2Reply.encoding())
+                query.reply(query.key_expr, data, encoding=Stage2Reply.encoding(), express=True)
                 self.runtime.incr("published")
             else:
                 query.reply_err(data, encoding=_TEXT)
