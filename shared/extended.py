@@ -8,11 +8,11 @@ the same walk starts somewhere else or faces another way:
 * body-frame velocity: forward ``vfwd``, rightward ``vright`` and downward ``vdown`` (m/s);
 * height ``h = -z_down`` (m) relative to the local origin;
 * gait-phase-locked statistics over a window of **whole gait cycles**: for each signal its mean,
-  standard deviation, and the first and second harmonics against the gait phase ``phi``
-  (``2 * mean(s * cos(2 pi k phi))`` and the same with ``sin``, k = 1, 2). A tripod gait
-  excites mainly the second harmonic (two stance phases per cycle); a faulty leg breaks the
-  symmetry between the tripods and shows up in the first harmonic, with a phase that depends
-  on which leg it is;
+  standard deviation, and the first :data:`N_HARMONICS` harmonics against the gait phase
+  ``phi`` (``2 * mean((s - mean) * cos(2 pi k phi))`` and the same with ``sin``, k = 1..4).
+  A tripod gait excites mainly the even harmonics (two stance phases per cycle); a faulty leg
+  breaks the symmetry between the tripods and shows up in the odd ones, with a phase that
+  depends on which leg it is;
 * whole-window quantities: yaw rate from the heading change (rad/s), travelled distance per
   second along and across the mean heading (m/s), crab angle (rad), and the gait frequency the
   phase advanced at (Hz).
@@ -68,7 +68,12 @@ SIGNALS: tuple[str, ...] = (
 )
 """Signals whose phase-locked statistics are features (rad, m, m/s, rad/s)."""
 
-_STATS: tuple[str, ...] = ("mean", "std", "h1c", "h1s", "h2c", "h2s")
+N_HARMONICS = 4
+"""Harmonics of the gait frequency per signal (cosine and sine coefficient each)."""
+
+_STATS: tuple[str, ...] = ("mean", "std") + tuple(
+    f"h{k}{cs}" for k in range(1, N_HARMONICS + 1) for cs in ("c", "s")
+)
 
 WINDOW_COLUMNS: tuple[str, ...] = (
     "yaw_rate",
@@ -152,8 +157,7 @@ def _features_of_window(w: np.ndarray, window_cycles: int) -> np.ndarray:
         "yawspeed": w[:, _F["yawspeed"]],
     }
     ang = 2.0 * np.pi * w[:, _F["gait_phase"]]
-    c1, s1 = np.cos(ang), np.sin(ang)
-    c2, s2 = np.cos(2 * ang), np.sin(2 * ang)
+    basis = [(np.cos(k * ang), np.sin(k * ang)) for k in range(1, N_HARMONICS + 1)]
     out = np.empty(len(EXTENDED_COLUMNS), dtype=np.float64)
     i = 0
     for name in SIGNALS:
@@ -162,11 +166,11 @@ def _features_of_window(w: np.ndarray, window_cycles: int) -> np.ndarray:
         out[i] = mean
         out[i + 1] = float(np.std(s))
         d = s - mean
-        out[i + 2] = 2.0 * float(np.mean(d * c1))
-        out[i + 3] = 2.0 * float(np.mean(d * s1))
-        out[i + 4] = 2.0 * float(np.mean(d * c2))
-        out[i + 5] = 2.0 * float(np.mean(d * s2))
-        i += 6
+        i += 2
+        for ck, sk in basis:
+            out[i] = 2.0 * float(np.mean(d * ck))
+            out[i + 1] = 2.0 * float(np.mean(d * sk))
+            i += 2
     span = float(t[-1] - t[0])
     span = span if span > 0 else float("nan")
     # Travel over the window, expressed along and across the mean heading (m/s).

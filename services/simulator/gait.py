@@ -56,14 +56,14 @@ class GaitParams:
     """
 
     frequency_hz: float = 1.0
-    stride_rad: float = 0.30
+    stride_rad: float = 0.38
     turn: float = 0.0
     height_m: float = 0.125
-    lift_rad: float = 0.40
+    lift_rad: float = 0.45
     swing_duty: float = 0.42
     smoothing: float = 0.03
     ramp_s: float = 0.5
-    tibia_rad: float = 0.30
+    tibia_rad: float = 0.40
 
     def femur_stance_rad(self) -> float:
         """Femur angle (rad, tip down) that puts the hips ``height_m`` above the feet."""

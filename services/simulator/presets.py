@@ -7,20 +7,23 @@ beyond every required minimum:
 
 ============================ ====================================================
 gait frequency               nominal (1 Hz) x U(0.8, 1.2)
-stride                       nominal (0.30 rad) x U(0.8, 1.2)
-turning rate                 U(-0.1, 0.1)
-body height                  U(0.118, 0.132) m
+stride                       nominal (0.38 rad) x U(0.8, 1.2)
 initial heading              U(0, 360 deg)
-start point                  U(-2, 2) m each axis (rough: shifted so the walk stays on the
-                             height field)
-terrain                      rough (bumps up to 2-4 cm) in 40% of the runs, else flat
+start point                  U(-2, 2) m each axis (rough: shifted back so the walk
+                             stays on the 24 m height field)
+terrain                      rough (smooth bumps, 2-3 cm peak to peak) in 35% of the runs,
+                             else flat
 friction                     1.0 x U(0.7, 1.3)
 payload                      U(0, 0.3) x body mass (1 kg)
-position noise               sigma U(5, 8) mm
-attitude noise               sigma U(0.5, 0.8) deg
-velocity / rate noise        sigma 0.01-0.02 m/s, 0.01-0.02 rad/s
+gait phase at start          U(0, 1) cycles
+position noise               sigma 5 mm (each NED axis, every 50 Hz sample)
+attitude noise               sigma 0.5 deg (roll, pitch, yaw)
+velocity / rate noise        sigma 0.01 m/s, 0.01 rad/s
 fault onset                  U(0.2, 0.6) x run duration (mid-walk)
 ============================ ====================================================
+
+This is the issue's minimum variation on every axis (none is narrower), plus a random start
+point and start phase. Turning rate and body height stay nominal.
 
 Every run's parameters come from ``SeedSequence([seed, label + 1, run_index])``, so a run does
 not depend on how many runs or jobs there are.
@@ -29,7 +32,7 @@ not depend on how many runs or jobs there are.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from hexfault.errors import ConfigError
@@ -87,28 +90,28 @@ def run_config(
             ),
             fault=fault,
         )
-    gait = GaitParams(
+    # Draw order is part of the data set's definition: changing it changes every run.
+    gait = replace(
+        NOMINAL,
         frequency_hz=NOMINAL.frequency_hz * rng.uniform(0.8, 1.2),
         stride_rad=NOMINAL.stride_rad * rng.uniform(0.8, 1.2),
-        turn=rng.uniform(-0.1, 0.1),
-        height_m=rng.uniform(0.118, 0.132),
     )
     heading = rng.uniform(0.0, 2 * math.pi)
-    rough = rng.random() < 0.4
+    rough = rng.random() < 0.35
     start = rng.uniform(-2.0, 2.0, size=2)
     if rough:
         # Start behind the centre so the walk crosses the 24 m height field (at most ~0.25 m/s).
         back = min(0.125 * duration_s, 9.0)
         start = start / 2 - back * np.array([math.cos(heading), math.sin(heading)])
     noise = NoiseParams(
-        position_m=rng.uniform(0.005, 0.008),
-        velocity_mps=rng.uniform(0.01, 0.02),
-        attitude_rad=math.radians(rng.uniform(0.5, 0.8)),
-        rate_radps=rng.uniform(0.01, 0.02),
+        position_m=0.005,
+        velocity_mps=0.01,
+        attitude_rad=math.radians(0.5),
+        rate_radps=0.01,
     )
     friction = rng.uniform(0.7, 1.3)
     payload = rng.uniform(0.0, 0.3) * 1.0
-    bump = rng.uniform(0.02, 0.04)
+    bump = rng.uniform(0.02, 0.03)
     phase0 = rng.random()
     onset = rng.uniform(0.2, 0.6) * duration_s if onset_s is None else onset_s
     mode = fault_modes[int(rng.integers(len(fault_modes)))]
