@@ -162,3 +162,84 @@ def test_replay_reproduces_decisions(recording, default_model, tmp_path):
         again = replayed[seq]
         assert (again.t, again.label, again.stage, again.confidence) == (
             live.t, live.label, live.stage, live.confidence), seq
+
+
+def test_up_stops_cleanly_on_sigint(default_model, tmp_path):
+    """Ctrl-C (SIGINT to the launcher) stops every part in order: exit 0, MCAP finished."""
+    import signal
+
+    from mcap.reader import make_reader
+
+    port = free_port()
+    rec = tmp_path / "rec"
+    proc = subprocess.Popen(
+        [PYTHON, "-m", "hexfault", "up", "--listen", f"tcp/127.0.0.1:{port}", "--robots", "1",
+         "--record", str(rec), "--model", str(default_model), "--no-view"],
+        env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )
+    got = threading.Event()
+    session = None
+    try:
+        deadline = time.monotonic() + 60
+        while session is None and time.monotonic() < deadline:
+            try:
+                session = zconf.open_raw(zconf.make_config(connect=[f"tcp/127.0.0.1:{port}"]))
+            except Exception:  # noqa: BLE001 - the router is not up yet
+                time.sleep(0.2)
+        assert session is not None
+        sub = session.declare_subscriber(keys.ALL_FAULT, lambda s: got.set())
+        assert got.wait(60), "no decision within 60 s"
+        sub.undeclare()
+        session.close()
+        session = None
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if session is not None:
+            session.close()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err[-3000:]
+    (f,) = mcap_files([rec])
+    with open(f, "rb") as fh:
+        summary = make_reader(fh).get_summary()  # needs the footer: a finished file
+    assert summary is not None and summary.statistics.message_count > 0
+
+
+def test_featurizer_reads_a_tlog(default_model, router, tmp_path):
+    """A ``.tlog`` written by the simulator goes through the MAVLink source; EOF ends it."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        udp = s.getsockname()[1]
+    tlog = tmp_path / "r1.tlog"
+    sim = subprocess.run(
+        [PYTHON, "-m", "hexfault", "sim", "--mavlink", f"udpout:127.0.0.1:{udp}", "--tlog",
+         str(tlog), "--speed", "0", "--duration", "6", "--robot", "r1"],
+        env=ENV, capture_output=True, text=True, timeout=60,
+    )
+    assert sim.returncode == 0, sim.stderr[-2000:]
+    health: dict[str, messages.Health] = {}
+    session = zconf.open_raw(zconf.make_config(connect=[router.endpoint]))
+    try:
+        sub = session.declare_subscriber(
+            keys.health("featurizer", "r1"),
+            lambda s: health.__setitem__("h", messages.Health.from_bytes(s.payload)))
+        fz = subprocess.run(
+            [PYTHON, "-m", "hexfault.featurizer", "--model", str(default_model), "--robot", "r1",
+             "--source", f"mavlink:{tlog}", "--connect", router.endpoint],
+            env=ENV, capture_output=True, text=True, timeout=60,
+        )
+        time.sleep(0.3)
+        sub.undeclare()
+    finally:
+        session.close()
+    assert fz.returncode == 0, fz.stderr[-2000:]
+    c = health["h"].counters
+    assert health["h"].state == "stopped"
+    assert c["received"] == c["telemetry_published"] == 301  # 6 s at 50 Hz, both ends
+    assert c["dropped_bad_input"] == 0
+    # Extended vectors need two gait cycles of history, then come at 10 Hz of source time.
+    assert 20 <= c["published"] <= 50
