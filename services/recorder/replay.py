@@ -133,7 +133,12 @@ def replay(cfg: ReplayConfig, session: zenoh.Session, stop: threading.Event) -> 
                             key, congestion_control=zenoh.CongestionControl.BLOCK
                         )
                         publishers[key] = pub
-                        matching_budget -= _wait_matching(pub, matching_budget, stop)
+                        spent = _wait_matching(pub, matching_budget, stop)
+                        matching_budget -= spent
+                        if pass_start_wall is not None:
+                            # Waiting is not part of the recording: shift the time base so
+                            # the gaps after it keep their original length.
+                            pass_start_wall += spent
                     pub.put(msg.data, encoding=zenoh.Encoding(encoding))
                     sent += 1
                     bar.update(1)
