@@ -180,6 +180,7 @@ def _machine() -> dict[str, object]:
 
 def run(args: argparse.Namespace) -> dict[str, object]:
     """Run the benchmark; return the results dict."""
+    import zenoh
     from hexfault import keys, zconf
     from hexfault.default_model import ensure_default_model
     from hexfault.messages import Telemetry
@@ -237,7 +238,7 @@ def run(args: argparse.Namespace) -> dict[str, object]:
                 raise RuntimeError(f"not alive: {sorted(want - alive)}")
             time.sleep(0.5)
             pubs = {r: sess.declare_publisher(keys.telemetry(r), encoding=Telemetry.encoding(),
-                                           express=True)
+                                           congestion_control=zenoh.CongestionControl.BLOCK)
                     for r in robots}
             # Start only once every featurizer's subscription has reached this publisher:
             # samples put before that would be lost on the way, and counted as loss.

@@ -47,6 +47,12 @@ from hexfault.telemetry import TelemetrySample
 
 log = logging.getLogger("hexfault.featurizer")
 
+#: Pipeline data (telemetry, features, escalations, decisions) is never dropped by a full
+#: Zenoh queue (the default for puts): a put waits instead, and a lost decision would break the
+#: "exactly one decision per vector" rule. Observed here: with the default (and express puts),
+#: 1-3 of 3000 telemetry samples per robot were lost at full benchmark load on 2 busy cores.
+_BLOCK = zenoh.CongestionControl.BLOCK
+
 
 def _direct(fn: Callable[[Any], None]) -> zenoh.handlers.Callback:
     """A callback run on Zenoh's own receive thread (``indirect=False``).
@@ -144,7 +150,8 @@ class Featurizer:
                     s = RobotStream(robot, c.feature_set, c.sample_interval_s, c.rate_hz,
                                     c.window_s)
                     self._feature_pubs[robot] = self.rt.track(self.session.declare_publisher(
-                        keys.features(robot), encoding=Features.encoding(), express=True))
+                        keys.features(robot), encoding=Features.encoding(),
+                        congestion_control=_BLOCK))
                     self._streams[robot] = s
                     log.info("robot %s: first telemetry sample", robot)
         return s
@@ -154,7 +161,8 @@ class Featurizer:
         pub = self._telemetry_pubs.get(robot)
         if pub is None:
             pub = self.rt.track(self.session.declare_publisher(
-                keys.telemetry(robot), encoding=Telemetry.encoding(), express=True))
+                keys.telemetry(robot), encoding=Telemetry.encoding(),
+                congestion_control=_BLOCK))
             self._telemetry_pubs[robot] = pub
         return pub
 

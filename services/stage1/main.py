@@ -43,6 +43,12 @@ from hexfault.stage1.config import DEFAULT_STAGE2_TIMEOUT_S, Stage1Config
 
 log = logging.getLogger("hexfault.stage1")
 
+#: Pipeline data (telemetry, features, escalations, decisions) is never dropped by a full
+#: Zenoh queue (the default for puts): a put waits instead, and a lost decision would break the
+#: "exactly one decision per vector" rule. Observed here: with the default (and express puts),
+#: 1-3 of 3000 telemetry samples per robot were lost at full benchmark load on 2 busy cores.
+_BLOCK = zenoh.CongestionControl.BLOCK
+
 
 def _direct(fn: Callable[[Any], None]) -> zenoh.handlers.Callback:
     """A callback run on Zenoh's own receive thread (``indirect=False``).
@@ -352,7 +358,8 @@ def main(config: Stage1Config) -> int:
                         pub = publishers.get(d.robot)
                         if pub is None:
                             pub = session.declare_publisher(
-                                keys.fault(d.robot), encoding=Decision.encoding(), express=True
+                                keys.fault(d.robot), encoding=Decision.encoding(),
+                                congestion_control=_BLOCK,
                             )
                             publishers[d.robot] = rt.track(pub)
                 pub.put(d.to_bytes())
@@ -374,7 +381,8 @@ def main(config: Stage1Config) -> int:
                     keys.escalation(esc.robot),
                     zenoh.handlers.Callback(cb, on_done, indirect=False),
                     payload=esc.to_bytes(), encoding=Escalation.encoding(),
-                    target=zenoh.QueryTarget.BEST_MATCHING, timeout=timeout, express=True,
+                    target=zenoh.QueryTarget.BEST_MATCHING, timeout=timeout,
+                    congestion_control=_BLOCK,
                 )
 
             watch = _Stage2Watch(session, rt)

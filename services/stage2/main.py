@@ -32,6 +32,12 @@ from hexfault.stage2.config import Stage2Config
 
 log = logging.getLogger("hexfault.stage2")
 
+#: Pipeline data (telemetry, features, escalations, decisions) is never dropped by a full
+#: Zenoh queue (the default for puts): a put waits instead, and a lost decision would break the
+#: "exactly one decision per vector" rule. Observed here: with the default (and express puts),
+#: 1-3 of 3000 telemetry samples per robot were lost at full benchmark load on 2 busy cores.
+_BLOCK = zenoh.CongestionControl.BLOCK
+
 
 def _direct(fn: Callable[[Any], None]) -> zenoh.handlers.Callback:
     """A callback run on Zenoh's own receive thread (``indirect=False``).
@@ -101,7 +107,8 @@ class Stage2Worker:
             key = str(query.key_expr)
             data, ok = self.answer(key, query.payload)
             if ok:
-                query.reply(query.key_expr, data, encoding=Stage2Reply.encoding(), express=True)
+                query.reply(query.key_expr, data, encoding=Stage2Reply.encoding(),
+                            congestion_control=_BLOCK)
                 self.runtime.incr("published")
             else:
                 query.reply_err(data, encoding=_TEXT)
