@@ -132,6 +132,7 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
         n_estimators=args.n_estimators,
         n_jobs=args.n_jobs,
         progress=not args.quiet,
+        tsrf_group_validation=args.tsrf_group_validation,
     )
     try:
         files = write_report(results, args.out)
@@ -153,11 +154,14 @@ def train_bundle(
     beta: float | None = None,
     sample_interval_s: float | None = None,
     n_jobs: int | None = None,
+    group_validation: bool = False,
 ) -> dict[str, Any]:
     """Fit TSRF on all of ``ds`` and save a bundle at ``out``; return the training metrics.
 
     The metrics are the training-set metrics plus TSRF's internal validation split (a
     stratified 20 % that stage 1 never fitted on and that chose theta and the feedback round).
+    ``group_validation`` makes that split (and the out-of-fold folds) hold out whole runs, so
+    theta is calibrated on runs the forest has not seen (needs a run column).
     """
     from hexfault.bundle import save_bundle
 
@@ -170,8 +174,13 @@ def train_bundle(
         params["beta"] = beta
     model = make_model("TSRF", random_state=seed, **params)
     t0 = time.perf_counter()
+    fit_params: dict[str, Any] = {}
+    if group_validation:
+        if ds.run is None:
+            raise DataFormatError(f"{ds.source}: --group-validation needs a run column")
+        fit_params["clf__groups"] = ds.run
     try:
-        model.fit(x, ds.labels)
+        model.fit(x, ds.labels, **fit_params)
     except ValueError as exc:
         raise DataFormatError(f"cannot train TSRF on {ds.source}: {exc}") from exc
     fit_s = time.perf_counter() - t0
@@ -188,6 +197,7 @@ def train_bundle(
         "theta": float(clf.theta_),
         "beta": float(clf.beta),
         "best_round": int(clf.best_round_),
+        "validation_split": clf.validation_split_,
         "history": clf.history_,
         "fit_s": fit_s,
         "n_rows": len(ds),
@@ -230,6 +240,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         beta=args.beta,
         sample_interval_s=args.sample_interval,
         n_jobs=args.n_jobs,
+        group_validation=args.group_validation,
     )
     print(
         f"trained TSRF on {res['n_rows']} rows ({args.features}) in {res['fit_s']:.1f} s: "
@@ -367,6 +378,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--n-estimators", type=_positive_int, default=None, help="trees per forest (None: 100)"
     )
     p.add_argument("--n-jobs", type=int, default=None, help="parallel jobs for forests and KNN")
+    p.add_argument(
+        "--tsrf-group-validation",
+        action="store_true",
+        help="TSRF's internal validation split and out-of-fold folds hold out whole runs "
+        "(theta then reflects the stage-2 load on new runs; needs a run column)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_benchmark)
 
@@ -395,6 +412,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="sample interval, s (None: median step of the t column)",
     )
     p.add_argument("--n-jobs", type=int, default=None, help="parallel jobs for the forests")
+    p.add_argument(
+        "--group-validation",
+        action="store_true",
+        help="calibrate theta and stage 2 on whole held-out runs (needs a run column): the "
+        "stage-2 share on new runs then matches beta; costs accuracy when runs are few",
+    )
     p.set_defaults(func=cmd_train)
 
     p = subparsers.add_parser(

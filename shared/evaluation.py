@@ -237,13 +237,18 @@ def run_benchmark(
     n_estimators: int | None = None,
     n_jobs: int | None = None,
     progress: bool = True,
+    tsrf_group_validation: bool = False,
 ) -> dict[str, Any]:
     """Fit and score every model under every protocol and seed; return the results dict.
 
     The dict has ``data``, ``config``, ``machine`` and per protocol ``runs`` (one entry per
     seed and model with train and test metrics and fit time) and ``summary`` (mean and std over
     seeds of :data:`SUMMARY_METRICS`, mean per-class recall, confusion summed over seeds).
+    ``tsrf_group_validation`` passes the run ids of the training rows to TSRF, so its internal
+    validation split and out-of-fold folds hold out whole runs (needs a run column).
     """
+    if tsrf_group_validation and ds.run is None:
+        raise DataFormatError(f"{ds.source}: TSRF group validation needs a run column")
     for p in protocols:
         if p not in PROTOCOLS:
             raise ConfigError(f"unknown protocol {p!r}; choose from {', '.join(PROTOCOLS)}")
@@ -275,6 +280,7 @@ def run_benchmark(
             "seeds": [int(s) for s in seeds],
             "protocols": list(protocols),
             "n_estimators": n_estimators,
+            "tsrf_group_validation": tsrf_group_validation,
             "test_fraction": TEST_FRACTION,
             "pfrf_note": (
                 "PFRF = random forest on the nine paper columns, the five physics features "
@@ -301,8 +307,12 @@ def run_benchmark(
                     )
                     t0 = time.perf_counter()
                     xm = x_pfrf if name == "PFRF" else x
+                    fit_params: dict[str, Any] = {}
+                    if name == "TSRF" and tsrf_group_validation:
+                        assert ds.run is not None
+                        fit_params["clf__groups"] = ds.run[sp.train]
                     try:
-                        model.fit(xm[sp.train], y[sp.train])
+                        model.fit(xm[sp.train], y[sp.train], **fit_params)
                     except ValueError as exc:
                         # Too little data for a model (e.g. a class with one row) is a data
                         # problem, reported as such rather than as a traceback.
@@ -353,6 +363,7 @@ def run_benchmark(
                             ),
                             "stage2_share_val": float(clf.stage2_share_val_),
                             "best_round": int(clf.best_round_),
+                            "validation_split": clf.validation_split_,
                             "history": clf.history_,
                         }
                     per_run.append(entry)

@@ -50,7 +50,7 @@ from scipy.stats import gaussian_kde
 from sklearn.base import BaseEstimator, ClassifierMixin, TransformerMixin
 from sklearn.ensemble import RandomForestClassifier
 from sklearn.linear_model import LogisticRegression
-from sklearn.model_selection import StratifiedKFold, train_test_split
+from sklearn.model_selection import StratifiedGroupKFold, StratifiedKFold, train_test_split
 from sklearn.neighbors import KNeighborsClassifier
 from sklearn.pipeline import Pipeline
 from sklearn.preprocessing import MinMaxScaler
@@ -131,6 +131,39 @@ def kde_threshold(conf: np.ndarray, beta: float) -> tuple[float, Any]:
     return hi, kde
 
 
+def _group_validation(
+    y: np.ndarray, groups: np.ndarray | None, fraction: float, seed: int
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(train_idx, val_idx)`` holding out whole groups, or None to split rows instead.
+
+    Per class (a group's class is its highest label: runs are healthy before a fault's onset)
+    ``round(fraction * n)`` of its ``n`` groups, at least one, go to validation; a class with a
+    single group stays in training. None when there are no groups or too few to split.
+    """
+    if groups is None:
+        return None
+    uniq, inverse = np.unique(groups, return_inverse=True)
+    if uniq.size < 2:
+        return None
+    y_code = np.unique(y, return_inverse=True)[1].astype(np.int64)  # sorted: -1 < 0 .. 17
+    group_class = np.full(uniq.size, -1, dtype=np.int64)
+    np.maximum.at(group_class, inverse, y_code)
+    rng = np.random.default_rng(seed)
+    val_groups: list[int] = []
+    for c in np.unique(group_class):
+        members = np.nonzero(group_class == c)[0]
+        if members.size < 2:
+            continue
+        k = max(1, int(round(fraction * members.size)))
+        val_groups.extend(rng.choice(members, size=k, replace=False).tolist())
+    if not val_groups:
+        return None
+    val = np.isin(inverse, np.array(val_groups))
+    if not np.array_equal(np.unique(y[~val]), np.unique(y)):
+        return None  # some class lives only in held-out groups: split rows instead
+    return np.nonzero(~val)[0], np.nonzero(val)[0]
+
+
 class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
     """Two-Stage Random Forest (Fang et al. 2025) with out-of-fold stacking and KDE gating.
 
@@ -158,6 +191,7 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
         history_: per-round dicts (``round``, ``val_stage2_accuracy``, ``val_gated_accuracy``,
             ``train_oob_error``).
         best_round_: the round kept.
+        validation_split_: ``"stratified rows"`` or ``"whole groups"`` (when ``groups`` given).
         stage2_share_val_: share of validation samples sent to stage 2 by ``theta_``.
         n_features_in_: number of input features.
     """
@@ -210,10 +244,25 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
             raise ValueError("validation_fraction must be in (0, 1)")
 
     # -- fitting --------------------------------------------------------------------------
-    def fit(self, X: np.ndarray, y: np.ndarray) -> TwoStageRandomForest:  # noqa: N803
-        """Fit both stages, the feedback rounds and ``theta_`` on ``(X, y)``."""
+    def fit(
+        self,
+        X: np.ndarray,  # noqa: N803
+        y: np.ndarray,
+        groups: np.ndarray | None = None,
+    ) -> TwoStageRandomForest:
+        """Fit both stages, the feedback rounds and ``theta_`` on ``(X, y)``.
+
+        ``groups`` (optional, e.g. run ids): when given, the validation split and the
+        out-of-fold folds hold out *whole groups*, so neither ``theta_`` nor stage 2's ``P1``
+        is computed on rows whose time neighbours the forest was trained on. In a pipeline:
+        ``pipe.fit(X, y, clf__groups=runs)``.
+        """
         self._check_params()
         X, y = validate_data(self, X, y, reset=True)  # noqa: N806
+        if groups is not None:
+            groups = np.asarray(groups)
+            if groups.shape != y.shape:
+                raise ValueError(f"groups must have shape {y.shape}, got {groups.shape}")
         check_classification_targets(y)
         self.classes_ = np.unique(y)
         if self.classes_.size < 2:
@@ -226,13 +275,20 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
             )
         rng = np.random.default_rng(self.random_state)
         seeds = rng.integers(0, 2**31 - 1, size=8)
-        idx_tr, idx_va = train_test_split(
-            np.arange(y.size),
-            test_size=self.validation_fraction,
-            stratify=y,
-            random_state=int(seeds[0]),
-        )
+        split = _group_validation(y, groups, float(self.validation_fraction), int(seeds[0]))
+        if split is None:
+            self.validation_split_ = "stratified rows"
+            idx_tr, idx_va = train_test_split(
+                np.arange(y.size),
+                test_size=self.validation_fraction,
+                stratify=y,
+                random_state=int(seeds[0]),
+            )
+        else:
+            self.validation_split_ = "whole groups"
+            idx_tr, idx_va = split
         x_tr, y_tr, x_va, y_va = X[idx_tr], y[idx_tr], X[idx_va], y[idx_va]
+        g_tr = None if groups is None else groups[idx_tr]
 
         # Stage 1 and its confidence on the untouched validation split.
         self.stage1_ = self._forest(int(seeds[1])).fit(x_tr, y_tr)
@@ -242,7 +298,7 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
         self.stage2_share_val_ = float(low_va.mean())
 
         # Out-of-fold P1 for stage 2's training set (stacking).
-        p1_tr = self._out_of_fold_p1(x_tr, y_tr, int(seeds[2]))
+        p1_tr = self._out_of_fold_p1(x_tr, y_tr, int(seeds[2]), g_tr)
         w_tr = 1.0 + _entropy(p1_tr)
         xen_tr = np.hstack([x_tr, p1_tr])
         xen_va = np.hstack([x_va, p1_va])
@@ -284,12 +340,21 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
         self.stage2_ = best
         return self
 
-    def _out_of_fold_p1(self, x: np.ndarray, y: np.ndarray, seed: int) -> np.ndarray:
-        n_splits = int(min(self.n_folds, np.bincount(np.unique(y, return_inverse=True)[1]).min()))
-        n_splits = max(n_splits, 2)
-        folds = StratifiedKFold(n_splits=n_splits, shuffle=True, random_state=seed)
+    def _out_of_fold_p1(
+        self, x: np.ndarray, y: np.ndarray, seed: int, groups: np.ndarray | None = None
+    ) -> np.ndarray:
+        if groups is not None and np.unique(groups).size >= 2:
+            n_splits = int(min(self.n_folds, np.unique(groups).size))
+            folds: Any = StratifiedGroupKFold(n_splits=n_splits, shuffle=True, random_state=seed)
+            splits = folds.split(x, y, groups)
+        else:
+            n_splits = int(
+                min(self.n_folds, np.bincount(np.unique(y, return_inverse=True)[1]).min())
+            )
+            folds = StratifiedKFold(n_splits=max(n_splits, 2), shuffle=True, random_state=seed)
+            splits = folds.split(x, y)
         out = np.zeros((y.size, self.classes_.size))
-        for k, (fit_idx, oof_idx) in enumerate(folds.split(x, y)):
+        for k, (fit_idx, oof_idx) in enumerate(splits):
             forest = self._forest(seed + 1 + k).fit(x[fit_idx], y[fit_idx])
             out[oof_idx] = _aligned_proba(forest, x[oof_idx], self.classes_)
         return out

@@ -134,3 +134,11 @@ def test_help_explains_commands() -> None:
     for cmd, text in parts.items():
         assert f"usage: hexfault {cmd}" in text and len(text) > 300, cmd
     assert "SYNTHETIC" in parts["demo"]
+
+
+def test_train_with_group_validation_records_it(runs_csv: Path, tmp_path: Path) -> None:
+    model = tmp_path / "gmodel"
+    _hexfault("train", "--data", str(runs_csv), "--out", str(model), "--n-estimators", "3",
+              "--group-validation")
+    manifest = json.loads((model / "manifest.json").read_text())
+    assert manifest["metrics"]["validation_split"] == "whole groups"

@@ -234,3 +234,29 @@ def test_tsrf_passes_scikit_learn_estimator_checks() -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         check_estimator(TwoStageRandomForest(n_estimators=3, max_rounds=1))
+
+
+def test_group_validation_holds_out_whole_groups() -> None:
+    from hexfault.models import _group_validation
+
+    ds = generate(runs_per_class=5, duration_s=1.0, sample_interval_s=0.05, seed=6)
+    tr, va = _group_validation(ds.labels, ds.run, 0.2, seed=0)
+    assert not set(ds.run[tr]) & set(ds.run[va])
+    assert len(set(ds.run[va])) == 19  # one of five runs per class
+    assert set(ds.labels[tr]) == set(range(-1, 18))
+    # Too few groups (or none) -> None: the caller splits rows instead.
+    assert _group_validation(ds.labels, np.zeros(len(ds)), 0.2, 0) is None
+    assert _group_validation(ds.labels, None, 0.2, 0) is None
+
+
+def test_fit_with_groups_uses_them_and_keeps_the_contract(data) -> None:
+    ds = generate(runs_per_class=3, duration_s=2.0, sample_interval_s=0.05, seed=12)
+    pipe = make_model("TSRF", random_state=0, n_estimators=6, max_rounds=1)
+    pipe.fit(ds.paper, ds.labels, clf__groups=ds.run)
+    clf = pipe.steps[-1][1]
+    assert clf.validation_split_ == "whole groups"
+    assert np.array_equal(clf.stage2_.classes_, clf.classes_)
+    plain = make_model("TSRF", random_state=0, n_estimators=6, max_rounds=1)
+    assert plain.fit(ds.paper, ds.labels).steps[-1][1].validation_split_ == "stratified rows"
+    with pytest.raises(ValueError):
+        make_model("TSRF", n_estimators=2).fit(ds.paper, ds.labels, clf__groups=ds.run[:5])
