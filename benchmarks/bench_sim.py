@@ -5,8 +5,8 @@ Writes ``benchmarks/results/sim.json``. Run: ``.venv/bin/python benchmarks/bench
 
 Measured:
 * ``per_core``: one 60 s run simulated on one core (``simulate_run``: physics at 2 ms, control
-  at 10 ms, 50 Hz telemetry, noise), flat and rough terrain, as simulated seconds per wall
-  second (target >= 50x);
+  at 10 ms, 50 Hz telemetry, noise), flat and rough terrain, 3 times, as simulated seconds per
+  CPU second of this process and per wall second (target >= 50x);
 * ``live_tick``: the live path (``run_live`` at ``--speed 0``, one observe per tick) into a
   MAVLink sender writing a tlog, times real time;
 * ``dataset``: ``simulate_dataset`` of 19 classes x 10 runs x 60 s (realistic preset) with 2
@@ -44,23 +44,32 @@ def machine() -> dict[str, object]:
     }
 
 
-def per_core(duration_s: float, terrain: str) -> dict[str, float]:
+def per_core(duration_s: float, terrain: str, repeats: int = 3) -> dict[str, object]:
+    """One run on one core, ``repeats`` times: wall and CPU time per simulated second."""
     from dataclasses import replace
 
     from hexfault.simulator.presets import run_config
     from hexfault.simulator.sim import simulate_run
 
     cfg = replace(run_config("realistic", 7, 0, seed=1, duration_s=duration_s), terrain=terrain)
-    t0 = time.perf_counter()
-    tel = simulate_run(cfg, duration_s)
-    wall = time.perf_counter() - t0
     simulated = duration_s + cfg.settle_s
+    walls, cpus = [], []
+    for _ in range(repeats):
+        t0, c0 = time.perf_counter(), time.process_time()
+        simulate_run(cfg, duration_s)
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
     return {
         "terrain": terrain,
         "simulated_s": simulated,
-        "wall_s": round(wall, 3),
-        "x_real_time": round(simulated / wall, 1),
-        "samples": int(tel.t.size),
+        "repeats": repeats,
+        "wall_s": [round(w, 3) for w in walls],
+        "cpu_s": [round(c, 3) for c in cpus],
+        # CPU time is what one core spends, whatever else shares the machine; wall time on a
+        # busy machine is slower.
+        "x_real_time_per_cpu_second": round(simulated / float(np.median(cpus)), 1),
+        "x_real_time_wall_best": round(simulated / min(walls), 1),
+        "x_real_time_wall_median": round(simulated / float(np.median(walls)), 1),
     }
 
 
@@ -92,6 +101,7 @@ def dataset(runs_per_class: int, duration_s: float, jobs: int) -> dict[str, floa
     t0 = time.perf_counter()
     ds = simulate_dataset("realistic", runs_per_class, duration_s, seed=0, jobs=jobs)
     wall = time.perf_counter() - t0
+    load = os.getloadavg() if hasattr(os, "getloadavg") else None
     simulated = 19 * runs_per_class * duration_s
     return {
         "classes": 19,
@@ -102,6 +112,7 @@ def dataset(runs_per_class: int, duration_s: float, jobs: int) -> dict[str, floa
         "rows": int(ds.n),
         "aggregate_x_real_time": round(simulated / wall, 1),
         "target_wall_s": 300,
+        "load_average_after": load,
     }
 
 

@@ -66,8 +66,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "--sample-interval seconds of 50 Hz telemetry, computed by the same featurizer the "
             "live pipeline uses. --preset paper: fault from the start, straight walk, nominal "
             "gait, near-perfect sensors, one run per class. --preset realistic: random heading, "
-            "gait frequency/stride +-20%, rough terrain in 40%% of runs, payload, friction, "
-            "sensor noise >= 5 mm / 0.5 deg, mid-walk onset. Same --seed, same file, byte for "
+            "gait frequency/stride +-20%, rough terrain in 35% of runs, payload, friction, "
+            "sensor noise 5 mm / 0.5 deg, mid-walk onset. Same --seed, same file, byte for "
             "byte, whatever --jobs is."
         ),
     )
