@@ -4,9 +4,10 @@ With no ``--model``, ``hexfault up`` needs a bundle that matches the simulator i
 module simulates a small ``realistic`` data set with the MuJoCo hexapod (19 classes, locked
 faults with mid-walk onset), trains TSRF on the ``extended`` features and saves the bundle
 under the cache folder: ``$HEXFAULT_CACHE`` if set, else ``~/.cache/hexfault``. The folder
-name carries a hash of the recipe and the package version, so a change of either trains a
-fresh model; a file lock keeps two processes from training the same one at once. A progress
-bar shows the simulation; the whole job takes about a minute on 2 free cores.
+name carries a hash of the recipe, the package version and the simulator's
+``DATA_VERSION``, so a change of any of them trains a fresh model; a file lock keeps two
+processes from training the same one at once. A progress bar shows the simulation; the whole
+job takes about a minute on 2 free cores.
 
 The recipe is deliberately small (the point is a working live demo, not the best accuracy):
 see :data:`RECIPE`. ``hexfault train`` on a bigger ``hexfault simulate`` data set gives a
@@ -51,8 +52,13 @@ def cache_root() -> Path:
 
 
 def recipe_id(recipe: dict[str, Any] | None = None) -> str:
-    """A short hash of the recipe and the package version (the cache folder's suffix)."""
-    text = json.dumps({"recipe": recipe or RECIPE, "version": __version__}, sort_keys=True)
+    """A short hash of the recipe, package version and simulator data version (folder suffix)."""
+    from hexfault.simulator import DATA_VERSION
+
+    # DATA_VERSION changes whenever the simulator would give other data for the same seed, so
+    # a model trained on an older simulator is never reused.
+    text = json.dumps({"recipe": recipe or RECIPE, "version": __version__,
+                       "simulator_data": DATA_VERSION}, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
