@@ -53,12 +53,14 @@ def cache_root() -> Path:
 
 def recipe_id(recipe: dict[str, Any] | None = None) -> str:
     """A short hash of the recipe, package version and simulator data version (folder suffix)."""
-    from hexfault.simulator import DATA_VERSION
-
     # DATA_VERSION changes whenever the simulator would give other data for the same seed, so
     # a model trained on an older simulator is never reused.
-    text = json.dumps({"recipe": recipe or RECIPE, "version": __version__,
-                       "simulator_data": DATA_VERSION}, sort_keys=True)
+    from hexfault.featurize import columns_of
+    from hexfault.simulator import DATA_VERSION
+
+    r = recipe or RECIPE
+    text = json.dumps({"recipe": r, "version": __version__, "simulator_data": DATA_VERSION,
+                       "columns": list(columns_of(r["feature_set"]))}, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
@@ -83,10 +85,16 @@ def _usable(path: Path) -> bool:
 
     if not (path / "manifest.json").is_file():
         return False
+    from hexfault.featurize import columns_of
+
     try:
-        load_bundle(path)
+        bundle = load_bundle(path)
     except BundleError as exc:
         log.warning("cached default model at %s is unusable (%s): training a new one", path, exc)
+        return False
+    if tuple(bundle.feature_columns) != tuple(columns_of(bundle.feature_set)):
+        log.warning("cached default model at %s was trained on other %s feature columns than "
+                    "this featurizer computes: training a new one", path, bundle.feature_set)
         return False
     return True
 

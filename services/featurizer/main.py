@@ -351,6 +351,17 @@ def config_from_args(
         if feature_set != manifest["feature_set"]:
             raise ConfigError(f"--feature-set {feature_set} but the model uses "
                               f"{manifest['feature_set']}")
+        # Fail at start, not by stage 1 dropping every vector: the model must have been
+        # trained on exactly the columns this featurizer computes.
+        ours = list(columns_of(feature_set))
+        theirs = [str(c) for c in manifest.get("feature_columns", [])]
+        if ours != theirs:
+            diff = sorted(set(ours) ^ set(theirs))[:5]
+            raise ConfigError(
+                f"model {args.model} was trained on {len(theirs)} {feature_set} columns, this "
+                f"featurizer computes {len(ours)} (differing: {', '.join(diff) or 'order'}); "
+                "retrain the model with this version"
+            )
     robots = args.robot or []
     if isinstance(robots, str):
         robots = [robots]
