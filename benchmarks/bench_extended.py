@@ -49,7 +49,7 @@ def _decisions_10hz(block: np.ndarray, model: object, every: int = 5) -> tuple[n
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs-per-class", type=int, default=10)
+    ap.add_argument("--runs-per-class", type=int, default=20)
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--data-seed", type=int, default=0)
     ap.add_argument("--split-seeds", type=int, nargs="+", default=[0, 1, 2])
@@ -85,6 +85,7 @@ def main() -> int:
 
     result: dict[str, object] = {
         "benchmark": "extended",
+        "command": " ".join(["python", *sys.argv]),
         "date_utc": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
         "machine": machine_info(),
         "data": {

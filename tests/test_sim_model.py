@@ -57,6 +57,20 @@ def test_healthy_tripod_walks_forward_stably() -> None:
     assert abs(d @ np.array([-math.sin(heading), math.cos(heading)])) < 0.5 * along
 
 
+def test_rough_terrain_carries_the_robot() -> None:
+    # A regression test: a height field switched on after compiling never collides, and the
+    # robot fell through the ground in every rough run.
+    cfg = RunConfig(seed=4, terrain="rough", bump_height_m=0.03, heading_rad=1.0)
+    sim, pos, _ = _walk(cfg, 8.0)
+    assert sim.data.ncon >= 3  # feet on the height field
+    ground = np.array([sim._ground_height(x, y) for x, y in pos[:, :2]])
+    clearance = pos[:, 2] - ground
+    assert clearance.min() > 0.07 and clearance.max() < 0.2
+    assert np.hypot(*(pos[-1, :2] - pos[0, :2])) > 0.4
+    # and the ground is not flat under it
+    assert np.ptp(ground) > 0.005
+
+
 @pytest.mark.parametrize("joint", [1, 9, 17])
 def test_locked_joint_holds_its_angle_while_others_move(joint: int) -> None:
     onset = 2.0

@@ -5,4 +5,4 @@ different data (model, gait, presets, noise, or the extended features), so cache
 data or of models trained on it can key on it.
 """
 
-DATA_VERSION = "3"
+DATA_VERSION = "4"

@@ -136,6 +136,34 @@ def _terrain(rng: np.random.Generator, nrow: int, ncol: int) -> np.ndarray:
     return fine / peak if peak > 0 else fine
 
 
+_FLOOR_ON = 'name="floor" type="plane" size="15 15 0.1" contype="1" conaffinity="2"'
+_ROUGH_OFF = 'hfield="terrain" pos="0 0 -0.02" contype="0"\n          conaffinity="0"'
+
+
+def _load_model(model_xml: Path, terrain: str) -> mujoco.MjModel:
+    """Compile the model with the ground of ``terrain`` switched on.
+
+    The choice is made in the XML, before compiling: MuJoCo leaves a geom that compiles with
+    ``contype = conaffinity = 0`` out of collision detection for good, so switching the height
+    field on later (through ``geom_contype``) silently gives a robot falling through the ground.
+    """
+    xml = Path(model_xml).read_text(encoding="utf-8")
+    if terrain == "rough":
+        if _FLOOR_ON not in xml or _ROUGH_OFF not in xml:
+            raise ConfigError(f"{model_xml}: cannot find the floor/height-field geoms to switch")
+        xml = xml.replace(
+            _FLOOR_ON,
+            _FLOOR_ON.replace('contype="1" conaffinity="2"', 'contype="0" conaffinity="0"'),
+        )
+        xml = xml.replace(
+            _ROUGH_OFF,
+            _ROUGH_OFF.replace('contype="0"', 'contype="1"').replace(
+                'conaffinity="0"', 'conaffinity="2"'
+            ),
+        )
+    return mujoco.MjModel.from_xml_string(xml)
+
+
 class HexapodSim:
     """One hexapod in MuJoCo, stepped one telemetry tick at a time.
 
@@ -146,7 +174,7 @@ class HexapodSim:
 
     def __init__(self, config: RunConfig, model_xml: Path = MODEL_PATH) -> None:
         self.config = config
-        self.model = mujoco.MjModel.from_xml_path(str(model_xml))
+        self.model = _load_model(model_xml, config.terrain)
         self.data = mujoco.MjData(self.model)
         m = self.model
         if m.nu != N_JOINTS:
@@ -187,10 +215,10 @@ class HexapodSim:
             m.hfield_data[:] = _terrain(terrain_rng, nrow, ncol).ravel()
             m.hfield_size[0, 2] = c.bump_height_m
             m.geom_pos[rough, 2] = -c.bump_height_m / 2  # mean ground level near z = 0
-            m.geom_contype[floor] = m.geom_conaffinity[floor] = 0
-            m.geom_contype[rough], m.geom_conaffinity[rough] = 1, 2
-        else:
-            m.geom_contype[rough] = m.geom_conaffinity[rough] = 0
+        # Which ground collides was fixed when compiling (see _load_model); check it.
+        on = (floor, rough) if c.terrain == "flat" else (rough, floor)
+        if m.geom_contype[on[0]] == 0 or m.geom_contype[on[1]] != 0:
+            raise ConfigError(f"model compiled with the wrong ground for terrain {c.terrain!r}")
         m.geom_friction[:, 0] = c.friction
         if c.payload_kg > 0:
             scale = (m.body_mass[torso] + c.payload_kg) / m.body_mass[torso]
