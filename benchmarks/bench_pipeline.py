@@ -217,13 +217,24 @@ def run(args: argparse.Namespace) -> dict[str, object]:
     spawn("collector", [__file__, "--collector", ep, str(collect_out), str(total)])
     spawn("stage2", ["-m", "hexfault.stage2", "--model", str(model), "--instance", "w1", *conn])
     want = {keys.alive("stage2", "w1"), keys.alive("bench", "collector")}
-    for r in robots:
-        spawn(f"stage1-{r}", ["-m", "hexfault.stage1", "--model", str(model), "--robot", r,
-                              "--stage2-timeout", str(args.stage2_timeout), *conn])
-        spawn(f"featurizer-{r}", ["-m", "hexfault.featurizer", "--model", str(model),
-                                  "--robot", r, "--source", "zenoh", "--rate",
-                                  str(args.features_rate), *conn])
-        want |= {keys.alive("stage1", r), keys.alive("featurizer", r)}
+    if args.shared:
+        # One featurizer and one stage 1 serve every robot (fewer processes to wake up).
+        many = [a for r in robots for a in ("--robot", r)]
+        spawn("stage1-all", ["-m", "hexfault.stage1", "--model", str(model), *many,
+                             "--instance", "all", "--stage2-timeout", str(args.stage2_timeout),
+                             *conn])
+        spawn("featurizer-all", ["-m", "hexfault.featurizer", "--model", str(model), *many,
+                                 "--instance", "all", "--source", "zenoh", "--rate",
+                                 str(args.features_rate), *conn])
+        want |= {keys.alive("stage1", "all"), keys.alive("featurizer", "all")}
+    else:
+        for r in robots:
+            spawn(f"stage1-{r}", ["-m", "hexfault.stage1", "--model", str(model), "--robot", r,
+                                  "--stage2-timeout", str(args.stage2_timeout), *conn])
+            spawn(f"featurizer-{r}", ["-m", "hexfault.featurizer", "--model", str(model),
+                                      "--robot", r, "--source", "zenoh", "--rate",
+                                      str(args.features_rate), *conn])
+            want |= {keys.alive("stage1", r), keys.alive("featurizer", r)}
     result: dict[str, object] = {}
     try:
         with zconf.open_session(zconf.make_config(connect=[ep], connect_timeout_s=10)) as sess:
@@ -308,8 +319,12 @@ def run(args: argparse.Namespace) -> dict[str, object]:
     for r in robots:
         mine = [x for x in rows if x[0] == r]
         seqs = [x[1] for x in mine]
-        fz = health.get(keys.health("featurizer", r), {}).get("counters", {})
-        s1 = health.get(keys.health("stage1", r), {}).get("counters", {})
+        if args.shared:
+            # Shared services count all robots together: check the totals below instead.
+            fz, s1 = {}, {}
+        else:
+            fz = health.get(keys.health("featurizer", r), {}).get("counters", {})
+            s1 = health.get(keys.health("stage1", r), {}).get("counters", {})
         per_robot[r] = {
             "telemetry_sent": sent[r],
             "featurizer_received": fz.get("received"),
@@ -335,6 +350,17 @@ def run(args: argparse.Namespace) -> dict[str, object]:
             if stage == 1:
                 to_decided.append(decided_ns / 1e6)
                 last_hop.append(ms - decided_ns / 1e6)
+    no_loss = all(v["no_loss"] for v in per_robot.values())
+    if args.shared:
+        fz = health.get(keys.health("featurizer", "all"), {}).get("counters", {})
+        s1 = health.get(keys.health("stage1", "all"), {}).get("counters", {})
+        n_dec = sum(v["decisions_received"] for v in per_robot.values())
+        n_unique = sum(v["unique_seqs"] for v in per_robot.values())
+        no_loss = (fz.get("received") == sum(sent.values()) and fz.get("published")
+                   == s1.get("received") == s1.get("published") == n_dec == n_unique)
+        totals = {"featurizer": fz, "stage1": s1, "decisions_received": n_dec}
+    else:
+        totals = None
     result = {
         "benchmark": "pipeline",
         "date_utc": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
@@ -343,8 +369,10 @@ def run(args: argparse.Namespace) -> dict[str, object]:
             "robots": len(robots), "telemetry_rate_hz": args.rate,
             "features_rate_hz": args.features_rate, "duration_s": args.duration,
             "warmup_s": warm, "stage2_timeout_s": args.stage2_timeout,
-            "model": str(model), "processes": "router, 1 stage2, per robot 1 featurizer + "
-            "1 stage1, 1 collector; telemetry published by the benchmark process",
+            "model": str(model),
+            "processes": ("router, 1 stage2, ONE featurizer + ONE stage1 for all robots"
+                          if args.shared else "router, 1 stage2, per robot 1 featurizer + "
+                          "1 stage1") + ", 1 collector; telemetry from the benchmark process",
         },
         "publisher": {"wall_s": wall, "late_ticks": late},
         "latency": {
@@ -359,8 +387,9 @@ def run(args: argparse.Namespace) -> dict[str, object]:
         # and back through the router (two hops; the stage-1 path has three, plus compute).
         "zenoh_round_trip_via_router": _summary(rtt),
         "targets": {"median_all_ms": 1.0, "p99_all_ms": 5.0, "median_stage2_ms": 2.0},
-        "no_loss": all(v["no_loss"] for v in per_robot.values()),
+        "no_loss": no_loss,
         "per_robot": per_robot,
+        "shared_totals": totals,
     }
     return result
 
@@ -382,6 +411,8 @@ def main() -> int:
     p.add_argument("--sim-seconds", type=float, default=60.0,
                    help="simulated telemetry per robot, s; looped when shorter (60)")
     p.add_argument("--stage2-timeout", type=float, default=0.05, help="s (0.05)")
+    p.add_argument("--shared", action="store_true",
+                   help="one featurizer and one stage 1 for all robots (default: one each)")
     p.add_argument("--model", default=None, help="bundle (default: the cached default model)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--log-dir", default=str(REPO / "out" / "bench_pipeline_logs"))
