@@ -238,6 +238,7 @@ def _mavlink_loop(url: str, robot: str, fz: Featurizer, rt: ServiceRuntime, what
     except Exception as exc:  # noqa: BLE001 - report and stop the service cleanly
         if not rt.stop.is_set():
             log.error("MAVLink source %s failed: %s", url, exc)
+            fz.source_failed = True  # type: ignore[attr-defined]  # main() exits 1
     finally:
         if reader is not None:
             with contextlib.suppress(Exception):
@@ -301,6 +302,8 @@ def main(config: FeaturizerConfig) -> int:
                 thread.join(timeout=3.0)
         finally:
             rt.close()
+    if getattr(fz, "source_failed", False):
+        return 1
     return 0
 
 
