@@ -5,7 +5,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean venv
+.PHONY: demo demo-method test lint bench clean venv
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -15,7 +15,15 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
+# The main job: the live pipeline (router, 2 simulated robots, featurizer + stage 1 per robot,
+# a stage-2 worker, the MCAP recorder) for 60 s, then the recording scored against ground truth.
 demo: $(STAMP)
+	rm -rf out/demo
+	$(BIN)/hexfault up --robots 2 --fault 3@10s --duration 60 --record out/demo
+	$(BIN)/hexfault eval out/demo --json out/demo/eval.json
+
+# The method alone on built-in synthetic data: benchmark tables/figures, a bundle, predictions.
+demo-method: $(STAMP)
 	$(BIN)/hexfault demo
 
 test: $(STAMP)
@@ -24,6 +32,15 @@ test: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
+
+# Every benchmark quoted in the README; each writes benchmarks/results/<name>.json.
+bench: $(STAMP)
+	$(BIN)/python benchmarks/bench_inference.py
+	$(BIN)/python benchmarks/bench_sim.py
+	$(BIN)/python benchmarks/bench_method.py
+	$(BIN)/python benchmarks/bench_pipeline.py
+	$(BIN)/python benchmarks/bench_pipeline.py --shared --out benchmarks/results/pipeline_shared.json
+	$(BIN)/python benchmarks/bench_extended.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info
