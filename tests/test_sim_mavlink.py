@@ -152,3 +152,26 @@ def test_fault_flag_is_validated() -> None:
         with pytest.raises(ConfigError):
             parse_fault(bad)
     FaultSpec(0)
+
+
+def test_sigterm_stops_the_sim_cleanly(tmp_path) -> None:
+    import signal
+
+    tlog, truth = tmp_path / "live.tlog", tmp_path / "truth.jsonl"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hexfault.simulator", "sim", "--tlog", str(tlog),
+         "--truth", str(truth), "--speed", "5", "--fault", "2@1s"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and (not tlog.exists() or tlog.stat().st_size < 20000):
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err
+    with TelemetryReader(str(tlog)) as reader:
+        samples = list(reader)
+        assert reader.counters["bad_data"] == 0  # no half-written packet at the end
+    assert len(samples) > 50
+    lines = truth.read_text().splitlines()
+    assert all(json.loads(line)["robot"] == "robot1" for line in lines)
