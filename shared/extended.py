@@ -139,53 +139,93 @@ def extended_features(
     return _features_of_window(w, window_cycles)
 
 
+_TWO_PI = 2.0 * np.pi
+_HALF_PERIOD = np.pi
+_K = np.arange(1, N_HARMONICS + 1, dtype=np.float64)[:, None]  # harmonic numbers, column
+_N_SIG = len(SIGNALS)
+_N_BASIS = 2 * N_HARMONICS
+_N_STATS = len(_STATS)
+# Signals that are telemetry columns as they are: (row in SIGNALS, column of the block).
+_COPIED: tuple[tuple[int, int], ...] = tuple(
+    (SIGNALS.index(sig), _F[col])
+    for sig, col in (("roll", "roll"), ("pitch", "pitch"), ("vdown", "vz"),
+                     ("rollspeed", "rollspeed"), ("pitchspeed", "pitchspeed"),
+                     ("yawspeed", "yawspeed"))
+)
+_ROW_HEIGHT = SIGNALS.index("height")
+_ROW_VFWD = SIGNALS.index("vfwd")
+_ROW_VRIGHT = SIGNALS.index("vright")
+
+
+def _yaw_change(yaw: np.ndarray) -> float:
+    """``np.unwrap(yaw)[-1] - np.unwrap(yaw)[0]`` (rad), with the very same operations.
+
+    ``np.unwrap`` builds the whole unwrapped series and costs about 30 us here; only its end
+    points are needed. Each step below is the one ``np.unwrap`` (numpy 2.x, default
+    ``period = 2 pi``) performs, so the result is bit-identical.
+    """
+    dd = yaw[1:] - yaw[:-1]
+    big = np.abs(dd) >= _HALF_PERIOD
+    if not big.any():
+        # Every correction is zeroed by unwrap's ``abs(dd) < discont`` rule: cumsum is +0.0.
+        return float((yaw[-1] + 0.0) - yaw[0])
+    ddmod = np.mod(dd + _HALF_PERIOD, _TWO_PI) - _HALF_PERIOD
+    np.copyto(ddmod, _HALF_PERIOD, where=(ddmod == -_HALF_PERIOD) & (dd > 0))
+    ph_correct = ddmod - dd
+    np.copyto(ph_correct, 0, where=~big)
+    return float((yaw[-1] + ph_correct.cumsum()[-1]) - yaw[0])
+
+
 def _features_of_window(w: np.ndarray, window_cycles: int) -> np.ndarray:
+    """Features of window ``w`` (rows oldest first), all 9 signals at once.
+
+    The statistics are computed on one ``(9, m)`` signal array with ``np.add.reduce`` along
+    the sample axis, which is the pairwise summation ``np.mean`` and ``np.std`` use on each
+    1-D signal; the harmonics reduce the elementwise products ``(s - mean) * cos(k phi)`` the
+    same way. The result is therefore bit-identical to computing every statistic one signal at
+    a time (checked over a realistic data set, see docs/pipeline.md), about 6x faster. A BLAS
+    matrix product would be a little faster still, but its summation order depends on the
+    kernel and on memory alignment, and online and offline rows must stay bit-identical.
+    """
+    m = w.shape[0]
     t = w[:, _F["t"]]
     yaw = w[:, _F["yaw"]]
-    yaw_u = np.unwrap(yaw)
     cy, sy = np.cos(yaw), np.sin(yaw)
     vn, ve = w[:, _F["vx"]], w[:, _F["vy"]]
-    signals = {
-        "roll": w[:, _F["roll"]],
-        "pitch": w[:, _F["pitch"]],
-        "height": -w[:, _F["z"]],
-        "vfwd": cy * vn + sy * ve,
-        "vright": -sy * vn + cy * ve,
-        "vdown": w[:, _F["vz"]],
-        "rollspeed": w[:, _F["rollspeed"]],
-        "pitchspeed": w[:, _F["pitchspeed"]],
-        "yawspeed": w[:, _F["yawspeed"]],
-    }
-    ang = 2.0 * np.pi * w[:, _F["gait_phase"]]
-    basis = [(np.cos(k * ang), np.sin(k * ang)) for k in range(1, N_HARMONICS + 1)]
+    sig = np.empty((_N_SIG, m), dtype=np.float64)  # rows in SIGNALS order
+    for row, col in _COPIED:
+        sig[row] = w[:, col]
+    np.negative(w[:, _F["z"]], out=sig[_ROW_HEIGHT])
+    sig[_ROW_VFWD] = cy * vn + sy * ve
+    sig[_ROW_VRIGHT] = -sy * vn + cy * ve
+    # Basis rows cos(k phi), sin(k phi) for k = 1..N_HARMONICS, in _STATS order.
+    kang = _K * (_TWO_PI * w[:, _F["gait_phase"]])
+    basis = np.empty((_N_BASIS, m), dtype=np.float64)
+    np.cos(kang, out=basis[0::2])
+    np.sin(kang, out=basis[1::2])
     out = np.empty(len(EXTENDED_COLUMNS), dtype=np.float64)
-    i = 0
-    for name in SIGNALS:
-        s = signals[name]
-        mean = float(np.mean(s))
-        out[i] = mean
-        out[i + 1] = float(np.std(s))
-        d = s - mean
-        i += 2
-        for ck, sk in basis:
-            out[i] = 2.0 * float(np.mean(d * ck))
-            out[i + 1] = 2.0 * float(np.mean(d * sk))
-            i += 2
+    stats = out[: _N_SIG * _N_STATS].reshape(_N_SIG, _N_STATS)  # a view: writes fill ``out``
+    mean = np.add.reduce(sig, axis=1) / m
+    stats[:, 0] = mean
+    d = sig - mean[:, None]
+    stats[:, 1] = np.sqrt(np.add.reduce(d * d, axis=1) / m)
+    stats[:, 2:] = 2.0 * (np.add.reduce(d[:, None, :] * basis[None, :, :], axis=2) / m)
+    i = _N_SIG * _N_STATS
     span = float(t[-1] - t[0])
     span = span if span > 0 else float("nan")
     # Travel over the window, expressed along and across the mean heading (m/s).
     dn = float(w[-1, _F["x"]] - w[0, _F["x"]])
     de = float(w[-1, _F["y"]] - w[0, _F["y"]])
-    hm = float(np.arctan2(np.mean(sy), np.mean(cy)))
+    hm = float(np.arctan2(np.add.reduce(sy) / m, np.add.reduce(cy) / m))
     fwd = (np.cos(hm) * dn + np.sin(hm) * de) / span
     right = (-np.sin(hm) * dn + np.cos(hm) * de) / span
-    out[i] = float(yaw_u[-1] - yaw_u[0]) / span
+    out[i] = _yaw_change(yaw) / span
     out[i + 1] = fwd
     out[i + 2] = right
     out[i + 3] = float(np.arctan2(right, fwd))
     # The window holds just under window_cycles cycles between its first and last sample.
     ph = w[:, _F["gait_phase"]]
-    dph = np.diff(ph)
-    dph = dph - np.floor(dph + 0.5)
-    out[i + 4] = float(np.sum(dph)) / span
+    dph = ph[1:] - ph[:-1]
+    dph -= np.floor(dph + 0.5)
+    out[i + 4] = float(np.add.reduce(dph)) / span
     return out

@@ -141,3 +141,62 @@ def test_bad_parameters_are_refused() -> None:
         StreamingFeaturizer("paper", 0.0)
     with pytest.raises(ConfigError):
         offline_rows(np.zeros((5, 3)), "paper", 1.0)
+
+
+def _reference_window_features(w: np.ndarray) -> np.ndarray:
+    """The extended features one signal and one statistic at a time (the original code)."""
+    f = {name: i for i, name in enumerate(BLOCK_FIELDS)}
+    t, yaw = w[:, f["t"]], w[:, f["yaw"]]
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    vn, ve = w[:, f["vx"]], w[:, f["vy"]]
+    signals = [w[:, f["roll"]], w[:, f["pitch"]], -w[:, f["z"]], cy * vn + sy * ve,
+               -sy * vn + cy * ve, w[:, f["vz"]], w[:, f["rollspeed"]], w[:, f["pitchspeed"]],
+               w[:, f["yawspeed"]]]
+    ang = 2.0 * np.pi * w[:, f["gait_phase"]]
+    out: list[float] = []
+    for s in signals:
+        mean = float(np.mean(s))
+        out += [mean, float(np.std(s))]
+        for k in range(1, 5):
+            out += [2.0 * float(np.mean((s - mean) * np.cos(k * ang))),
+                    2.0 * float(np.mean((s - mean) * np.sin(k * ang)))]
+    span = float(t[-1] - t[0])
+    dn = float(w[-1, f["x"]] - w[0, f["x"]])
+    de = float(w[-1, f["y"]] - w[0, f["y"]])
+    hm = float(np.arctan2(np.mean(sy), np.mean(cy)))
+    fwd = (np.cos(hm) * dn + np.sin(hm) * de) / span
+    right = (-np.sin(hm) * dn + np.cos(hm) * de) / span
+    yu = np.unwrap(yaw)
+    dph = np.diff(w[:, f["gait_phase"]])
+    dph = dph - np.floor(dph + 0.5)
+    out += [float(yu[-1] - yu[0]) / span, fwd, right, float(np.arctan2(right, fwd)),
+            float(np.sum(dph)) / span]
+    return np.asarray(out)
+
+
+@pytest.mark.parametrize("cross_pi", [False, True])
+def test_vectorised_features_equal_the_per_signal_reference_bit_for_bit(
+    block, cross_pi: bool
+) -> None:
+    # The fast all-signals-at-once code must not change a single bit of any training row.
+    yaw0 = block[:, BLOCK_FIELDS.index("yaw")]
+    # cross_pi: turn the walk so that its median heading is +-pi, where yaw wraps.
+    b = _transform(block, math.pi - float(np.median(yaw0)) if cross_pi else 0.0, 0.0, 0.0)
+    phase = b[:, BLOCK_FIELDS.index("gait_phase")]
+    checked = wrapped = 0
+    for end in range(60, b.shape[0], 7):
+        lo = max(0, end - 250)
+        start = window_start(phase[lo : end + 1], 2)
+        if start is None:
+            continue
+        w = b[lo + start + 1 : end + 1]
+        got = extended_features(b[lo : end + 1], 2)
+        want = _reference_window_features(w)
+        assert got is not None and got.shape == want.shape == (len(EXTENDED_COLUMNS),)
+        assert np.array_equal(got, want), np.max(np.abs(got - want))
+        yaw = w[:, BLOCK_FIELDS.index("yaw")]
+        wrapped += bool(np.any(np.abs(np.diff(yaw)) >= np.pi))
+        checked += 1
+    assert checked > 50
+    if cross_pi:
+        assert wrapped > 0  # the unwrap branch was exercised
