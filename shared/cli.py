@@ -26,6 +26,29 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
 )
 
 
+LOG_LEVELS: tuple[str, ...] = ("DEBUG", "INFO", "WARNING", "ERROR")
+LOG_LEVEL_HELP = "logging verbosity (logs go to stderr)"
+
+
+def _add_log_level_everywhere(parser: argparse.ArgumentParser) -> None:
+    """Accept ``--log-level`` after every (sub)subcommand too, as ``python -m hexfault.X`` does.
+
+    The copies default to ``SUPPRESS``: argparse copies a subparser's namespace over the top
+    level's, so a real default here would overwrite ``hexfault --log-level X cmd``. A parser
+    that already has the flag (its own definition) is left alone.
+    """
+    for action in parser._actions:
+        if not isinstance(action, argparse._SubParsersAction):
+            continue
+        for sub in dict.fromkeys(action.choices.values()):  # aliases map to one parser
+            if "--log-level" not in sub._option_string_actions:
+                sub.add_argument(
+                    "--log-level", default=argparse.SUPPRESS, choices=LOG_LEVELS,
+                    help=f"{LOG_LEVEL_HELP}; also accepted before the subcommand",
+                )
+            _add_log_level_everywhere(sub)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="hexfault",
@@ -33,10 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"hexfault {__version__}")
     parser.add_argument(
-        "--log-level",
-        default="INFO",
-        choices=["DEBUG", "INFO", "WARNING", "ERROR"],
-        help="logging verbosity (logs go to stderr)",
+        "--log-level", default="INFO", choices=LOG_LEVELS, help=LOG_LEVEL_HELP,
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in SUBCOMMAND_MODULES:
@@ -49,6 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
                 raise
             continue
         module.register(sub)
+    _add_log_level_everywhere(parser)
     return parser
 
 

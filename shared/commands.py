@@ -17,11 +17,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from hexfault.dataset import Dataset, load_csv, write_csv
+from hexfault.argtypes import non_negative_float, non_negative_int, open_unit_float, positive_int
+from hexfault.dataset import Dataset, load_csv, warn_unused_columns, write_csv
 from hexfault.errors import ConfigError, DataFormatError
 from hexfault.evaluation import PROTOCOLS, metrics, run_benchmark
 from hexfault.features import FEATURE_SETS, feature_columns, feature_matrix
-from hexfault.models import MODEL_NAMES, make_model
+from hexfault.models import MODEL_NAMES, TwoStageRandomForest, make_model
 
 log = logging.getLogger("hexfault.commands")
 
@@ -58,14 +59,9 @@ def _models(text: str) -> list[str]:
     return models
 
 
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
-    return v
+def _tsrf_defaults() -> dict[str, Any]:
+    """TSRF's constructor defaults, so the flags' defaults can never drift from the model's."""
+    return TwoStageRandomForest().get_params()
 
 
 def sample_interval(ds: Dataset, given: float | None) -> float:
@@ -110,7 +106,10 @@ def _add_data_flags(p: argparse.ArgumentParser) -> None:
 
 
 def _load(args: argparse.Namespace) -> Dataset:
-    return load_csv(args.data, drop_boundary=args.drop_boundary, sort=args.sort)
+    ds = load_csv(args.data, drop_boundary=args.drop_boundary, sort=args.sort)
+    # Before fitting: an unknown feature set fails here with its own clear message.
+    warn_unused_columns(ds, feature_columns(args.features), args.features)
+    return ds
 
 
 # ------------------------------------------------------------------------------ benchmark
@@ -152,6 +151,8 @@ def train_bundle(
     seed: int = 0,
     n_estimators: int | None = None,
     beta: float | None = None,
+    alpha: float | None = None,
+    max_rounds: int | None = None,
     sample_interval_s: float | None = None,
     n_jobs: int | None = None,
     group_validation: bool = False,
@@ -172,6 +173,10 @@ def train_bundle(
         params["n_estimators"] = n_estimators
     if beta is not None:
         params["beta"] = beta
+    if alpha is not None:
+        params["alpha"] = alpha
+    if max_rounds is not None:
+        params["max_rounds"] = max_rounds
     model = make_model("TSRF", random_state=seed, **params)
     t0 = time.perf_counter()
     fit_params: dict[str, Any] = {}
@@ -238,6 +243,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         seed=args.seed,
         n_estimators=args.n_estimators,
         beta=args.beta,
+        alpha=args.alpha,
+        max_rounds=args.max_rounds,
         sample_interval_s=args.sample_interval,
         n_jobs=args.n_jobs,
         group_validation=args.group_validation,
@@ -269,6 +276,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
 
     bundle = load_bundle(args.model)
     ds = load_csv(args.data)
+    warn_unused_columns(ds, list(bundle.feature_columns), bundle.feature_set)
     pred, conf, stage = predict_rows(bundle, ds)
     # Echo the input rows exactly as written (the loader's line numbers pick them out).
     text = Path(args.data).read_text(encoding="utf-8-sig")
@@ -347,9 +355,25 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 # ------------------------------------------------------------------------------ registration
+class _DefaultsFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Appends ``(default: X)`` only for real defaults.
+
+    A ``None`` default means "computed at run time" (stdout, the t column's step, one job);
+    those options say what happens in their own help text, so ``(default: None)`` would only
+    contradict it. On/off switches (``default: False``) are off unless given, which needs no
+    saying.
+    """
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        if action.default is None or action.default is False:
+            return action.help
+        return super()._get_help_string(action)
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``benchmark``, ``train``, ``predict`` and ``demo`` to the ``hexfault`` command."""
-    fmt = argparse.ArgumentDefaultsHelpFormatter
+    fmt = _DefaultsFormatter
+    tsrf = _tsrf_defaults()
 
     p = subparsers.add_parser(
         "benchmark",
@@ -375,9 +399,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--features", choices=FEATURE_SETS, default="paper", help="feature set")
     p.add_argument("--models", default=",".join(MODEL_NAMES), help="comma list of models")
     p.add_argument(
-        "--n-estimators", type=_positive_int, default=None, help="trees per forest (None: 100)"
+        "--n-estimators", type=positive_int, default=tsrf["n_estimators"],
+        help="trees per forest (SGRF, PFRF and each TSRF forest)",
     )
-    p.add_argument("--n-jobs", type=int, default=None, help="parallel jobs for forests and KNN")
+    p.add_argument(
+        "--n-jobs", type=int, default=None,
+        help="parallel jobs for forests and KNN (default: 1; -1 = every core)",
+    )
     p.add_argument(
         "--tsrf-group-validation",
         action="store_true",
@@ -402,16 +430,33 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--features", choices=FEATURE_SETS, default="paper", help="feature set")
     p.add_argument("--seed", type=int, default=0, help="random seed")
     p.add_argument(
-        "--n-estimators", type=_positive_int, default=None, help="trees per forest (None: 100)"
+        "--n-estimators", type=positive_int, default=tsrf["n_estimators"],
+        help="trees per forest (stage 1, the out-of-fold forests and stage 2)",
     )
-    p.add_argument("--beta", type=float, default=None, help="share sent to stage 2 (None: 0.1)")
+    p.add_argument(
+        "--beta", type=open_unit_float, default=tsrf["beta"],
+        help="target share of samples sent to stage 2, in (0, 1)",
+    )
+    p.add_argument(
+        "--alpha", type=non_negative_float, default=tsrf["alpha"],
+        help="feedback sharpness: a misclassified training sample is exp(alpha) times likelier "
+        "to be resampled in the next round (0: no emphasis)",
+    )
+    p.add_argument(
+        "--max-rounds", type=non_negative_int, default=tsrf["max_rounds"],
+        help="feedback rounds after round 0 (0 disables feedback); the round with the best "
+        "validation score is kept",
+    )
     p.add_argument(
         "--sample-interval",
         type=float,
         default=None,
-        help="sample interval, s (None: median step of the t column)",
+        help="sample interval, s (default: the median step of the t column within runs)",
     )
-    p.add_argument("--n-jobs", type=int, default=None, help="parallel jobs for the forests")
+    p.add_argument(
+        "--n-jobs", type=int, default=None,
+        help="parallel jobs for the forests (default: 1; -1 = every core)",
+    )
     p.add_argument(
         "--group-validation",
         action="store_true",
@@ -447,7 +492,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--out", type=Path, default=DEMO_DIR, help="output folder")
     p.add_argument("--seed", type=int, default=0, help="random seed")
-    p.add_argument("--runs-per-class", type=_positive_int, default=4, help="runs per class")
+    p.add_argument("--runs-per-class", type=positive_int, default=4, help="runs per class")
     p.add_argument("--duration", type=float, default=10.0, help="seconds per run")
-    p.add_argument("--n-estimators", type=_positive_int, default=30, help="trees per forest")
+    p.add_argument("--n-estimators", type=positive_int, default=30, help="trees per forest")
     p.set_defaults(func=cmd_demo)

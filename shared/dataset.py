@@ -11,7 +11,10 @@ The header starts exactly with::
 described in :mod:`hexfault.features`. Any columns after these are kept: ``run`` (a run id)
 and ``t`` (sample time, s) get their own fields; every other column goes into
 :attr:`Dataset.extra` in file order, as float64 when every value parses as a number, else as
-strings (e.g. the simulator's ``fault_mode``).
+strings (e.g. the simulator's ``fault_mode``). The loader itself does not judge them (a feature
+set may read them: ``extended``); ``train``, ``benchmark`` and ``predict`` call
+:func:`warn_unused_columns`, which logs one warning naming the columns the chosen feature set
+ignores (``fault_mode`` and ``onset`` named as ground truth, not as unknown).
 
 Validation (every problem names its file line; line 1 is the header)
 --------------------------------------------------------------------
@@ -65,6 +68,10 @@ SEGMENTS: tuple[str, ...] = ("coxa", "femur", "tibia")
 LEGS: tuple[str, ...] = ("L1", "L2", "L3", "R1", "R2", "R3")
 """Leg order used for joint numbering: left front, left middle, left rear, then right front,
 right middle, right rear. Joint ``j`` is leg ``LEGS[j // 3]``, segment ``SEGMENTS[j % 3]``."""
+
+GROUND_TRUTH_COLUMNS: tuple[str, ...] = ("fault_mode", "onset")
+"""Known ground-truth columns (the simulator's fault mode and onset time, s): kept in
+:attr:`Dataset.extra` for evaluation, never used as features."""
 
 DEFAULT_BOUNDARY_K = 50.0
 _MAX_LISTED = 5
@@ -156,7 +163,7 @@ def _fmt_lines(lines: Sequence[int]) -> str:
 
 
 def _parse_float_column(
-    values: list[str], name: str, lines: np.ndarray, *, require: bool
+    values: list[str], name: str, lines: np.ndarray, *, require: bool, source: str = "<memory>"
 ) -> np.ndarray | None:
     """Parse a column as float64; on failure raise (require) or return None (non-numeric)."""
     try:
@@ -172,17 +179,20 @@ def _parse_float_column(
                 bad.append(i)
         first = bad[0]
         raise DataFormatError(
-            f"column {name!r}: non-numeric value {values[first]!r} at line {lines[first]}"
-            f" ({len(bad)} bad value{'s' if len(bad) > 1 else ''}, {_fmt_lines(lines[bad])})"
+            f"{source}: column {name!r}: non-numeric value '{values[first]}' at line "
+            f"{lines[first]} ({len(bad)} bad value{'s' if len(bad) > 1 else ''}, "
+            f"{_fmt_lines(lines[bad])})"
         ) from None
     return arr
 
 
-def _check_finite(arr: np.ndarray, name: str, lines: np.ndarray) -> None:
+def _check_finite(arr: np.ndarray, name: str, lines: np.ndarray, source: str) -> None:
     bad = np.nonzero(~np.isfinite(arr))[0]
     if bad.size:
+        # float() so the message says nan/inf, not the numpy repr np.float64(nan).
         raise DataFormatError(
-            f"column {name!r}: non-finite value ({arr[bad[0]]!r}) at {_fmt_lines(lines[bad])}; "
+            f"{source}: column {name!r}: non-finite value ({float(arr[bad[0]])}) at "
+            f"{_fmt_lines(lines[bad])}; "
             "NaN/inf are not accepted (a zero step makes a slope ratio infinite: drop or "
             "regenerate those rows)"
         )
@@ -402,9 +412,11 @@ def _parse(text: str, source: str) -> Dataset:
     cols = list(zip(*rows, strict=True)) if rows else [() for _ in header]
     columns = {h: list(c) for h, c in zip(header, cols, strict=True)}
 
-    label_f = _parse_float_column(columns[LABEL_COLUMN], LABEL_COLUMN, lines, require=True)
+    label_f = _parse_float_column(
+        columns[LABEL_COLUMN], LABEL_COLUMN, lines, require=True, source=source
+    )
     assert label_f is not None
-    _check_finite(label_f, LABEL_COLUMN, lines)
+    _check_finite(label_f, LABEL_COLUMN, lines, source)
     bad = np.nonzero((label_f != np.round(label_f)) | (label_f < -1) | (label_f > N_JOINTS - 1))[0]
     if bad.size:
         raise DataFormatError(
@@ -413,16 +425,18 @@ def _parse(text: str, source: str) -> Dataset:
         )
     paper = np.empty((len(rows), 9), dtype=np.float64)
     for j, name in enumerate(PAPER_COLUMNS):
-        arr = _parse_float_column(columns[name], name, lines, require=True)
+        arr = _parse_float_column(columns[name], name, lines, require=True, source=source)
         assert arr is not None
-        _check_finite(arr, name, lines)
+        _check_finite(arr, name, lines, source)
         paper[:, j] = arr
     run = _as_run_ids(columns[RUN_COLUMN]) if RUN_COLUMN in columns else None
     t = None
     if TIME_COLUMN in columns:
-        t = _parse_float_column(columns[TIME_COLUMN], TIME_COLUMN, lines, require=True)
+        t = _parse_float_column(
+            columns[TIME_COLUMN], TIME_COLUMN, lines, require=True, source=source
+        )
         assert t is not None
-        _check_finite(t, TIME_COLUMN, lines)
+        _check_finite(t, TIME_COLUMN, lines, source)
     extra: dict[str, np.ndarray] = {}
     for name in header[len(HEADER) :]:
         if name in (RUN_COLUMN, TIME_COLUMN):
@@ -491,6 +505,51 @@ def _postprocess(ds: Dataset, *, drop_boundary: bool, boundary_k: float, sort: b
             _fmt_lines(lines),
         )
     return ds
+
+
+def unused_columns(ds: Dataset, used: Sequence[str]) -> tuple[list[str], list[str]]:
+    """Columns of ``ds.extra`` that a feature set with columns ``used`` ignores.
+
+    Returns ``(ground_truth, other)`` in file order: the known ground-truth columns
+    (:data:`GROUND_TRUTH_COLUMNS`) and every other column the features will not read.
+    ``run`` and ``t`` are never in ``extra``, so never listed.
+    """
+    wanted = set(used)
+    unused = [name for name in ds.extra if name not in wanted]
+    truth = [name for name in unused if name in GROUND_TRUTH_COLUMNS]
+    other = [name for name in unused if name not in GROUND_TRUTH_COLUMNS]
+    return truth, other
+
+
+def warn_unused_columns(ds: Dataset, used: Sequence[str], feature_set: str) -> list[str]:
+    """Log once which extra columns the feature set ``feature_set`` will not use.
+
+    Issue 2: columns beyond the paper's are kept (``run``, ``t`` and ``extra``), but the
+    user must be told when the model will ignore some. One WARNING names every ignored
+    non-ground-truth column (and mentions the ground-truth ones present); when only
+    ground-truth columns are unused, that is expected, so it is logged at INFO.
+    Returns the ignored columns (ground truth first).
+    """
+    truth, other = unused_columns(ds, used)
+    truth_note = (
+        f"; ground-truth column{'s' if len(truth) > 1 else ''} {', '.join(truth)} kept for "
+        "evaluation, not used as features"
+        if truth
+        else ""
+    )
+    if other:
+        log.warning(
+            "%s: ignoring %d column%s that feature set %r does not use: %s%s",
+            ds.source,
+            len(other),
+            "s" if len(other) > 1 else "",
+            feature_set,
+            ", ".join(other),
+            truth_note,
+        )
+    elif truth:
+        log.info("%s: %s", ds.source, truth_note[2:])
+    return truth + other
 
 
 def _fmt_value(v: object) -> str:

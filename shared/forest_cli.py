@@ -7,19 +7,10 @@ import json
 import logging
 import sys
 
+from hexfault.argtypes import positive_int as _positive
 from hexfault.errors import ConfigError
 
 log = logging.getLogger("hexfault.bench")
-
-
-def _positive(value: str) -> int:
-    try:
-        n = int(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{value!r} is not an integer") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"{value!r} must be at least 1")
-    return n
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

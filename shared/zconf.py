@@ -214,6 +214,22 @@ def open_session(
             log.warning("closing Zenoh session failed: %s", exc)
 
 
+def config_example(*, robot: str | None = None, model: bool = False) -> str:
+    """A ``--config`` example (JSON text) made only of settings the service accepts.
+
+    ``robot`` and ``model`` as in :func:`add_service_args`; ``connect`` every service has.
+    """
+    example: dict[str, object] = {"connect": ["tcp/10.0.0.2:7447"]}
+    if robot == "one":
+        example["robot"] = "r1"
+    elif robot == "many":
+        example["robot"] = ["r1", "r2"]
+    if model:
+        example["model"] = "models/default"
+    # argparse %-formats help strings; JSON text has no %, but keep it safe anyway.
+    return json.dumps(example).replace("%", "%%")
+
+
 def add_service_args(
     parser: argparse.ArgumentParser,
     *,
@@ -227,8 +243,8 @@ def add_service_args(
     """
     parser.add_argument(
         "--config", metavar="FILE", default=None,
-        help="JSON file of settings named like the long flags (e.g. {\"connect\": "
-        "[\"tcp/10.0.0.2:7447\"], \"robot\": \"r1\"}); flags given on the command line win",
+        help="JSON file of settings named like the long flags (e.g. "
+        f"{config_example(robot=robot, model=model)}); flags given on the command line win",
     )
     if robot == "one":
         parser.add_argument("--robot", metavar="ID", default=None, help="robot id")
@@ -271,6 +287,12 @@ def apply_config_file(
                 actions[opt[2:].replace("-", "_")] = action
     for raw_key, value in data.items():
         action = actions.get(str(raw_key).replace("-", "_"))
+        if action is not None and action.dest == "log_level":
+            # Logging is set up before the file is read; accepting the key would ignore it.
+            raise ConfigError(
+                f"config file {path}: {raw_key!r} is not a config-file setting; "
+                "pass --log-level on the command line"
+            )
         if action is None or action.dest in ("help", "config"):
             raise ConfigError(f"config file {path}: unknown setting {raw_key!r}")
         if getattr(args, action.dest, None) == parser.get_default(action.dest):

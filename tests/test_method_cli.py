@@ -11,7 +11,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hexfault.dataset import HEADER, write_csv
+from hexfault.dataset import HEADER, load_csv, write_csv
+from hexfault.evaluation import split
 from hexfault.synthetic import generate
 
 
@@ -61,8 +62,23 @@ def test_benchmark_all_protocols_writes_sane_report(runs_csv: Path, tmp_path: Pa
             for key in ("stage1_only_test_accuracy", "low_conf_stage1_accuracy",
                         "low_conf_stage2_accuracy"):
                 assert 0.0 <= e["tsrf"][key] <= 1.0, key
-    # Group protocol really holds runs out: no test run appears in training.
+    # Group protocol really holds runs out: no test run appears in training. The report has
+    # no run ids, so recompute the split the benchmark used and tie it to the report's sizes.
+    ds = load_csv(runs_csv)
     assert "runs held out" in res["protocols"]["group"]["split_note"]
+    for seed in (0, 1):
+        sp = split(ds, "group", seed)
+        train_runs, test_runs = set(ds.run[sp.train].tolist()), set(ds.run[sp.test].tolist())
+        assert test_runs and not train_runs & test_runs, (seed, train_runs & test_runs)
+        assert train_runs | test_runs == set(ds.run.tolist())
+        # Whole runs: every row of a test run is in the test split.
+        assert np.isin(ds.run, list(test_runs)).sum() == sp.test.size
+        # Every class still trains (each has 2 runs: one held out, one kept).
+        assert set(ds.labels[sp.train].tolist()) == set(ds.labels.tolist())
+        entries = [e for e in res["protocols"]["group"]["runs"] if e["seed"] == seed]
+        assert entries and all(
+            e["n_train"] == sp.train.size and e["n_test"] == sp.test.size for e in entries
+        ), seed
     md = (out / "results.md").read_text()
     assert "Table 2" in md and "Table 3" in md and "side by side" in md
     for proto in ("random", "temporal", "group"):
@@ -71,14 +87,33 @@ def test_benchmark_all_protocols_writes_sane_report(runs_csv: Path, tmp_path: Pa
             assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
 
 
+def _one_warning_naming(stderr: str, column: str) -> None:
+    hits = [ln for ln in stderr.splitlines() if "does not use" in ln]
+    assert len(hits) == 1, stderr
+    assert "WARNING" in hits[0] and column in hits[0], hits[0]
+    assert "ground-truth column fault_mode" in hits[0], hits[0]
+
+
 def test_train_then_predict_adds_columns(runs_csv: Path, tmp_path: Path) -> None:
     model = tmp_path / "model"
-    proc = _hexfault("train", "--data", str(runs_csv), "--out", str(model), "--n-estimators", "8")
+    ds = load_csv(runs_csv)
+    ds.extra["battery_v"] = np.full(len(ds), 12.0)  # not a feature of any set
+    data = write_csv(tmp_path / "train.csv", ds)
+    proc = _hexfault("train", "--data", str(data), "--out", str(model), "--n-estimators", "8",
+                     "--alpha", "0.5", "--max-rounds", "1")
     assert "theta" in proc.stdout
-    assert (model / "manifest.json").is_file()
-    other = write_csv(tmp_path / "other.csv", generate(runs_per_class=1, duration_s=2.0, seed=77))
+    _one_warning_naming(proc.stderr, "battery_v")
+    manifest = json.loads((model / "manifest.json").read_text())
+    params = manifest["extra"]["tsrf_params"]
+    assert params["alpha"] == 0.5 and params["max_rounds"] == 1 and params["n_estimators"] == 8
+    assert max(int(h["round"]) for h in manifest["metrics"]["history"]) <= 1
+    other_ds = generate(runs_per_class=1, duration_s=2.0, seed=77)
+    other_ds.extra["battery_v"] = np.full(len(other_ds), 11.5)
+    other = write_csv(tmp_path / "other.csv", other_ds)
     pred_csv = tmp_path / "pred.csv"
-    _hexfault("predict", "--model", str(model), "--data", str(other), "--out", str(pred_csv))
+    proc = _hexfault("predict", "--model", str(model), "--data", str(other), "--out",
+                     str(pred_csv))
+    _one_warning_naming(proc.stderr, "battery_v")
     with open(pred_csv, newline="") as f:
         rows = list(csv.reader(f))
     with open(other, newline="") as f:
@@ -131,8 +166,15 @@ def test_help_explains_commands() -> None:
     ).stdout
     parts = dict(chunk.split("\n", 1) for chunk in out.split("===== ")[1:])
     assert set(parts) == {"train", "predict", "demo"}
-    for cmd, text in parts.items():
+    for cmd, text in [*parts.items(), ("benchmark", proc.stdout)]:
         assert f"usage: hexfault {cmd}" in text and len(text) > 300, cmd
+        flat = " ".join(text.split())
+        assert "default: None" not in flat and "None:" not in flat, (cmd, flat)
+        assert "(default: stdout) (default" not in flat, cmd
+    train = " ".join(parts["train"].split())
+    for flag, default in (("--alpha", "1.0"), ("--max-rounds", "5"), ("--beta", "0.1"),
+                          ("--n-estimators", "100")):
+        assert flag in train and f"(default: {default})" in train, flag
     assert "SYNTHETIC" in parts["demo"]
 
 

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hexfault.dataset import HEADER, Dataset, load_csv, write_csv
+from hexfault.dataset import HEADER, Dataset, load_csv, warn_unused_columns, write_csv
 from hexfault.errors import DataFormatError
-from hexfault.features import paper_rows
+from hexfault.features import PAPER_COLUMNS, paper_rows
 from hexfault.synthetic import generate
 
 HEAD = ",".join(HEADER)
@@ -51,7 +51,31 @@ def test_good_file_loads_with_run_t_and_string_extra(tmp_path: Path, caplog) -> 
     assert ds.lines.tolist() == [2, 3, 4, 5, 6]
     assert len(ds.sha256) == 64
     assert ds.in_time_order
-    assert not caplog.records, "a clean file must not warn"
+    assert not caplog.records, "the loader keeps extra columns without judging them"
+    # The commands judge them against the feature set: ground truth only -> no warning.
+    with caplog.at_level(logging.INFO, logger="hexfault.dataset"):
+        assert warn_unused_columns(ds, PAPER_COLUMNS, "paper") == ["fault_mode", "onset"]
+    assert not [r for r in caplog.records if r.levelno >= logging.WARNING]
+    assert any("ground-truth columns fault_mode, onset" in r.message for r in caplog.records)
+
+
+def test_unused_extra_columns_give_one_warning_naming_them(tmp_path: Path, caplog) -> None:
+    rows = _rows_for(_walk(6), 3)
+    lines = [HEAD + ",run,battery_v,t,fault_mode,onset,motor_temp"]
+    lines += [f"{r},7,12.1,{0.05 * k},paused,0.0,40" for k, r in enumerate(rows)]
+    ds = load_csv(_write(tmp_path, lines))
+    assert list(ds.extra) == ["battery_v", "fault_mode", "onset", "motor_temp"]  # all kept
+    with caplog.at_level(logging.INFO, logger="hexfault.dataset"):
+        ignored = warn_unused_columns(ds, [*PAPER_COLUMNS, "motor_temp"], "custom")
+    assert ignored == ["fault_mode", "onset", "battery_v"]
+    warnings = [r.message for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(warnings) == 1, warnings
+    msg = warnings[0]
+    assert str(tmp_path / "d.csv") in msg and "'custom'" in msg
+    assert "battery_v" in msg and "motor_temp" not in msg  # a used column is not listed
+    # Ground truth is named as such, not lumped in with the unknown columns.
+    head, truth = msg.split("; ground-truth columns ")
+    assert "fault_mode" not in head and truth.startswith("fault_mode, onset")
 
 
 def test_write_then_load_round_trips_exactly(tmp_path: Path) -> None:
@@ -96,8 +120,12 @@ def test_non_finite_value_names_column_and_line(tmp_path: Path, value: str) -> N
     fields = rows[1].split(",")
     fields[5] = value  # slop(x/z)
     rows[1] = ",".join(fields)
-    with pytest.raises(DataFormatError, match=r"slop\(x/z\).*non-finite.*line 3"):
-        load_csv(_write(tmp_path, [HEAD, *rows]))
+    path = _write(tmp_path, [HEAD, *rows])
+    with pytest.raises(DataFormatError, match=r"slop\(x/z\).*non-finite.*line 3") as err:
+        load_csv(path)
+    msg = str(err.value)
+    assert msg.startswith(f"{path}: "), msg  # names the file like every other loader error
+    assert "np.float64" not in msg and f"({float(value)})" in msg, msg
 
 
 def test_non_numeric_value_names_column_and_line(tmp_path: Path) -> None:
@@ -105,8 +133,10 @@ def test_non_numeric_value_names_column_and_line(tmp_path: Path) -> None:
     fields = rows[3].split(",")
     fields[2] = "abc"  # Y
     rows[3] = ",".join(fields)
-    with pytest.raises(DataFormatError, match=r"'Y'.*'abc'.*line 5"):
-        load_csv(_write(tmp_path, [HEAD, *rows]))
+    path = _write(tmp_path, [HEAD, *rows])
+    with pytest.raises(DataFormatError, match=r"'Y'.*'abc'.*line 5") as err:
+        load_csv(path)
+    assert str(err.value).startswith(f"{path}: "), str(err.value)
 
 
 def test_truncated_last_row_is_refused(tmp_path: Path) -> None:
