@@ -369,6 +369,9 @@ def run(
         "sklearn_single_median_us": single["sklearn_predict_proba_one_row"]["median_us"],
         "speedup_single": round(single["sklearn_predict_proba_one_row"]["median_us"]
                                 / single["stage1_decide_one"]["median_us"], 1),
+        # The key name predates --batch-rows; kept for compatibility. batch_rows says how many
+        # rows the batch really had.
+        "batch_rows": batch_rows,
         "batch10k_us_per_row": batch["compact_us_per_row"],
         "sklearn_batch10k_us_per_row": batch["sklearn_n_jobs_1_us_per_row"],
         "speedup_batch": round(batch["sklearn_n_jobs_1_us_per_row"]

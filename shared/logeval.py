@@ -88,6 +88,43 @@ class RobotScore:
 
 
 @dataclass
+class ReadStats:
+    """What could not be read from the recording(s), summed over files (see
+    :class:`hexfault.recorder.mcapio.StreamResult`)."""
+
+    files_damaged: int = 0
+    files_unfinished: int = 0
+    damaged_chunks: int = 0
+    skipped_bytes: int = 0
+    orphaned_messages: int = 0
+    truncated_files: int = 0
+    problems: list[str] = field(default_factory=list)
+
+    def add(self, result: Any) -> None:
+        """Fold one file's ``StreamResult`` in."""
+        self.files_damaged += bool(result.damaged)
+        self.files_unfinished += not result.finished
+        self.damaged_chunks += result.damaged_chunks
+        self.skipped_bytes += result.skipped_bytes
+        self.orphaned_messages += result.orphaned_messages
+        self.truncated_files += bool(result.truncated)
+        self.problems.extend(result.errors)
+
+    def describe(self) -> str:
+        """"" when nothing was lost, else one line of counts."""
+        parts = []
+        if self.damaged_chunks:
+            parts.append(f"{self.damaged_chunks} damaged chunk(s)")
+        if self.skipped_bytes:
+            parts.append(f"{self.skipped_bytes} unreadable byte(s)")
+        if self.orphaned_messages:
+            parts.append(f"{self.orphaned_messages} message(s) of lost channels")
+        if self.truncated_files:
+            parts.append(f"{self.truncated_files} truncated file(s)")
+        return ", ".join(parts)
+
+
+@dataclass
 class EvalReport:
     """Scores over all robots, plus the per-robot breakdown."""
 
@@ -106,6 +143,7 @@ class EvalReport:
     undetected_faults: int
     bad_payloads: int
     truth_records: int
+    unreadable: ReadStats = field(default_factory=ReadStats)
 
     def to_json(self) -> dict[str, Any]:
         """Plain JSON-ready dict; NaN becomes ``None`` so the output is strict JSON."""
@@ -142,31 +180,21 @@ def mcap_files(paths: Sequence[str | os.PathLike[str]]) -> list[Path]:
     return out
 
 
-def iter_raw(path: Path) -> Iterator[tuple[str, str, bytes]]:
-    """Yield ``(topic, message_encoding, data)`` of every message in one MCAP file.
+def iter_raw(path: Path, stats: ReadStats | None = None) -> Iterator[tuple[str, str, bytes]]:
+    """Yield ``(topic, message_encoding, data)`` of every readable message in one MCAP file.
 
-    A finished file is read through its index; a file whose writer died (no footer) is streamed
-    chunk by chunk, which gives back every complete chunk.
+    Reads with the recorder's robust reader (:func:`hexfault.recorder.mcapio.iter_file`): a
+    file whose writer died gives every complete chunk, a damaged chunk is skipped (warning
+    naming file, byte offset and chunk) and the chunks after it are still read. A missing,
+    empty or non-MCAP file raises :class:`DataFormatError`. Losses are added to ``stats``.
     """
-    from mcap.exceptions import McapError
-    from mcap.reader import NonSeekingReader, make_reader
+    from hexfault.recorder import mcapio
 
-    with open(path, "rb") as f:
-        try:
-            reader = make_reader(f)
-            for _schema, channel, message in reader.iter_messages(log_time_order=False):
-                yield channel.topic, channel.message_encoding, message.data
-            return
-        except (McapError, ValueError, EOFError, KeyError, AssertionError) as exc:
-            log.warning("%s: %s; streaming the complete chunks instead", path, exc)
-    with open(path, "rb") as f:
-        try:
-            for _schema, channel, message in NonSeekingReader(f).iter_messages(
-                log_time_order=False
-            ):
-                yield channel.topic, channel.message_encoding, message.data
-        except (McapError, ValueError, EOFError, KeyError, AssertionError) as exc:
-            log.warning("%s: stopped at a damaged record: %s", path, exc)
+    result = mcapio.StreamResult()
+    for _schema, channel, message in mcapio.iter_file(path, result):
+        yield channel.topic, channel.message_encoding, message.data
+    if stats is not None:
+        stats.add(result)
 
 
 def _topic_kind(topic: str) -> tuple[str, str] | None:
@@ -178,16 +206,17 @@ def _topic_kind(topic: str) -> tuple[str, str] | None:
 
 
 def load_records(
-    paths: Iterable[Path],
+    paths: Iterable[Path], stats: ReadStats | None = None,
 ) -> tuple[dict[str, list[DecisionRow]], dict[str, list[TruthRow]], int]:
-    """Decisions and truth per robot from the msgpack channels, plus the bad-payload count."""
+    """Decisions and truth per robot from the msgpack channels, plus the bad-payload count;
+    what could not be read is added to ``stats``."""
     from hexfault.messages import Decision, Truth
 
     decisions: dict[str, list[DecisionRow]] = {}
     truths: dict[str, list[TruthRow]] = {}
     bad = 0
     for path in paths:
-        for topic, encoding, data in iter_raw(path):
+        for topic, encoding, data in iter_raw(path, stats):
             kind = _topic_kind(topic)
             # The recorder also writes a JSON copy of some channels for Foxglove: score only the
             # exact msgpack bytes so nothing is counted twice.
@@ -289,10 +318,13 @@ def evaluate(
 ) -> EvalReport:
     """Score every robot found in the recording(s) at ``paths`` (files or directories)."""
     files = mcap_files(paths)
-    decisions, truths, bad = load_records(files)
+    stats = ReadStats()
+    decisions, truths, bad = load_records(files, stats)
     if not decisions:
+        lost = stats.describe()
         raise DataFormatError(
             f"{', '.join(map(str, files))}: no decisions (hexfault/<robot>/fault) recorded"
+            + (f"; unreadable: {lost}" if lost else "")
         )
     robots = []
     for robot in sorted(decisions):
@@ -326,6 +358,7 @@ def evaluate(
         undetected_faults=len(ttd) - len(detected),
         bad_payloads=bad,
         truth_records=sum(len(v) for v in truths.values()),
+        unreadable=stats,
     )
 
 
@@ -358,6 +391,10 @@ def format_report(rep: EvalReport) -> str:
         f"median time to detect {_fmt(rep.median_time_to_detect_s, '.2f')} s, "
         f"{rep.undetected_faults} fault(s) never named, {rep.bad_payloads} bad payload(s)"
     )
+    lost = rep.unreadable.describe()
+    if lost:
+        lines.append(f"UNREADABLE: {lost} in {rep.unreadable.files_damaged} file(s); the "
+                     "scores cover only the readable messages")
     return "\n".join(lines)
 
 

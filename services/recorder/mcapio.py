@@ -21,8 +21,11 @@ writer was killed (no footer): it is what ``recover``, ``info`` and ``replay`` r
 
 from __future__ import annotations
 
+import io
 import json
 import logging
+import mmap
+import struct
 import time
 from collections import Counter
 from collections.abc import Iterator
@@ -33,11 +36,12 @@ from typing import IO, Any
 
 from hexfault import keys, messages
 from hexfault.errors import DataFormatError, PayloadError
-from mcap.exceptions import McapError
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
-from mcap.records import Channel, Chunk, DataEnd, Footer, Schema
+from mcap.records import Channel, Chunk, Schema
 from mcap.records import Message as McapMessage
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.stream_reader import breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 log = logging.getLogger("hexfault.recorder")
@@ -252,71 +256,282 @@ class RecordingWriter:
 
 
 # -- reading ---------------------------------------------------------------------------------
+MAGIC = b"\x89MCAP0\r\n"
+_RECORD_HEADER = 9  # opcode (1 byte) + body length (uint64 LE)
+_FOOTER_RECORD = _RECORD_HEADER + 20  # Footer body: summary_start, summary_offset_start, crc
+_CHUNK_FIXED = 8 + 8 + 8 + 4 + 4  # start/end time, uncompressed size, crc, compression length
+_COMPRESSIONS = ("", "zstd", "lz4")
+#: A chunk claiming more than this uncompressed is treated as damaged, bytes (our writer closes
+#: chunks at ``DEFAULT_CHUNK_SIZE``; this only stops a flipped size field allocating gigabytes).
+MAX_CHUNK_UNCOMPRESSED = 1 << 30
+#: Top-level record types our writer produces (data and summary sections). Anything else at a
+#: record boundary is damage, not a future extension: the files are ours.
+_TOP_LEVEL = {int(o) for o in Opcode}
+_SUMMARY_READERS: dict[int, Any] = {int(Opcode.SCHEMA): Schema.read,
+                                    int(Opcode.CHANNEL): Channel.read}
+
+
 @dataclass
 class StreamResult:
-    """What :func:`iter_file` found once exhausted."""
+    """What :func:`iter_file` found once exhausted.
+
+    ``complete_chunks`` chunks were read; ``damaged_chunks`` chunk records (recognised by
+    opcode and a consistent length) failed to decompress or failed their CRC, and
+    ``skipped_bytes`` bytes between records were unreadable and jumped over while looking for
+    the next chunk. ``truncated``: the file ends inside a record (a killed writer; the normal
+    state of an unfinished file). ``orphaned_messages``: messages whose channel was defined
+    only in a damaged chunk (counted, not yielded). ``errors``: one line per problem, naming the
+    byte offset and chunk number; ``error`` is the first of them.
+    """
 
     complete_chunks: int = 0
     messages: int = 0
-    finished: bool = False  # a footer was read: the writer finished the file
-    error: str | None = None  # why reading stopped early (truncated file...)
+    finished: bool = False  # a valid footer is at the end of the file: the writer finished it
+    error: str | None = None
     bytes_read: int = 0
+    damaged_chunks: int = 0
+    skipped_bytes: int = 0
+    orphaned_messages: int = 0
+    truncated: bool = False
+    errors: list[str] = field(default_factory=list)
+
+    @property
+    def damaged(self) -> bool:
+        """Data was lost inside the file (not only an unfinished tail)."""
+        return bool(self.damaged_chunks or self.skipped_bytes or self.orphaned_messages)
+
+    def _problem(self, text: str) -> None:
+        self.errors.append(text)
+        if self.error is None:
+            self.error = text
+
+    def describe(self) -> str:
+        """One-line summary of what could not be read ("" when everything was read)."""
+        parts = []
+        if self.damaged_chunks:
+            parts.append(f"{self.damaged_chunks} damaged chunk(s)")
+        if self.skipped_bytes:
+            parts.append(f"{self.skipped_bytes} unreadable byte(s) skipped")
+        if self.orphaned_messages:
+            parts.append(f"{self.orphaned_messages} message(s) of lost channels")
+        if self.truncated:
+            parts.append("truncated last record (unfinished file)")
+        return ", ".join(parts)
+
+
+def check_mcap(path: str | Path) -> Path:
+    """Return ``path`` if it is a non-empty file starting with the MCAP magic bytes, else raise
+    :class:`DataFormatError` with a message saying what it is instead."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataFormatError(f"no such file: {path}")
+    size = path.stat().st_size
+    if size == 0:
+        raise DataFormatError(f"{path}: empty file (0 bytes), not an MCAP recording")
+    with open(path, "rb") as f:
+        head = f.read(len(MAGIC))
+    if head != MAGIC:
+        raise DataFormatError(f"{path}: not an MCAP file (bad magic bytes {head[:8]!r})")
+    return path
+
+
+def _exc_text(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+
+
+def _u64(buf: Any, pos: int) -> int:
+    return int(struct.unpack_from("<Q", buf, pos)[0])
+
+
+def _footer_summary_start(mm: Any, size: int) -> int | None:
+    """``summary_start`` of a valid footer at the end of the file, or None (no footer)."""
+    at = size - len(MAGIC) - _FOOTER_RECORD
+    if at < len(MAGIC) or mm[size - len(MAGIC):size] != MAGIC:
+        return None
+    if mm[at] != Opcode.FOOTER or _u64(mm, at + 1) != 20:
+        return None
+    return _u64(mm, at + _RECORD_HEADER)
+
+
+def _chunk_at(mm: Any, pos: int, end: int) -> Chunk | None:
+    """The chunk record at ``pos`` if its header is self-consistent (opcode, record length equal
+    to the sum of its fields, known compression, sane sizes), else None. Not decompressed."""
+    if end - pos < _RECORD_HEADER + _CHUNK_FIXED + 8 or mm[pos] != Opcode.CHUNK:
+        return None
+    length = _u64(mm, pos + 1)
+    b = pos + _RECORD_HEADER
+    if length > end - b or length < _CHUNK_FIXED + 8:
+        return None
+    start_t, end_t, usize = struct.unpack_from("<QQQ", mm, b)
+    crc, clen = struct.unpack_from("<II", mm, b + 24)
+    if clen > 8 or usize > MAX_CHUNK_UNCOMPRESSED or start_t > end_t:
+        return None
+    c0 = b + _CHUNK_FIXED
+    try:
+        compression = bytes(mm[c0:c0 + clen]).decode("ascii")
+    except UnicodeDecodeError:
+        return None
+    if compression not in _COMPRESSIONS:
+        return None
+    d0 = c0 + clen + 8
+    if d0 > b + length or _u64(mm, c0 + clen) != b + length - d0:
+        return None
+    return Chunk(compression=compression, data=bytes(mm[d0:b + length]),
+                 message_end_time=end_t, message_start_time=start_t,
+                 uncompressed_crc=crc, uncompressed_size=usize)
+
+
+def _next_chunk(mm: Any, pos: int, end: int) -> int | None:
+    """Offset of the next self-consistent chunk record at or after ``pos``, or None."""
+    op = bytes([int(Opcode.CHUNK)])
+    while True:
+        pos = mm.find(op, pos, end)
+        if pos < 0:
+            return None
+        if _chunk_at(mm, pos, end) is not None:
+            return pos
+        pos += 1
+
+
+def _summary_records(mm: Any, start: int, end: int) -> Iterator[Schema | Channel]:
+    """Schemas and channels of the summary section ``[start, end)`` (best effort)."""
+    pos = start
+    while pos + _RECORD_HEADER <= end:
+        op, length = mm[pos], _u64(mm, pos + 1)
+        b = pos + _RECORD_HEADER
+        if length > end - b:
+            return
+        reader = _SUMMARY_READERS.get(op)
+        if reader is not None:
+            try:
+                yield reader(ReadDataStream(io.BytesIO(mm[b:b + length])))
+            except Exception:  # noqa: BLE001 - a damaged summary only loses this shortcut
+                return
+        pos = b + length
 
 
 def iter_file(
     path: str | Path, result: StreamResult | None = None
 ) -> Iterator[tuple[Schema | None, Channel, McapMessage]]:
-    """Yield ``(schema, channel, message)`` for every message in every complete chunk, in file
-    order, stopping quietly at the first incomplete or corrupt record (recorded in ``result``).
+    """Yield ``(schema, channel, message)`` for every message of every readable chunk, in file
+    order; never raises on damage inside the file.
+
+    Raises :class:`DataFormatError` (on the first ``next``) when ``path`` is missing, empty or
+    not MCAP. A damaged chunk (bad zstd data, CRC mismatch, impossible length) is counted and
+    reading resynchronises on the next self-consistent chunk record, so every undamaged chunk
+    after it is still read; a record cut off by the end of the file (killed writer) ends the
+    file. Every problem is logged as a warning naming the file, byte offset and chunk number,
+    and counted in ``result`` (see :class:`StreamResult`). When the file has a footer, the
+    schemas and channels of its summary are known from the start, so messages in an intact
+    chunk are not lost because their channel was declared in a damaged one.
     """
     result = result if result is not None else StreamResult()
+    path = check_mcap(path)
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
-    with open(path, "rb") as f:
-        reader = StreamReader(f, emit_chunks=True, validate_crcs=True)
-        records = reader.records
-        while True:
-            try:
-                record = next(records)
-                inner = breakup_chunk(record, validate_crc=True) if isinstance(
-                    record, Chunk) else [record]
-            except StopIteration:
+    with open(path, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+        size = len(mm)
+        summary_start = _footer_summary_start(mm, size)
+        result.finished = summary_start is not None
+        data_end = size
+        if summary_start is not None and len(MAGIC) < summary_start <= size:
+            for r in _summary_records(mm, summary_start, size - len(MAGIC) - _FOOTER_RECORD):
+                (schemas if isinstance(r, Schema) else channels)[r.id] = r  # type: ignore[index]
+        chunk_no = 0  # chunk records met so far (read or damaged), for the messages
+
+        def problem(at: int, what: str, resume: int | None) -> None:
+            skipped = (resume if resume is not None else data_end) - at
+            tail = (f"skipped {skipped} bytes to the next chunk at byte {resume}"
+                    if resume is not None else f"nothing readable in the last {skipped} bytes")
+            text = f"{path}: at byte {at} (chunk {chunk_no}): {what}; {tail}"
+            result._problem(text)
+            log.warning("%s", text)
+
+        pos = len(MAGIC)
+        while pos < data_end:
+            if data_end - pos < _RECORD_HEADER:
+                result.truncated = True
+                problem(pos, "file ends inside a record header", None)
                 break
-            except (McapError, ValueError, EOFError, OSError, KeyError) as exc:
-                # zstd/CRC/short-read errors: the writer died mid-record. Everything before it
-                # was yielded already.
-                result.error = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+            op, length = mm[pos], _u64(mm, pos + 1)
+            body = pos + _RECORD_HEADER
+            if op == Opcode.CHUNK:
+                chunk = _chunk_at(mm, pos, data_end)
+                if chunk is not None:
+                    chunk_no += 1
+                    try:
+                        inner = breakup_chunk(chunk, validate_crc=True)
+                    except Exception as exc:  # noqa: BLE001 - zstd, CRC, short reads: any is damage
+                        result.damaged_chunks += 1
+                        nxt = _next_chunk(mm, body + length, data_end)
+                        problem(pos, f"damaged chunk: {_exc_text(exc)}", nxt)
+                        result.skipped_bytes += (nxt if nxt is not None else data_end) - (
+                            body + length)
+                        if nxt is None:
+                            break
+                        pos = nxt
+                        continue
+                    result.complete_chunks += 1
+                    for r in inner:
+                        if isinstance(r, Schema):
+                            schemas[r.id] = r
+                        elif isinstance(r, Channel):
+                            channels[r.id] = r
+                        elif isinstance(r, McapMessage):
+                            channel = channels.get(r.channel_id)
+                            if channel is None:
+                                result.orphaned_messages += 1
+                                continue
+                            result.messages += 1
+                            yield schemas.get(channel.schema_id), channel, r
+                    pos = body + length
+                    continue
+            if op == Opcode.CHUNK or op not in _TOP_LEVEL or length > data_end - body:
+                nxt = _next_chunk(mm, pos + 1, data_end)
+                if nxt is None and not result.finished and length > data_end - body and (
+                        op in _TOP_LEVEL):
+                    # A record cut off by the end of the file: what a killed writer leaves.
+                    result.truncated = True
+                    problem(pos, f"file ends inside record opcode 0x{op:02x} "
+                            f"({length} bytes announced, {data_end - body} present)", None)
+                    break
+                if op == Opcode.CHUNK:
+                    chunk_no += 1
+                    result.damaged_chunks += 1
+                what = (f"damaged chunk header (length {length})" if op == Opcode.CHUNK
+                        else f"unreadable record (opcode 0x{op:02x}, length {length})")
+                problem(pos, what, nxt)
+                result.skipped_bytes += (nxt if nxt is not None else data_end) - pos
+                if nxt is None:
+                    break
+                pos = nxt
+                continue
+            if op == Opcode.FOOTER:
                 break
-            except Exception as exc:  # noqa: BLE001 - zstandard.ZstdError and friends
-                result.error = f"{type(exc).__name__}: {exc}"
-                break
-            if isinstance(record, Chunk):
-                result.complete_chunks += 1
-            for r in inner:
-                if isinstance(r, Schema):
-                    schemas[r.id] = r
-                elif isinstance(r, Channel):
-                    channels[r.id] = r
-                elif isinstance(r, McapMessage):
-                    channel = channels.get(r.channel_id)
-                    if channel is None:
-                        continue  # its channel was in a lost chunk: cannot be interpreted
-                    result.messages += 1
-                    yield schemas.get(channel.schema_id), channel, r
-            if isinstance(record, DataEnd):
-                result.finished = True
-            if isinstance(record, Footer):
-                result.finished = True
-                break
-        result.bytes_read = f.tell()
+            if op in _SUMMARY_READERS or op == Opcode.DATA_END:
+                # Top-level schemas/channels (unchunked writers, summary section)
+                if op in _SUMMARY_READERS:
+                    try:
+                        r = _SUMMARY_READERS[op](
+                            ReadDataStream(io.BytesIO(mm[body:body + length])))
+                        (schemas if isinstance(r, Schema) else channels)[r.id] = r
+                    except Exception as exc:  # noqa: BLE001 - damaged definition record
+                        problem(pos, f"unreadable definition: {_exc_text(exc)}",
+                                body + length)
+            pos = body + length
+        result.bytes_read = min(pos, size)
 
 
 def iter_files(
-    paths: list[str | Path],
+    paths: list[str | Path], results: list[StreamResult] | None = None,
 ) -> Iterator[tuple[Schema | None, Channel, McapMessage]]:
-    """:func:`iter_file` over several files (a split recording) in the given order."""
+    """:func:`iter_file` over several files (a split recording) in the given order; one
+    :class:`StreamResult` per file is appended to ``results`` when given."""
     for p in paths:
-        yield from iter_file(p)
+        result = StreamResult()
+        if results is not None:
+            results.append(result)
+        yield from iter_file(p, result)
 
 
 @dataclass
@@ -326,25 +541,37 @@ class RecoverReport:
     complete_chunks: int
     messages: int
     channels: int
-    finished: bool
+    finished: bool  # the input had a valid footer
     error: str | None
+    damaged_chunks: int = 0
+    skipped_bytes: int = 0
+    orphaned_messages: int = 0
+    truncated: bool = False
 
     def summary(self) -> str:
-        state = "input was finished properly" if self.finished else "input had no footer"
-        tail = f"; stopped at: {self.error}" if self.error else ""
+        footer = "input had a footer" if self.finished else "input had no footer"
+        lost = []
+        if self.damaged_chunks:
+            lost.append(f"{self.damaged_chunks} damaged chunk(s) skipped")
+        if self.skipped_bytes:
+            lost.append(f"{self.skipped_bytes} unreadable byte(s)")
+        if self.orphaned_messages:
+            lost.append(f"{self.orphaned_messages} message(s) of lost channels dropped")
+        if self.truncated:
+            lost.append("truncated last record dropped")
+        state = footer + ("; " + ", ".join(lost) if lost else "; nothing damaged")
+        tail = f"; first problem: {self.error}" if self.error else ""
         return (f"recovered {self.messages} messages on {self.channels} channels from "
                 f"{self.complete_chunks} complete chunks ({state}{tail})")
 
 
 def recover(src: str | Path, dst: str | Path) -> RecoverReport:
-    """Rewrite every complete chunk of ``src`` (e.g. a killed recorder's file) into ``dst``."""
+    """Rewrite every readable chunk of ``src`` (a killed recorder's file, or one with damaged
+    chunks) into a properly finished ``dst``; damaged chunks are skipped and counted."""
     src, dst = Path(src), Path(dst)
-    if not src.is_file():
-        raise DataFormatError(f"no such file: {src}")
-    if src.resolve() == dst.resolve():
+    check_mcap(src)
+    if dst.exists() and src.resolve() == dst.resolve():
         raise DataFormatError("recover needs a different output file")
-    if not _has_magic(src):
-        raise DataFormatError(f"{src} is not an MCAP file (bad magic)")
     result = StreamResult()
     schema_map: dict[int, int] = {}
     channel_map: dict[int, int] = {}
@@ -367,12 +594,8 @@ def recover(src: str | Path, dst: str | Path) -> RecoverReport:
         finally:
             writer.finish()
     return RecoverReport(result.complete_chunks, result.messages, len(channel_map),
-                         result.finished, result.error)
-
-
-def _has_magic(path: Path) -> bool:
-    with open(path, "rb") as f:
-        return f.read(8) == b"\x89MCAP0\r\n"
+                         result.finished, result.error, result.damaged_chunks,
+                         result.skipped_bytes, result.orphaned_messages, result.truncated)
 
 
 @dataclass
@@ -407,11 +630,7 @@ class FileInfo:
 def info(path: str | Path) -> FileInfo:
     """Channels, message counts and time range; uses the summary when the file has one,
     otherwise streams the complete chunks of an unfinished file."""
-    path = Path(path)
-    if not path.is_file():
-        raise DataFormatError(f"no such file: {path}")
-    if not _has_magic(path):
-        raise DataFormatError(f"{path} is not an MCAP file (bad magic)")
+    path = check_mcap(path)
     try:
         with open(path, "rb") as f:
             summary = SeekingReader(f).get_summary()

@@ -5,6 +5,14 @@ are read up to their last complete chunk), and puts each message's exact bytes o
 key with its original Zenoh encoding. Timing: the original gaps between receive times
 (``log_time``) by default, divided by ``--rate``, or none with ``--fast``. JSON copy channels
 are never replayed.
+
+Bad input is never silent. A missing, empty or non-MCAP file is an error before anything is
+published (exit 2). A damaged chunk inside a file is skipped with a warning naming the file,
+byte offset and chunk, and the chunks after it are still replayed; the final line counts what
+was skipped, and the exit code is 1 (data was lost) unless ``--skip-damaged`` says that is
+acceptable. A file that simply ends inside its last record (a recorder killed without a footer)
+is replayed up to its last complete chunk with a warning and exit 0: that is the documented
+state of an unfinished recording. If no message at all could be read, the exit code is 2.
 """
 
 from __future__ import annotations
@@ -45,6 +53,7 @@ class ReplayConfig:
         wait_matching_s: at most this long in total, wait for a subscriber to match each new
             key before its first put, s (so the first samples are not lost to a cold route).
         progress: show a progress bar.
+        skip_damaged: exit 0 even when damaged chunks had to be skipped (still warned/counted).
         zenoh: Zenoh connection settings.
     """
 
@@ -56,6 +65,7 @@ class ReplayConfig:
     loop: bool = False
     wait_matching_s: float = 1.0
     progress: bool = True
+    skip_damaged: bool = False
     zenoh: zconf.ZenohSettings = field(default_factory=zconf.ZenohSettings)
 
     def validate(self) -> None:
@@ -63,8 +73,7 @@ class ReplayConfig:
         if not self.paths:
             raise ConfigError("give at least one MCAP file")
         for p in self.paths:
-            if not Path(p).is_file():
-                raise DataFormatError(f"no such file: {p}")
+            mcapio.check_mcap(p)  # missing / empty / not MCAP: DataFormatError before any put
         if self.rate <= 0:
             raise ConfigError("--rate must be > 0")
         bad = set(self.topics) - set(REPLAY_TOPICS)
@@ -98,9 +107,50 @@ def _count(paths: Sequence[Path], cfg: ReplayConfig) -> int:
     return total
 
 
-def replay(cfg: ReplayConfig, session: zenoh.Session, stop: threading.Event) -> int:
-    """Replay into an open ``session`` until done or ``stop`` is set; returns messages put."""
+@dataclass
+class ReplayStats:
+    """Counts of one replay (the read counts are of the first pass over the files)."""
+
+    sent: int = 0
+    read: int = 0
+    files: int = 0
+    damaged_files: int = 0
+    damaged_chunks: int = 0
+    skipped_bytes: int = 0
+    orphaned_messages: int = 0
+    truncated_files: int = 0
+
+    @property
+    def lost_data(self) -> bool:
+        """Something inside a file could not be read (not counting an unfinished tail)."""
+        return bool(self.damaged_chunks or self.skipped_bytes or self.orphaned_messages)
+
+    def add(self, result: mcapio.StreamResult) -> None:
+        """Fold one file's read result in."""
+        self.files += 1
+        self.read += result.messages
+        self.damaged_files += result.damaged
+        self.damaged_chunks += result.damaged_chunks
+        self.skipped_bytes += result.skipped_bytes
+        self.orphaned_messages += result.orphaned_messages
+        self.truncated_files += result.truncated
+
+    def line(self, seconds: float) -> str:
+        """The final report line."""
+        return (f"replayed {self.sent} messages in {seconds:.2f} s from {self.files} file(s) "
+                f"({self.read} messages read); skipped {self.damaged_chunks} damaged chunk(s) "
+                f"and {self.skipped_bytes} unreadable byte(s) in {self.damaged_files} file(s), "
+                f"{self.orphaned_messages} message(s) of lost channels, "
+                f"{self.truncated_files} truncated file(s)")
+
+
+def replay(cfg: ReplayConfig, session: zenoh.Session, stop: threading.Event,
+           stats: ReplayStats | None = None) -> int:
+    """Replay into an open ``session`` until done or ``stop`` is set; returns messages put.
+    Read/damage counts of the first pass go into ``stats``."""
+    stats = stats if stats is not None else ReplayStats()
     publishers: dict[str, zenoh.Publisher] = {}
+    first_pass = True
     matching_budget = cfg.wait_matching_s
     sent = 0
     total = _count(cfg.paths, cfg) if cfg.progress else 0
@@ -108,8 +158,9 @@ def replay(cfg: ReplayConfig, session: zenoh.Session, stop: threading.Event) -> 
         while not stop.is_set():
             pass_start_wall: float | None = None
             first_log: int | None = None
+            results: list[mcapio.StreamResult] = []
             with Progress(total, "replay", enabled=cfg.progress and total > 0) as bar:
-                for _schema, channel, msg in mcapio.iter_files(list(cfg.paths)):
+                for _schema, channel, msg in mcapio.iter_files(list(cfg.paths), results):
                     if stop.is_set():
                         break
                     meta = dict(channel.metadata)
@@ -141,7 +192,12 @@ def replay(cfg: ReplayConfig, session: zenoh.Session, stop: threading.Event) -> 
                             pass_start_wall += spent
                     pub.put(msg.data, encoding=zenoh.Encoding(encoding))
                     sent += 1
+                    stats.sent = sent
                     bar.update(1)
+            if first_pass:
+                for r in results:
+                    stats.add(r)
+                first_pass = False
             if not cfg.loop:
                 break
     finally:
@@ -161,17 +217,33 @@ def _wait_matching(pub: zenoh.Publisher, budget_s: float, stop: threading.Event)
 
 
 def main(config: ReplayConfig) -> int:
-    """Run a replay; SIGINT/SIGTERM stop it cleanly (exit 0)."""
+    """Run a replay; SIGINT/SIGTERM stop it cleanly (exit 0).
+
+    Exit codes: 0 all read data replayed (an unfinished file's cut-off last record does not
+    count as damage); 1 damaged chunks were skipped (unless ``skip_damaged``); 2 bad files
+    (raised as :class:`DataFormatError`) or nothing readable at all.
+    """
     config.validate()
     stop = threading.Event()
     if threading.current_thread() is threading.main_thread():
         install_signal_handlers(stop)
     with zconf.open_session(config.zenoh.build()) as session:
         t0 = time.monotonic()
-        sent = replay(config, session, stop)
+        stats = ReplayStats()
+        replay(config, session, stop, stats)
         # Let the last puts leave the process before the session closes.
         time.sleep(0.2)
-    log.info("replayed %d messages in %.2f s", sent, time.monotonic() - t0)
+    line = stats.line(time.monotonic() - t0)
+    if stats.read == 0 and not stop.is_set():
+        # Every file was read to its end (not stopped by a signal) and gave nothing.
+        raise DataFormatError(f"no readable message in {len(config.paths)} file(s): {line}")
+    if stats.lost_data:
+        log.warning("%s", line)
+        if not config.skip_damaged:
+            log.error("data was lost to damaged chunks (exit 1; --skip-damaged accepts that)")
+            return 1
+        return 0
+    log.info("%s", line)
     return 0
 
 
@@ -197,6 +269,9 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     parser.add_argument("--wait-matching", type=float, default=1.0, metavar="S",
                         help="wait at most S s in total for subscribers before first puts")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--skip-damaged", action="store_true",
+                        help="exit 0 even if damaged chunks had to be skipped (they are still "
+                        "warned about and counted); default: exit 1 when data was lost")
     zconf.add_zenoh_args(parser)
     return parser
 
@@ -207,6 +282,7 @@ def config_from_args(args: argparse.Namespace) -> ReplayConfig:
         paths=list(args.files), rate=args.rate, fast=args.fast, robots=args.robot,
         topics=args.topic or [keys.TELEMETRY], loop=args.loop,
         wait_matching_s=args.wait_matching, progress=not args.no_progress,
+        skip_damaged=args.skip_damaged,
         zenoh=zconf.ZenohSettings.from_args(args),
     )
 
