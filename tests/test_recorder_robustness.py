@@ -254,3 +254,24 @@ def test_replay_counts_and_exit_codes(router, zsession, recording, tmp_path):
         assert p.returncode == 2 and "no readable message" in p.stderr, p.stderr
     finally:
         sub.undeclare()
+
+
+def test_channels_of_a_damaged_chunk(recording, tmp_path):
+    """The chunk that declares the decision channel is damaged: with a footer the summary still
+    names the channel; an unfinished file counts the messages it cannot attribute instead."""
+    path, chunks = recording
+    k = next(i for i, c in enumerate(chunks) if c[3] > 0)  # first chunk with decisions
+    off, length, n_k, _f = chunks[k]
+    bad = _damaged_copy(path, tmp_path / "decl.mcap", off + 9 + length // 2)
+    result = mcapio.StreamResult()
+    assert len(list(mcapio.iter_file(bad, result))) == _total(chunks) - n_k
+    assert result.orphaned_messages == 0 and result.damaged_chunks == 1
+    cut = tmp_path / "decl-cut.mcap"
+    cut.write_bytes(bad.read_bytes()[:chunks[-1][0]])  # no footer, last chunk gone
+    result = mcapio.StreamResult()
+    got = list(mcapio.iter_file(cut, result))
+    assert result.damaged_chunks == 1 and not result.finished and result.damaged
+    readable = sum(c[2] for i, c in enumerate(chunks[:-1]) if i != k)
+    assert len(got) + result.orphaned_messages == readable
+    # Every later decision lost its channel (and so did their JSON copies).
+    assert result.orphaned_messages > sum(c[3] for c in chunks[k + 1:-1]) > 0
