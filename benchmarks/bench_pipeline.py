@@ -81,6 +81,8 @@ def collector(endpoint: str, out: str, duration_s: float) -> int:
     from hexfault.messages import Decision, Health
 
     rows: list[tuple[str, int, int, bool, int, float, int]] = []
+    # Arrival stamped on Zenoh's receive thread, before any thread handoff: (key, bytes, ns).
+    direct_rows: list[tuple[str, bytes, int]] = []
     health: dict[str, dict] = {}
     lock = threading.Lock()
     stop = threading.Event()
@@ -92,13 +94,22 @@ def collector(endpoint: str, out: str, duration_s: float) -> int:
             rows.append((d.robot, d.seq, d.stage, d.degraded, now - d.t_ingest_ns, d.t,
                          d.t_decided_ns - d.t_ingest_ns))
 
+    def on_fault_direct(s: zenoh.Sample) -> None:
+        # Stamp only; decoding waits until the end, so this never delays the other handler.
+        direct_rows.append((str(s.key_expr), s.payload.to_bytes(), time.time_ns()))
+
     def on_health(s: zenoh.Sample) -> None:
         h = Health.from_bytes(s.payload)
         with lock:
             health[str(s.key_expr)] = {"state": h.state, "counters": h.counters}
 
     with zconf.open_session(zconf.make_config(connect=[endpoint])) as session:
+        # Two subscribers on the decisions: the default handler (a Python thread of its own,
+        # as any consumer would use; the headline latency) and one run in place on Zenoh's
+        # receive thread, which shows what that thread handoff in the consumer costs.
         subs = [session.declare_subscriber(keys.ALL_FAULT, on_fault),
+                session.declare_subscriber(keys.ALL_FAULT, zenoh.handlers.Callback(
+                    on_fault_direct, indirect=False)),
                 session.declare_subscriber(keys.ALL_HEALTH, on_health)]
         pong = session.declare_publisher(PONG, express=True)
         subs.append(session.declare_subscriber(PING, lambda s: pong.put(s.payload.to_bytes())))
@@ -111,8 +122,12 @@ def collector(endpoint: str, out: str, duration_s: float) -> int:
         for s in subs:
             s.undeclare()
         pong.undeclare()
+    direct = []
+    for _key, data, now in direct_rows:
+        d = Decision.from_bytes(data)
+        direct.append((d.robot, d.seq, d.stage, now - d.t_ingest_ns, d.t))
     with lock:
-        Path(out).write_text(json.dumps({"rows": rows, "health": health}))
+        Path(out).write_text(json.dumps({"rows": rows, "direct_rows": direct, "health": health}))
     return 0
 
 
@@ -186,6 +201,7 @@ def run(args: argparse.Namespace) -> dict[str, object]:
     from hexfault.messages import Telemetry
 
     model = Path(args.model) if args.model else ensure_default_model(progress=True)
+    machine = _machine()  # before anything of ours runs: the load of the machine itself
     robots = [f"b{k}" for k in range(1, args.robots + 1)]
     sim_s = min(args.duration, args.sim_seconds)
     print(f"simulating {len(robots)} x {sim_s:.0f} s of telemetry ...", file=sys.stderr)
@@ -350,6 +366,12 @@ def run(args: argparse.Namespace) -> dict[str, object]:
             if stage == 1:
                 to_decided.append(decided_ns / 1e6)
                 last_hop.append(ms - decided_ns / 1e6)
+    direct_all, direct_s2 = [], []
+    for _r, _seq, stage, lat_ns, t in data.get("direct_rows", []):
+        if t >= warm:
+            direct_all.append(lat_ns / 1e6)
+            if stage == 2:
+                direct_s2.append(lat_ns / 1e6)
     no_loss = all(v["no_loss"] for v in per_robot.values())
     if args.shared:
         fz = health.get(keys.health("featurizer", "all"), {}).get("counters", {})
@@ -361,10 +383,12 @@ def run(args: argparse.Namespace) -> dict[str, object]:
         totals = {"featurizer": fz, "stage1": s1, "decisions_received": n_dec}
     else:
         totals = None
+    with contextlib.suppress(OSError):
+        machine["loadavg_at_end"] = os.getloadavg()
     result = {
         "benchmark": "pipeline",
         "date_utc": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
-        "machine": _machine(),
+        "machine": machine,
         "config": {
             "robots": len(robots), "telemetry_rate_hz": args.rate,
             "features_rate_hz": args.features_rate, "duration_s": args.duration,
@@ -382,6 +406,10 @@ def run(args: argparse.Namespace) -> dict[str, object]:
             # two hops, stage 1), and the decision's hop to the collector.
             "stage1_ingest_to_decided": _summary(to_decided),
             "stage1_decided_to_arrival": _summary(last_hop),
+            # The same decisions, arrival stamped on the collector's Zenoh receive thread
+            # (no handoff to a Python handler thread in the consumer).
+            "all_receive_thread": _summary(direct_all),
+            "through_stage2_receive_thread": _summary(direct_s2),
         },
         # For scale, under the same load just before the run: one message to the collector
         # and back through the router (two hops; the stage-1 path has three, plus compute).

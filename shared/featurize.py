@@ -224,7 +224,7 @@ class StreamingFeaturizer:
         """Add one telemetry sample (never raises on bad values: drops and counts)."""
         row = sample_row(sample)
         # gait_phase may be NaN (unknown); everything else must be finite.
-        if not all(math.isfinite(v) for v in row[:-1]):
+        if not all(map(math.isfinite, row[:-1])):
             self.counters["dropped_bad"] += 1
             return
         if self._hi > self._lo:

@@ -82,6 +82,8 @@ def _to_float(schema: str, name: str, value: Any) -> float:
 
 
 def _v_float(schema: str, name: str, value: Any) -> Any:
+    if type(value) is float and _isfinite(value):  # the common case, in one call
+        return value
     v = _to_float(schema, name, value)
     if not _isfinite(v):
         raise _fail(schema, name, f"must be finite, got {v}")
@@ -100,9 +102,11 @@ def _v_floats(schema: str, name: str, value: Any) -> Any:
         value = value.tolist()  # numpy arrays from the featurizer / bundle
     if not isinstance(value, (list, tuple)):
         raise _fail(schema, name, f"must be a list of numbers, got {_tname(value)}")
-    if all(type(item) is float for item in value):
-        if all(map(_isfinite, value)):
-            return value if type(value) is list else list(value)
+    # Fast path for the common case, all C loops (a feature vector has ~90 items): only
+    # floats, and a finite sum, which implies every item is finite (a NaN or an infinity
+    # makes the sum non-finite). A sum that overflows falls through to the item-wise check.
+    if set(map(type, value)) <= _ONLY_FLOAT and _isfinite(sum(value)):
+        return value if type(value) is list else list(value)
     out = []
     for i, item in enumerate(value):
         if isinstance(item, bool) or not isinstance(item, (int, float)):
@@ -132,12 +136,45 @@ def _optional(check: Any) -> Any:
 
 _isfinite = math.isfinite
 _isinf = math.isinf
+_ONLY_FLOAT = frozenset({float})
 _VALIDATORS: dict[str, Any] = {
     "str": _v_str, "int": _v_int, "float": _v_float, "float?": _v_float_nan, "bool": _v_bool,
     "floats": _v_floats, "counters": _v_counters,
     "opt_int": _optional(_v_int), "opt_float": _optional(_v_float),
     "opt_str": _optional(_v_str),
 }
+
+
+# Types whose values a kind accepts exactly as they are, with no further check. A float must
+# still be checked for finiteness, so no float kind has one; everything else goes through the
+# kind's validator, which accepts, normalises or raises exactly as before.
+_EXACT_TYPES: dict[str, frozenset[type]] = {
+    "str": frozenset({str}), "int": frozenset({int}), "bool": frozenset({bool}),
+    "opt_int": frozenset({int, type(None)}), "opt_str": frozenset({str, type(None)}),
+}
+_PLANS: dict[type, tuple[tuple[str, Any, frozenset[type]], ...]] = {}
+_FIELD_NAMES: dict[type, tuple[str, ...]] = {}
+
+
+def _plan(cls: type[Message]) -> tuple[tuple[str, Any, frozenset[type]], ...]:
+    """Per field of ``cls``: ``(name, validator, types accepted as they are)``, cached."""
+    plan = _PLANS.get(cls)
+    if plan is None:
+        plan = tuple(
+            (name, _VALIDATORS[kind], _EXACT_TYPES.get(kind, frozenset()))
+            for name, kind in cls.KINDS.items()
+        )
+        _PLANS[cls] = plan
+    return plan
+
+
+def _field_names(cls: type) -> tuple[str, ...]:
+    """Dataclass field names of ``cls`` in declaration order, cached."""
+    names = _FIELD_NAMES.get(cls)
+    if names is None:
+        names = tuple(f.name for f in dataclasses.fields(cls))
+        _FIELD_NAMES[cls] = names
+    return names
 
 
 def _check(schema: str, name: str, kind: str, value: Any) -> Any:
@@ -157,9 +194,11 @@ class Message:
 
     def __post_init__(self) -> None:
         schema = self.SCHEMA
-        for name, kind in self.KINDS.items():
+        for name, validator, exact in _plan(type(self)):
             value = getattr(self, name)
-            checked = _VALIDATORS[kind](schema, name, value)
+            if type(value) in exact:  # already valid as it is (the common case): no call
+                continue
+            checked = validator(schema, name, value)
             if checked is not value:  # normalised (int -> float, array -> list)
                 object.__setattr__(self, name, checked)
         robot = getattr(self, "robot", None)
@@ -178,8 +217,8 @@ class Message:
     def to_dict(self) -> dict[str, Any]:
         """The msgpack map: ``schema`` plus every field."""
         d: dict[str, Any] = {"schema": self.SCHEMA}
-        for f in dataclasses.fields(self):  # type: ignore[arg-type]
-            d[f.name] = getattr(self, f.name)
+        for name in _field_names(type(self)):
+            d[name] = getattr(self, name)
         return d
 
     def to_bytes(self) -> bytes:
@@ -287,13 +326,12 @@ class Telemetry(Message):
     @classmethod
     def from_sample(cls, sample: TelemetrySample, t_ingest_ns: int | None = None) -> Telemetry:
         """Wrap a :class:`TelemetrySample`; ``t_ingest_ns`` defaults to now (wall clock, ns)."""
-        values = {f.name: getattr(sample, f.name) for f in dataclasses.fields(sample)}
+        values = {n: getattr(sample, n) for n in _field_names(TelemetrySample)}
         return cls(**values, t_ingest_ns=time.time_ns() if t_ingest_ns is None else t_ingest_ns)
 
     def to_sample(self) -> TelemetrySample:
         """The :class:`TelemetrySample` carried by this message."""
-        names = [f.name for f in dataclasses.fields(TelemetrySample)]
-        return TelemetrySample(**{n: getattr(self, n) for n in names})
+        return TelemetrySample(**{n: getattr(self, n) for n in _field_names(TelemetrySample)})
 
 
 @dataclass(frozen=True, slots=True)

@@ -25,12 +25,31 @@ import logging
 import signal
 import threading
 import time
+from collections.abc import Callable
 from types import FrameType, TracebackType
 from typing import Any
 
 import zenoh
 from hexfault import keys
 from hexfault.messages import HEALTH_STATES, Health
+
+#: Congestion control of every data-path put, query and reply (telemetry, features,
+#: escalations, decisions): a full Zenoh queue makes the put wait instead of dropping (the
+#: default for puts), since a lost decision would break the "exactly one decision per vector"
+#: rule. Observed here: with the default (and express puts), 1-3 of 3000 telemetry samples per
+#: robot were lost at full benchmark load on 2 busy cores.
+BLOCK = zenoh.CongestionControl.BLOCK
+
+
+def direct(fn: Callable[[Any], None]) -> zenoh.handlers.Callback:
+    """A Zenoh handler that runs ``fn`` on Zenoh's own receive thread (``indirect=False``).
+
+    The default hands every sample to a separate Python thread first; running it in place saves
+    that hop (about a tenth of a millisecond here). ``fn`` must not block for long: it holds up
+    the session's reception while it runs.
+    """
+    return zenoh.handlers.Callback(fn, indirect=False)
+
 
 STANDARD_COUNTERS: tuple[str, ...] = (
     "received", "published", "escalated", "degraded", "dropped_bad_input", "queue_depth",

@@ -30,9 +30,7 @@ import contextlib
 import logging
 import threading
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 import zenoh
 from hexfault import keys, zconf
@@ -42,25 +40,10 @@ from hexfault.featurize import FEATURE_SETS, StreamingFeaturizer, columns_of
 from hexfault.featurizer.config import DEFAULT_RATE_HZ, FeaturizerConfig
 from hexfault.messages import Features, Telemetry
 from hexfault.pipeline_cli import ZenohOptions, default_instance
-from hexfault.service import ServiceRuntime
+from hexfault.service import BLOCK, ServiceRuntime, direct
 from hexfault.telemetry import TelemetrySample
 
 log = logging.getLogger("hexfault.featurizer")
-
-#: Pipeline data (telemetry, features, escalations, decisions) is never dropped by a full
-#: Zenoh queue (the default for puts): a put waits instead, and a lost decision would break the
-#: "exactly one decision per vector" rule. Observed here: with the default (and express puts),
-#: 1-3 of 3000 telemetry samples per robot were lost at full benchmark load on 2 busy cores.
-_BLOCK = zenoh.CongestionControl.BLOCK
-
-
-def _direct(fn: Callable[[Any], None]) -> zenoh.handlers.Callback:
-    """A callback run on Zenoh's own receive thread (``indirect=False``).
-
-    The default hands every sample to a separate Python thread first; running it in place saves
-    that hop (about a tenth of a millisecond here) and our handlers never block for long.
-    """
-    return zenoh.handlers.Callback(fn, indirect=False)
 
 SERVICE = "featurizer"
 RESTART_BACKWARDS_S = 1.0
@@ -139,6 +122,7 @@ class Featurizer:
         self._telemetry_pubs: dict[str, zenoh.Publisher] = {}
         self._lock = threading.Lock()
         self.robots = frozenset(config.robots)
+        self.rt.set("restarts", 0)  # a gauge from the start, raised when a history restarts
 
     def _stream(self, robot: str) -> RobotStream:
         s = self._streams.get(robot)
@@ -151,7 +135,7 @@ class Featurizer:
                                     c.window_s)
                     self._feature_pubs[robot] = self.rt.track(self.session.declare_publisher(
                         keys.features(robot), encoding=Features.encoding(),
-                        congestion_control=_BLOCK))
+                        congestion_control=BLOCK))
                     self._streams[robot] = s
                     log.info("robot %s: first telemetry sample", robot)
         return s
@@ -162,7 +146,7 @@ class Featurizer:
         if pub is None:
             pub = self.rt.track(self.session.declare_publisher(
                 keys.telemetry(robot), encoding=Telemetry.encoding(),
-                congestion_control=_BLOCK))
+                congestion_control=BLOCK))
             self._telemetry_pubs[robot] = pub
         return pub
 
@@ -174,12 +158,14 @@ class Featurizer:
             rt.incr("dropped_other_robot")
             return
         stream = self._stream(sample.robot)
+        restarts = stream.restarts
         try:
             feats, accepted = stream.push(sample, t_ingest_ns)
         except Exception as exc:  # noqa: BLE001 - a feature bug must not stop the robot's stream
             rt.bad_input(where, f"featurizer failed: {exc!r}")
             return
-        rt.set("restarts", sum(s.restarts for s in self._streams.values()))
+        if stream.restarts != restarts:  # rare: only then walk every stream
+            rt.set("restarts", sum(s.restarts for s in self._streams.values()))
         if not accepted:
             rt.bad_input(where, f"sample seq {sample.seq} t={sample.t} is non-finite or not "
                          "newer than the previous one")
@@ -285,7 +271,7 @@ def main(config: FeaturizerConfig) -> int:
                     fz.on_zenoh(sample)
 
                 for k in sub_keys:
-                    rt.track(session.declare_subscriber(k, _direct(on_zenoh)))
+                    rt.track(session.declare_subscriber(k, direct(on_zenoh)))
                 thread = None
             log.info("featurizer: %s -> %s features (interval %.3f s) at %.1f Hz per robot",
                      config.source, config.feature_set, config.sample_interval_s,

@@ -29,7 +29,6 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import zenoh
@@ -38,25 +37,10 @@ from hexfault.bundle import Stage1Decision, Stage1Model, load_stage1
 from hexfault.errors import ConfigError, PayloadError
 from hexfault.messages import Decision, Escalation, Features, Stage2Reply, decision_for
 from hexfault.pipeline_cli import ZenohOptions, default_instance
-from hexfault.service import ServiceRuntime
+from hexfault.service import BLOCK, ServiceRuntime, direct
 from hexfault.stage1.config import DEFAULT_STAGE2_TIMEOUT_S, Stage1Config
 
 log = logging.getLogger("hexfault.stage1")
-
-#: Pipeline data (telemetry, features, escalations, decisions) is never dropped by a full
-#: Zenoh queue (the default for puts): a put waits instead, and a lost decision would break the
-#: "exactly one decision per vector" rule. Observed here: with the default (and express puts),
-#: 1-3 of 3000 telemetry samples per robot were lost at full benchmark load on 2 busy cores.
-_BLOCK = zenoh.CongestionControl.BLOCK
-
-
-def _direct(fn: Callable[[Any], None]) -> zenoh.handlers.Callback:
-    """A callback run on Zenoh's own receive thread (``indirect=False``).
-
-    The default hands every sample to a separate Python thread first; running it in place saves
-    that hop (about a tenth of a millisecond here) and our handlers never block for long.
-    """
-    return zenoh.handlers.Callback(fn, indirect=False)
 
 SERVICE = "stage1"
 #: Extra time after the Zenoh deadline before an escalation is expired locally, s.
@@ -359,7 +343,7 @@ def main(config: Stage1Config) -> int:
                         if pub is None:
                             pub = session.declare_publisher(
                                 keys.fault(d.robot), encoding=Decision.encoding(),
-                                congestion_control=_BLOCK,
+                                congestion_control=BLOCK,
                             )
                             publishers[d.robot] = rt.track(pub)
                 pub.put(d.to_bytes())
@@ -382,7 +366,7 @@ def main(config: Stage1Config) -> int:
                     zenoh.handlers.Callback(cb, on_done, indirect=False),
                     payload=esc.to_bytes(), encoding=Escalation.encoding(),
                     target=zenoh.QueryTarget.BEST_MATCHING, timeout=timeout,
-                    congestion_control=_BLOCK,
+                    congestion_control=BLOCK,
                 )
 
             watch = _Stage2Watch(session, rt)
@@ -397,7 +381,7 @@ def main(config: Stage1Config) -> int:
                 rt.seen(what)
                 gate.on_features(str(sample.key_expr), sample.payload)
 
-            subs = [session.declare_subscriber(k, _direct(on_sample)) for k in subs_keys]
+            subs = [session.declare_subscriber(k, direct(on_sample)) for k in subs_keys]
             rt.start()
             watch._report()  # start() set the state to ok; reflect the workers seen so far
             log.info("stage 1 on %s: model %s (%s, theta %.4f), stage-2 deadline %.0f ms, "

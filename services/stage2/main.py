@@ -17,8 +17,6 @@ import argparse
 import logging
 import threading
 import time
-from collections.abc import Callable
-from typing import Any
 
 import numpy as np
 import zenoh
@@ -27,25 +25,10 @@ from hexfault.bundle import Stage2Model, load_stage2
 from hexfault.errors import ConfigError, PayloadError
 from hexfault.messages import Escalation, Stage2Reply
 from hexfault.pipeline_cli import ZenohOptions, default_instance
-from hexfault.service import ServiceRuntime
+from hexfault.service import BLOCK, ServiceRuntime, direct
 from hexfault.stage2.config import Stage2Config
 
 log = logging.getLogger("hexfault.stage2")
-
-#: Pipeline data (telemetry, features, escalations, decisions) is never dropped by a full
-#: Zenoh queue (the default for puts): a put waits instead, and a lost decision would break the
-#: "exactly one decision per vector" rule. Observed here: with the default (and express puts),
-#: 1-3 of 3000 telemetry samples per robot were lost at full benchmark load on 2 busy cores.
-_BLOCK = zenoh.CongestionControl.BLOCK
-
-
-def _direct(fn: Callable[[Any], None]) -> zenoh.handlers.Callback:
-    """A callback run on Zenoh's own receive thread (``indirect=False``).
-
-    The default hands every sample to a separate Python thread first; running it in place saves
-    that hop (about a tenth of a millisecond here) and our handlers never block for long.
-    """
-    return zenoh.handlers.Callback(fn, indirect=False)
 
 SERVICE = "stage2"
 _TEXT = zenoh.Encoding("text/plain")
@@ -108,7 +91,7 @@ class Stage2Worker:
             data, ok = self.answer(key, query.payload)
             if ok:
                 query.reply(query.key_expr, data, encoding=Stage2Reply.encoding(),
-                            congestion_control=_BLOCK)
+                            congestion_control=BLOCK)
                 self.runtime.incr("published")
             else:
                 query.reply_err(data, encoding=_TEXT)
@@ -152,7 +135,7 @@ def main(config: Stage2Config) -> int:
             worker = Stage2Worker(model, rt, config.instance)
             worker.warm_up()
             queryable = session.declare_queryable(
-                keys.ALL_ESCALATION, _direct(worker.on_query), complete=True
+                keys.ALL_ESCALATION, direct(worker.on_query), complete=True
             )
             # The token goes up only once the queryable exists, so stage 1 never counts a
             # worker alive that could not answer yet.
