@@ -178,3 +178,47 @@ def test_json_schema_matches_dataclass(name):
                 assert v in p["enum"], k
             if "minimum" in p:
                 assert p["minimum"] <= v <= p["maximum"], k
+
+
+@pytest.mark.parametrize(
+    "values, ok",
+    [
+        ([1.0, 2.0, 3.0], True),
+        ([], True),
+        ([1e308, 1e308, -1e308], True),  # finite items whose sum overflows: still accepted
+        ([1.0, float("inf")], False),
+        ([float("-inf"), float("inf")], False),  # the sum is NaN
+        ([1.0, float("nan"), 2.0], False),
+        ([1.0, True], False),  # a bool is not a number here
+        ([1.0, "2"], False),
+        ([1.0, None], False),
+    ],
+)
+def test_float_lists_fast_path_keeps_every_rule(values, ok):
+    make = lambda: messages.Features(  # noqa: E731
+        robot="r1", t=0.0, seq=0, feature_set="extended", values=values, t_ingest_ns=0)
+    if ok:
+        f = make()
+        assert f.values == values and messages.Features.from_bytes(f.to_bytes()) == f
+    else:
+        with pytest.raises(PayloadError):
+            make()
+        with pytest.raises(PayloadError):
+            d = {"schema": messages.Features.SCHEMA, "robot": "r1", "t": 0.0, "seq": 0,
+                 "feature_set": "extended", "values": values, "t_ingest_ns": 0}
+            messages.Features.from_bytes(msgpack.packb(d))
+
+
+def test_ints_become_floats_and_field_types_are_enforced():
+    f = messages.Features(robot="r1", t=1, seq=0, feature_set="x", values=[1, 2.5],
+                          t_ingest_ns=0)
+    assert type(f.t) is float and [type(v) for v in f.values] == [float, float]
+    for bad in ({"seq": True}, {"seq": 1.0}, {"robot": 5}, {"t": float("nan")},
+                {"t_ingest_ns": "1"}):
+        kw = {"robot": "r1", "t": 0.0, "seq": 0, "feature_set": "x", "values": [1.0],
+              "t_ingest_ns": 0, **bad}
+        with pytest.raises(PayloadError):
+            messages.Features(**kw)
+    with pytest.raises(PayloadError):
+        messages.decision_for(3, robot="r1", t=0.0, seq=0, confidence=0.5, stage=1, theta=0.5,
+                              model="m", t_ingest_ns=0, degraded="yes")  # type: ignore[arg-type]
