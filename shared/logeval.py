@@ -123,6 +123,13 @@ class ReadStats:
             parts.append(f"{self.truncated_files} truncated file(s)")
         return ", ".join(parts)
 
+    def describe_unfinished(self) -> str:
+        """"" when every file had a footer, else a note (not damage: a killed recorder)."""
+        if not self.files_unfinished:
+            return ""
+        return (f"{self.files_unfinished} file(s) without footer (unfinished recording, read "
+                "up to the last complete chunk)")
+
 
 @dataclass
 class EvalReport:
@@ -391,6 +398,9 @@ def format_report(rep: EvalReport) -> str:
         f"median time to detect {_fmt(rep.median_time_to_detect_s, '.2f')} s, "
         f"{rep.undetected_faults} fault(s) never named, {rep.bad_payloads} bad payload(s)"
     )
+    unfinished = rep.unreadable.describe_unfinished()
+    if unfinished:
+        lines.append(f"note: {unfinished}")
     lost = rep.unreadable.describe()
     if lost:
         lines.append(f"UNREADABLE: {lost} in {rep.unreadable.files_damaged} file(s); the "

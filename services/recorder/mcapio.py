@@ -381,16 +381,33 @@ def _chunk_at(mm: Any, pos: int, end: int) -> Chunk | None:
                  uncompressed_crc=crc, uncompressed_size=usize)
 
 
-def _next_chunk(mm: Any, pos: int, end: int) -> int | None:
-    """Offset of the next self-consistent chunk record at or after ``pos``, or None."""
+def _next_chunk(mm: Any, pos: int, end: int, search_end: int | None = None) -> int | None:
+    """Offset of the next self-consistent chunk record (ending by ``end``) that starts at or
+    after ``pos`` and before ``search_end`` (default ``end``), or None."""
     op = bytes([int(Opcode.CHUNK)])
+    stop = end if search_end is None else min(search_end, end)
     while True:
-        pos = mm.find(op, pos, end)
+        pos = mm.find(op, pos, stop)
         if pos < 0:
             return None
         if _chunk_at(mm, pos, end) is not None:
             return pos
         pos += 1
+
+
+def _plausible(mm: Any, op: int, pos: int, body: int, length: int) -> bool:
+    """Whether a non-chunk record's length fits its type (catches a flipped opcode byte that
+    would otherwise skip a whole chunk as some other record)."""
+    if op == Opcode.HEADER:
+        return pos == len(MAGIC)
+    if op == Opcode.DATA_END:
+        return length == 4
+    if op == Opcode.FOOTER:
+        return length == 20
+    if op == Opcode.MESSAGE_INDEX:  # channel id u16, then u32-prefixed (u64, u64) pairs
+        return (length >= 6 and int(struct.unpack_from("<I", mm, body + 2)[0]) == length - 6
+                and (length - 6) % 16 == 0)
+    return True
 
 
 def _summary_records(mm: Any, start: int, end: int) -> Iterator[Schema | Channel]:
@@ -486,7 +503,8 @@ def iter_file(
                             yield schemas.get(channel.schema_id), channel, r
                     pos = body + length
                     continue
-            if op == Opcode.CHUNK or op not in _TOP_LEVEL or length > data_end - body:
+            if (op == Opcode.CHUNK or op not in _TOP_LEVEL or length > data_end - body
+                    or not _plausible(mm, op, pos, body, length)):
                 nxt = _next_chunk(mm, pos + 1, data_end)
                 if nxt is None and not result.finished and length > data_end - body and (
                         op in _TOP_LEVEL):
@@ -506,20 +524,45 @@ def iter_file(
                     break
                 pos = nxt
                 continue
-            if op == Opcode.FOOTER:
-                break
-            if op in _SUMMARY_READERS or op == Opcode.DATA_END:
-                # Top-level schemas/channels (unchunked writers, summary section)
-                if op in _SUMMARY_READERS:
-                    try:
-                        r = _SUMMARY_READERS[op](
-                            ReadDataStream(io.BytesIO(mm[body:body + length])))
-                        (schemas if isinstance(r, Schema) else channels)[r.id] = r
-                    except Exception as exc:  # noqa: BLE001 - damaged definition record
-                        problem(pos, f"unreadable definition: {_exc_text(exc)}",
-                                body + length)
+            if op in (Opcode.DATA_END, Opcode.FOOTER):
+                break  # messages live only in the data section; the summary was read above
+            # A damaged length can make a record swallow the chunks after it: a whole,
+            # self-consistent chunk header inside a record body means the length is a lie.
+            hidden = _next_chunk(mm, body, data_end, search_end=body + length)
+            if hidden is not None:
+                problem(pos, f"record opcode 0x{op:02x} claims {length} bytes, covering the "
+                        f"chunk at byte {hidden}", hidden)
+                result.skipped_bytes += hidden - pos
+                pos = hidden
+                continue
+            if op in _SUMMARY_READERS or op == Opcode.MESSAGE:
+                # Top-level definitions or unchunked messages (other writers than ours).
+                try:
+                    stream = ReadDataStream(io.BytesIO(mm[body:body + length]))
+                    r = (McapMessage.read(stream, length) if op == Opcode.MESSAGE
+                         else _SUMMARY_READERS[op](stream))
+                except Exception as exc:  # noqa: BLE001 - a damaged record is counted
+                    problem(pos, f"unreadable record opcode 0x{op:02x}: {_exc_text(exc)}",
+                            body + length)
+                    result.skipped_bytes += 9 + length
+                else:
+                    if isinstance(r, Schema):
+                        schemas[r.id] = r
+                    elif isinstance(r, Channel):
+                        channels[r.id] = r
+                    elif isinstance(r, McapMessage):
+                        channel = channels.get(r.channel_id)
+                        if channel is None:
+                            result.orphaned_messages += 1
+                        else:
+                            result.messages += 1
+                            yield schemas.get(channel.schema_id), channel, r
             pos = body + length
         result.bytes_read = min(pos, size)
+        if not result.finished and not result.truncated:
+            # Ends on a record boundary without a footer: a writer killed between chunks.
+            log.warning("%s: no footer (unfinished recording); read its %d complete chunk(s)",
+                        path, result.complete_chunks)
 
 
 def iter_files(
