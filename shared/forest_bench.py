@@ -6,7 +6,9 @@ and measures in one run, on this machine:
 
 * stage 1 on one sample through :meth:`hexfault.bundle.Stage1Model.decide_one` (scaling, the
   compact forest, argmax, gate) against scikit-learn's ``predict_proba`` on one row;
-* a batch of 10,000 rows, compact forest against scikit-learn with ``n_jobs=1``;
+* a batch of 10,000 rows (``--batch-rows``), compact forest against scikit-learn with
+  ``n_jobs=1``; the result keys ``batch10k_us_per_row`` / ``sklearn_batch10k_us_per_row`` keep
+  that historical name whatever the size, and ``batch_rows`` beside them gives the real size;
 * the numpy fallback (single row and batch), and stage 2 on one sample;
 * the bundle's size on disk against the pickled scikit-learn forests of the same model;
 * the resident memory (``VmRSS`` from ``/proc/<pid>/status``) of a separate process that
