@@ -21,6 +21,7 @@ Usage::
     .venv/bin/python benchmarks/bench_pipeline.py              # 10 robots, 60 s
     .venv/bin/python benchmarks/bench_pipeline.py --full       # 10 robots, 10 minutes
     .venv/bin/python benchmarks/bench_pipeline.py --robots 2 --duration 20 --out /tmp/x.json
+    .venv/bin/python benchmarks/bench_pipeline.py --compute --robots 3 --duration 30  # CPU only
 
 Results go to ``benchmarks/results/pipeline.json`` (with machine info and date).
 """
@@ -46,6 +47,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
 RESULTS = REPO / "benchmarks" / "results" / "pipeline.json"
+COMPUTE_RESULTS = REPO / "benchmarks" / "results" / "pipeline_compute.json"
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 # A bare Zenoh round trip through the same router, for scale: the collector echoes pings.
 PING = "hexfault/bench-ping/ping"
@@ -422,6 +424,114 @@ def run(args: argparse.Namespace) -> dict[str, object]:
     return result
 
 
+# ---------------------------------------------------------------------------- compute only
+class _Counters:
+    """In-process stand-in for the services' counters: this mode times compute, no Zenoh."""
+
+    def __init__(self) -> None:
+        self.counters: dict[str, int] = {}
+
+    def incr(self, name: str, n: int = 1) -> None:
+        self.counters[name] = self.counters.get(name, 0) + n
+
+    def set(self, name: str, value: int) -> None:
+        self.counters[name] = int(value)
+
+    def bad_input(self, what: str, error: object) -> None:
+        raise RuntimeError(f"benchmark input was refused on {what}: {error}")
+
+
+def compute(args: argparse.Namespace) -> dict[str, object]:
+    """Warm-loop CPU time of each service's per-message work, without Zenoh or processes.
+
+    Featurizer: Telemetry decode + :class:`RobotStream` push (+ the feature vector and its
+    encoding when one is due). Stage 1: :meth:`Gate.on_features` on the encoded vectors (decode,
+    forest, decision, encoding; escalations are captured as bytes). Stage 2:
+    :meth:`Stage2Worker.answer` on those escalations. Each pass goes over the same messages;
+    the best of ``--repeats`` passes is reported per message (the least disturbed by other
+    work on the machine), with the median pass too.
+    """
+    import hexfault
+    from hexfault.bundle import load_stage1, load_stage2
+    from hexfault.default_model import ensure_default_model
+    from hexfault.featurizer.main import RobotStream
+    from hexfault.messages import Telemetry
+    from hexfault.stage1.main import Gate
+    from hexfault.stage2.main import Stage2Worker
+
+    model = Path(args.model) if args.model else ensure_default_model(progress=True)
+    machine = _machine()
+    robots = [f"b{k}" for k in range(1, args.robots + 1)]
+    samples = simulated_telemetry(robots, min(args.duration, args.sim_seconds), args.seed)
+    tel = [[Telemetry.from_sample(x, 0).to_bytes() for x in samples[r]] for r in robots]
+    s1m, s2m = load_stage1(model), load_stage2(model)
+    emit_ns: list[float] = []
+    other_ns: list[float] = []
+    s1_ns: list[float] = []
+    s2_ns: list[float] = []
+    n_vec = n_esc = 0
+    for _ in range(args.repeats):
+        feats: list[tuple[str, bytes]] = []
+        t_emit = t_other = 0
+        n_emit = n_other = 0
+        for r, msgs in zip(robots, tel, strict=True):
+            stream = RobotStream(r, s1m.feature_set, s1m.sample_interval_s, args.features_rate)
+            for m in msgs:
+                t0 = time.perf_counter_ns()
+                t = Telemetry.from_bytes(m)
+                fv, _ok = stream.push(t.to_sample(), t.t_ingest_ns)
+                if fv is not None:
+                    b = fv.to_bytes()
+                    t_emit += time.perf_counter_ns() - t0
+                    n_emit += 1
+                    feats.append((f"hexfault/{r}/features", b))
+                else:
+                    t_other += time.perf_counter_ns() - t0
+                    n_other += 1
+        emit_ns.append(t_emit / max(n_emit, 1))
+        other_ns.append(t_other / max(n_other, 1))
+        escs: list[tuple[str, bytes]] = []
+        out: list[bytes] = []
+        gate = Gate(s1m, _Counters(),  # type: ignore[arg-type]
+                    lambda d, out=out: out.append(d.to_bytes()),
+                    lambda e, _ok, _done, escs=escs: escs.append(
+                        (f"hexfault/{e.robot}/escalation", e.to_bytes())),
+                    lambda: True)
+        t0 = time.perf_counter_ns()
+        for key, b in feats:
+            gate.on_features(key, b)
+        s1_ns.append((time.perf_counter_ns() - t0) / max(len(feats), 1))
+        worker = Stage2Worker(s2m, _Counters(), "w1")  # type: ignore[arg-type]
+        t0 = time.perf_counter_ns()
+        for key, e in escs:
+            _data, ok = worker.answer(key, e)
+            if not ok:
+                raise RuntimeError(f"stage 2 refused a benchmark escalation: {_data!r}")
+        s2_ns.append((time.perf_counter_ns() - t0) / max(len(escs), 1))
+        n_vec, n_esc = len(feats), len(escs)
+
+    def us(v: list[float]) -> dict[str, float]:
+        return {"best_us": min(v) / 1e3, "median_us": statistics.median(v) / 1e3}
+
+    with contextlib.suppress(OSError):
+        machine["loadavg_at_end"] = os.getloadavg()
+    return {
+        "benchmark": "pipeline_compute",
+        "date_utc": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
+        "machine": machine,
+        "code": str(Path(hexfault.__file__).resolve().parent),
+        "config": {"robots": len(robots), "seconds_per_robot": min(args.duration,
+                   args.sim_seconds), "features_rate_hz": args.features_rate,
+                   "repeats": args.repeats, "model": str(model),
+                   "feature_set": s1m.feature_set},
+        "vectors": n_vec, "escalations": n_esc,
+        "featurizer_sample_with_vector": us(emit_ns),
+        "featurizer_sample_without_vector": us(other_ns),
+        "stage1_per_vector": us(s1_ns),
+        "stage2_per_escalation": us(s2_ns),
+    }
+
+
 def main() -> int:
     """Parse flags and run (or act as the collector child process)."""
     if len(sys.argv) >= 2 and sys.argv[1] == "--collector":
@@ -444,8 +554,22 @@ def main() -> int:
     p.add_argument("--model", default=None, help="bundle (default: the cached default model)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--log-dir", default=str(REPO / "out" / "bench_pipeline_logs"))
-    p.add_argument("--out", default=str(RESULTS), help=f"results JSON (default {RESULTS})")
+    p.add_argument("--out", default=None, help=f"results JSON (default {RESULTS}, or "
+                   f"{COMPUTE_RESULTS} with --compute)")
+    p.add_argument("--compute", action="store_true",
+                   help="only time each service's per-message compute in this process (no "
+                   "Zenoh, no processes); --duration is then the telemetry per robot")
+    p.add_argument("--repeats", type=int, default=7, help="passes with --compute (7)")
     args = p.parse_args()
+    if args.compute:
+        res = compute(args)
+        out = Path(args.out or COMPUTE_RESULTS)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(res, indent=2) + "\n")
+        print(json.dumps({k: v for k, v in res.items() if k.startswith(("feat", "stage"))},
+                         indent=2))
+        return 0
+    args.out = args.out or str(RESULTS)
     if args.full:
         args.duration = 600.0
     res = run(args)
