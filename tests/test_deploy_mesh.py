@@ -1,5 +1,6 @@
 """Deploy files load through make_config; a two-router mesh built from them carries data,
-queries and liveliness between sites; the example subscriber works with plain zenoh."""
+queries and liveliness between sites, and carries the real stage-1 -> stage-2 escalation of
+the services started from them; the example subscriber works with plain zenoh."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import zenoh
 from conftest import PYTHON, REPO, Router, free_port, stop_process, wait_port
@@ -202,3 +204,136 @@ def test_example_subscriber_needs_nothing_of_ours(router, zsession):
             proc.wait()
     assert proc.returncode == 0, err
     assert [json.loads(line) for line in out.splitlines()] == sent
+
+
+@pytest.fixture(scope="module")
+def default_model() -> Path:
+    from hexfault.default_model import ensure_default_model
+
+    return ensure_default_model(progress=False)
+
+
+def _real_vectors(model: Path) -> tuple[str, np.ndarray, np.ndarray, np.ndarray]:
+    """Feature vectors of two short MuJoCo runs (healthy, then joint 3 locked mid-walk), in
+    the default model's feature set, with the stage the bundle itself gives each one."""
+    from hexfault.bundle import load_bundle
+    from hexfault.features import feature_matrix
+    from hexfault.simulator.dataset import rows_to_dataset, simulate_runs
+    from hexfault.simulator.presets import run_specs
+
+    specs = run_specs("realistic", 1, 8.0, 11, ("locked",))
+    ds = rows_to_dataset(simulate_runs([specs[0], specs[4]], 0.5, jobs=1, progress=False))
+    bundle = load_bundle(model)
+    x = feature_matrix(ds, bundle.feature_set)
+    _, _, stage = bundle.predict(x)
+    return bundle.feature_set, x, np.asarray(ds.t, dtype=float), np.asarray(stage)
+
+
+def test_real_stage1_at_site_a_escalates_to_real_stage2_at_site_b(default_model, tmp_path):
+    """Issue 4: two router processes; the robot's stage 1 on router A, the stage-2 worker on
+    router B; escalations cross the mesh and come back as stage-2 decisions, none degraded."""
+    feature_set, x, t, want_stage = _real_vectors(default_model)
+    assert (want_stage == 2).sum() >= 3, f"too few escalating vectors: {np.bincount(want_stage)}"
+    probe_x = x[int(np.nonzero(want_stage == 2)[0][0])]
+    pa, pb = free_port(), free_port()
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    a = _start_router_with("edge-router.json5", pa)
+    b = None
+    procs: list[subprocess.Popen] = []
+    logs = []
+    session = None
+    decisions: dict[str, list[messages.Decision]] = {"r1": [], "probe": []}
+    lock = threading.Lock()
+
+    def spawn(name: str, *argv: str) -> None:
+        fh = open(tmp_path / f"{name}.log", "wb")  # noqa: SIM115 - closed in finally
+        logs.append(fh)
+        procs.append(subprocess.Popen([PYTHON, "-m", *argv], env=env, stdout=fh, stderr=fh,
+                                      stdin=subprocess.DEVNULL))
+
+    def on_fault(s: zenoh.Sample) -> None:
+        d = messages.Decision.from_bytes(s.payload)
+        with lock:
+            decisions.setdefault(d.robot, []).append(d)
+
+    def features(robot: str, seq: int, tt: float, values: np.ndarray) -> bytes:
+        return messages.Features(robot=robot, t=float(tt), seq=seq, feature_set=feature_set,
+                                 values=[float(v) for v in values],
+                                 t_ingest_ns=time.time_ns()).to_bytes()
+
+    try:
+        b = _start_router_with("site-b-router.json5", pb, connect=[a.endpoint])
+        # As the systemd units run them, with the test's loopback endpoints replacing the
+        # files' hosts.
+        spawn("stage2", "hexfault.stage2", "--zenoh-config",
+              str(DEPLOY / "zenoh" / "stage2-worker.json5"), "--connect", b.endpoint,
+              "--model", str(default_model), "--instance", "siteb", "--log-level", "WARNING")
+        spawn("stage1", "hexfault.stage1", "--zenoh-config",
+              str(DEPLOY / "zenoh" / "robot-client.json5"), "--connect", a.endpoint,
+              "--model", str(default_model), "--robot", "r1", "--robot", "probe",
+              "--instance", "r1", "--log-level", "WARNING")
+        session = _client("robot-client.json5", a.endpoint)  # the robot's side, site A
+        sub = session.declare_subscriber(keys.ALL_FAULT, on_fault)
+        want = {keys.alive("stage2", "siteb"), keys.alive("stage1", "r1")}
+        deadline = time.monotonic() + 20
+        alive: set[str] = set()
+        while time.monotonic() < deadline:
+            alive = {str(r.ok.key_expr) for r in
+                     session.liveliness().get(keys.ALL_ALIVE, timeout=1) if r.ok is not None}
+            if want <= alive:
+                break
+            time.sleep(0.1)
+        assert want <= alive, f"services not alive through the mesh: {sorted(alive)}"
+        # The first escalations after the routers link can be lost or time out (the
+        # early-loss window of docs/deploy.md): probe with an escalating vector on a robot of
+        # its own until one full round trip A -> B -> A gives a real stage-2 answer.
+        deadline = time.monotonic() + 20
+        seq = 0
+        while time.monotonic() < deadline:
+            session.put(keys.features("probe"), features("probe", seq, seq * 0.5, probe_x))
+            seq += 1
+            time.sleep(0.25)
+            with lock:
+                if any(d.stage == 2 and not d.degraded for d in decisions["probe"]):
+                    break
+        with lock:
+            probes = list(decisions["probe"])
+        assert any(d.stage == 2 and not d.degraded for d in probes), (
+            f"no stage-2 answer across the mesh after {seq} probes: "
+            f"{[(d.stage, d.reason) for d in probes]}"
+        )
+        pub = session.declare_publisher(keys.features("r1"),
+                                        encoding=messages.Features.encoding())
+        for i in range(len(x)):
+            pub.put(features("r1", i, t[i], x[i]))
+            time.sleep(0.05)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            with lock:
+                if len(decisions["r1"]) >= len(x):
+                    break
+            time.sleep(0.05)
+        time.sleep(0.3)  # a duplicate would arrive now
+        pub.undeclare()
+        sub.undeclare()
+    finally:
+        if session is not None:
+            session.close()
+        codes = [stop_process(p) for p in reversed(procs)]
+        for r in (b, a):
+            if r is not None:
+                stop_process(r.proc)
+        for fh in logs:
+            fh.close()
+    service_logs = {f.name: f.read_text(errors="replace")[-2000:]
+                    for f in tmp_path.glob("*.log")}
+    assert codes == [0] * len(procs), (codes, service_logs)
+    got = decisions["r1"]
+    assert sorted(d.seq for d in got) == list(range(len(x))), (len(got), service_logs)
+    degraded = [(d.seq, d.reason) for d in got if d.degraded]
+    assert not degraded, f"degraded decisions: {degraded}"
+    stage2 = [d for d in got if d.stage == 2]
+    assert stage2, f"no decision with stage == 2 (stages {[d.stage for d in got]})"
+    # The worker at site B answered exactly the vectors the bundle escalates.
+    by_seq = {d.seq: d.stage for d in got}
+    assert [by_seq[i] for i in range(len(x))] == want_stage.tolist()

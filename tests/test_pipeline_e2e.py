@@ -76,6 +76,13 @@ def test_fault_named_after_onset(recording):
     # ... and says healthy before it.
     assert sum(not d.fault for d in early) / len(early) >= 0.7
     assert not any(d.degraded for d in decisions)
+    # Stage 2 is part of the run: the default model escalates a fair share of samples.
+    by_stage = Counter(d.stage for d in decisions)
+    assert set(by_stage) <= {1, 2}, by_stage
+    assert by_stage[2] > 0, (
+        f"no decision with stage == 2 in the end-to-end run ({by_stage[1]} stage-1 "
+        "decisions): stage 2 was never reached or never answered"
+    )
 
 
 def test_recording_holds_every_message(recording):
@@ -120,12 +127,16 @@ def test_replay_reproduces_decisions(recording, default_model, tmp_path):
               "r1", "--source", "zenoh"),
     ]
     replayed: dict[int, messages.Decision] = {}
+    duplicates: list[int] = []
     lock = threading.Lock()
 
     def on_fault(s: zenoh.Sample) -> None:
+        # Runs on Zenoh's thread, where a failed assert would only be logged: record, and
+        # let the test body assert.
         d = messages.Decision.from_bytes(s.payload)
         with lock:
-            assert d.seq not in replayed
+            if d.seq in replayed:
+                duplicates.append(d.seq)
             replayed[d.seq] = d
 
     session = zconf.open_raw(zconf.make_config(connect=[ep]))
@@ -160,6 +171,7 @@ def test_replay_reproduces_decisions(recording, default_model, tmp_path):
         for fh in logs:
             fh.close()
     assert codes == [0, 0, 0]
+    assert not duplicates, f"{len(duplicates)} decisions delivered twice: seq {duplicates[:10]}"
     assert sorted(replayed) == sorted(recorded)
     for seq, live in recorded.items():
         again = replayed[seq]
