@@ -152,16 +152,18 @@ _EXACT_TYPES: dict[str, frozenset[type]] = {
     "str": frozenset({str}), "int": frozenset({int}), "bool": frozenset({bool}),
     "opt_int": frozenset({int, type(None)}), "opt_str": frozenset({str, type(None)}),
 }
-_PLANS: dict[type, tuple[tuple[str, Any, frozenset[type]], ...]] = {}
+_PLANS: dict[type, tuple[tuple[str, Any, frozenset[type], bool], ...]] = {}
 _FIELD_NAMES: dict[type, tuple[str, ...]] = {}
 
 
-def _plan(cls: type[Message]) -> tuple[tuple[str, Any, frozenset[type]], ...]:
-    """Per field of ``cls``: ``(name, validator, types accepted as they are)``, cached."""
+def _plan(cls: type[Message]) -> tuple[tuple[str, Any, frozenset[type], bool], ...]:
+    """Per field of ``cls``: ``(name, validator, types accepted as they are, whether a finite
+    float is accepted as it is)``, cached."""
     plan = _PLANS.get(cls)
     if plan is None:
         plan = tuple(
-            (name, _VALIDATORS[kind], _EXACT_TYPES.get(kind, frozenset()))
+            (name, _VALIDATORS[kind], _EXACT_TYPES.get(kind, frozenset()),
+             kind in ("float", "float?"))
             for name, kind in cls.KINDS.items()
         )
         _PLANS[cls] = plan
@@ -194,9 +196,13 @@ class Message:
 
     def __post_init__(self) -> None:
         schema = self.SCHEMA
-        for name, validator, exact in _plan(type(self)):
+        for name, validator, exact, finite_float in _plan(type(self)):
             value = getattr(self, name)
             if type(value) in exact:  # already valid as it is (the common case): no call
+                continue
+            # A finite float is valid as it is for "float" and "float?": ``v - v`` is 0.0
+            # exactly when v is finite (NaN and infinities give NaN).
+            if finite_float and type(value) is float and value - value == 0.0:
                 continue
             checked = validator(schema, name, value)
             if checked is not value:  # normalised (int -> float, array -> list)

@@ -222,3 +222,21 @@ def test_ints_become_floats_and_field_types_are_enforced():
     with pytest.raises(PayloadError):
         messages.decision_for(3, robot="r1", t=0.0, seq=0, confidence=0.5, stage=1, theta=0.5,
                               model="m", t_ingest_ns=0, degraded="yes")  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    "field, value, ok",
+    [("x", math.inf, False), ("x", math.nan, False), ("x", True, False), ("x", 1, True),
+     ("x", 1e308, True), ("gait_phase", math.nan, True), ("gait_phase", math.inf, False),
+     ("gait_phase", -math.inf, False), ("seq", 3.0, False), ("robot", "bad id", False)],
+)
+def test_scalar_fields_fast_path_keeps_every_rule(field, value, ok):
+    kw = _examples()[0].to_dict()
+    del kw["schema"]
+    kw[field] = value
+    if ok:
+        t = messages.Telemetry(**kw)
+        assert type(getattr(t, field)) is type(value if field != "x" else 1.0)
+    else:
+        with pytest.raises(PayloadError):
+            messages.Telemetry(**kw)
