@@ -146,6 +146,11 @@ def test_corrupt_middle_chunk_skipped_and_rest_read(recording, tmp_path, caplog)
     assert result.skipped_bytes == chunks[k + 1][0] - (off + 9 + length)  # its message indexes
     warning = caplog.text
     assert "flip.mcap" in warning and f"at byte {off}" in warning and f"chunk {k + 1}" in warning
+    # `mcap info` trusts the intact footer summary unless asked to verify the chunks.
+    assert mcapio.info(bad).damage == ""
+    fi = mcapio.info(bad, verify=True)
+    assert fi.finished and fi.damage.startswith("1 damaged chunk(s)")
+    assert fi.messages == _total(chunks) - n_k
 
 
 def test_corrupt_chunk_length_resynchronises(recording, tmp_path):

@@ -27,7 +27,7 @@ def _run_replay(args: argparse.Namespace) -> int:
 
 def _run_info(args: argparse.Namespace) -> int:
     for path in args.files:
-        fi = mcapio.info(path)
+        fi = mcapio.info(path, verify=args.verify)
         print(json.dumps(fi.to_dict()) if args.json else mcapio.format_info(fi))
     return 0
 
@@ -60,10 +60,16 @@ def register(subparsers: Any) -> None:
                          "files; unfinished files are read up to their last complete chunk.")
     pi.add_argument("files", nargs="+", type=Path, metavar="FILE.mcap")
     pi.add_argument("--json", action="store_true", help="one JSON object per file")
+    pi.add_argument("--verify", action="store_true",
+                    help="read and CRC-check every chunk instead of trusting the summary "
+                    "(finds damaged chunks in a finished file; slower)")
     pi.set_defaults(func=_run_info)
     pr = msub.add_parser("recover", help="rewrite the complete chunks of a broken file",
-                         description="Rewrite every complete chunk of an MCAP file whose writer "
-                         "was killed (no footer) into a new, properly finished file.")
+                         description="Rewrite every complete, undamaged chunk of an MCAP file "
+                         "whose writer was killed (no footer) or whose chunks are damaged into a "
+                         "new, properly finished file. Damaged chunks are skipped (reading "
+                         "resynchronises on the next chunk) and counted; exit 0 when the output "
+                         "was written, 2 when the input is not MCAP.")
     pr.add_argument("file", type=Path, metavar="BROKEN.mcap")
     pr.add_argument("-o", "--output", type=Path, required=True, metavar="FIXED.mcap")
     pr.add_argument("--json", action="store_true", help="print the counts as JSON")

@@ -663,6 +663,8 @@ class FileInfo:
     chunks: int | None
     channels: list[ChannelInfo]
     error: str | None = None
+    damage: str = ""  # StreamResult.describe() when the chunks were read ("" = none found)
+    verified: bool = False  # every chunk was decompressed and CRC-checked
 
     def to_dict(self) -> dict[str, Any]:
         d = dict(self.__dict__)
@@ -670,13 +672,14 @@ class FileInfo:
         return d
 
 
-def info(path: str | Path) -> FileInfo:
-    """Channels, message counts and time range; uses the summary when the file has one,
-    otherwise streams the complete chunks of an unfinished file."""
+def info(path: str | Path, verify: bool = False) -> FileInfo:
+    """Channels, message counts and time range; uses the summary when the file has one (fast,
+    does not look inside the chunks), otherwise, or with ``verify``, reads every chunk."""
     path = check_mcap(path)
+    summary = None
     try:
         with open(path, "rb") as f:
-            summary = SeekingReader(f).get_summary()
+            summary = None if verify else SeekingReader(f).get_summary()
     except Exception:  # noqa: BLE001 - no footer / truncated: fall back to streaming
         summary = None
     if summary is not None and summary.statistics is not None:
@@ -703,7 +706,7 @@ def info(path: str | Path) -> FileInfo:
     chans = [ChannelInfo(c.topic, c.message_encoding, s.name if s else "", counts[cid])
              for cid, (c, s) in sorted(seen.items())]
     return FileInfo(str(path), result.finished, result.messages, start, end,
-                    result.complete_chunks, chans, result.error)
+                    result.complete_chunks, chans, result.error, result.describe(), True)
 
 
 def format_info(fi: FileInfo) -> str:
@@ -718,8 +721,12 @@ def format_info(fi: FileInfo) -> str:
     lines.append(f"messages:  {fi.messages}")
     if fi.chunks is not None:
         lines.append(f"chunks:    {fi.chunks}" + ("" if fi.finished else " complete"))
+    if fi.damage:
+        lines.append(f"damage:    {fi.damage}")
+    elif fi.verified:
+        lines.append("damage:    none (every chunk decompressed, CRC checked)")
     if fi.error:
-        lines.append(f"stopped:   {fi.error}")
+        lines.append(f"problem:   {fi.error}")
     lines.append(f"channels:  {len(fi.channels)}")
     width = max([len(c.topic) for c in fi.channels] + [5])
     for c in fi.channels:
