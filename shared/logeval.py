@@ -411,7 +411,10 @@ def format_report(rep: EvalReport) -> str:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``hexfault eval``."""
     parser.add_argument(
-        "logs", nargs="+", metavar="LOG", help="MCAP file(s) or folder(s) written by the recorder"
+        "logs", nargs="+", metavar="LOG",
+        help="MCAP file(s) or folder(s) written by the recorder. A damaged chunk is skipped with "
+        "a warning and counted (UNREADABLE line, 'unreadable' in the JSON); a file that is not "
+        "MCAP or is empty is an error (exit 2)",
     )
     parser.add_argument(
         "--json", metavar="FILE", default=None,

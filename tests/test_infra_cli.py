@@ -43,3 +43,14 @@ def test_mcap_info_and_recover_via_cli(tmp_path):
     assert p.returncode == 2 and "hexfault mcap: error: no such file" in p.stderr
     p = _hexfault("replay", str(tmp_path / "nope.mcap"))
     assert p.returncode == 2 and "no such file" in p.stderr
+
+
+def test_damage_flags_are_documented_in_help():
+    p = _hexfault("replay", "--help")
+    assert p.returncode == 0 and "--skip-damaged" in p.stdout
+    p = _hexfault("mcap", "info", "--help")
+    assert p.returncode == 0 and "--verify" in p.stdout
+    p = _hexfault("mcap", "recover", "--help")
+    assert p.returncode == 0 and "resynchronises" in p.stdout
+    p = _hexfault("eval", "--help")
+    assert p.returncode == 0 and "damaged" in p.stdout
