@@ -116,7 +116,7 @@ class ReadStats:
         if self.damaged_chunks:
             parts.append(f"{self.damaged_chunks} damaged chunk(s)")
         if self.skipped_bytes:
-            parts.append(f"{self.skipped_bytes} unreadable byte(s)")
+            parts.append(f"{self.skipped_bytes} byte(s) skipped")
         if self.orphaned_messages:
             parts.append(f"{self.orphaned_messages} message(s) of lost channels")
         if self.truncated_files:

@@ -143,7 +143,7 @@ def test_corrupt_middle_chunk_skipped_and_rest_read(recording, tmp_path, caplog)
     assert len(got) == result.messages == _total(chunks) - n_k
     assert result.damaged_chunks == 1 and result.complete_chunks == len(chunks) - 1
     assert result.finished and not result.truncated and result.damaged
-    assert result.skipped_bytes == chunks[k + 1][0] - (off + 9 + length)  # its message indexes
+    assert result.skipped_bytes == chunks[k + 1][0] - off  # the chunk and its message indexes
     warning = caplog.text
     assert "flip.mcap" in warning and f"at byte {off}" in warning and f"chunk {k + 1}" in warning
     # `mcap info` trusts the intact footer summary unless asked to verify the chunks.

@@ -276,9 +276,9 @@ class StreamResult:
     """What :func:`iter_file` found once exhausted.
 
     ``complete_chunks`` chunks were read; ``damaged_chunks`` chunk records (recognised by
-    opcode and a consistent length) failed to decompress or failed their CRC, and
-    ``skipped_bytes`` bytes between records were unreadable and jumped over while looking for
-    the next chunk. ``truncated``: the file ends inside a record (a killed writer; the normal
+    opcode and a consistent length) failed to decompress or failed their CRC; ``skipped_bytes``
+    bytes of the file were not read because of damage (damaged chunks included, up to the next
+    readable chunk). ``truncated``: the file ends inside a record (a killed writer; the normal
     state of an unfinished file). ``orphaned_messages``: messages whose channel was defined
     only in a damaged chunk (counted, not yielded). ``errors``: one line per problem, naming the
     byte offset and chunk number; ``error`` is the first of them.
@@ -311,7 +311,7 @@ class StreamResult:
         if self.damaged_chunks:
             parts.append(f"{self.damaged_chunks} damaged chunk(s)")
         if self.skipped_bytes:
-            parts.append(f"{self.skipped_bytes} unreadable byte(s) skipped")
+            parts.append(f"{self.skipped_bytes} byte(s) skipped")
         if self.orphaned_messages:
             parts.append(f"{self.orphaned_messages} message(s) of lost channels")
         if self.truncated:
@@ -482,8 +482,7 @@ def iter_file(
                         result.damaged_chunks += 1
                         nxt = _next_chunk(mm, body + length, data_end)
                         problem(pos, f"damaged chunk: {_exc_text(exc)}", nxt)
-                        result.skipped_bytes += (nxt if nxt is not None else data_end) - (
-                            body + length)
+                        result.skipped_bytes += (nxt if nxt is not None else data_end) - pos
                         if nxt is None:
                             break
                         pos = nxt
@@ -597,7 +596,7 @@ class RecoverReport:
         if self.damaged_chunks:
             lost.append(f"{self.damaged_chunks} damaged chunk(s) skipped")
         if self.skipped_bytes:
-            lost.append(f"{self.skipped_bytes} unreadable byte(s)")
+            lost.append(f"{self.skipped_bytes} byte(s) skipped")
         if self.orphaned_messages:
             lost.append(f"{self.orphaned_messages} message(s) of lost channels dropped")
         if self.truncated:

@@ -139,7 +139,7 @@ class ReplayStats:
         """The final report line."""
         return (f"replayed {self.sent} messages in {seconds:.2f} s from {self.files} file(s) "
                 f"({self.read} messages read); skipped {self.damaged_chunks} damaged chunk(s) "
-                f"and {self.skipped_bytes} unreadable byte(s) in {self.damaged_files} file(s), "
+                f"({self.skipped_bytes} bytes) in {self.damaged_files} file(s), "
                 f"{self.orphaned_messages} message(s) of lost channels, "
                 f"{self.truncated_files} truncated file(s)")
 
