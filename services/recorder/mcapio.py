@@ -335,6 +335,14 @@ def check_mcap(path: str | Path) -> Path:
     return path
 
 
+def has_footer(path: str | Path) -> bool:
+    """Whether ``path`` (an MCAP file, see :func:`check_mcap`) ends with a valid footer; cheap:
+    reads only the last bytes."""
+    path = check_mcap(path)
+    with open(path, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+        return _footer_summary_start(mm, len(mm)) is not None
+
+
 def _exc_text(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
 

@@ -100,9 +100,9 @@ def _count(paths: Sequence[Path], cfg: ReplayConfig) -> int:
     """Messages that will be replayed per pass, from the summaries (0 if a file has none)."""
     total = 0
     for p in paths:
+        if not mcapio.has_footer(p):
+            return 0  # would need a full read (and its warnings) just for the progress bar
         fi = mcapio.info(p)
-        if not fi.finished:
-            return 0
         total += sum(c.messages for c in fi.channels if _selected(c.topic, {}, cfg))
     return total
 
