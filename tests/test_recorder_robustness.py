@@ -280,3 +280,29 @@ def test_channels_of_a_damaged_chunk(recording, tmp_path):
     assert len(got) + result.orphaned_messages == readable
     # Every later decision lost its channel (and so did their JSON copies).
     assert result.orphaned_messages > sum(c[3] for c in chunks[k + 1:-1]) > 0
+
+
+def test_flipped_bytes_never_crash_invent_or_lose_silently(recording, tmp_path):
+    """~300 single-byte flips spread over the whole file (header, chunks, indexes, summary,
+    footer): the reader never raises, never yields a message that was not recorded, and
+    whenever it yields fewer messages than recorded it says why."""
+    path, chunks = recording
+    data = path.read_bytes()
+    with open(path, "rb") as f:
+        recorded = {(c.topic, m.sequence, m.data)
+                    for _s, c, m in make_reader(f).iter_messages(log_time_order=False)}
+    assert len(recorded) == _total(chunks)
+    bad = tmp_path / "flip.mcap"
+    logging.disable(logging.WARNING)  # 300 warnings are expected; the counts are checked
+    try:
+        for at in range(8, len(data), max(1, len(data) // 300)):
+            flipped = bytearray(data)
+            flipped[at] ^= 0xFF
+            bad.write_bytes(bytes(flipped))
+            result = mcapio.StreamResult()
+            got = [(c.topic, m.sequence, m.data) for _s, c, m in mcapio.iter_file(bad, result)]
+            assert set(got) <= recorded, at
+            if len(got) < len(recorded):
+                assert result.damaged or result.truncated, (at, result)
+    finally:
+        logging.disable(logging.NOTSET)
