@@ -283,8 +283,8 @@ def test_channels_of_a_damaged_chunk(recording, tmp_path):
 
 
 def test_flipped_bytes_never_crash_invent_or_lose_silently(recording, tmp_path):
-    """~300 single-byte flips spread over the whole file (header, chunks, indexes, summary,
-    footer): the reader never raises, never yields a message that was not recorded, and
+    """~450 single-byte flips over the whole file (header, chunks, indexes, summary, footer,
+    every chunk opcode): the reader never raises, never yields a message that was not recorded, and
     whenever it yields fewer messages than recorded it says why."""
     path, chunks = recording
     data = path.read_bytes()
@@ -293,11 +293,15 @@ def test_flipped_bytes_never_crash_invent_or_lose_silently(recording, tmp_path):
                     for _s, c, m in make_reader(f).iter_messages(log_time_order=False)}
     assert len(recorded) == _total(chunks)
     bad = tmp_path / "flip.mcap"
-    logging.disable(logging.WARNING)  # 300 warnings are expected; the counts are checked
+    logging.disable(logging.WARNING)  # hundreds of warnings expected; counts checked
     try:
-        for at in range(8, len(data), max(1, len(data) // 300)):
+        # Plus every chunk's opcode turned into another record type (0x07 message index,
+        # 0x0f data end, 0xf9 unknown): a whole chunk must never be skipped as something else.
+        flips = [(at, 0xFF) for at in range(8, len(data), max(1, len(data) // 300))]
+        flips += [(c[0], mask) for c in chunks for mask in (0x01, 0x09, 0xFF)]
+        for at, mask in flips:
             flipped = bytearray(data)
-            flipped[at] ^= 0xFF
+            flipped[at] ^= mask
             bad.write_bytes(bytes(flipped))
             result = mcapio.StreamResult()
             got = [(c.topic, m.sequence, m.data) for _s, c, m in mcapio.iter_file(bad, result)]
