@@ -35,6 +35,11 @@ from __future__ import annotations
 
 import numpy as np
 
+try:  # the compiled kernel; without numba the numpy code gives the same bits, more slowly
+    from hexfault import extended_numba as _nb
+except ImportError:  # pragma: no cover - numba is a declared dependency
+    _nb = None  # type: ignore[assignment]
+
 BLOCK_FIELDS: tuple[str, ...] = (
     "t",
     "x",
@@ -90,6 +95,13 @@ EXTENDED_COLUMNS: tuple[str, ...] = (
 
 DEFAULT_WINDOW_CYCLES = 2
 """Whole gait cycles per extended window by default."""
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the kernel now, not on the first live window."""
+    w = np.zeros((3, len(BLOCK_FIELDS)), dtype=np.float64)
+    w[:, _F["t"]] = (0.0, 0.02, 0.04)
+    _features_of_window(w, DEFAULT_WINDOW_CYCLES)
 
 
 def window_start(phase: np.ndarray, window_cycles: int) -> int | None:
@@ -155,6 +167,12 @@ _COPIED: tuple[tuple[int, int], ...] = tuple(
 _ROW_HEIGHT = SIGNALS.index("height")
 _ROW_VFWD = SIGNALS.index("vfwd")
 _ROW_VRIGHT = SIGNALS.index("vright")
+if _nb is not None and (
+    (_nb.COL_YAW, _nb.COL_PHASE, _nb.COL_VZ) != (_F["yaw"], _F["gait_phase"], _F["vz"])
+    or SIGNALS != ("roll", "pitch", "height", "vfwd", "vright", "vdown", "rollspeed",
+                   "pitchspeed", "yawspeed") or _N_STATS != 10
+):  # pragma: no cover - a layout change must be made in both places
+    raise ImportError("hexfault.extended_numba disagrees with the block or signal layout")
 
 
 def _yaw_change(yaw: np.ndarray) -> float:
@@ -177,6 +195,19 @@ def _yaw_change(yaw: np.ndarray) -> float:
 
 
 def _features_of_window(w: np.ndarray, window_cycles: int) -> np.ndarray:
+    """Features of window ``w`` (rows oldest first): the compiled kernel when it can run, else
+    :func:`_features_of_window_numpy`; both give the very same bits."""
+    m = w.shape[0]
+    if _nb is None or w.dtype != np.float64 or m > _nb.MAX_SAMPLES or m < 1:
+        return _features_of_window_numpy(w, window_cycles)
+    out = np.empty(len(EXTENDED_COLUMNS), dtype=np.float64)
+    cy = np.empty(m, dtype=np.float64)
+    sy = np.empty(m, dtype=np.float64)
+    _nb.signal_stats(w, out, cy, sy)
+    return _window_quantities(w, out, cy, sy)
+
+
+def _features_of_window_numpy(w: np.ndarray, window_cycles: int) -> np.ndarray:
     """Features of window ``w`` (rows oldest first), all 9 signals at once.
 
     The statistics are computed on one ``(9, m)`` signal array with ``np.add.reduce`` along
@@ -188,7 +219,6 @@ def _features_of_window(w: np.ndarray, window_cycles: int) -> np.ndarray:
     kernel and on memory alignment, and online and offline rows must stay bit-identical.
     """
     m = w.shape[0]
-    t = w[:, _F["t"]]
     yaw = w[:, _F["yaw"]]
     cy, sy = np.cos(yaw), np.sin(yaw)
     vn, ve = w[:, _F["vx"]], w[:, _F["vy"]]
@@ -210,6 +240,16 @@ def _features_of_window(w: np.ndarray, window_cycles: int) -> np.ndarray:
     d = sig - mean[:, None]
     stats[:, 1] = np.sqrt(np.add.reduce(d * d, axis=1) / m)
     stats[:, 2:] = 2.0 * (np.add.reduce(d[:, None, :] * basis[None, :, :], axis=2) / m)
+    return _window_quantities(w, out, cy, sy)
+
+
+def _window_quantities(
+    w: np.ndarray, out: np.ndarray, cy: np.ndarray, sy: np.ndarray
+) -> np.ndarray:
+    """Fill the whole-window columns of ``out`` (``cy, sy``: cos and sin of the yaw); return it."""
+    m = w.shape[0]
+    t = w[:, _F["t"]]
+    yaw = w[:, _F["yaw"]]
     i = _N_SIG * _N_STATS
     span = float(t[-1] - t[0])
     span = span if span > 0 else float("nan")

@@ -200,3 +200,26 @@ def test_vectorised_features_equal_the_per_signal_reference_bit_for_bit(
     assert checked > 50
     if cross_pi:
         assert wrapped > 0  # the unwrap branch was exercised
+
+
+def test_compiled_sums_equal_numpy_pairwise_summation_bit_for_bit() -> None:
+    nb = pytest.importorskip("hexfault.extended_numba")
+    rng = np.random.default_rng(3)
+    sizes = list(range(1, 300)) + [511, 512, 513, 1000, 1024, 1031, 4099, nb.MAX_SAMPLES]
+    for n in sizes:
+        a = rng.normal(size=n) * 10.0 ** rng.integers(-8, 8, size=n)
+        assert nb._sum(a) == np.add.reduce(a), n
+
+
+@pytest.mark.parametrize("m", [1, 2, 7, 90, 129, 300, 1500])
+def test_compiled_window_equals_numpy_window_bit_for_bit(block, m: int) -> None:
+    from hexfault import extended
+
+    if extended._nb is None:
+        pytest.skip("numba not installed")
+    # Windows longer than 128 samples go through the split sums (a slow gait or fast telemetry).
+    w = np.ascontiguousarray(np.tile(block, (m // block.shape[0] + 1, 1))[:m])
+    w[:, 0] = np.arange(m) * 0.02
+    got = extended._features_of_window(w, 2)
+    want = extended._features_of_window_numpy(w, 2)
+    assert np.array_equal(got, want, equal_nan=True)

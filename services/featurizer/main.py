@@ -33,7 +33,7 @@ import time
 from dataclasses import dataclass
 
 import zenoh
-from hexfault import keys, zconf
+from hexfault import extended, keys, zconf
 from hexfault.bundle import read_manifest
 from hexfault.errors import ConfigError, PayloadError
 from hexfault.featurize import FEATURE_SETS, StreamingFeaturizer, columns_of
@@ -251,6 +251,8 @@ def main(config: FeaturizerConfig) -> int:
         rt = ServiceRuntime(SERVICE, config.instance, session, config.health_period_s)
         try:
             rt.install_signal_handlers()
+            if config.feature_set == "extended":
+                extended.warm_up()  # the first vector must not wait for the compiler
             fz = Featurizer(config, session, rt)
             ended = threading.Event()
             if mavlink_url is not None:
