@@ -21,6 +21,7 @@ liveliness token ``hexfault/alive/<service>/<instance>`` exists while the servic
 from __future__ import annotations
 
 import contextlib
+import gc
 import logging
 import signal
 import threading
@@ -49,6 +50,19 @@ def direct(fn: Callable[[Any], None]) -> zenoh.handlers.Callback:
     the session's reception while it runs.
     """
     return zenoh.handlers.Callback(fn, indirect=False)
+
+
+def freeze_startup_objects() -> None:
+    """Move every object alive now (modules, the model, compiled kernels) out of the cyclic GC.
+
+    A service imports numpy, numba and its model before it takes input: about 110 000 objects
+    that live as long as the process. A full (generation 2) collection walks all of them,
+    about 50 ms measured here, and whichever message arrives meanwhile waits that long.
+    After :func:`gc.freeze` a collection only walks objects made since. Call it once, when
+    start-up is done and before the first input.
+    """
+    gc.collect()
+    gc.freeze()
 
 
 STANDARD_COUNTERS: tuple[str, ...] = (

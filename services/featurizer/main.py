@@ -40,7 +40,7 @@ from hexfault.featurize import FEATURE_SETS, StreamingFeaturizer, columns_of
 from hexfault.featurizer.config import DEFAULT_RATE_HZ, FeaturizerConfig
 from hexfault.messages import Features, Telemetry
 from hexfault.pipeline_cli import ZenohOptions, default_instance
-from hexfault.service import BLOCK, ServiceRuntime, direct
+from hexfault.service import BLOCK, ServiceRuntime, direct, freeze_startup_objects
 from hexfault.telemetry import TelemetrySample
 
 log = logging.getLogger("hexfault.featurizer")
@@ -254,6 +254,7 @@ def main(config: FeaturizerConfig) -> int:
             if config.feature_set == "extended":
                 extended.warm_up()  # the first vector must not wait for the compiler
             fz = Featurizer(config, session, rt)
+            freeze_startup_objects()
             ended = threading.Event()
             if mavlink_url is not None:
                 what = f"MAVLink telemetry from {mavlink_url}"

@@ -37,7 +37,7 @@ from hexfault.bundle import Stage1Decision, Stage1Model, load_stage1
 from hexfault.errors import ConfigError, PayloadError
 from hexfault.messages import Decision, Escalation, Features, Stage2Reply, decision_for
 from hexfault.pipeline_cli import ZenohOptions, default_instance
-from hexfault.service import BLOCK, ServiceRuntime, direct
+from hexfault.service import BLOCK, ServiceRuntime, direct, freeze_startup_objects
 from hexfault.stage1.config import DEFAULT_STAGE2_TIMEOUT_S, Stage1Config
 
 log = logging.getLogger("hexfault.stage1")
@@ -381,6 +381,7 @@ def main(config: Stage1Config) -> int:
                 rt.seen(what)
                 gate.on_features(str(sample.key_expr), sample.payload)
 
+            freeze_startup_objects()
             subs = [session.declare_subscriber(k, direct(on_sample)) for k in subs_keys]
             rt.start()
             watch._report()  # start() set the state to ok; reflect the workers seen so far

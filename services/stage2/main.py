@@ -25,7 +25,7 @@ from hexfault.bundle import Stage2Model, load_stage2
 from hexfault.errors import ConfigError, PayloadError
 from hexfault.messages import Escalation, Stage2Reply
 from hexfault.pipeline_cli import ZenohOptions, default_instance
-from hexfault.service import BLOCK, ServiceRuntime, direct
+from hexfault.service import BLOCK, ServiceRuntime, direct, freeze_startup_objects
 from hexfault.stage2.config import Stage2Config
 
 log = logging.getLogger("hexfault.stage2")
@@ -134,6 +134,7 @@ def main(config: Stage2Config) -> int:
             rt.install_signal_handlers()
             worker = Stage2Worker(model, rt, config.instance)
             worker.warm_up()
+            freeze_startup_objects()
             queryable = session.declare_queryable(
                 keys.ALL_ESCALATION, direct(worker.on_query), complete=True
             )
