@@ -57,7 +57,7 @@ def freeze_startup_objects() -> None:
 
     A service imports numpy, numba and its model before it takes input: about 110 000 objects
     that live as long as the process. A full (generation 2) collection walks all of them,
-    about 50 ms measured here, and whichever message arrives meanwhile waits that long.
+    17-28 ms measured here (50 ms the first time), and a message arriving meanwhile waits.
     After :func:`gc.freeze` a collection only walks objects made since. Call it once, when
     start-up is done and before the first input.
     """
