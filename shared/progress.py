@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import sys
 import time
-from types import TracebackType
 from typing import TextIO
 
+from hexfault.closing import Closing
 
-class Progress:
+
+class Progress(Closing):
     """Show ``label [#####.....] done/total  elapsed  eta`` on a TTY, periodic lines otherwise.
 
     Use as a context manager; :meth:`update` advances by ``n`` items. ``close()`` is idempotent.
@@ -26,17 +27,6 @@ class Progress:
         self._last = 0.0
         self._closed = False
         self._tty = bool(getattr(self.stream, "isatty", lambda: False)())
-
-    def __enter__(self) -> Progress:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     def update(self, n: int = 1) -> None:
         self.done += n

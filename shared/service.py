@@ -27,11 +27,12 @@ import signal
 import threading
 import time
 from collections.abc import Callable
-from types import FrameType, TracebackType
+from types import FrameType
 from typing import Any
 
 import zenoh
 from hexfault import keys
+from hexfault.closing import Closing
 from hexfault.messages import HEALTH_STATES, Health
 
 #: Congestion control of every data-path put, query and reply (telemetry, features,
@@ -97,7 +98,7 @@ class _Expectation:
         self.last = time.monotonic()
 
 
-class ServiceRuntime:
+class ServiceRuntime(Closing):
     """Shared service machinery bound to one open Zenoh ``session``.
 
     Args:
@@ -194,17 +195,6 @@ class ServiceRuntime:
             with contextlib.suppress(Exception):
                 self._token.undeclare()
         self.log.info("%s/%s stopped: %s", self.service, self.instance, self.snapshot())
-
-    def __enter__(self) -> ServiceRuntime:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     # -- counters ----------------------------------------------------------------------------
     def incr(self, name: str, n: int = 1) -> None:

@@ -22,10 +22,10 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from types import TracebackType
 from typing import TextIO
 
 import numpy as np
+from hexfault.closing import Closing
 from hexfault.errors import ConfigError
 from hexfault.simulator.sim import HEALTHY, HexapodSim, RunConfig, Telemetry, observe
 from hexfault.telemetry import TelemetrySample
@@ -61,7 +61,7 @@ TruthSink = Callable[[TruthRecord], None]
 TelemetrySink = Callable[[TelemetrySample], None]
 
 
-class JsonlTruthWriter:
+class JsonlTruthWriter(Closing):
     """A truth sink writing one JSON object per line, flushed per record."""
 
     def __init__(self, path: str | Path) -> None:
@@ -82,17 +82,6 @@ class JsonlTruthWriter:
         if self._f is not None:
             self._f.close()
             self._f = None
-
-    def __enter__(self) -> JsonlTruthWriter:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
 
 @dataclass

@@ -32,9 +32,9 @@ import struct
 import time
 from collections.abc import Iterator
 from pathlib import Path
-from types import TracebackType
 from typing import Any, BinaryIO
 
+from hexfault.closing import Closing
 from hexfault.errors import ConfigError, DataFormatError
 from hexfault.telemetry import TelemetrySample
 
@@ -56,7 +56,7 @@ def _encoder(system_id: int) -> Any:
     return mavutil.mavlink.MAVLink(None, srcSystem=system_id, srcComponent=COMPONENT_ID)
 
 
-class TlogWriter:
+class TlogWriter(Closing):
     """Append MAVLink packets to a ``.tlog`` (8-byte big-endian µs timestamp + raw packet)."""
 
     def __init__(self, path: str | Path) -> None:
@@ -79,19 +79,8 @@ class TlogWriter:
             self._f.close()
             self._f = None
 
-    def __enter__(self) -> TlogWriter:
-        return self
 
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
-
-
-class MavlinkSender:
+class MavlinkSender(Closing):
     """Send telemetry samples as MAVLink 2 to a pymavlink URL and/or a ``.tlog``.
 
     Args:
@@ -186,17 +175,6 @@ class MavlinkSender:
         if self._tlog is not None:
             self._tlog.close()
 
-    def __enter__(self) -> MavlinkSender:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
-
 
 class _Pending:
     __slots__ = ("att", "lpn", "phase", "seq")
@@ -208,7 +186,7 @@ class _Pending:
         self.seq = 0
 
 
-class TelemetryReader:
+class TelemetryReader(Closing):
     """Read :class:`TelemetrySample`\\ s from MAVLink: UDP, serial, or a ``.tlog`` file.
 
     Args:
@@ -354,14 +332,3 @@ class TelemetryReader:
             self._conn.close()
         except OSError:
             pass
-
-    def __enter__(self) -> TelemetryReader:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
