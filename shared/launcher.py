@@ -69,6 +69,9 @@ class UpConfig:
         seed: base seed; robot ``k`` walks with seed ``seed + k``.
         view: show the live terminal view.
         log_dir: where each child's stderr goes (default: ``<record>/logs`` or a temp dir).
+        low_latency: run featurizer, stage 1 and stage 2 as Zenoh peers (direct links on
+            loopback, found through the router; the recorder and the view stay clients) and
+            hold the CPU wake-up latency at 0 µs (:mod:`hexfault.realtime`; needs root).
     """
 
     listen: str = DEFAULT_LISTEN
@@ -85,6 +88,11 @@ class UpConfig:
     seed: int = 0
     view: bool = True
     log_dir: str | Path | None = None
+    low_latency: bool = False
+
+
+#: Flags ``--low-latency`` gives the featurizer, stage 1 and stage 2 (docs/pipeline.md).
+LOW_LATENCY_ARGS: tuple[str, ...] = ("--mode", "peer", "--cpu-dma-latency", "0")
 
 
 @dataclass
@@ -367,6 +375,7 @@ def main(config: UpConfig) -> int:
 
     ln = Launcher(config, model, log_dir)
     conn = ["--connect", ln.connect, "--connect-timeout", "10"]
+    fast = list(LOW_LATENCY_ARGS) if config.low_latency else []
     order: list[list[str]] = []
     t_start = time.monotonic()
     codes: dict[str, int] = {}
@@ -379,18 +388,18 @@ def main(config: UpConfig) -> int:
             ln.spawn("recorder", ["-m", "hexfault.recorder", "--out", str(record), *conn])
             tokens.append(keys.alive("recorder", "recorder"))
         ln.spawn("stage2", ["-m", "hexfault.stage2", "--model", str(model), "--instance",
-                            "w1", *conn])
+                            "w1", *conn, *fast])
         tokens.append(keys.alive("stage2", "w1"))
         ports: dict[str, int] = {}
         for r in ln.robots:
             ports[r] = _free_udp_port()
             ln.spawn(f"stage1-{r}", ["-m", "hexfault.stage1", "--model", str(model), "--robot",
                                      r, "--stage2-timeout", str(config.stage2_timeout_s),
-                                     *conn])
+                                     *conn, *fast])
             ln.spawn(f"featurizer-{r}", [
                 "-m", "hexfault.featurizer", "--model", str(model), "--robot", r,
                 "--source", f"mavlink:udpin:127.0.0.1:{ports[r]}",
-                "--rate", str(config.features_rate_hz), *conn])
+                "--rate", str(config.features_rate_hz), *conn, *fast])
             tokens += [keys.alive("stage1", r), keys.alive("featurizer", r)]
         with zconf.open_session(zconf.make_config(connect=[ln.connect],
                                                   connect_timeout_s=10)) as session:
@@ -489,6 +498,10 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
                         help="stage-1 escalation deadline, s (default 0.05)")
     parser.add_argument("--seed", type=int, default=0, help="base seed of the robots")
     parser.add_argument("--no-view", action="store_true", help="no live terminal view")
+    parser.add_argument("--low-latency", action="store_true",
+                        help="featurizer, stage 1 and stage 2 as Zenoh peers linked directly "
+                        "(fewer router hops) holding /dev/cpu_dma_latency at 0 (needs root; "
+                        "idle CPUs then poll). See docs/pipeline.md for what it buys")
     parser.add_argument("--log-dir", default=None, metavar="DIR",
                         help="children's logs (default DIR/logs of --record, else a temp dir)")
     return parser
@@ -504,4 +517,5 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         duration_s=args.duration, speed=args.speed, rate_hz=args.rate,
         features_rate_hz=args.features_rate, stage2_timeout_s=args.stage2_timeout,
         seed=args.seed, view=not args.no_view, log_dir=args.log_dir,
+        low_latency=args.low_latency,
     )

@@ -34,6 +34,7 @@ import zenoh
 from hexfault import keys
 from hexfault.closing import Closing
 from hexfault.messages import HEALTH_STATES, Health
+from hexfault.realtime import CpuLatencyHold
 
 #: Congestion control of every data-path put, query and reply (telemetry, features,
 #: escalations, decisions): a full Zenoh queue makes the put wait instead of dropping (the
@@ -109,6 +110,9 @@ class ServiceRuntime(Closing):
         start: declare the token and start the health thread now.
         stop: use this event as :attr:`stop` (e.g. one whose signal handlers were installed
             before the session was opened, so an early SIGTERM is not lost).
+        cpu_dma_latency_us: hold this CPU wake-up latency limit, µs, from :meth:`start` to
+            :meth:`close` (:class:`hexfault.realtime.CpuLatencyHold`); None holds nothing. The
+            gauge ``cpu_latency_held`` (1 or 0) then shows in health whether it took effect.
     """
 
     def __init__(
@@ -119,6 +123,7 @@ class ServiceRuntime(Closing):
         health_period_s: float = 1.0,
         start: bool = True,
         stop: threading.Event | None = None,
+        cpu_dma_latency_us: int | None = None,
     ) -> None:
         if health_period_s <= 0:
             raise ValueError("health_period_s must be > 0")
@@ -141,6 +146,8 @@ class ServiceRuntime(Closing):
         self._publisher: Any = None
         self._thread: threading.Thread | None = None
         self._bad_input_logged = 0.0
+        self.cpu_dma_latency_us = cpu_dma_latency_us
+        self._cpu_hold: CpuLatencyHold | None = None
         if start:
             self.start()
 
@@ -149,6 +156,9 @@ class ServiceRuntime(Closing):
         """Declare the liveliness token and health publisher; start the health thread."""
         if self._thread is not None:
             return
+        if self.cpu_dma_latency_us is not None and self._cpu_hold is None:
+            self._cpu_hold = CpuLatencyHold(self.cpu_dma_latency_us)
+            self.set("cpu_latency_held", int(self._cpu_hold.held))
         self._publisher = self.session.declare_publisher(
             self.health_key, encoding=Health.encoding()
         )
@@ -194,6 +204,8 @@ class ServiceRuntime(Closing):
         if self._token is not None:
             with contextlib.suppress(Exception):
                 self._token.undeclare()
+        if self._cpu_hold is not None:
+            self._cpu_hold.close()
         self.log.info("%s/%s stopped: %s", self.service, self.instance, self.snapshot())
 
     # -- counters ----------------------------------------------------------------------------

@@ -256,6 +256,9 @@ def add_service_args(
     if model:
         parser.add_argument("--model", metavar="DIR", default=None, help="model bundle directory")
     add_zenoh_args(parser)
+    from hexfault.realtime import add_latency_arg  # late: realtime needs nothing of Zenoh
+
+    add_latency_arg(parser)
     return parser
 
 

@@ -278,3 +278,52 @@ def test_garbage_on_every_input_key(small_model, router_proc, tmp_path):
     assert c2["dropped_bad_input"] == len(garbage) and c2["model_mismatch"] == 1
     assert c2["replied_error"] == len(garbage) + 1
     assert sorted(d.seq for d in col.decisions) == list(range(100, 110))
+
+
+def test_low_latency_mode_peers_with_two_workers(small_model, router_proc, tmp_path):
+    """``--mode peer --cpu-dma-latency 0`` (what ``hexfault up --low-latency`` starts).
+
+    Stage 1 and two stage-2 workers run as peers, linked directly by gossip; the feeder is a
+    peer too; the decisions are read by a plain client of the router. Every vector still gets
+    exactly one decision, every escalation reaches exactly one worker, and health says
+    whether the latency limit took effect (root may write /dev/cpu_dma_latency, others not).
+    """
+    model, rows = small_model
+    ep = router_proc.endpoint
+    low = ["--connect", ep, "--mode", "peer", "--cpu-dma-latency", "0", "--health-period",
+           "0.2"]
+    procs = [
+        _spawn(tmp_path, "stage1", "hexfault.stage1", "--model", str(model), "--robot", "r1",
+               *low),
+        *(_spawn(tmp_path, w, "hexfault.stage2", "--model", str(model), "--instance", w, *low)
+          for w in ("wa", "wb")),
+    ]
+    session = _session(ep)
+    feeder = zconf.open_raw(zconf.make_config(mode="peer", connect=[ep]))
+    col = _Collector(session)
+    try:
+        _wait_tokens(session, {keys.alive("stage1", "r1"), keys.alive("stage2", "wa"),
+                               keys.alive("stage2", "wb")})
+        # Gossip links the feeder to the three service peers directly.
+        assert _wait_for(lambda: len(list(feeder.info.peers_zid())) >= 3), \
+            list(feeder.info.peers_zid())
+        time.sleep(0.3)
+        _feed(feeder, rows, range(300), period_s=0.005)
+        assert _wait_for(lambda: len(col.decisions) >= 300)
+        time.sleep(0.6)
+        c1 = col.counters("stage1", "r1")
+        ca, cb = col.counters("stage2", "wa"), col.counters("stage2", "wb")
+    finally:
+        col.close()
+        feeder.close()
+        session.close()
+        codes = [stop_process(p) for p in procs]
+    assert codes == [0, 0, 0]
+    assert Counter(d.seq for d in col.decisions) == Counter(range(300))
+    assert not any(d.degraded for d in col.decisions)
+    assert c1["escalated"] > 50
+    assert ca.get("received", 0) + cb.get("received", 0) == c1["escalated"]
+    assert c1["decided_stage2"] == c1["escalated"]
+    assert c1.get("stage2_extra_replies", 0) == 0
+    held = int(os.access("/dev/cpu_dma_latency", os.W_OK))
+    assert c1["cpu_latency_held"] == ca["cpu_latency_held"] == held

@@ -30,6 +30,8 @@ class FeaturizerConfig:
         zenoh: how to reach the router.
         expect_within_s: report ``starved`` when no telemetry arrived for this long, s.
         health_period_s: health publication period, s.
+        cpu_dma_latency_us: CPU wake-up latency limit held while running, µs
+            (:mod:`hexfault.realtime`); None: not held.
     """
 
     source: str = "zenoh"
@@ -44,3 +46,4 @@ class FeaturizerConfig:
     zenoh: ZenohOptions = field(default_factory=ZenohOptions)
     expect_within_s: float = 5.0
     health_period_s: float = 1.0
+    cpu_dma_latency_us: int | None = None

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hexfault import keys, zconf
+from hexfault.realtime import add_latency_arg, latency_from_args
 from hexfault.service import ServiceRuntime, install_signal_handlers
 
 log = logging.getLogger("hexfault.router")
@@ -28,6 +29,8 @@ class RouterConfig:
         zenoh_config: optional Zenoh json5 file (flags override it).
         name: instance name in health/liveliness keys.
         health_period_s: health publication period, s.
+        cpu_dma_latency_us: CPU wake-up latency limit held while running, µs
+            (:mod:`hexfault.realtime`); None: not held.
     """
 
     listen: list[str] | None = None
@@ -35,6 +38,7 @@ class RouterConfig:
     zenoh_config: str | Path | None = None
     name: str = "edge"
     health_period_s: float = 1.0
+    cpu_dma_latency_us: int | None = None
 
 
 def main(config: RouterConfig) -> int:
@@ -50,7 +54,7 @@ def main(config: RouterConfig) -> int:
     install_signal_handlers(stop)
     with zconf.open_session(zc) as session:
         with ServiceRuntime("router", config.name, session, config.health_period_s,
-                            stop=stop) as rt:
+                            stop=stop, cpu_dma_latency_us=config.cpu_dma_latency_us) as rt:
             # "listening" is printed to stderr once the session is open: tests and `hexfault up`
             # wait for the TCP port instead of parsing logs.
             log.info("router %s listening on %s, linked to %s", config.name,
@@ -87,6 +91,7 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
                         help="instance name in health/liveliness keys (default edge)")
     parser.add_argument("--health-period", type=float, default=1.0, metavar="S",
                         help="health publication period, s (default 1)")
+    add_latency_arg(parser)
     return parser
 
 
@@ -96,4 +101,5 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
     return RouterConfig(
         listen=args.listen, connect=args.connect, zenoh_config=args.zenoh_config,
         name=args.name, health_period_s=args.health_period,
+        cpu_dma_latency_us=latency_from_args(args),
     )

@@ -26,6 +26,8 @@ class Stage1Config:
         health_period_s: health publication period, s.
         drain_timeout_s: on SIGINT/SIGTERM, wait at most this long for open escalations, s
             (any still open then gets its degraded stage-1 answer).
+        cpu_dma_latency_us: CPU wake-up latency limit held while running, µs
+            (:mod:`hexfault.realtime`); None: not held.
     """
 
     model: str | Path
@@ -36,3 +38,4 @@ class Stage1Config:
     expect_within_s: float = 5.0
     health_period_s: float = 1.0
     drain_timeout_s: float = 1.0
+    cpu_dma_latency_us: int | None = None

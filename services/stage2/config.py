@@ -18,6 +18,8 @@ class Stage2Config:
         zenoh: how to reach the router.
         health_period_s: health publication period, s.
         drain_timeout_s: on SIGINT/SIGTERM, wait at most this long for queries in progress, s.
+        cpu_dma_latency_us: CPU wake-up latency limit held while running, µs
+            (:mod:`hexfault.realtime`); None: not held.
     """
 
     model: str | Path
@@ -25,3 +27,4 @@ class Stage2Config:
     zenoh: ZenohOptions = field(default_factory=ZenohOptions)
     health_period_s: float = 1.0
     drain_timeout_s: float = 2.0
+    cpu_dma_latency_us: int | None = None

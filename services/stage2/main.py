@@ -25,6 +25,7 @@ from hexfault.bundle import Stage2Model, load_stage2
 from hexfault.errors import ConfigError, PayloadError
 from hexfault.messages import Escalation, Stage2Reply
 from hexfault.pipeline_cli import ZenohOptions, default_instance
+from hexfault.realtime import latency_from_args
 from hexfault.service import BLOCK, ServiceRuntime, direct, freeze_startup_objects
 from hexfault.stage2.config import Stage2Config
 
@@ -129,7 +130,7 @@ def main(config: Stage2Config) -> int:
     zc = config.zenoh.to_config()
     with zconf.open_session(zc) as session:
         rt = ServiceRuntime(SERVICE, config.instance, session, config.health_period_s,
-                            start=False)
+                            start=False, cpu_dma_latency_us=config.cpu_dma_latency_us)
         try:
             rt.install_signal_handlers()
             worker = Stage2Worker(model, rt, config.instance)
@@ -189,4 +190,5 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         zenoh=ZenohOptions.from_args(args),
         health_period_s=args.health_period,
         drain_timeout_s=args.drain_timeout,
+        cpu_dma_latency_us=latency_from_args(args),
     )
