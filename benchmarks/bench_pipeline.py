@@ -76,7 +76,7 @@ def _summary(ms: list[float]) -> dict[str, float | int | None]:
 
 
 # ---------------------------------------------------------------------------- collector
-def collector(endpoint: str, out: str, duration_s: float) -> int:
+def collector(endpoint: str, out: str, duration_s: float, mode: str = "client") -> int:
     """Child process: record every decision's arrival and the services' last health."""
     import zenoh
     from hexfault import keys, zconf
@@ -105,7 +105,7 @@ def collector(endpoint: str, out: str, duration_s: float) -> int:
         with lock:
             health[str(s.key_expr)] = {"state": h.state, "counters": h.counters}
 
-    with zconf.open_session(zconf.make_config(connect=[endpoint])) as session:
+    with zconf.open_session(zconf.make_config(connect=[endpoint], mode=mode)) as session:
         # Two subscribers on the decisions: the default handler (a Python thread of its own,
         # as any consumer would use; the headline latency) and one run in place on Zenoh's
         # receive thread, which shows what that thread handoff in the consumer costs.
@@ -200,7 +200,9 @@ def run(args: argparse.Namespace) -> dict[str, object]:
     import zenoh
     from hexfault import keys, zconf
     from hexfault.default_model import ensure_default_model
+    from hexfault.launcher import LOW_LATENCY_ARGS
     from hexfault.messages import Telemetry
+    from hexfault.realtime import current_limit_us
 
     model = Path(args.model) if args.model else ensure_default_model(progress=True)
     machine = _machine()  # before anything of ours runs: the load of the machine itself
@@ -223,6 +225,8 @@ def run(args: argparse.Namespace) -> dict[str, object]:
                                              stdin=subprocess.DEVNULL)))
 
     conn = ["--connect", ep, "--connect-timeout", "10"]
+    if args.low_latency:  # what `hexfault up --low-latency` gives the services
+        conn += list(LOW_LATENCY_ARGS)
     spawn("router", ["-m", "hexfault.router", "--listen", ep, "--name", "bench",
                      "--log-level", "WARNING"])
     deadline = time.monotonic() + 20
@@ -232,7 +236,10 @@ def run(args: argparse.Namespace) -> dict[str, object]:
         time.sleep(0.05)
     collect_out = logdir / "collector.json"
     total = args.duration + 30.0
-    spawn("collector", [__file__, "--collector", ep, str(collect_out), str(total)])
+    # With --low-latency the consumer is a peer as well (a tool that wants the lowest
+    # latency opens a peer session; a client of the router works too, one hop more).
+    spawn("collector", [__file__, "--collector", ep, str(collect_out), str(total),
+                        "peer" if args.low_latency else "client"])
     spawn("stage2", ["-m", "hexfault.stage2", "--model", str(model), "--instance", "w1", *conn])
     want = {keys.alive("stage2", "w1"), keys.alive("bench", "collector")}
     if args.shared:
@@ -254,8 +261,11 @@ def run(args: argparse.Namespace) -> dict[str, object]:
                                       str(args.features_rate), *conn])
             want |= {keys.alive("stage1", r), keys.alive("featurizer", r)}
     result: dict[str, object] = {}
+    limit_during_run: int | None = None
     try:
-        with zconf.open_session(zconf.make_config(connect=[ep], connect_timeout_s=10)) as sess:
+        with zconf.open_session(zconf.make_config(
+                connect=[ep], connect_timeout_s=10,
+                mode="peer" if args.low_latency else None)) as sess:
             t0 = time.monotonic()
             while time.monotonic() - t0 < 60:
                 alive = {str(x.ok.key_expr) for x in
@@ -278,6 +288,7 @@ def run(args: argparse.Namespace) -> dict[str, object]:
                 time.sleep(0.05)
             time.sleep(0.2)
             rtt = ping(sess, 300)
+            limit_during_run = current_limit_us()  # what the services hold (None: unreadable)
             n_ticks = int(args.duration * args.rate)
             print(f"publishing {len(robots)} robots x {args.rate:g} Hz for {args.duration:g} s",
                   file=sys.stderr)
@@ -396,6 +407,8 @@ def run(args: argparse.Namespace) -> dict[str, object]:
             "features_rate_hz": args.features_rate, "duration_s": args.duration,
             "warmup_s": warm, "stage2_timeout_s": args.stage2_timeout,
             "model": str(model),
+            "low_latency": args.low_latency,
+            "cpu_dma_latency_us_during_run": limit_during_run,
             "processes": ("router, 1 stage2, ONE featurizer + ONE stage1 for all robots"
                           if args.shared else "router, 1 stage2, per robot 1 featurizer + "
                           "1 stage1") + ", 1 collector; telemetry from the benchmark process",
@@ -535,7 +548,7 @@ def compute(args: argparse.Namespace) -> dict[str, object]:
 def main() -> int:
     """Parse flags and run (or act as the collector child process)."""
     if len(sys.argv) >= 2 and sys.argv[1] == "--collector":
-        return collector(sys.argv[2], sys.argv[3], float(sys.argv[4]))
+        return collector(sys.argv[2], sys.argv[3], float(sys.argv[4]), *sys.argv[5:6])
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--robots", type=int, default=10, help="robots (default 10)")
@@ -552,6 +565,9 @@ def main() -> int:
     p.add_argument("--shared", action="store_true",
                    help="one featurizer and one stage 1 for all robots (default: one each)")
     p.add_argument("--model", default=None, help="bundle (default: the cached default model)")
+    p.add_argument("--low-latency", action="store_true",
+                   help="services, publisher and collector as Zenoh peers, services holding "
+                   "/dev/cpu_dma_latency at 0 (as `hexfault up --low-latency`)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--log-dir", default=str(REPO / "out" / "bench_pipeline_logs"))
     p.add_argument("--out", default=None, help=f"results JSON (default {RESULTS}, or "
