@@ -238,8 +238,12 @@ def run(args: argparse.Namespace) -> dict[str, object]:
     total = args.duration + 30.0
     # With --low-latency the consumer is a peer as well (a tool that wants the lowest
     # latency opens a peer session; a client of the router works too, one hop more).
+    # --pin-hot-path CPU: featurizer(s), stage 1(s) and the collector share one core, so each
+    # hand-off on the stage-1 path wakes a process on the core that just ran the step before.
+    hot = ["--cpu-affinity", str(args.pin_hot_path)] if args.pin_hot_path is not None else []
     spawn("collector", [__file__, "--collector", ep, str(collect_out), str(total),
-                        "peer" if args.low_latency else "client"])
+                        "peer" if args.low_latency else "client",
+                        "" if args.pin_hot_path is None else str(args.pin_hot_path)])
     spawn("stage2", ["-m", "hexfault.stage2", "--model", str(model), "--instance", "w1", *conn])
     want = {keys.alive("stage2", "w1"), keys.alive("bench", "collector")}
     if args.shared:
@@ -247,18 +251,18 @@ def run(args: argparse.Namespace) -> dict[str, object]:
         many = [a for r in robots for a in ("--robot", r)]
         spawn("stage1-all", ["-m", "hexfault.stage1", "--model", str(model), *many,
                              "--instance", "all", "--stage2-timeout", str(args.stage2_timeout),
-                             *conn])
+                             *conn, *hot])
         spawn("featurizer-all", ["-m", "hexfault.featurizer", "--model", str(model), *many,
                                  "--instance", "all", "--source", "zenoh", "--rate",
-                                 str(args.features_rate), *conn])
+                                 str(args.features_rate), *conn, *hot])
         want |= {keys.alive("stage1", "all"), keys.alive("featurizer", "all")}
     else:
         for r in robots:
             spawn(f"stage1-{r}", ["-m", "hexfault.stage1", "--model", str(model), "--robot", r,
-                                  "--stage2-timeout", str(args.stage2_timeout), *conn])
+                                  "--stage2-timeout", str(args.stage2_timeout), *conn, *hot])
             spawn(f"featurizer-{r}", ["-m", "hexfault.featurizer", "--model", str(model),
                                       "--robot", r, "--source", "zenoh", "--rate",
-                                      str(args.features_rate), *conn])
+                                      str(args.features_rate), *conn, *hot])
             want |= {keys.alive("stage1", r), keys.alive("featurizer", r)}
     result: dict[str, object] = {}
     limit_during_run: int | None = None
@@ -408,6 +412,7 @@ def run(args: argparse.Namespace) -> dict[str, object]:
             "warmup_s": warm, "stage2_timeout_s": args.stage2_timeout,
             "model": str(model),
             "low_latency": args.low_latency,
+            "pin_hot_path_cpu": args.pin_hot_path,
             "cpu_dma_latency_us_during_run": limit_during_run,
             "processes": ("router, 1 stage2, ONE featurizer + ONE stage1 for all robots"
                           if args.shared else "router, 1 stage2, per robot 1 featurizer + "
@@ -548,6 +553,8 @@ def compute(args: argparse.Namespace) -> dict[str, object]:
 def main() -> int:
     """Parse flags and run (or act as the collector child process)."""
     if len(sys.argv) >= 2 and sys.argv[1] == "--collector":
+        if len(sys.argv) > 6 and sys.argv[6]:
+            os.sched_setaffinity(0, {int(sys.argv[6])})  # before Zenoh starts its threads
         return collector(sys.argv[2], sys.argv[3], float(sys.argv[4]), *sys.argv[5:6])
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -568,6 +575,9 @@ def main() -> int:
     p.add_argument("--low-latency", action="store_true",
                    help="services, publisher and collector as Zenoh peers, services holding "
                    "/dev/cpu_dma_latency at 0 (as `hexfault up --low-latency`)")
+    p.add_argument("--pin-hot-path", type=int, default=None, metavar="CPU",
+                   help="run featurizer(s), stage 1(s) and the collector on this CPU "
+                   "(--cpu-affinity); default: not pinned")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--log-dir", default=str(REPO / "out" / "bench_pipeline_logs"))
     p.add_argument("--out", default=None, help=f"results JSON (default {RESULTS}, or "

@@ -1,4 +1,5 @@
-"""Low-latency host tuning a service can hold while it runs: a CPU wake-up latency limit.
+"""Low-latency host tuning a service can apply while it runs: a CPU wake-up latency limit
+and CPU affinity.
 
 Linux lets a process cap how deep idle CPUs may sleep by writing a 32-bit limit in µs to
 ``/dev/cpu_dma_latency`` and keeping the file open (the PM QoS interface; ``cyclictest`` and
@@ -11,11 +12,17 @@ when the process exits, so a crash cannot leave the machine tuned.
 
 Writing the file needs root (or write permission on the device). Without it a service logs one
 warning and runs untuned; it never fails to start for this.
+
+CPU affinity (``--cpu-affinity``) keeps a service's threads on the CPUs given. Putting the
+featurizer, stage 1 and the consumer of decisions on one core makes each hand-off a wake-up on
+the same core, with the caches the previous step just filled: on this VM it took the stage-1
+path's median from 0.81 to 0.72 ms (docs/pipeline.md). Any user may set it.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import os
 import struct
@@ -156,3 +163,86 @@ def latency_from_args(args: argparse.Namespace) -> int | None:
         return default_latency_us()
     except ValueError as exc:
         raise ConfigError(f"${ENV_CPU_DMA_LATENCY}: {exc}") from None
+
+
+def parse_cpus(text: str | list[int] | None) -> frozenset[int] | None:
+    """``"1"``, ``"0,2-3"`` or a list of ints -> a set of CPU numbers; empty/None -> None."""
+    if text is None:
+        return None
+    if isinstance(text, list):
+        items = [str(x) for x in text]
+    else:
+        items = [x.strip() for x in str(text).split(",") if x.strip()]
+    if not items:
+        return None
+    cpus: set[int] = set()
+    for item in items:
+        lo, sep, hi = item.partition("-")
+        try:
+            a = int(lo)
+            b = int(hi) if sep else a
+        except ValueError:
+            raise ValueError(f"CPU list must look like 1 or 0,2-3, got {text!r}") from None
+        if a < 0 or b < a:
+            raise ValueError(f"bad CPU range {item!r} in {text!r}")
+        cpus.update(range(a, b + 1))
+    return frozenset(cpus)
+
+
+def pin_process(cpus: frozenset[int] | None) -> bool:
+    """Move every thread of this process (Zenoh's included) onto ``cpus``; True when done.
+
+    Threads started later inherit the affinity of the thread that starts them. A CPU this
+    machine lacks is a :class:`ConfigError`; a refusal by the kernel is logged, not raised.
+    """
+    if not cpus:
+        return False
+    available = os.sched_getaffinity(0)
+    missing = sorted(set(cpus) - set(range(os.cpu_count() or 1)))
+    if missing:
+        raise ConfigError(f"--cpu-affinity: no CPU {missing} on this machine "
+                          f"(it has 0..{(os.cpu_count() or 1) - 1})")
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        tids = [0]
+    try:
+        for tid in tids:
+            with contextlib.suppress(ProcessLookupError):  # a thread that just ended
+                os.sched_setaffinity(tid, cpus)
+    except OSError as exc:
+        log.warning("could not pin to CPUs %s (allowed %s): %s", sorted(cpus),
+                    sorted(available), exc)
+        return False
+    log.info("pinned %d thread(s) to CPU(s) %s", len(tids), ",".join(map(str, sorted(cpus))))
+    return True
+
+
+def _cpus_arg(text: str) -> frozenset[int]:
+    try:
+        value = parse_cpus(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    if value is None:
+        raise argparse.ArgumentTypeError("give CPU numbers, e.g. 1 or 0,2-3")
+    return value
+
+
+def add_affinity_arg(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add ``--cpu-affinity CPUS``."""
+    parser.add_argument(
+        "--cpu-affinity", type=_cpus_arg, metavar="CPUS", default=None,
+        help="run this service's threads on these CPUs only, e.g. 1 or 0,2-3 (default: any)",
+    )
+    return parser
+
+
+def affinity_from_args(args: argparse.Namespace) -> frozenset[int] | None:
+    """``--cpu-affinity`` (or the ``cpu_affinity`` key of a ``--config`` file)."""
+    value = getattr(args, "cpu_affinity", None)
+    if value is None or isinstance(value, frozenset):
+        return value
+    try:
+        return parse_cpus(value)
+    except ValueError as exc:
+        raise ConfigError(f"--cpu-affinity: {exc}") from None

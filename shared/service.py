@@ -34,7 +34,7 @@ import zenoh
 from hexfault import keys
 from hexfault.closing import Closing
 from hexfault.messages import HEALTH_STATES, Health
-from hexfault.realtime import CpuLatencyHold
+from hexfault.realtime import CpuLatencyHold, pin_process
 
 #: Congestion control of every data-path put, query and reply (telemetry, features,
 #: escalations, decisions): a full Zenoh queue makes the put wait instead of dropping (the
@@ -113,6 +113,8 @@ class ServiceRuntime(Closing):
         cpu_dma_latency_us: hold this CPU wake-up latency limit, µs, from :meth:`start` to
             :meth:`close` (:class:`hexfault.realtime.CpuLatencyHold`); None holds nothing. The
             gauge ``cpu_latency_held`` (1 or 0) then shows in health whether it took effect.
+        cpu_affinity: pin every thread of the process to these CPUs at :meth:`start`
+            (:func:`hexfault.realtime.pin_process`); None leaves them free.
     """
 
     def __init__(
@@ -124,6 +126,7 @@ class ServiceRuntime(Closing):
         start: bool = True,
         stop: threading.Event | None = None,
         cpu_dma_latency_us: int | None = None,
+        cpu_affinity: frozenset[int] | None = None,
     ) -> None:
         if health_period_s <= 0:
             raise ValueError("health_period_s must be > 0")
@@ -148,6 +151,7 @@ class ServiceRuntime(Closing):
         self._bad_input_logged = 0.0
         self.cpu_dma_latency_us = cpu_dma_latency_us
         self._cpu_hold: CpuLatencyHold | None = None
+        self.cpu_affinity = cpu_affinity
         if start:
             self.start()
 
@@ -159,6 +163,8 @@ class ServiceRuntime(Closing):
         if self.cpu_dma_latency_us is not None and self._cpu_hold is None:
             self._cpu_hold = CpuLatencyHold(self.cpu_dma_latency_us)
             self.set("cpu_latency_held", int(self._cpu_hold.held))
+        if self.cpu_affinity:
+            self.set("cpu_pinned", int(pin_process(self.cpu_affinity)))
         self._publisher = self.session.declare_publisher(
             self.health_key, encoding=Health.encoding()
         )

@@ -256,9 +256,10 @@ def add_service_args(
     if model:
         parser.add_argument("--model", metavar="DIR", default=None, help="model bundle directory")
     add_zenoh_args(parser)
-    from hexfault.realtime import add_latency_arg  # late: realtime needs nothing of Zenoh
+    from hexfault.realtime import add_affinity_arg, add_latency_arg  # late: no Zenoh there
 
     add_latency_arg(parser)
+    add_affinity_arg(parser)
     return parser
 
 

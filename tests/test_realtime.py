@@ -138,3 +138,62 @@ def test_peers_behind_one_router_link_directly_and_clients_still_get_the_data():
             s.undeclare()
     # Exactly once each: the direct link and the router path do not both deliver.
     assert got == {"peer": 20, "client": 20}
+
+
+@pytest.mark.parametrize(("text", "want"), [("1", {1}), ("0,2-3", {0, 2, 3}), ([0, 1], {0, 1}),
+                                            ("", None), (None, None)])
+def test_parse_cpus(text, want):
+    got = realtime.parse_cpus(text)
+    assert (set(got) if got is not None else None) == want
+
+
+@pytest.mark.parametrize("text", ["x", "3-1", "-1", "1-"])
+def test_parse_cpus_rejects(text):
+    with pytest.raises(ValueError, match="CPU"):
+        realtime.parse_cpus(text)
+
+
+def test_pin_process_moves_every_thread_and_rejects_missing_cpus():
+    import threading
+
+    before = os.sched_getaffinity(0)
+    ready, done = threading.Event(), threading.Event()
+    t = threading.Thread(target=lambda: (ready.set(), done.wait(5)))
+    t.start()
+    ready.wait(5)
+    try:
+        assert realtime.pin_process(frozenset({0}))
+        for tid in os.listdir("/proc/self/task"):
+            assert os.sched_getaffinity(int(tid)) == {0}
+        with pytest.raises(ConfigError, match="no CPU"):
+            realtime.pin_process(frozenset({os.cpu_count() + 7}))
+        assert not realtime.pin_process(None)
+    finally:
+        done.set()
+        t.join()
+        for tid in os.listdir("/proc/self/task"):
+            os.sched_setaffinity(int(tid), before)
+
+
+def test_a_service_pins_itself_and_says_so_in_health(tmp_path):
+    """A real router process started with --cpu-affinity 0: all its threads stay on CPU 0."""
+    import subprocess
+
+    from conftest import PYTHON, stop_process, wait_port
+    port = free_port()
+    log = open(tmp_path / "router.log", "wb")  # noqa: SIM115
+    proc = subprocess.Popen([PYTHON, "-m", "hexfault.router", "--listen",
+                             f"tcp/127.0.0.1:{port}", "--cpu-affinity", "0",
+                             "--log-level", "INFO"], stdout=log, stderr=log)
+    try:
+        wait_port(port, proc=proc)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and "pinned" not in (tmp_path / "router.log").read_text():
+            time.sleep(0.05)
+        tids = os.listdir(f"/proc/{proc.pid}/task")
+        assert len(tids) > 1  # Zenoh's threads too, not just the main one
+        for tid in tids:
+            assert os.sched_getaffinity(int(tid)) == {0}
+    finally:
+        assert stop_process(proc) == 0
+    assert "pinned" in (tmp_path / "router.log").read_text()

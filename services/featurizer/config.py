@@ -32,6 +32,7 @@ class FeaturizerConfig:
         health_period_s: health publication period, s.
         cpu_dma_latency_us: CPU wake-up latency limit held while running, µs
             (:mod:`hexfault.realtime`); None: not held.
+        cpu_affinity: CPUs the service's threads run on; None: any.
     """
 
     source: str = "zenoh"
@@ -47,3 +48,4 @@ class FeaturizerConfig:
     expect_within_s: float = 5.0
     health_period_s: float = 1.0
     cpu_dma_latency_us: int | None = None
+    cpu_affinity: frozenset[int] | None = None

@@ -40,7 +40,7 @@ from hexfault.featurize import FEATURE_SETS, StreamingFeaturizer, columns_of
 from hexfault.featurizer.config import DEFAULT_RATE_HZ, FeaturizerConfig
 from hexfault.messages import Features, Telemetry
 from hexfault.pipeline_cli import ZenohOptions, default_instance
-from hexfault.realtime import latency_from_args
+from hexfault.realtime import affinity_from_args, latency_from_args
 from hexfault.service import BLOCK, ServiceRuntime, direct, freeze_startup_objects
 from hexfault.telemetry import TelemetrySample
 
@@ -250,7 +250,8 @@ def main(config: FeaturizerConfig) -> int:
     zc = config.zenoh.to_config()
     with zconf.open_session(zc) as session:
         rt = ServiceRuntime(SERVICE, config.instance, session, config.health_period_s,
-                            cpu_dma_latency_us=config.cpu_dma_latency_us)
+                            cpu_dma_latency_us=config.cpu_dma_latency_us,
+                            cpu_affinity=config.cpu_affinity)
         try:
             rt.install_signal_handlers()
             if config.feature_set == "extended":
@@ -371,4 +372,5 @@ def config_from_args(
         instance=instance, zenoh=ZenohOptions.from_args(args),
         expect_within_s=args.expect_within, health_period_s=args.health_period,
         cpu_dma_latency_us=latency_from_args(args),
+        cpu_affinity=affinity_from_args(args),
     )

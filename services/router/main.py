@@ -13,7 +13,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hexfault import keys, zconf
-from hexfault.realtime import add_latency_arg, latency_from_args
+from hexfault.realtime import (
+    add_affinity_arg,
+    add_latency_arg,
+    affinity_from_args,
+    latency_from_args,
+)
 from hexfault.service import ServiceRuntime, install_signal_handlers
 
 log = logging.getLogger("hexfault.router")
@@ -31,6 +36,7 @@ class RouterConfig:
         health_period_s: health publication period, s.
         cpu_dma_latency_us: CPU wake-up latency limit held while running, µs
             (:mod:`hexfault.realtime`); None: not held.
+        cpu_affinity: CPUs the router's threads run on; None: any.
     """
 
     listen: list[str] | None = None
@@ -39,6 +45,7 @@ class RouterConfig:
     name: str = "edge"
     health_period_s: float = 1.0
     cpu_dma_latency_us: int | None = None
+    cpu_affinity: frozenset[int] | None = None
 
 
 def main(config: RouterConfig) -> int:
@@ -54,7 +61,8 @@ def main(config: RouterConfig) -> int:
     install_signal_handlers(stop)
     with zconf.open_session(zc) as session:
         with ServiceRuntime("router", config.name, session, config.health_period_s,
-                            stop=stop, cpu_dma_latency_us=config.cpu_dma_latency_us) as rt:
+                            stop=stop, cpu_dma_latency_us=config.cpu_dma_latency_us,
+                            cpu_affinity=config.cpu_affinity) as rt:
             # "listening" is printed to stderr once the session is open: tests and `hexfault up`
             # wait for the TCP port instead of parsing logs.
             log.info("router %s listening on %s, linked to %s", config.name,
@@ -92,6 +100,7 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     parser.add_argument("--health-period", type=float, default=1.0, metavar="S",
                         help="health publication period, s (default 1)")
     add_latency_arg(parser)
+    add_affinity_arg(parser)
     return parser
 
 
@@ -102,4 +111,5 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         listen=args.listen, connect=args.connect, zenoh_config=args.zenoh_config,
         name=args.name, health_period_s=args.health_period,
         cpu_dma_latency_us=latency_from_args(args),
+        cpu_affinity=affinity_from_args(args),
     )

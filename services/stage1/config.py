@@ -28,6 +28,7 @@ class Stage1Config:
             (any still open then gets its degraded stage-1 answer).
         cpu_dma_latency_us: CPU wake-up latency limit held while running, µs
             (:mod:`hexfault.realtime`); None: not held.
+        cpu_affinity: CPUs the service's threads run on; None: any.
     """
 
     model: str | Path
@@ -39,3 +40,4 @@ class Stage1Config:
     health_period_s: float = 1.0
     drain_timeout_s: float = 1.0
     cpu_dma_latency_us: int | None = None
+    cpu_affinity: frozenset[int] | None = None

@@ -37,7 +37,7 @@ from hexfault.bundle import Stage1Decision, Stage1Model, load_stage1
 from hexfault.errors import ConfigError, PayloadError
 from hexfault.messages import Decision, Escalation, Features, Stage2Reply, decision_for
 from hexfault.pipeline_cli import ZenohOptions, default_instance
-from hexfault.realtime import latency_from_args
+from hexfault.realtime import affinity_from_args, latency_from_args
 from hexfault.service import BLOCK, ServiceRuntime, direct, freeze_startup_objects
 from hexfault.stage1.config import DEFAULT_STAGE2_TIMEOUT_S, Stage1Config
 
@@ -328,7 +328,8 @@ def main(config: Stage1Config) -> int:
     zc = config.zenoh.to_config()
     with zconf.open_session(zc) as session:
         rt = ServiceRuntime(SERVICE, config.instance, session, config.health_period_s,
-                            start=False, cpu_dma_latency_us=config.cpu_dma_latency_us)
+                            start=False, cpu_dma_latency_us=config.cpu_dma_latency_us,
+                            cpu_affinity=config.cpu_affinity)
         try:
             rt.install_signal_handlers()
             # Warm the (possibly compiled) forest up before any feature vector arrives.
@@ -453,4 +454,5 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         zenoh=ZenohOptions.from_args(args), stage2_timeout_s=args.stage2_timeout,
         expect_within_s=args.expect_within, health_period_s=args.health_period,
         drain_timeout_s=args.drain_timeout, cpu_dma_latency_us=latency_from_args(args),
+        cpu_affinity=affinity_from_args(args),
     )

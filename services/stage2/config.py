@@ -20,6 +20,7 @@ class Stage2Config:
         drain_timeout_s: on SIGINT/SIGTERM, wait at most this long for queries in progress, s.
         cpu_dma_latency_us: CPU wake-up latency limit held while running, µs
             (:mod:`hexfault.realtime`); None: not held.
+        cpu_affinity: CPUs the service's threads run on; None: any.
     """
 
     model: str | Path
@@ -28,3 +29,4 @@ class Stage2Config:
     health_period_s: float = 1.0
     drain_timeout_s: float = 2.0
     cpu_dma_latency_us: int | None = None
+    cpu_affinity: frozenset[int] | None = None

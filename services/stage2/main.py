@@ -25,7 +25,7 @@ from hexfault.bundle import Stage2Model, load_stage2
 from hexfault.errors import ConfigError, PayloadError
 from hexfault.messages import Escalation, Stage2Reply
 from hexfault.pipeline_cli import ZenohOptions, default_instance
-from hexfault.realtime import latency_from_args
+from hexfault.realtime import affinity_from_args, latency_from_args
 from hexfault.service import BLOCK, ServiceRuntime, direct, freeze_startup_objects
 from hexfault.stage2.config import Stage2Config
 
@@ -130,7 +130,8 @@ def main(config: Stage2Config) -> int:
     zc = config.zenoh.to_config()
     with zconf.open_session(zc) as session:
         rt = ServiceRuntime(SERVICE, config.instance, session, config.health_period_s,
-                            start=False, cpu_dma_latency_us=config.cpu_dma_latency_us)
+                            start=False, cpu_dma_latency_us=config.cpu_dma_latency_us,
+                            cpu_affinity=config.cpu_affinity)
         try:
             rt.install_signal_handlers()
             worker = Stage2Worker(model, rt, config.instance)
@@ -191,4 +192,5 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         health_period_s=args.health_period,
         drain_timeout_s=args.drain_timeout,
         cpu_dma_latency_us=latency_from_args(args),
+        cpu_affinity=affinity_from_args(args),
     )
