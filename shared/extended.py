@@ -98,10 +98,11 @@ DEFAULT_WINDOW_CYCLES = 2
 
 
 def warm_up() -> None:
-    """Compile (or load from numba's cache) the kernel now, not on the first live window."""
+    """Compile (or load from numba's cache) the kernels now, not on the first live window."""
     w = np.zeros((3, len(BLOCK_FIELDS)), dtype=np.float64)
     w[:, _F["t"]] = (0.0, 0.02, 0.04)
     _features_of_window(w, DEFAULT_WINDOW_CYCLES)
+    window_start(w[:, _F["gait_phase"]], DEFAULT_WINDOW_CYCLES)  # a column: a strided view
 
 
 def window_start(phase: np.ndarray, window_cycles: int) -> int | None:
@@ -109,8 +110,18 @@ def window_start(phase: np.ndarray, window_cycles: int) -> int | None:
     window is every sample after it), or ``None`` when ``phase`` does not cover that many
     cycles (or has NaN inside them).
 
-    Only the trailing samples are looked at, so a longer history gives the same answer.
+    Only the trailing samples are looked at, so a longer history gives the same answer. The
+    compiled kernel (:func:`hexfault.extended_numba.window_start`) walks back only as far as
+    it must; :func:`_window_start_numpy` is the same rule in numpy and gives the same index.
     """
+    if _nb is not None and phase.dtype == np.float64:
+        k = _nb.window_start(phase, float(window_cycles))
+        return None if k < 0 else int(k)
+    return _window_start_numpy(phase, window_cycles)
+
+
+def _window_start_numpy(phase: np.ndarray, window_cycles: int) -> int | None:
+    """:func:`window_start` in numpy (the reference, and the fallback without numba)."""
     n = phase.size
     if n < 2:
         return None

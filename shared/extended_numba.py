@@ -1,4 +1,5 @@
-"""Compiled kernel of :mod:`hexfault.extended` (numba, ``cache=True``): the 9-signal statistics.
+"""Compiled kernels of :mod:`hexfault.extended` (numba, ``cache=True``): the 9-signal statistics
+and the start of the window.
 
 It computes exactly what :func:`hexfault.extended._features_of_window_numpy` computes, bit for
 bit: the same elementwise operations in the same order, and sums done with numpy's own pairwise
@@ -180,3 +181,28 @@ def signal_stats(
             for j in range(m):
                 p[j] = d[j] * basis[b, j]
             out[10 * r + 2 + b] = 2.0 * (_sum(p) / m)
+
+
+@njit(**_OPTS)
+def window_start(phase: np.ndarray, window_cycles: float) -> int:  # pragma: no cover - compiled
+    """:func:`hexfault.extended.window_start`, or -1 for None: the same index, bit for bit.
+
+    numpy's version takes the wrapped phase steps newest first and their running sum
+    (``np.cumsum``, a plain left-to-right sum); this adds the same steps in the same order and
+    stops at the first sum that reaches ``window_cycles``, or at the first non-finite one
+    (numpy cuts the sums there). Starting from ``0.0`` changes no sum: ``0.0 + x == x``, and
+    a ``-0.0`` turned ``0.0`` compares the same.
+    """
+    n = phase.shape[0]
+    if n < 2:
+        return -1
+    acc = 0.0
+    for j in range(n - 2, -1, -1):
+        d = phase[j + 1] - phase[j]
+        d = d - np.floor(d + 0.5)  # wrap into [-0.5, 0.5)
+        acc += d
+        if not np.isfinite(acc):
+            return -1
+        if acc >= window_cycles:
+            return j
+    return -1

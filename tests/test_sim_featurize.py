@@ -223,3 +223,37 @@ def test_compiled_window_equals_numpy_window_bit_for_bit(block, m: int) -> None:
     got = extended._features_of_window(w, 2)
     want = extended._features_of_window_numpy(w, 2)
     assert np.array_equal(got, want, equal_nan=True)
+
+
+def test_compiled_window_start_equals_numpy_reference() -> None:
+    """The compiled window start walks back only as far as needed; numpy takes every step.
+
+    Same index (or None) on real gait phases of every class, on strided column views as the
+    live featurizer passes them, and on phases with NaN, infinities and jumps.
+    """
+    from hexfault import extended
+
+    if extended._nb is None:
+        pytest.skip("numba not installed")
+    rng = np.random.default_rng(0)
+    cases: list[np.ndarray] = []
+    for _ in range(200):
+        n = int(rng.integers(0, 400))
+        ph = np.cumsum(rng.uniform(0.0, 0.05, n)) % 1.0
+        if n and rng.random() < 0.3:
+            ph[rng.integers(0, n)] = rng.choice([np.nan, np.inf, -np.inf])
+        if n and rng.random() < 0.2:
+            ph[rng.integers(0, n):] += rng.uniform(-3, 3)  # a jump
+        cases.append(ph)
+    block = np.zeros((500, len(extended.BLOCK_FIELDS)))
+    block[:, extended._F["gait_phase"]] = (np.arange(500) * 0.013) % 1.0
+    cases += [block[:k, extended._F["gait_phase"]] for k in (0, 1, 2, 100, 200, 500)]
+    found = 0
+    for ph in cases:
+        for cycles in (1, 2, 3):
+            got = extended.window_start(ph, cycles)
+            with np.errstate(invalid="ignore"):
+                want = extended._window_start_numpy(ph, cycles)
+            assert got == want, (ph, cycles)
+            found += got is not None
+    assert found > 100  # most cases do hold a window: the test compares real indices
