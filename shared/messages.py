@@ -179,6 +179,17 @@ def _field_names(cls: type) -> tuple[str, ...]:
     return names
 
 
+_KIND_KEYS: dict[type, frozenset[str]] = {}
+
+
+def _kind_keys(cls: type[Message]) -> frozenset[str]:
+    """The field names of ``cls.KINDS`` as a set, cached."""
+    keys = _KIND_KEYS.get(cls)
+    if keys is None:
+        keys = _KIND_KEYS[cls] = frozenset(cls.KINDS)
+    return keys
+
+
 def _check(schema: str, name: str, kind: str, value: Any) -> Any:
     """Validate one field value of ``kind`` and return it normalised (ints to float etc.)."""
     return _VALIDATORS[kind](schema, name, value)
@@ -241,14 +252,17 @@ class Message:
             if isinstance(schema, str) and schema.rsplit("/", 1)[0] == cls.SCHEMA.rsplit("/", 1)[0]:
                 raise PayloadError(f"unknown schema version {schema!r} (expected {cls.SCHEMA!r})")
             raise PayloadError(f"expected schema {cls.SCHEMA!r}, got {schema!r}")
-        missing = [n for n in cls.KINDS if n not in d]
-        if missing:
-            raise PayloadError(f"{cls.SCHEMA}: missing field(s) {', '.join(missing)}")
-        extra = [str(k) for k in d if k != "schema" and k not in cls.KINDS]
-        if extra:
+        fields = dict(d)
+        del fields["schema"]
+        # One set comparison in C for the common case; the lists below only name the culprits.
+        if fields.keys() != _kind_keys(cls):
+            missing = [n for n in cls.KINDS if n not in d]
+            if missing:
+                raise PayloadError(f"{cls.SCHEMA}: missing field(s) {', '.join(missing)}")
+            extra = [str(k) for k in d if k != "schema" and k not in cls.KINDS]
             raise PayloadError(f"{cls.SCHEMA}: unknown field(s) {', '.join(sorted(extra))}")
         try:
-            return cls(**{n: d[n] for n in cls.KINDS})
+            return cls(**fields)
         except TypeError as exc:  # pragma: no cover - KINDS and fields disagree
             raise PayloadError(f"{cls.SCHEMA}: {exc}") from exc
 
