@@ -38,8 +38,8 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_inference.py
 	$(BIN)/python benchmarks/bench_sim.py
 	$(BIN)/python benchmarks/bench_method.py
-	$(BIN)/python benchmarks/bench_pipeline.py
-	$(BIN)/python benchmarks/bench_pipeline.py --shared --out benchmarks/results/pipeline_shared.json
+	$(BIN)/python benchmarks/bench_hops.py
+	PYTHON=$(BIN)/python benchmarks/pipeline_matrix.sh
 	$(BIN)/python benchmarks/bench_extended.py
 
 clean:
