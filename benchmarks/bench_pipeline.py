@@ -353,8 +353,11 @@ def run(args: argparse.Namespace) -> dict[str, object]:
         mine = [x for x in rows if x[0] == r]
         seqs = [x[1] for x in mine]
         if args.shared:
-            # Shared services count all robots together: check the totals below instead.
-            fz, s1 = {}, {}
+            # Shared services count each robot under "received:<robot>", "published:<robot>".
+            fz_all = health.get(keys.health("featurizer", "all"), {}).get("counters", {})
+            s1_all = health.get(keys.health("stage1", "all"), {}).get("counters", {})
+            fz = {k: fz_all.get(f"{k}:{r}") for k in ("received", "published")}
+            s1 = {k: s1_all.get(f"{k}:{r}") for k in ("received", "published")}
         else:
             fz = health.get(keys.health("featurizer", r), {}).get("counters", {})
             s1 = health.get(keys.health("stage1", r), {}).get("counters", {})
@@ -395,8 +398,9 @@ def run(args: argparse.Namespace) -> dict[str, object]:
         s1 = health.get(keys.health("stage1", "all"), {}).get("counters", {})
         n_dec = sum(v["decisions_received"] for v in per_robot.values())
         n_unique = sum(v["unique_seqs"] for v in per_robot.values())
-        no_loss = (fz.get("received") == sum(sent.values()) and fz.get("published")
-                   == s1.get("received") == s1.get("published") == n_dec == n_unique)
+        no_loss = no_loss and (fz.get("received") == sum(sent.values()) and fz.get("published")
+                               == s1.get("received") == s1.get("published") == n_dec
+                               == n_unique)
         totals = {"featurizer": fz, "stage1": s1, "decisions_received": n_dec}
     else:
         totals = None

@@ -67,6 +67,11 @@ def freeze_startup_objects() -> None:
     gc.freeze()
 
 
+#: Prefixes of the per-robot counters of a featurizer or stage 1 that serves several robots:
+#: ``received:<robot>`` and ``published:<robot>`` (docs/interfaces.md).
+PER_ROBOT_RECEIVED = "received:"
+PER_ROBOT_PUBLISHED = "published:"
+
 STANDARD_COUNTERS: tuple[str, ...] = (
     "received", "published", "escalated", "degraded", "dropped_bad_input", "queue_depth",
 )

@@ -253,3 +253,45 @@ def test_evaluate_reads_a_real_mcap(tmp_path):
     assert rep.false_alarm_episodes == 0
     js = rep.to_json()
     assert js["robots"][0]["onsets"][0]["joint"] == 11
+
+
+def test_a_gate_for_several_robots_counts_each_robot(model_dir):
+    """received = decided must be checkable per robot when one stage 1 serves many."""
+    path, rows = model_dir
+    rig = Rig(path, theta=0.0)  # robots=frozenset(): any robot, so per-robot counters
+    for seq in range(3):
+        rig.feed(rows[seq], seq=seq, robot="r1")
+    rig.feed(rows[0], seq=0, robot="r2")
+    c = rig.rt.counters
+    assert (c["received:r1"], c["published:r1"], c["received:r2"], c["published:r2"]) == \
+        (3, 3, 1, 1)
+    assert c["received"] == c["published"] == 4
+    one = Gate(rig.model, ServiceRuntime("stage1", "one", session=None, start=False),
+               lambda d: None, lambda *a: None, lambda: True, robots=frozenset({"r1"}))
+    f = Features(robot="r1", t=0.1, seq=1, feature_set="paper", values=list(map(float, rows[0])),
+                 t_ingest_ns=1)
+    one.on_features("hexfault/r1/features", f.to_bytes())
+    assert not [k for k in one.rt.counters if ":" in k]  # one robot: the totals say it all
+
+
+def test_a_featurizer_for_several_robots_counts_each_robot():
+    """The featurizer's per-robot counters, on a real (peer, listen-only) Zenoh session."""
+    from conftest import free_port
+    from hexfault import zconf
+    from hexfault.featurizer.config import FeaturizerConfig
+    from hexfault.featurizer.main import Featurizer
+
+    cfg = FeaturizerConfig(feature_set="paper", sample_interval_s=0.1, rate_hz=10.0)
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    with zconf.open_session(zconf.make_config(mode="peer", listen=[ep])) as session:
+        rt = ServiceRuntime("featurizer", "t", session, start=False)
+        fz = Featurizer(cfg, session, rt)
+        for s in _walk(51):
+            fz.on_sample(s, 1, "test")
+        for s in _walk(26, robot="r2"):
+            fz.on_sample(s, 1, "test")
+        c = dict(rt.counters)
+        rt.close()
+    assert (c["received:r1"], c["received:r2"]) == (51, 26)
+    assert c["published:r1"] == 10 and c["published:r2"] == 5
+    assert c["published"] == c["published:r1"] + c["published:r2"]

@@ -41,7 +41,14 @@ from hexfault.featurizer.config import DEFAULT_RATE_HZ, FeaturizerConfig
 from hexfault.messages import Features, Telemetry
 from hexfault.pipeline_cli import ZenohOptions, default_instance
 from hexfault.realtime import affinity_from_args, latency_from_args
-from hexfault.service import BLOCK, ServiceRuntime, direct, freeze_startup_objects
+from hexfault.service import (
+    BLOCK,
+    PER_ROBOT_PUBLISHED,
+    PER_ROBOT_RECEIVED,
+    ServiceRuntime,
+    direct,
+    freeze_startup_objects,
+)
 from hexfault.telemetry import TelemetrySample
 
 log = logging.getLogger("hexfault.featurizer")
@@ -123,6 +130,9 @@ class Featurizer:
         self._telemetry_pubs: dict[str, zenoh.Publisher] = {}
         self._lock = threading.Lock()
         self.robots = frozenset(config.robots)
+        # Serving several robots, count per robot too ("received:r1", "published:r1"), so
+        # received = decided can be checked per robot, not only in total.
+        self.per_robot = len(self.robots) != 1
         self.rt.set("restarts", 0)  # a gauge from the start, raised when a history restarts
 
     def _stream(self, robot: str) -> RobotStream:
@@ -158,6 +168,8 @@ class Featurizer:
         if self.robots and sample.robot not in self.robots:
             rt.incr("dropped_other_robot")
             return
+        if self.per_robot:
+            rt.incr(f"{PER_ROBOT_RECEIVED}{sample.robot}")
         stream = self._stream(sample.robot)
         restarts = stream.restarts
         try:
@@ -180,6 +192,8 @@ class Featurizer:
             log.warning("could not publish features of %s: %s", sample.robot, exc)
             return
         rt.incr("published")
+        if self.per_robot:
+            rt.incr(f"{PER_ROBOT_PUBLISHED}{sample.robot}")
 
     def on_zenoh(self, sample: zenoh.Sample) -> None:
         """Subscriber callback for ``hexfault/<robot>/telemetry``."""

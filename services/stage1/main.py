@@ -38,7 +38,14 @@ from hexfault.errors import ConfigError, PayloadError
 from hexfault.messages import Decision, Escalation, Features, Stage2Reply, decision_for
 from hexfault.pipeline_cli import ZenohOptions, default_instance
 from hexfault.realtime import affinity_from_args, latency_from_args
-from hexfault.service import BLOCK, ServiceRuntime, direct, freeze_startup_objects
+from hexfault.service import (
+    BLOCK,
+    PER_ROBOT_PUBLISHED,
+    PER_ROBOT_RECEIVED,
+    ServiceRuntime,
+    direct,
+    freeze_startup_objects,
+)
 from hexfault.stage1.config import DEFAULT_STAGE2_TIMEOUT_S, Stage1Config
 
 log = logging.getLogger("hexfault.stage1")
@@ -110,6 +117,8 @@ class Gate:
         self._pending: dict[int, _Pending] = {}
         self._ids = itertools.count()
         self._warn = _RateLimitedLog()
+        # Serving several robots, count per robot too ("received:r1", "published:r1").
+        self.per_robot = len(robots) != 1
 
     # -- input ---------------------------------------------------------------------------
     def on_features(self, key: str, payload: object) -> None:
@@ -127,6 +136,8 @@ class Gate:
         if self.robots and feats.robot not in self.robots:
             rt.incr("dropped_other_robot")
             return
+        if self.per_robot:
+            rt.incr(f"{PER_ROBOT_RECEIVED}{feats.robot}")
         m = self.model
         if feats.feature_set != m.feature_set or len(feats.values) != m.n_features:
             rt.incr("dropped_mismatch")
@@ -265,6 +276,8 @@ class Gate:
             self._warn.warn("pub", "could not publish a decision: %s", exc)
             return
         rt.incr("published")
+        if self.per_robot:
+            rt.incr(f"{PER_ROBOT_PUBLISHED}{feats.robot}")
         rt.incr(f"decided_stage{stage}")
         if reason:
             rt.incr("degraded")
