@@ -143,10 +143,13 @@ def test_stage2_killed_then_replaced(small_model, router_proc, tmp_path):
             time.sleep(0.3)  # stage 1's liveliness subscriber sees the new token
             _feed(session, rows, range(300, 450))
             assert _wait_for(lambda: len(col.decisions) >= 450)
-            time.sleep(0.5)
-            c2 = col.counters("stage2", "w2")
         finally:
             assert stop_process(w2) == 0
+        # The worker's last health, published as it stops, has its final counters (a periodic
+        # one read earlier could be a reply behind).
+        assert _wait_for(lambda: col.health.get(keys.health("stage2", "w2")) is not None
+                         and col.health[keys.health("stage2", "w2")].state == "stopped")
+        c2 = col.counters("stage2", "w2")
         assert stop_process(s1) == 0
         time.sleep(0.3)
         c1 = col.counters("stage1", "r1")
