@@ -4,6 +4,26 @@ from __future__ import annotations
 
 import argparse
 import math
+from collections.abc import Callable
+from typing import TypeVar
+
+T = TypeVar("T")
+
+
+def from_parser(parse: Callable[[str], T | None], hint: str) -> Callable[[str], T]:
+    """An argparse ``type=`` from a parser that raises ``ValueError`` or gives None (empty):
+    the ``ValueError``'s text becomes argparse's error, None becomes ``hint``."""
+
+    def convert(text: str) -> T:
+        try:
+            value = parse(text)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+        if value is None:
+            raise argparse.ArgumentTypeError(hint)
+        return value
+
+    return convert
 
 
 def positive_int(text: str) -> int:

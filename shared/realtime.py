@@ -27,9 +27,8 @@ import contextlib
 import logging
 import os
 import struct
-from collections.abc import Callable
-from typing import TypeVar
 
+from hexfault.argtypes import from_parser
 from hexfault.closing import Closing
 from hexfault.errors import ConfigError
 
@@ -40,7 +39,6 @@ ENV_CPU_DMA_LATENCY = "HEXFAULT_CPU_DMA_LATENCY_US"
 """Environment variable giving the default of ``--cpu-dma-latency`` (µs), e.g. from
 ``deploy/hexfault.env``."""
 MAX_LATENCY_US = 2_000_000_000  # the kernel's limit fits an s32
-T = TypeVar("T")
 
 
 def parse_latency_us(text: str | int | None) -> int | None:
@@ -134,22 +132,7 @@ def current_limit_us(path: str = CPU_DMA_LATENCY) -> int | None:
         return None
 
 
-def _arg_type(parse: Callable[[str], T | None], hint: str) -> Callable[[str], T]:
-    """An argparse ``type=`` from a parser that raises ``ValueError`` or gives None (empty)."""
-
-    def convert(text: str) -> T:
-        try:
-            value = parse(text)
-        except ValueError as exc:
-            raise argparse.ArgumentTypeError(str(exc)) from None
-        if value is None:
-            raise argparse.ArgumentTypeError(hint)
-        return value
-
-    return convert
-
-
-_latency_arg = _arg_type(parse_latency_us, "give a number of µs, e.g. 0")
+_latency_arg = from_parser(parse_latency_us, "give a number of µs, e.g. 0")
 
 
 def add_latency_arg(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -230,7 +213,7 @@ def pin_process(cpus: frozenset[int] | None) -> bool:
     return True
 
 
-_cpus_arg = _arg_type(parse_cpus, "give CPU numbers, e.g. 1 or 0,2-3")
+_cpus_arg = from_parser(parse_cpus, "give CPU numbers, e.g. 1 or 0,2-3")
 
 
 def add_affinity_arg(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
