@@ -192,7 +192,6 @@ def pin_process(cpus: frozenset[int] | None) -> bool:
     """
     if not cpus:
         return False
-    available = os.sched_getaffinity(0)
     missing = sorted(set(cpus) - set(range(os.cpu_count() or 1)))
     if missing:
         raise ConfigError(f"--cpu-affinity: no CPU {missing} on this machine "
@@ -207,7 +206,7 @@ def pin_process(cpus: frozenset[int] | None) -> bool:
                 os.sched_setaffinity(tid, cpus)
     except OSError as exc:
         log.warning("could not pin to CPUs %s (allowed %s): %s", sorted(cpus),
-                    sorted(available), exc)
+                    sorted(os.sched_getaffinity(0)), exc)
         return False
     log.info("pinned %d thread(s) to CPU(s) %s", len(tids), ",".join(map(str, sorted(cpus))))
     return True
@@ -223,6 +222,11 @@ def add_affinity_arg(parser: argparse.ArgumentParser) -> argparse.ArgumentParser
         help="run this service's threads on these CPUs only, e.g. 1 or 0,2-3 (default: any)",
     )
     return parser
+
+
+def add_realtime_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add ``--cpu-dma-latency`` and ``--cpu-affinity`` (every long-running service has both)."""
+    return add_affinity_arg(add_latency_arg(parser))
 
 
 def affinity_from_args(args: argparse.Namespace) -> frozenset[int] | None:

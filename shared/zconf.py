@@ -256,10 +256,9 @@ def add_service_args(
     if model:
         parser.add_argument("--model", metavar="DIR", default=None, help="model bundle directory")
     add_zenoh_args(parser)
-    from hexfault.realtime import add_affinity_arg, add_latency_arg  # late: no Zenoh there
+    from hexfault.realtime import add_realtime_args  # late: realtime needs nothing of Zenoh
 
-    add_latency_arg(parser)
-    add_affinity_arg(parser)
+    add_realtime_args(parser)
     return parser
 
 

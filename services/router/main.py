@@ -13,12 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hexfault import keys, zconf
-from hexfault.realtime import (
-    add_affinity_arg,
-    add_latency_arg,
-    affinity_from_args,
-    latency_from_args,
-)
+from hexfault.realtime import add_realtime_args, affinity_from_args, latency_from_args
 from hexfault.service import ServiceRuntime, install_signal_handlers
 
 log = logging.getLogger("hexfault.router")
@@ -99,8 +94,7 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
                         help="instance name in health/liveliness keys (default edge)")
     parser.add_argument("--health-period", type=float, default=1.0, metavar="S",
                         help="health publication period, s (default 1)")
-    add_latency_arg(parser)
-    add_affinity_arg(parser)
+    add_realtime_args(parser)
     return parser
 
 
