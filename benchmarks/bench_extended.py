@@ -6,12 +6,14 @@ Writes ``benchmarks/results/extended.json``. Run: ``.venv/bin/python benchmarks/
    random heading, gait +-20 %, rough terrain in 40 % of runs, mid-walk ``locked`` onset, sensor
    noise) with its full-rate telemetry, through :func:`hexfault.simulator.dataset.
    simulate_dataset` (so the rows are exactly what ``hexfault simulate`` writes).
-2. For each split seed, hold out whole runs with :func:`hexfault.evaluation.split` (``group``:
-   20 % of each class's runs) and fit TSRF (``hexfault.models.make_model("TSRF")``) on the
+2. For each split seed, hold out whole runs with :func:`hexfault.method.evaluation.split`
+(``group``:
+   20 % of each class's runs) and fit TSRF (``hexfault.method.baselines.make_model("TSRF")``) on the
    ``paper``, ``paper+physics`` and ``extended`` features of the training runs; score the held-out
-   runs' rows with :func:`hexfault.evaluation.metrics`.
+   runs' rows with :func:`hexfault.method.evaluation.metrics`.
 3. Detection latency, as the live pipeline would see it: replay every held-out faulty run's
-   telemetry through :class:`hexfault.featurize.StreamingFeaturizer` and decide at 10 Hz with
+   telemetry through :class:`hexfault.features.streaming.StreamingFeaturizer` and decide at 10 Hz
+   with
    the extended TSRF; the time from onset to the first decision naming the right joint, its
    median over runs (runs never named correctly are counted as missed), and false alarms
    (decisions naming a fault while the robot is healthy) per hour of healthy walking.
@@ -31,7 +33,7 @@ import numpy as np
 
 
 def _decisions_10hz(block: np.ndarray, model: object, every: int = 5) -> tuple[np.ndarray, ...]:
-    from hexfault.featurize import StreamingFeaturizer
+    from hexfault.features.streaming import StreamingFeaturizer
     from hexfault.telemetry import TelemetrySample
 
     f = StreamingFeaturizer("extended", 1.0)
@@ -59,11 +61,11 @@ def main() -> int:
     ap.add_argument("--keep", default=None, help="keep the generated CSV and raw .npz here")
     args = ap.parse_args()
 
-    from hexfault.dataset import write_csv
-    from hexfault.evaluation import machine_info, metrics, split
-    from hexfault.extended import EXTENDED_COLUMNS
-    from hexfault.features import feature_matrix
-    from hexfault.models import make_model
+    from hexfault.features.extended import EXTENDED_COLUMNS
+    from hexfault.method.baselines import make_model
+    from hexfault.method.dataset import feature_matrix, write_csv
+    from hexfault.method.evaluation import metrics, split
+    from hexfault.provenance import machine_info
     from hexfault.simulator.dataset import simulate_dataset
 
     workdir = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="hexfault-ext-"))
@@ -98,8 +100,8 @@ def main() -> int:
             "fault_mode": "locked",
             "simulate_wall_s": round(sim_wall, 1),
         },
-        "protocol": "group (hexfault.evaluation.split: 20% of each class's runs held out)",
-        "model": f"TSRF (hexfault.models.make_model('TSRF', n_estimators={args.trees}))",
+        "protocol": "group (hexfault.method.evaluation.split: 20% of each class's runs held out)",
+        "model": f"TSRF (hexfault.method.baselines.make_model('TSRF', n_estimators={args.trees}))",
         "n_extended_columns": len(EXTENDED_COLUMNS),
         "results": {},
     }

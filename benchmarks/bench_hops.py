@@ -4,7 +4,7 @@ A ping process sends 100-byte messages to an echo process and times each round t
 pause of 0, 2 or 20 ms between pings (20 ms is one 50 Hz telemetry period: the gap every
 per-robot process sees). Paths: through a router (both ends clients, as deployed) and peer to
 peer (a direct link). Each combination runs with the CPU wake-up latency left alone and held
-at 0 µs (``hexfault.realtime.CpuLatencyHold``), and with all processes free or all on CPU 0.
+at 0 µs (``hexfault.runtime.realtime.CpuLatencyHold``), and with all processes free or all on CPU 0.
 First, without Zenoh, the same small piece of code is timed back to back and after pauses.
 
     .venv/bin/python benchmarks/bench_hops.py [--pings 300] [--out benchmarks/results/hops.json]
@@ -40,7 +40,7 @@ def _free_port() -> int:
 
 
 def _config(role: str, endpoint: str):  # noqa: ANN202 - zenoh.Config
-    from hexfault import zconf
+    from hexfault.runtime import zconf
 
     if role == "router":
         return zconf.make_config(mode="router", listen=[endpoint])
@@ -101,7 +101,7 @@ def _summary(ms: list[float]) -> dict[str, float | int]:
 
 def run_one(path: str, pause_s: float, hold: bool, pin: bool, pings: int) -> dict[str, object]:
     """One combination: start the children, ping, stop them."""
-    from hexfault.realtime import CpuLatencyHold
+    from hexfault.runtime.realtime import CpuLatencyHold
 
     port = _free_port()
     ep = f"tcp/127.0.0.1:{port}"
@@ -144,7 +144,8 @@ def cold_compute(repeats: int = 200) -> list[dict[str, object]]:
     vector (msgpack + validation), and ``np.dot`` plus ``sum`` on 60 floats.
     """
     import numpy as np
-    from hexfault.messages import Features
+
+    from hexfault.runtime.messages import Features
 
     payload = Features(robot="b1", t=1.0, seq=1, feature_set="extended", values=[0.1] * 60,
                        t_ingest_ns=1).to_bytes()

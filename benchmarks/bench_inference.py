@@ -1,6 +1,6 @@
 """Compact forest evaluator vs scikit-learn: latency, batch speed, size, RSS (issue 5).
 
-Thin wrapper over ``hexfault bench inference`` (the code lives in ``hexfault.forest_bench``,
+Thin wrapper over ``hexfault bench inference`` (the code lives in ``hexfault.inference.bench``,
 since ``benchmarks/`` is not installed). Writes ``benchmarks/results/inference.json``::
 
     .venv/bin/python benchmarks/bench_inference.py [--trees 100] [any other flag of
@@ -13,15 +13,14 @@ import argparse
 import sys
 from pathlib import Path
 
-from hexfault import forest_cli
-from hexfault.cli import setup_logging
+from hexfault.cli import bench, setup_logging
 
 RESULTS = Path(__file__).resolve().parent / "results" / "inference.json"
 
 
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="bench_inference.py")
-    forest_cli.register(parser.add_subparsers(dest="command"))
+    bench.register(parser.add_subparsers(dest="command"))
     args = parser.parse_args(["bench", "inference", "--out", str(RESULTS), *argv])
     setup_logging("INFO")
     return int(args.func(args))

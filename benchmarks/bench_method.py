@@ -19,10 +19,12 @@ import time
 from pathlib import Path
 
 import numpy as np
-from hexfault.evaluation import machine_info, split
-from hexfault.features import OnlinePaperFeaturizer
-from hexfault.models import MODEL_NAMES, make_model, predict_gated
-from hexfault.synthetic import generate
+
+from hexfault.features.paper import OnlinePaperFeaturizer
+from hexfault.method.baselines import MODEL_NAMES, make_model, predict_gated
+from hexfault.method.evaluation import split
+from hexfault.method.synthetic import generate
+from hexfault.provenance import machine_info
 
 RESULTS = Path(__file__).resolve().parent / "results" / "method.json"
 

@@ -79,8 +79,9 @@ def _summary(ms: list[float]) -> dict[str, float | int | None]:
 def collector(endpoint: str, out: str, duration_s: float, mode: str = "client") -> int:
     """Child process: record every decision's arrival and the services' last health."""
     import zenoh
-    from hexfault import keys, zconf
-    from hexfault.messages import Decision, Health
+
+    from hexfault.runtime import keys, zconf
+    from hexfault.runtime.messages import Decision, Health
 
     rows: list[tuple[str, int, int, bool, int, float, int]] = []
     # Arrival stamped on Zenoh's receive thread, before any thread handoff: (key, bytes, ns).
@@ -198,11 +199,12 @@ def _machine() -> dict[str, object]:
 def run(args: argparse.Namespace) -> dict[str, object]:
     """Run the benchmark; return the results dict."""
     import zenoh
-    from hexfault import keys, zconf
-    from hexfault.default_model import ensure_default_model
-    from hexfault.launcher import LOW_LATENCY_ARGS
-    from hexfault.messages import Telemetry
-    from hexfault.realtime import current_limit_us
+
+    from hexfault.cli.default_model import ensure_default_model
+    from hexfault.cli.up import LOW_LATENCY_ARGS
+    from hexfault.runtime import keys, zconf
+    from hexfault.runtime.messages import Telemetry
+    from hexfault.runtime.realtime import current_limit_us
 
     model = Path(args.model) if args.model else ensure_default_model(progress=True)
     machine = _machine()  # before anything of ours runs: the load of the machine itself
@@ -474,10 +476,10 @@ def compute(args: argparse.Namespace) -> dict[str, object]:
     work on the machine), with the median pass too.
     """
     import hexfault
-    from hexfault.bundle import load_stage1, load_stage2
-    from hexfault.default_model import ensure_default_model
+    from hexfault.cli.default_model import ensure_default_model
     from hexfault.featurizer.main import RobotStream
-    from hexfault.messages import Telemetry
+    from hexfault.inference.bundle import load_stage1, load_stage2
+    from hexfault.runtime.messages import Telemetry
     from hexfault.stage1.main import Gate
     from hexfault.stage2.main import Stage2Worker
 

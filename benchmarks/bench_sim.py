@@ -75,7 +75,7 @@ def per_core(duration_s: float, terrain: str, repeats: int = 3) -> dict[str, obj
 
 def live_tick(duration_s: float) -> dict[str, float]:
     from hexfault.simulator.live import LiveSimConfig, run_live
-    from hexfault.simulator.mavlink_io import MavlinkSender
+    from hexfault.simulator.mavlink_out import MavlinkSender
     from hexfault.simulator.presets import run_config
 
     cfg = run_config("realistic", 7, 0, seed=1, duration_s=duration_s)

@@ -15,8 +15,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
 
 @dataclass(frozen=True, slots=True)
 class TelemetrySample:
@@ -55,8 +53,3 @@ def ned_to_paper(x: float, y: float, z: float) -> tuple[float, float, float]:
     """Map a NED position (m) to the paper's (X, Y, Z) with Y up (m)."""
     return x, -z, y
 
-
-def ned_to_paper_array(ned: np.ndarray) -> np.ndarray:
-    """Vectorised :func:`ned_to_paper` for an ``(n, 3)`` array of NED positions (m)."""
-    ned = np.asarray(ned, dtype=float)
-    return np.stack([ned[:, 0], -ned[:, 2], ned[:, 1]], axis=1)

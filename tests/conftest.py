@@ -95,7 +95,7 @@ def router() -> Iterator[Router]:
 @pytest.fixture
 def zsession() -> Iterator[Callable[..., object]]:
     """Factory ``zsession(endpoint, mode="client")`` of real Zenoh sessions, closed afterwards."""
-    from hexfault import zconf
+    from hexfault.runtime import zconf
 
     stack = contextlib.ExitStack()
 

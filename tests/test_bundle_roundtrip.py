@@ -11,8 +11,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hexfault import bundle as bundle_mod
-from hexfault.bundle import (
+
+from hexfault.errors import BundleError
+from hexfault.inference import bundle as bundle_mod
+from hexfault.inference.bundle import (
     BUNDLE_SCHEMA,
     BUNDLE_VERSION,
     Stage1Decision,
@@ -21,9 +23,9 @@ from hexfault.bundle import (
     load_stage2,
     save_bundle,
 )
-from hexfault.errors import BundleError
-from hexfault.forest import NUMBA_AVAILABLE
-from hexfault.models import TwoStageRandomForest, make_model, predict_gated
+from hexfault.inference.forest import NUMBA_AVAILABLE
+from hexfault.method.baselines import make_model, predict_gated
+from hexfault.method.tsrf import TwoStageRandomForest
 
 COLUMNS = [f"f{i}" for i in range(6)]
 
@@ -265,8 +267,8 @@ def test_fallback_when_numba_cannot_import(saved: Path, pipeline, tmp_path: Path
 import sys
 sys.modules["numba"] = None  # makes "import numba" raise ImportError
 import numpy as np
-from hexfault import forest
-from hexfault.bundle import load_bundle, load_stage1
+from hexfault.inference import forest
+from hexfault.inference.bundle import load_bundle, load_stage1
 assert not forest.NUMBA_AVAILABLE and forest.default_backend() == "numpy"
 b = load_bundle({str(saved)!r})
 X = np.load({str(tmp_path / 'x.npy')!r})
@@ -318,11 +320,11 @@ def test_stage_forest_fitted_on_a_subset_of_classes(tmp_path: Path) -> None:
 
 @pytest.mark.skipif(not NUMBA_AVAILABLE, reason="numba path only")
 def test_hot_path_takes_readonly_and_strided_rows_without_recompiling(saved: Path) -> None:
-    from hexfault import forest_numba
+    from hexfault.inference import _kernel
 
     s1, s2 = load_stage1(saved), load_stage2(saved)  # loading warms the kernels
-    n1 = len(forest_numba.scaled_proba_one.signatures)
-    n2 = len(forest_numba.stacked_proba_one.signatures)
+    n1 = len(_kernel.scaled_proba_one.signatures)
+    n2 = len(_kernel.stacked_proba_one.signatures)
     X, _ = _data(20, 6)
     ref = [s1.decide_one(x.copy()) for x in X]
     for i, x in enumerate(X):
@@ -334,8 +336,8 @@ def test_hot_path_takes_readonly_and_strided_rows_without_recompiling(saved: Pat
         ro_xs = np.frombuffer(d.xs.tobytes(), dtype=np.float64)
         ro_p1 = np.frombuffer(d.p1.tobytes(), dtype=np.float64)
         assert s2.decide_one(ro_xs, ro_p1) == s2.decide_one(d.xs, d.p1)
-    assert len(forest_numba.scaled_proba_one.signatures) == n1
-    assert len(forest_numba.stacked_proba_one.signatures) == n2
+    assert len(_kernel.scaled_proba_one.signatures) == n1
+    assert len(_kernel.stacked_proba_one.signatures) == n2
 
 
 def test_decide_one_is_thread_safe(saved: Path) -> None:
@@ -366,7 +368,7 @@ import sys
 for name in ("sklearn", "scipy"):
     sys.modules[name] = None  # any import of them now fails
 import numpy as np
-from hexfault.bundle import load_stage1, load_stage2
+from hexfault.inference.bundle import load_stage1, load_stage2
 d = load_stage1({str(saved)!r}).decide_one(np.ones(6))
 label, conf = load_stage2({str(saved)!r}).decide_one(d.xs, d.p1)
 assert not any(m.startswith(("sklearn", "scipy")) and sys.modules[m] is not None

@@ -11,11 +11,12 @@ from typing import Any
 
 import numpy as np
 import pytest
-from hexfault import zconf
+
 from hexfault.cli import build_parser
-from hexfault.dataset import write_csv
 from hexfault.errors import ConfigError
-from hexfault.synthetic import generate
+from hexfault.method.dataset import write_csv
+from hexfault.method.synthetic import generate
+from hexfault.runtime import zconf
 
 
 def test_help_lists_commands() -> None:

@@ -18,7 +18,8 @@ import numpy as np
 import pytest
 import zenoh
 from conftest import PYTHON, REPO, Router, free_port, stop_process, wait_port
-from hexfault import keys, messages, zconf
+
+from hexfault.runtime import keys, messages, zconf
 
 DEPLOY = REPO / "deploy"
 ZENOH_FILES = sorted((DEPLOY / "zenoh").glob("*.json5"))
@@ -74,7 +75,7 @@ def test_systemd_unit_commands_parse(unit):
             name = Path(resolved[i + 1]).name
             assert (DEPLOY / "zenoh" / name).is_file(), f"{unit.name}: {name} not in deploy/zenoh"
     service = resolved[0]
-    module = importlib.import_module(f"hexfault.{service}.main")
+    module = importlib.import_module(f"hexfault.{service}.cli")
     parser = module.build_parser()
     parser.exit_on_error = False
     parser.parse_args(resolved[1:])  # raises SystemExit on an unknown flag
@@ -208,7 +209,7 @@ def test_example_subscriber_needs_nothing_of_ours(router, zsession):
 
 @pytest.fixture(scope="module")
 def default_model() -> Path:
-    from hexfault.default_model import ensure_default_model
+    from hexfault.cli.default_model import ensure_default_model
 
     return ensure_default_model(progress=False)
 
@@ -216,8 +217,8 @@ def default_model() -> Path:
 def _real_vectors(model: Path) -> tuple[str, np.ndarray, np.ndarray, np.ndarray]:
     """Feature vectors of two short MuJoCo runs (healthy, then joint 3 locked mid-walk), in
     the default model's feature set, with the stage the bundle itself gives each one."""
-    from hexfault.bundle import load_bundle
-    from hexfault.features import feature_matrix
+    from hexfault.inference.bundle import load_bundle
+    from hexfault.method.dataset import feature_matrix
     from hexfault.simulator.dataset import rows_to_dataset, simulate_runs
     from hexfault.simulator.presets import run_specs
 

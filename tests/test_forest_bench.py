@@ -8,7 +8,9 @@ import json
 from pathlib import Path
 
 import pytest
-from hexfault import cli, forest_cli
+
+from hexfault import cli
+from hexfault.cli import bench
 
 REQUIRED = (
     "stage1_single_median_us",
@@ -26,12 +28,12 @@ REQUIRED = (
 def _parser() -> argparse.ArgumentParser:
     # Only this module's subcommands: the test must not depend on other engineers' modules.
     p = argparse.ArgumentParser(prog="hexfault")
-    forest_cli.register(p.add_subparsers(dest="command"))
+    bench.register(p.add_subparsers(dest="command"))
     return p
 
 
 def test_registered_in_the_dispatcher() -> None:
-    assert "hexfault.forest_cli" in cli.SUBCOMMAND_MODULES
+    assert cli.COMMANDS["bench"] == "hexfault.cli.bench"
 
 
 def test_bench_inference_json_end_to_end(tmp_path: Path, capsys) -> None:

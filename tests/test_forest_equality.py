@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hexfault import forest as forest_mod
-from hexfault.forest import CompactForest, round_down_float32
 from sklearn.ensemble import ExtraTreesClassifier, RandomForestClassifier
 from sklearn.tree import DecisionTreeClassifier
+
+from hexfault.inference import forest as forest_mod
+from hexfault.inference.forest import CompactForest, round_down_float32
 
 BACKENDS = ["numpy"] + (["numba"] if forest_mod.NUMBA_AVAILABLE else [])
 TOL = 1e-12  # documented bound; in practice the results are bitwise equal

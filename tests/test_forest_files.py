@@ -7,9 +7,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hexfault.errors import BundleError
-from hexfault.forest import ARRAY_NAMES, FOREST_FORMAT_VERSION, CompactForest, _sha256_file
 from sklearn.ensemble import RandomForestClassifier
+
+from hexfault.errors import BundleError
+from hexfault.inference.forest import ARRAY_NAMES, FOREST_FORMAT_VERSION, CompactForest
+from hexfault.provenance import sha256_file
 
 
 @pytest.fixture(scope="module")
@@ -92,7 +94,7 @@ def _rewrite(d: Path, name: str, arr: np.ndarray) -> None:
     p = d / f"f.{name}.npy"
     np.save(p, arr, allow_pickle=False)
     h = json.loads((d / "f.json").read_text())
-    h["arrays"][name].update(bytes=p.stat().st_size, sha256=_sha256_file(p),
+    h["arrays"][name].update(bytes=p.stat().st_size, sha256=sha256_file(p),
                              dtype=arr.dtype.str, shape=list(arr.shape))
     (d / "f.json").write_text(json.dumps(h))
 

@@ -7,8 +7,9 @@ import sys
 import time
 
 import pytest
-from hexfault import keys, messages
-from hexfault.recorder import mcapio
+
+from hexfault.recorder import writer
+from hexfault.runtime import keys, messages
 
 
 def _hexfault(*argv: str) -> subprocess.CompletedProcess:
@@ -24,7 +25,7 @@ def test_help(argv):
 
 
 def test_mcap_info_and_recover_via_cli(tmp_path):
-    w = mcapio.RecordingWriter(tmp_path / "rec", chunk_size=2048)
+    w = writer.RecordingWriter(tmp_path / "rec", chunk_size=2048)
     for i in range(300):
         d = messages.decision_for(i % 19 - 1, robot="r1", t=i * 0.1, seq=i, confidence=0.9,
                                   stage=1, theta=0.5, model="m", t_ingest_ns=1)

@@ -8,8 +8,9 @@ import math
 
 import msgpack
 import pytest
-from hexfault import keys, messages
+
 from hexfault.errors import ConfigError, PayloadError
+from hexfault.runtime import keys, messages
 from hexfault.telemetry import TelemetrySample
 
 

@@ -9,9 +9,10 @@ import time
 
 import pytest
 import zenoh
-from hexfault import keys, messages, zconf
+
 from hexfault.errors import ConfigError
-from hexfault.service import ServiceRuntime
+from hexfault.runtime import keys, messages, zconf
+from hexfault.runtime.service import ServiceRuntime
 
 
 def test_make_config_defaults():

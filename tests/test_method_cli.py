@@ -11,9 +11,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hexfault.dataset import HEADER, load_csv, write_csv
-from hexfault.evaluation import split
-from hexfault.synthetic import generate
+
+from hexfault.method.dataset import HEADER, load_csv, write_csv
+from hexfault.method.evaluation import split
+from hexfault.method.synthetic import generate
 
 
 def _hexfault(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:

@@ -8,10 +8,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hexfault.dataset import HEADER, Dataset, load_csv, warn_unused_columns, write_csv
+
 from hexfault.errors import DataFormatError
-from hexfault.features import PAPER_COLUMNS, paper_rows
-from hexfault.synthetic import generate
+from hexfault.features.paper import PAPER_COLUMNS, paper_rows
+from hexfault.method.dataset import HEADER, Dataset, load_csv, warn_unused_columns, write_csv
+from hexfault.method.synthetic import generate
 
 HEAD = ",".join(HEADER)
 
@@ -53,7 +54,7 @@ def test_good_file_loads_with_run_t_and_string_extra(tmp_path: Path, caplog) -> 
     assert ds.in_time_order
     assert not caplog.records, "the loader keeps extra columns without judging them"
     # The commands judge them against the feature set: ground truth only -> no warning.
-    with caplog.at_level(logging.INFO, logger="hexfault.dataset"):
+    with caplog.at_level(logging.INFO, logger="hexfault.method.dataset"):
         assert warn_unused_columns(ds, PAPER_COLUMNS, "paper") == ["fault_mode", "onset"]
     assert not [r for r in caplog.records if r.levelno >= logging.WARNING]
     assert any("ground-truth columns fault_mode, onset" in r.message for r in caplog.records)
@@ -65,7 +66,7 @@ def test_unused_extra_columns_give_one_warning_naming_them(tmp_path: Path, caplo
     lines += [f"{r},7,12.1,{0.05 * k},paused,0.0,40" for k, r in enumerate(rows)]
     ds = load_csv(_write(tmp_path, lines))
     assert list(ds.extra) == ["battery_v", "fault_mode", "onset", "motor_temp"]  # all kept
-    with caplog.at_level(logging.INFO, logger="hexfault.dataset"):
+    with caplog.at_level(logging.INFO, logger="hexfault.method.dataset"):
         ignored = warn_unused_columns(ds, [*PAPER_COLUMNS, "motor_temp"], "custom")
     assert ignored == ["fault_mode", "onset", "battery_v"]
     warnings = [r.message for r in caplog.records if r.levelno == logging.WARNING]

@@ -5,10 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hexfault.dataset import Dataset
+
 from hexfault.errors import ConfigError, DataFormatError
-from hexfault.evaluation import split
-from hexfault.synthetic import generate
+from hexfault.method.dataset import Dataset
+from hexfault.method.evaluation import split
+from hexfault.method.synthetic import generate
 
 
 @pytest.fixture(scope="module")

@@ -7,17 +7,17 @@ import math
 
 import numpy as np
 import pytest
-from hexfault.dataset import Dataset
+
 from hexfault.errors import DataFormatError
-from hexfault.features import (
+from hexfault.features.paper import (
     PAPER_COLUMNS,
     PHYSICS_COLUMNS,
     OnlinePaperFeaturizer,
     feature_columns,
-    feature_matrix,
     paper_rows,
     physics_features,
 )
+from hexfault.method.dataset import Dataset, feature_matrix
 
 # Three positions (X, Y, Z) in m, differences chosen to be exact in binary.
 POS = np.array([[1.0, 0.5, 2.0], [1.5, 0.75, 2.25], [1.5, 0.5, 3.0]])

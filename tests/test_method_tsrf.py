@@ -8,18 +8,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hexfault.evaluation import metrics, split
-from hexfault.models import (
-    MODEL_NAMES,
-    PhysicsAppender,
-    TwoStageRandomForest,
-    kde_threshold,
-    make_model,
-    predict_gated,
-)
-from hexfault.synthetic import generate
 from sklearn.ensemble import RandomForestClassifier
 from sklearn.preprocessing import MinMaxScaler
+
+from hexfault.method.baselines import MODEL_NAMES, PhysicsAppender, make_model, predict_gated
+from hexfault.method.evaluation import metrics, split
+from hexfault.method.synthetic import generate
+from hexfault.method.tsrf import TwoStageRandomForest, kde_threshold
 
 
 @pytest.fixture(scope="module")
@@ -186,11 +181,10 @@ def test_metrics_on_hand_made_predictions() -> None:
 def test_bundle_round_trip_gives_identical_predictions_and_tamper_is_refused(
     tmp_path: Path,
 ) -> None:
-    from hexfault.bundle import load_bundle
-    from hexfault.commands import train_bundle
-    from hexfault.dataset import load_csv, write_csv
+    from hexfault.cli.method import train_bundle
     from hexfault.errors import BundleError
-    from hexfault.features import feature_matrix
+    from hexfault.inference.bundle import load_bundle
+    from hexfault.method.dataset import feature_matrix, load_csv, write_csv
 
     ds = load_csv(write_csv(tmp_path / "d.csv", generate(2, 3.0, 0.05, seed=4)))
     out = tmp_path / "model"
@@ -237,7 +231,7 @@ def test_tsrf_passes_scikit_learn_estimator_checks() -> None:
 
 
 def test_group_validation_holds_out_whole_groups() -> None:
-    from hexfault.models import _group_validation
+    from hexfault.method.tsrf import _group_validation
 
     ds = generate(runs_per_class=5, duration_s=1.0, sample_interval_s=0.05, seed=6)
     tr, va = _group_validation(ds.labels, ds.run, 0.2, seed=0)

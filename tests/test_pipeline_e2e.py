@@ -19,8 +19,9 @@ from pathlib import Path
 import pytest
 import zenoh
 from conftest import PYTHON, free_port, start_router, stop_process
-from hexfault import keys, messages, zconf
-from hexfault.logeval import evaluate, iter_raw, mcap_files
+
+from hexfault.cli.logeval import evaluate, iter_raw, mcap_files
+from hexfault.runtime import keys, messages, zconf
 
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 # Leg 1 coxa. (With the small default model, a locked femur of leg 2, joint 7, was called
@@ -35,7 +36,7 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture(scope="module")
 def default_model() -> Path:
-    from hexfault.default_model import ensure_default_model
+    from hexfault.cli.default_model import ensure_default_model
 
     return ensure_default_model(progress=False)
 

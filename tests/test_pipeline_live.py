@@ -20,8 +20,9 @@ import numpy as np
 import pytest
 import zenoh
 from conftest import PYTHON, Router, start_router, stop_process
-from hexfault import keys, zconf
-from hexfault.messages import Decision, Escalation, Features, Health, Telemetry
+
+from hexfault.runtime import keys, zconf
+from hexfault.runtime.messages import Decision, Escalation, Features, Health, Telemetry
 
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 
@@ -29,8 +30,8 @@ ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 @pytest.fixture(scope="module")
 def small_model(tmp_path_factory) -> tuple[Path, np.ndarray]:
     """A 6-tree TSRF bundle on synthetic paper features (beta 0.5: many escalations)."""
-    from hexfault.commands import train_bundle
-    from hexfault.synthetic import generate
+    from hexfault.cli.method import train_bundle
+    from hexfault.method.synthetic import generate
 
     ds = generate(runs_per_class=2, duration_s=6.0, sample_interval_s=0.05, seed=3)
     out = tmp_path_factory.mktemp("model") / "bundle"

@@ -12,19 +12,27 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hexfault.bundle import load_stage1
+
+from hexfault.cli.logeval import DecisionRow, TruthRow, evaluate, score_robot
 from hexfault.featurizer.main import RobotStream
-from hexfault.logeval import DecisionRow, TruthRow, evaluate, score_robot
-from hexfault.messages import Decision, Escalation, Features, Stage2Reply, Truth, decision_for
-from hexfault.service import ServiceRuntime
+from hexfault.inference.bundle import load_stage1
+from hexfault.runtime.messages import (
+    Decision,
+    Escalation,
+    Features,
+    Stage2Reply,
+    Truth,
+    decision_for,
+)
+from hexfault.runtime.service import ServiceRuntime
 from hexfault.stage1.main import EXPIRY_GRACE_S, Gate
 from hexfault.telemetry import TelemetrySample
 
 
 @pytest.fixture(scope="module")
 def model_dir(tmp_path_factory) -> tuple[Path, np.ndarray]:
-    from hexfault.commands import train_bundle
-    from hexfault.synthetic import generate
+    from hexfault.cli.method import train_bundle
+    from hexfault.method.synthetic import generate
 
     ds = generate(runs_per_class=1, duration_s=4.0, sample_interval_s=0.05, seed=5)
     out = tmp_path_factory.mktemp("m") / "bundle"
@@ -277,9 +285,10 @@ def test_a_gate_for_several_robots_counts_each_robot(model_dir):
 def test_a_featurizer_for_several_robots_counts_each_robot():
     """The featurizer's per-robot counters, on a real (peer, listen-only) Zenoh session."""
     from conftest import free_port
-    from hexfault import zconf
+
     from hexfault.featurizer.config import FeaturizerConfig
     from hexfault.featurizer.main import Featurizer
+    from hexfault.runtime import zconf
 
     cfg = FeaturizerConfig(feature_set="paper", sample_interval_s=0.1, rate_hz=10.0)
     ep = f"tcp/127.0.0.1:{free_port()}"

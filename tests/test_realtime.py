@@ -1,4 +1,4 @@
-"""The CPU wake-up latency hold (``hexfault.realtime``) and peer-mode direct links.
+"""The CPU wake-up latency hold (``hexfault.runtime.realtime``) and peer-mode direct links.
 
 The hold is tested on a plain file standing in for ``/dev/cpu_dma_latency`` (it must get the
 4-byte limit and stay open until close), and on the real device where this machine lets us
@@ -15,8 +15,9 @@ import time
 import pytest
 import zenoh
 from conftest import free_port
-from hexfault import realtime, zconf
+
 from hexfault.errors import ConfigError
+from hexfault.runtime import realtime, zconf
 
 
 @pytest.mark.parametrize(("text", "want"), [("0", 0), (" 10 ", 10), ("", None), (None, None),
@@ -89,7 +90,7 @@ def test_flag_env_default_and_errors(monkeypatch):
 
 
 def test_service_runtime_holds_the_limit_and_reports_it(monkeypatch, tmp_path):
-    from hexfault import service
+    from hexfault.runtime import service
 
     dev = tmp_path / "dev"
     dev.write_bytes(b"")

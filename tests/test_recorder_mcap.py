@@ -15,10 +15,12 @@ import msgpack
 import pytest
 import zenoh
 from conftest import PYTHON, stop_process
-from hexfault import keys, messages
-from hexfault.recorder import mcapio
-from hexfault.telemetry import TelemetrySample
 from mcap.reader import make_reader
+
+from hexfault.recorder import info as mcap_info
+from hexfault.recorder import repair, writer
+from hexfault.runtime import keys, messages, recording
+from hexfault.telemetry import TelemetrySample
 
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 # Test publishers block instead of dropping under a burst (Zenoh's put default is DROP).
@@ -102,8 +104,8 @@ def _raw_messages(path: Path) -> list[tuple[str, str, bytes]]:
     out = []
     with open(path, "rb") as f:
         for _schema, channel, msg in make_reader(f).iter_messages(log_time_order=False):
-            if channel.metadata.get(mcapio.META_KIND) == "raw":
-                out.append((channel.topic, channel.metadata[mcapio.META_ENCODING], msg.data))
+            if channel.metadata.get(recording.META_KIND) == "raw":
+                out.append((channel.topic, channel.metadata[recording.META_ENCODING], msg.data))
     return out
 
 
@@ -206,7 +208,7 @@ def test_split_by_size(router, zsession, tmp_path):
         assert f.stat().st_size < 20000 + 8192  # split once over the limit (+ one chunk/footer)
     got = [d for f in files for topic, _e, d in _raw_messages(f) if topic.endswith("telemetry")]
     assert got == sent
-    assert all(mcapio.info(f).finished for f in files)
+    assert all(mcap_info.info(f).finished for f in files)
 
 
 def test_sigkill_then_recover_gives_every_complete_chunk(router, zsession, tmp_path):
@@ -234,7 +236,7 @@ def test_sigkill_then_recover_gives_every_complete_chunk(router, zsession, tmp_p
     with open(broken, "rb") as f, pytest.raises(Exception):  # noqa: B017 - no footer
         list(make_reader(f).iter_messages())
     fixed = tmp_path / "fixed.mcap.out"
-    report = mcapio.recover(broken, fixed)
+    report = repair.recover(broken, fixed)
     assert not report.finished
     assert report.complete_chunks == _count_chunks_independently(broken)
     got = [d for topic, _e, d in _raw_messages(fixed) if topic.endswith("telemetry")]
@@ -334,7 +336,7 @@ def test_bad_files_are_clear_errors(tmp_path):
         assert p.returncode == 2, (argv, p.stderr)
         assert "error:" in p.stderr and "Traceback" not in p.stderr
     # An MCAP cut inside its first chunk: info and recover report zero complete chunks.
-    w = mcapio.RecordingWriter(tmp_path / "w", chunk_size=1 << 20)
+    w = writer.RecordingWriter(tmp_path / "w", chunk_size=1 << 20)
     for i in range(100):
         t = _telemetry("r1", i)
         w.write(keys.telemetry("r1"), str(t.encoding()), t.to_bytes(), time.time_ns())
@@ -342,15 +344,15 @@ def test_bad_files_are_clear_errors(tmp_path):
     w.close()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(path.read_bytes()[:200])
-    fi = mcapio.info(cut)
+    fi = mcap_info.info(cut)
     assert (fi.finished, fi.messages, fi.chunks) == (False, 0, 0)
-    report = mcapio.recover(cut, tmp_path / "cut-fixed.mcap")
+    report = repair.recover(cut, tmp_path / "cut-fixed.mcap")
     assert (report.messages, report.complete_chunks) == (0, 0)
-    assert mcapio.info(tmp_path / "cut-fixed.mcap").finished
+    assert mcap_info.info(tmp_path / "cut-fixed.mcap").finished
 
 
 def _telemetry_span_s(path: Path) -> float:
     """Receive-time span of the telemetry channels only (what a default replay publishes)."""
-    times = [m.log_time for _s, c, m in mcapio.iter_file(path)
+    times = [m.log_time for _s, c, m in recording.iter_file(path)
              if c.topic.endswith("/telemetry")]
     return (max(times) - min(times)) / 1e9

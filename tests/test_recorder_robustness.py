@@ -20,15 +20,18 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from hexfault import keys, messages
-from hexfault.errors import DataFormatError
-from hexfault.logeval import evaluate, format_report
-from hexfault.recorder import mcapio
 from mcap.data_stream import ReadDataStream
 from mcap.reader import make_reader
 from mcap.records import Channel, Chunk
 from mcap.records import Message as McapMessage
 from mcap.stream_reader import breakup_chunk
+
+from hexfault.cli.logeval import evaluate, format_report
+from hexfault.errors import DataFormatError
+from hexfault.recorder import info as mcap_info
+from hexfault.recorder import writer
+from hexfault.runtime import keys, messages
+from hexfault.runtime import recording as rec_io
 
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 N_DECISIONS = 200
@@ -43,7 +46,7 @@ def _hexfault(*argv: str, timeout: float = 60) -> subprocess.CompletedProcess:
 
 def _write_recording(out: Path) -> Path:
     """Truth (healthy, then joint 4 from t = 10 s) and 200 decisions at 10 Hz, small chunks."""
-    w = mcapio.RecordingWriter(out, chunk_size=2048)
+    w = writer.RecordingWriter(out, chunk_size=2048)
     now = time.time_ns()
     for t, label in ((0.0, -1), (10.0, 4)):
         tr = messages.Truth(robot="r1", t=t, label=label,
@@ -121,9 +124,9 @@ def test_not_mcap_and_empty_are_clear_errors(tmp_path):
     empty = tmp_path / "empty.mcap"
     empty.write_bytes(b"")
     with pytest.raises(DataFormatError, match="not an MCAP file"):
-        list(mcapio.iter_file(junk))
+        list(rec_io.iter_file(junk))
     with pytest.raises(DataFormatError, match="empty file"):
-        list(mcapio.iter_file(empty))
+        list(rec_io.iter_file(empty))
     for f, why in ((junk, "not an MCAP file"), (empty, "empty file")):
         p = _hexfault("eval", str(f))
         assert p.returncode == 2, p.stderr
@@ -137,9 +140,9 @@ def test_corrupt_middle_chunk_skipped_and_rest_read(recording, tmp_path, caplog)
     k = _middle(chunks)
     off, length, n_k, f_k = chunks[k]
     bad = _damaged_copy(path, tmp_path / "flip.mcap", off + 9 + length // 2)
-    result = mcapio.StreamResult()
+    result = rec_io.StreamResult()
     with caplog.at_level(logging.WARNING, logger="hexfault.recorder"):
-        got = list(mcapio.iter_file(bad, result))
+        got = list(rec_io.iter_file(bad, result))
     assert len(got) == result.messages == _total(chunks) - n_k
     assert result.damaged_chunks == 1 and result.complete_chunks == len(chunks) - 1
     assert result.finished and not result.truncated and result.damaged
@@ -147,8 +150,8 @@ def test_corrupt_middle_chunk_skipped_and_rest_read(recording, tmp_path, caplog)
     warning = caplog.text
     assert "flip.mcap" in warning and f"at byte {off}" in warning and f"chunk {k + 1}" in warning
     # `mcap info` trusts the intact footer summary unless asked to verify the chunks.
-    assert mcapio.info(bad).damage == ""
-    fi = mcapio.info(bad, verify=True)
+    assert mcap_info.info(bad).damage == ""
+    fi = mcap_info.info(bad, verify=True)
     assert fi.finished and fi.damage.startswith("1 damaged chunk(s)")
     assert fi.messages == _total(chunks) - n_k
 
@@ -158,8 +161,8 @@ def test_corrupt_chunk_length_resynchronises(recording, tmp_path):
     k = _middle(chunks)
     off, _length, n_k, _f_k = chunks[k]
     bad = _damaged_copy(path, tmp_path / "len.mcap", off + 1, struct.pack("<Q", 2**63 + 5))
-    result = mcapio.StreamResult()
-    got = list(mcapio.iter_file(bad, result))
+    result = rec_io.StreamResult()
+    got = list(rec_io.iter_file(bad, result))
     assert len(got) == _total(chunks) - n_k
     assert result.damaged_chunks == 1 and result.finished
     # Skipped: the damaged chunk and its message indexes, up to the next chunk.
@@ -172,8 +175,8 @@ def test_truncated_file_gives_complete_chunks(recording, tmp_path):
     off, length, _n, f_k = chunks[k]
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(path.read_bytes()[:off + 9 + length // 2])
-    result = mcapio.StreamResult()
-    got = list(mcapio.iter_file(cut, result))
+    result = rec_io.StreamResult()
+    got = list(rec_io.iter_file(cut, result))
     assert len(got) == sum(c[2] for c in chunks[:k])
     assert result.truncated and not result.finished and not result.damaged
     assert "file ends inside" in (result.error or "")
@@ -239,9 +242,9 @@ def test_replay_counts_and_exit_codes(router, zsession, recording, tmp_path):
         assert "flip.mcap" in p.stderr and "1 damaged chunk(s)" in p.stderr
         assert "Traceback" not in p.stderr
         time.sleep(0.3)
-        expected = mcapio.StreamResult()
+        expected = rec_io.StreamResult()
         n_readable = sum(c.topic == keys.fault("r1")
-                         for _s, c, _m in mcapio.iter_file(bad, expected))
+                         for _s, c, _m in rec_io.iter_file(bad, expected))
         assert len(got) == n_readable == N_DECISIONS - f_k
         assert got == [d for d in raw_fault if d in set(got)]  # order kept, nothing invented
         got.clear()
@@ -268,13 +271,13 @@ def test_channels_of_a_damaged_chunk(recording, tmp_path):
     k = next(i for i, c in enumerate(chunks) if c[3] > 0)  # first chunk with decisions
     off, length, n_k, _f = chunks[k]
     bad = _damaged_copy(path, tmp_path / "decl.mcap", off + 9 + length // 2)
-    result = mcapio.StreamResult()
-    assert len(list(mcapio.iter_file(bad, result))) == _total(chunks) - n_k
+    result = rec_io.StreamResult()
+    assert len(list(rec_io.iter_file(bad, result))) == _total(chunks) - n_k
     assert result.orphaned_messages == 0 and result.damaged_chunks == 1
     cut = tmp_path / "decl-cut.mcap"
     cut.write_bytes(bad.read_bytes()[:chunks[-1][0]])  # no footer, last chunk gone
-    result = mcapio.StreamResult()
-    got = list(mcapio.iter_file(cut, result))
+    result = rec_io.StreamResult()
+    got = list(rec_io.iter_file(cut, result))
     assert result.damaged_chunks == 1 and not result.finished and result.damaged
     readable = sum(c[2] for i, c in enumerate(chunks[:-1]) if i != k)
     assert len(got) + result.orphaned_messages == readable
@@ -303,8 +306,8 @@ def test_flipped_bytes_never_crash_invent_or_lose_silently(recording, tmp_path):
             flipped = bytearray(data)
             flipped[at] ^= mask
             bad.write_bytes(bytes(flipped))
-            result = mcapio.StreamResult()
-            got = [(c.topic, m.sequence, m.data) for _s, c, m in mcapio.iter_file(bad, result)]
+            result = rec_io.StreamResult()
+            got = [(c.topic, m.sequence, m.data) for _s, c, m in rec_io.iter_file(bad, result)]
             assert set(got) <= recorded, at
             if len(got) < len(recorded):
                 assert result.damaged or result.truncated, (at, result)

@@ -7,9 +7,15 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+
 from hexfault.errors import ConfigError
-from hexfault.extended import BLOCK_FIELDS, EXTENDED_COLUMNS, extended_features, window_start
-from hexfault.featurize import StreamingFeaturizer, offline_rows
+from hexfault.features.extended import (
+    BLOCK_FIELDS,
+    EXTENDED_COLUMNS,
+    extended_features,
+    window_start,
+)
+from hexfault.features.streaming import StreamingFeaturizer, offline_rows
 from hexfault.simulator.dataset import telemetry_block
 from hexfault.simulator.presets import run_config
 from hexfault.simulator.sim import simulate_run
@@ -203,7 +209,7 @@ def test_vectorised_features_equal_the_per_signal_reference_bit_for_bit(
 
 
 def test_compiled_sums_equal_numpy_pairwise_summation_bit_for_bit() -> None:
-    nb = pytest.importorskip("hexfault.extended_numba")
+    nb = pytest.importorskip("hexfault.features._extended_kernel")
     rng = np.random.default_rng(3)
     sizes = list(range(1, 300)) + [511, 512, 513, 1000, 1024, 1031, 4099, nb.MAX_SAMPLES]
     for n in sizes:
@@ -213,7 +219,7 @@ def test_compiled_sums_equal_numpy_pairwise_summation_bit_for_bit() -> None:
 
 @pytest.mark.parametrize("m", [1, 2, 7, 90, 129, 300, 1500])
 def test_compiled_window_equals_numpy_window_bit_for_bit(block, m: int) -> None:
-    from hexfault import extended
+    from hexfault.features import extended
 
     if extended._nb is None:
         pytest.skip("numba not installed")
@@ -231,7 +237,7 @@ def test_compiled_window_start_equals_numpy_reference() -> None:
     Same index (or None) on real gait phases of every class, on strided column views as the
     live featurizer passes them, and on phases with NaN, infinities and jumps.
     """
-    from hexfault import extended
+    from hexfault.features import extended
 
     if extended._nb is None:
         pytest.skip("numba not installed")

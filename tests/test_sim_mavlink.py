@@ -12,9 +12,11 @@ import time
 
 import numpy as np
 import pytest
+
 from hexfault.errors import DataFormatError
+from hexfault.runtime.mavlink import TelemetryReader
 from hexfault.simulator.live import LiveSimConfig, run_live
-from hexfault.simulator.mavlink_io import MavlinkSender, TelemetryReader
+from hexfault.simulator.mavlink_out import MavlinkSender
 from hexfault.simulator.presets import run_config
 from hexfault.simulator.sim import FaultSpec, simulate_run
 

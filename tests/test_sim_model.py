@@ -9,9 +9,10 @@ import sys
 import mujoco
 import numpy as np
 import pytest
-from hexfault.dataset import load_csv, write_csv
+
 from hexfault.errors import ConfigError
-from hexfault.extended import EXTENDED_COLUMNS
+from hexfault.features.extended import EXTENDED_COLUMNS
+from hexfault.method.dataset import load_csv, write_csv
 from hexfault.simulator.dataset import simulate_dataset
 from hexfault.simulator.sim import MODEL_PATH, FaultSpec, HexapodSim, RunConfig, simulate_run
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from hexfault.pipeline_cli import ZenohOptions
+from hexfault.runtime.zconf import ZenohOptions
 
 DEFAULT_RATE_HZ = 10.0
 """Feature vectors per second per robot (source time), by default."""
@@ -31,7 +31,7 @@ class FeaturizerConfig:
         expect_within_s: report ``starved`` when no telemetry arrived for this long, s.
         health_period_s: health publication period, s.
         cpu_dma_latency_us: CPU wake-up latency limit held while running, µs
-            (:mod:`hexfault.realtime`); None: not held.
+            (:mod:`hexfault.runtime.realtime`); None: not held.
         cpu_affinity: CPUs the service's threads run on; None: any.
     """
 

@@ -3,14 +3,14 @@
 Sources:
 
 - ``mavlink:<url>``: MAVLink 2 from one robot through pymavlink (``udpin:HOST:PORT``, a serial
-  device, or a ``.tlog`` file), read by :class:`hexfault.simulator.mavlink_io.TelemetryReader`.
+  device, or a ``.tlog`` file), read by :class:`hexfault.runtime.mavlink.TelemetryReader`.
   Every sample is also published on ``hexfault/<robot>/telemetry`` (the recorder keeps it and
   ``hexfault replay`` can feed it back through ``--source zenoh``).
-- ``zenoh``: :class:`~hexfault.messages.Telemetry` on ``hexfault/<robot>/telemetry`` of the
+- ``zenoh``: :class:`~hexfault.runtime.messages.Telemetry` on ``hexfault/<robot>/telemetry`` of the
   given robots, or of every robot (``hexfault/*/telemetry``); state is kept per robot.
 
-Per robot a :class:`hexfault.featurize.StreamingFeaturizer` (the same code that builds the
-training rows) receives every sample. A :class:`~hexfault.messages.Features` vector is
+Per robot a :class:`hexfault.features.streaming.StreamingFeaturizer` (the same code that builds the
+training rows) receives every sample. A :class:`~hexfault.runtime.messages.Features` vector is
 published on ``hexfault/<robot>/features`` at the first sample at least ``1 / rate`` s of
 *source* time after the previous vector, computed at that sample. Counting in source time (not
 wall time) makes the output a pure function of the telemetry: a replay of a recording gives
@@ -25,7 +25,6 @@ history over (a new run or a looping replay), counted in ``restarts``.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import logging
 import threading
@@ -33,15 +32,14 @@ import time
 from dataclasses import dataclass
 
 import zenoh
-from hexfault import extended, keys, zconf
-from hexfault.bundle import read_manifest
+
 from hexfault.errors import ConfigError, PayloadError
-from hexfault.featurize import FEATURE_SETS, StreamingFeaturizer, columns_of
-from hexfault.featurizer.config import DEFAULT_RATE_HZ, FeaturizerConfig
-from hexfault.messages import Features, Telemetry
-from hexfault.pipeline_cli import ZenohOptions, default_instance
-from hexfault.realtime import affinity_from_args, latency_from_args
-from hexfault.service import (
+from hexfault.features import extended
+from hexfault.features.streaming import StreamingFeaturizer, columns_of
+from hexfault.featurizer.config import FeaturizerConfig
+from hexfault.runtime import keys, zconf
+from hexfault.runtime.messages import Features, Telemetry
+from hexfault.runtime.service import (
     BLOCK,
     PER_ROBOT_PUBLISHED,
     PER_ROBOT_RECEIVED,
@@ -213,7 +211,7 @@ class Featurizer:
 def _mavlink_loop(url: str, robot: str, fz: Featurizer, rt: ServiceRuntime, what: str,
                   ended: threading.Event) -> None:
     """Read MAVLink until stopped or the source ends (a finished ``.tlog``)."""
-    from hexfault.simulator.mavlink_io import TelemetryReader
+    from hexfault.runtime.mavlink import TelemetryReader
 
     pub = fz.telemetry_publisher(robot) if fz.config.publish_telemetry else None
     key = keys.telemetry(robot)
@@ -311,80 +309,3 @@ def main(config: FeaturizerConfig) -> int:
     if getattr(fz, "source_failed", False):
         return 1
     return 0
-
-
-def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
-    """Flags of the featurizer (``python -m hexfault.featurizer`` and ``hexfault featurizer``)."""
-    if parser is None:
-        parser = argparse.ArgumentParser(prog="python -m hexfault.featurizer")
-    parser.description = (
-        "Turn robot telemetry into the model's feature vectors: reads MAVLink "
-        "(--source mavlink:udpin:127.0.0.1:14550, a serial device or a .tlog) or "
-        "hexfault/<robot>/telemetry on Zenoh (--source zenoh), and publishes feature vectors "
-        "on hexfault/<robot>/features at --rate Hz of source time."
-    )
-    zconf.add_service_args(parser, robot="many", model=True)
-    parser.add_argument(
-        "--source", default="zenoh", metavar="SRC",
-        help="'zenoh' (default) or 'mavlink:<pymavlink url>' (then exactly one --robot)",
-    )
-    parser.add_argument("--feature-set", choices=FEATURE_SETS, default=None,
-                        help="feature set (default: the model's, else paper)")
-    parser.add_argument("--sample-interval", type=float, default=None, metavar="S",
-                        help="sample interval, s (default: the model's, else 1.0)")
-    parser.add_argument("--rate", type=float, default=DEFAULT_RATE_HZ, metavar="HZ",
-                        help=f"feature vectors per second per robot (default {DEFAULT_RATE_HZ})")
-    parser.add_argument("--window", type=float, default=None, metavar="S",
-                        help="longest extended-feature window, s (default: the featurizer's)")
-    parser.add_argument("--no-publish-telemetry", action="store_true",
-                        help="with a MAVLink source, do not republish samples on Zenoh")
-    parser.add_argument("--instance", default=None, metavar="NAME",
-                        help="name in health/liveliness keys (default: the robot id)")
-    parser.add_argument("--expect-within", type=float, default=5.0, metavar="S",
-                        help="report 'starved' when no telemetry came for S s (default 5)")
-    parser.add_argument("--health-period", type=float, default=1.0, metavar="S",
-                        help="health publication period, s (default 1)")
-    return parser
-
-
-def config_from_args(
-    args: argparse.Namespace, parser: argparse.ArgumentParser
-) -> FeaturizerConfig:
-    """Merge ``--config`` into the flags and build a :class:`FeaturizerConfig`."""
-    zconf.apply_config_file(args, parser)
-    feature_set, interval = args.feature_set, args.sample_interval
-    if args.model:
-        manifest = read_manifest(args.model)
-        feature_set = feature_set or str(manifest["feature_set"])
-        interval = interval or float(manifest["sample_interval_s"])
-        if feature_set != manifest["feature_set"]:
-            raise ConfigError(f"--feature-set {feature_set} but the model uses "
-                              f"{manifest['feature_set']}")
-        # Fail at start, not by stage 1 dropping every vector: the model must have been
-        # trained on exactly the columns this featurizer computes.
-        ours = list(columns_of(feature_set))
-        theirs = [str(c) for c in manifest.get("feature_columns", [])]
-        if ours != theirs:
-            diff = sorted(set(ours) ^ set(theirs))[:5]
-            raise ConfigError(
-                f"model {args.model} was trained on {len(theirs)} {feature_set} columns, this "
-                f"featurizer computes {len(ours)} (differing: {', '.join(diff) or 'order'}); "
-                "retrain the model with this version"
-            )
-    robots = args.robot or []
-    if isinstance(robots, str):
-        robots = [robots]
-    for r in robots:
-        keys.validate_robot_id(r)
-    if args.expect_within <= 0 or args.health_period <= 0:
-        raise ConfigError("--expect-within and --health-period must be > 0")
-    instance = args.instance or (robots[0] if len(robots) == 1 else default_instance(SERVICE))
-    return FeaturizerConfig(
-        source=args.source, robots=list(robots), feature_set=feature_set or "paper",
-        sample_interval_s=interval or 1.0, model=args.model, rate_hz=args.rate,
-        window_s=args.window, publish_telemetry=not args.no_publish_telemetry,
-        instance=instance, zenoh=ZenohOptions.from_args(args),
-        expect_within_s=args.expect_within, health_period_s=args.health_period,
-        cpu_dma_latency_us=latency_from_args(args),
-        cpu_affinity=affinity_from_args(args),
-    )

@@ -1,55 +1,147 @@
-"""CLI: ``hexfault recorder``, ``router``, ``replay``, ``mcap info|recover``."""
+"""Command line of the recorder: ``hexfault recorder``, ``replay`` and ``mcap info|recover``.
+
+The recorder's flags (:func:`build_parser`, :func:`config_from_args` ->
+:class:`~hexfault.recorder.config.RecorderConfig`) and replay's
+(:func:`build_replay_parser`, :func:`replay_config_from_args` ->
+:class:`~hexfault.recorder.config.ReplayConfig`).
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
 from pathlib import Path
-from typing import Any
 
+from hexfault.recorder import info as mcap_info
 from hexfault.recorder import main as recorder_main
-from hexfault.recorder import mcapio
+from hexfault.recorder import repair, writer
 from hexfault.recorder import replay as replay_mod
-from hexfault.router import main as router_main
+from hexfault.recorder.config import REPLAY_TOPICS, RecorderConfig, ReplayConfig
+from hexfault.runtime import keys, recording, zconf
 
 
 def _run_recorder(args: argparse.Namespace) -> int:
-    return recorder_main.main(recorder_main.config_from_args(args, args._parser))
-
-
-def _run_router(args: argparse.Namespace) -> int:
-    return router_main.main(router_main.config_from_args(args, args._parser))
+    return recorder_main.main(config_from_args(args, args._parser))
 
 
 def _run_replay(args: argparse.Namespace) -> int:
-    return replay_mod.main(replay_mod.config_from_args(args))
+    return replay_mod.main(replay_config_from_args(args))
 
 
 def _run_info(args: argparse.Namespace) -> int:
     for path in args.files:
-        fi = mcapio.info(path, verify=args.verify)
-        print(json.dumps(fi.to_dict()) if args.json else mcapio.format_info(fi))
+        fi = mcap_info.info(path, verify=args.verify)
+        print(json.dumps(fi.to_dict()) if args.json else mcap_info.format_info(fi))
     return 0
 
 
 def _run_recover(args: argparse.Namespace) -> int:
-    report = mcapio.recover(args.file, args.output)
+    report = repair.recover(args.file, args.output)
     print(json.dumps(report.__dict__) if args.json else f"{args.output}: {report.summary()}")
     return 0
 
 
-def register(subparsers: Any) -> None:
-    """Add the recorder, router, replay and mcap subcommands."""
+def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
+    """The recorder's flags (``python -m hexfault.recorder`` and ``hexfault recorder``)."""
+    if parser is None:
+        parser = argparse.ArgumentParser(prog="python -m hexfault.recorder")
+    parser.description = (
+        "Record every hexfault message (hexfault/**) into MCAP files: the exact msgpack bytes "
+        "per key, plus JSON copies (topic <key>/json) that Foxglove can display. Chunked, "
+        "zstd-compressed, split by --max-bytes/--max-seconds; SIGINT/SIGTERM finish the file."
+    )
+    parser.add_argument("--out", "-o", metavar="DIR", default=None,
+                        help="output directory (default ./recordings)")
+    parser.add_argument("--key", default=keys.ALL, help=f"key expression (default {keys.ALL})")
+    parser.add_argument("--prefix", default="hexfault", help="file name prefix")
+    parser.add_argument("--max-bytes", type=int, default=None, metavar="N",
+                        help="start a new file when the current one reaches N bytes")
+    parser.add_argument("--max-seconds", type=float, default=None, metavar="S",
+                        help="start a new file every S seconds")
+    parser.add_argument("--chunk-size", type=int, default=recording.DEFAULT_CHUNK_SIZE,
+                        metavar="N", help="MCAP chunk size, bytes (default 256 KiB)")
+    parser.add_argument("--flush-interval", type=float, default=1.0, metavar="S",
+                        help="close a chunk at least every S s: the most a SIGKILL loses "
+                        "(default 1)")
+    parser.add_argument("--json-topics", default=",".join(writer.JSON_TOPICS_DEFAULT),
+                        metavar="LIST", help="comma-separated topics that get a JSON copy "
+                        "(default all: %(default)s)")
+    parser.add_argument("--no-json", action="store_true", help="record raw bytes only")
+    parser.add_argument("--queue-size", type=int, default=100_000, metavar="N",
+                        help="receive queue bound, samples (overflow is counted and dropped)")
+    parser.add_argument("--instance", "--name", dest="name", default="recorder", metavar="NAME",
+                        help="instance name in health/liveliness keys (default recorder)")
+    parser.add_argument("--health-period", type=float, default=1.0, metavar="S",
+                        help="health publication period, s (default 1)")
+    parser.add_argument("--expect-within", type=float, default=10.0, metavar="S",
+                        help="log an ERROR if nothing arrives for S s (default 10)")
+    parser.add_argument("--config", metavar="FILE", default=None,
+                        help="JSON file of settings named like the flags; flags win")
+    zconf.add_zenoh_args(parser)
+    return parser
+
+
+def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) -> RecorderConfig:
+    """Merge ``--config`` and build a :class:`RecorderConfig`."""
+    zconf.apply_config_file(args, parser)
+    topics = () if args.no_json else tuple(t for t in str(args.json_topics).split(",") if t)
+    return RecorderConfig(
+        out_dir=Path(args.out or "recordings"), key=args.key, prefix=args.prefix,
+        max_bytes=args.max_bytes, max_seconds=args.max_seconds, chunk_size=args.chunk_size,
+        flush_interval_s=args.flush_interval, json_topics=topics, queue_size=args.queue_size,
+        name=args.name, expect_within_s=args.expect_within, health_period_s=args.health_period,
+        zenoh=zconf.ZenohOptions.from_args(args),
+    )
+
+
+def build_replay_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
+    """The replay flags (``hexfault replay``)."""
+    if parser is None:
+        parser = argparse.ArgumentParser(prog="hexfault replay")
+    parser.description = (
+        "Publish recorded hexfault payloads (exact bytes, original keys and encodings) back "
+        "into Zenoh, with the original timing, --rate N times faster, or --fast."
+    )
+    parser.add_argument("files", nargs="+", type=Path, metavar="FILE.mcap",
+                        help="recording(s), replayed in the order given")
+    speed = parser.add_mutually_exclusive_group()
+    speed.add_argument("--rate", type=float, default=1.0, metavar="N",
+                       help="speed multiplier of the original timing (default 1)")
+    speed.add_argument("--fast", action="store_true", help="as fast as possible")
+    parser.add_argument("--robot", action="append", default=None, metavar="ID",
+                        help="only this robot (repeatable; default all)")
+    parser.add_argument("--topic", action="append", default=None, choices=REPLAY_TOPICS,
+                        help="only this topic (repeatable; default telemetry)")
+    parser.add_argument("--loop", action="store_true", help="start again at the end")
+    parser.add_argument("--wait-matching", type=float, default=1.0, metavar="S",
+                        help="wait at most S s in total for subscribers before first puts")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--skip-damaged", action="store_true",
+                        help="exit 0 even if damaged chunks had to be skipped (they are still "
+                        "warned about and counted); default: exit 1 when data was lost")
+    zconf.add_zenoh_args(parser)
+    return parser
+
+
+def replay_config_from_args(args: argparse.Namespace) -> ReplayConfig:
+    """Build a :class:`ReplayConfig` from parsed flags."""
+    return ReplayConfig(
+        paths=list(args.files), rate=args.rate, fast=args.fast, robots=args.robot,
+        topics=args.topic or [keys.TELEMETRY], loop=args.loop,
+        wait_matching_s=args.wait_matching, progress=not args.no_progress,
+        skip_damaged=args.skip_damaged,
+        zenoh=zconf.ZenohOptions.from_args(args),
+    )
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``hexfault recorder``, ``replay`` and ``mcap info|recover``."""
     p = subparsers.add_parser("recorder", help="record hexfault/** into MCAP files")
-    recorder_main.build_parser(p)
+    build_parser(p)
     p.set_defaults(func=_run_recorder, _parser=p)
 
-    p = subparsers.add_parser("router", help="run a Zenoh router (Python, router mode)")
-    router_main.build_parser(p)
-    p.set_defaults(func=_run_router, _parser=p)
-
     p = subparsers.add_parser("replay", help="publish a recording back into Zenoh")
-    replay_mod.build_parser(p)
+    build_replay_parser(p)
     p.set_defaults(func=_run_replay)
 
     mcap = subparsers.add_parser("mcap", help="inspect or repair MCAP recordings",

@@ -17,77 +17,31 @@ state of an unfinished recording. If no message at all could be read, the exit c
 
 from __future__ import annotations
 
-import argparse
 import logging
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import zenoh
-from hexfault import keys, zconf
-from hexfault.errors import ConfigError, DataFormatError
+
+from hexfault.errors import DataFormatError
 from hexfault.progress import Progress
-from hexfault.recorder import mcapio
-from hexfault.service import install_signal_handlers
+from hexfault.recorder import info as mcap_info
+from hexfault.recorder.config import ReplayConfig
+from hexfault.runtime import keys, recording, zconf
+from hexfault.runtime.service import install_signal_handlers
 
 log = logging.getLogger("hexfault.replay")
 
-REPLAY_TOPICS: tuple[str, ...] = (
-    keys.TELEMETRY, keys.FEATURES, keys.FAULT, keys.TRUTH, keys.HEALTH_SEGMENT,
-)
-
-
-@dataclass
-class ReplayConfig:
-    """Replay settings.
-
-    Attributes:
-        paths: MCAP files, replayed in order.
-        rate: speed multiplier of the original timing (2.0 = twice as fast).
-        fast: no timing at all, as fast as possible.
-        robots: only these robots (None: all).
-        topics: only these topics (default ``telemetry``).
-        loop: start again at the end until stopped.
-        wait_matching_s: at most this long in total, wait for a subscriber to match each new
-            key before its first put, s (so the first samples are not lost to a cold route).
-        progress: show a progress bar.
-        skip_damaged: exit 0 even when damaged chunks had to be skipped (still warned/counted).
-        zenoh: Zenoh connection settings.
-    """
-
-    paths: list[Path]
-    rate: float = 1.0
-    fast: bool = False
-    robots: list[str] | None = None
-    topics: list[str] = field(default_factory=lambda: [keys.TELEMETRY])
-    loop: bool = False
-    wait_matching_s: float = 1.0
-    progress: bool = True
-    skip_damaged: bool = False
-    zenoh: zconf.ZenohSettings = field(default_factory=zconf.ZenohSettings)
-
-    def validate(self) -> None:
-        """Raise :class:`ConfigError`/:class:`DataFormatError` on bad settings or files."""
-        if not self.paths:
-            raise ConfigError("give at least one MCAP file")
-        for p in self.paths:
-            mcapio.check_mcap(p)  # missing / empty / not MCAP: DataFormatError before any put
-        if self.rate <= 0:
-            raise ConfigError("--rate must be > 0")
-        bad = set(self.topics) - set(REPLAY_TOPICS)
-        if bad:
-            raise ConfigError(f"unknown --topic {sorted(bad)}; choose from {REPLAY_TOPICS}")
-        for r in self.robots or []:
-            keys.validate_robot_id(r)
 
 
 def _selected(channel_topic: str, meta: dict[str, str], cfg: ReplayConfig) -> bool:
-    if meta.get(mcapio.META_KIND) == "json" or channel_topic.endswith(mcapio.JSON_SUFFIX):
+    if meta.get(recording.META_KIND) == "json" or channel_topic.endswith(recording.JSON_SUFFIX):
         return False
-    key = meta.get(mcapio.META_KEY, channel_topic)
-    kind = mcapio.topic_kind(key)
+    key = meta.get(recording.META_KEY, channel_topic)
+    kind = recording.topic_kind(key)
     if kind not in cfg.topics:
         return False
     if cfg.robots:
@@ -100,9 +54,9 @@ def _count(paths: Sequence[Path], cfg: ReplayConfig) -> int:
     """Messages that will be replayed per pass, from the summaries (0 if a file has none)."""
     total = 0
     for p in paths:
-        if not mcapio.has_footer(p):
+        if not recording.has_footer(p):
             return 0  # would need a full read (and its warnings) just for the progress bar
-        fi = mcapio.info(p)
+        fi = mcap_info.info(p)
         total += sum(c.messages for c in fi.channels if _selected(c.topic, {}, cfg))
     return total
 
@@ -125,7 +79,7 @@ class ReplayStats:
         """Something inside a file could not be read (not counting an unfinished tail)."""
         return bool(self.damaged_chunks or self.skipped_bytes or self.orphaned_messages)
 
-    def add(self, result: mcapio.StreamResult) -> None:
+    def add(self, result: recording.StreamResult) -> None:
         """Fold one file's read result in."""
         self.files += 1
         self.read += result.messages
@@ -158,16 +112,16 @@ def replay(cfg: ReplayConfig, session: zenoh.Session, stop: threading.Event,
         while not stop.is_set():
             pass_start_wall: float | None = None
             first_log: int | None = None
-            results: list[mcapio.StreamResult] = []
+            results: list[recording.StreamResult] = []
             with Progress(total, "replay", enabled=cfg.progress and total > 0) as bar:
-                for _schema, channel, msg in mcapio.iter_files(list(cfg.paths), results):
+                for _schema, channel, msg in recording.iter_files(list(cfg.paths), results):
                     if stop.is_set():
                         break
                     meta = dict(channel.metadata)
                     if not _selected(channel.topic, meta, cfg):
                         continue
-                    key = meta.get(mcapio.META_KEY, channel.topic)
-                    encoding = meta.get(mcapio.META_ENCODING) or "zenoh/bytes"
+                    key = meta.get(recording.META_KEY, channel.topic)
+                    encoding = meta.get(recording.META_ENCODING) or "zenoh/bytes"
                     if not cfg.fast:
                         if first_log is None:
                             first_log, pass_start_wall = msg.log_time, time.monotonic()
@@ -227,7 +181,7 @@ def main(config: ReplayConfig) -> int:
     stop = threading.Event()
     if threading.current_thread() is threading.main_thread():
         install_signal_handlers(stop)
-    with zconf.open_session(config.zenoh.build()) as session:
+    with zconf.open_session(config.zenoh.to_config()) as session:
         t0 = time.monotonic()
         stats = ReplayStats()
         replay(config, session, stop, stats)
@@ -247,57 +201,9 @@ def main(config: ReplayConfig) -> int:
     return 0
 
 
-def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
-    """The replay flags (``hexfault replay``)."""
-    if parser is None:
-        parser = argparse.ArgumentParser(prog="hexfault replay")
-    parser.description = (
-        "Publish recorded hexfault payloads (exact bytes, original keys and encodings) back "
-        "into Zenoh, with the original timing, --rate N times faster, or --fast."
-    )
-    parser.add_argument("files", nargs="+", type=Path, metavar="FILE.mcap",
-                        help="recording(s), replayed in the order given")
-    speed = parser.add_mutually_exclusive_group()
-    speed.add_argument("--rate", type=float, default=1.0, metavar="N",
-                       help="speed multiplier of the original timing (default 1)")
-    speed.add_argument("--fast", action="store_true", help="as fast as possible")
-    parser.add_argument("--robot", action="append", default=None, metavar="ID",
-                        help="only this robot (repeatable; default all)")
-    parser.add_argument("--topic", action="append", default=None, choices=REPLAY_TOPICS,
-                        help="only this topic (repeatable; default telemetry)")
-    parser.add_argument("--loop", action="store_true", help="start again at the end")
-    parser.add_argument("--wait-matching", type=float, default=1.0, metavar="S",
-                        help="wait at most S s in total for subscribers before first puts")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    parser.add_argument("--skip-damaged", action="store_true",
-                        help="exit 0 even if damaged chunks had to be skipped (they are still "
-                        "warned about and counted); default: exit 1 when data was lost")
-    zconf.add_zenoh_args(parser)
-    return parser
-
-
-def config_from_args(args: argparse.Namespace) -> ReplayConfig:
-    """Build a :class:`ReplayConfig` from parsed flags."""
-    return ReplayConfig(
-        paths=list(args.files), rate=args.rate, fast=args.fast, robots=args.robot,
-        topics=args.topic or [keys.TELEMETRY], loop=args.loop,
-        wait_matching_s=args.wait_matching, progress=not args.no_progress,
-        skip_damaged=args.skip_damaged,
-        zenoh=zconf.ZenohSettings.from_args(args),
-    )
-
-
-if __name__ == "__main__":  # python -m hexfault.recorder.replay (same flags as hexfault replay)
+if __name__ == "__main__":  # python -m hexfault.recorder.replay: the same as hexfault replay
     import sys
 
-    from hexfault.cli import setup_logging
-    from hexfault.errors import HexfaultError
+    from hexfault.cli import main as _cli_main
 
-    _args = build_parser(argparse.ArgumentParser(prog="python -m hexfault.recorder.replay"))
-    _ns = _args.parse_args()
-    setup_logging("INFO")
-    try:
-        sys.exit(main(config_from_args(_ns)))
-    except HexfaultError as _exc:
-        print(f"hexfault replay: error: {_exc}", file=sys.stderr)
-        sys.exit(2)
+    sys.exit(_cli_main(["replay", *sys.argv[1:]]))

@@ -1,21 +1,7 @@
-"""``python -m hexfault.router``: parse flags, run :func:`hexfault.router.main.main`."""
-
-from __future__ import annotations
+"""``python -m hexfault.router``: the same as ``hexfault router``."""
 
 import sys
 
-from hexfault.cli import setup_logging
-from hexfault.errors import HexfaultError
-from hexfault.router.main import build_parser, config_from_args, main
+from hexfault.cli import main
 
-if __name__ == "__main__":
-    parser = build_parser()
-    parser.add_argument("--log-level", default="INFO",
-                        choices=["DEBUG", "INFO", "WARNING", "ERROR"])
-    args = parser.parse_args()
-    setup_logging(args.log_level)
-    try:
-        sys.exit(main(config_from_args(args, parser)))
-    except HexfaultError as exc:
-        print(f"hexfault router: error: {exc}", file=sys.stderr)
-        sys.exit(2)
+sys.exit(main(["router", *sys.argv[1:]]))

@@ -149,7 +149,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     """Generate a data set."""
-    from hexfault.dataset import write_csv
+    from hexfault.method.dataset import write_csv
     from hexfault.simulator.dataset import simulate_dataset
     from hexfault.simulator.presets import DEFAULT_RUNS_PER_CLASS
 
@@ -182,7 +182,7 @@ def _install_stop(stop: threading.Event) -> None:
 def cmd_sim(args: argparse.Namespace) -> int:
     """Run one robot live."""
     from hexfault.simulator.live import JsonlTruthWriter, LiveSimConfig, run_live
-    from hexfault.simulator.mavlink_io import MavlinkSender
+    from hexfault.simulator.mavlink_out import MavlinkSender
     from hexfault.simulator.presets import run_config
     from hexfault.simulator.sim import FaultSpec
 

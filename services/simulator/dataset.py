@@ -1,7 +1,7 @@
 """Simulated data sets in the paper's CSV format, with the extended features alongside.
 
 Each run is simulated at 50 Hz telemetry; rows are taken every ``sample_interval_s`` (default
-1 s, as in the paper) by :func:`hexfault.featurize.offline_rows`, the same code the live
+1 s, as in the paper) by :func:`hexfault.features.streaming.offline_rows`, the same code the live
 featurizer runs, for the paper features and the extended ones. A row exists at ``t = k *
 sample_interval_s`` once both are computable (the extended window needs two gait cycles, so the
 first rows of a run start after about 2-3 s). Columns::
@@ -26,10 +26,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from hexfault.dataset import Dataset
+
 from hexfault.errors import ConfigError
-from hexfault.extended import EXTENDED_COLUMNS
-from hexfault.featurize import DEFAULT_WINDOW_S, offline_rows
+from hexfault.features.extended import EXTENDED_COLUMNS
+from hexfault.features.streaming import DEFAULT_WINDOW_S, offline_rows
+from hexfault.method.dataset import Dataset
 from hexfault.progress import Progress
 from hexfault.simulator.presets import RunSpec, run_specs
 from hexfault.simulator.sim import Telemetry, simulate_run
@@ -38,7 +39,8 @@ log = logging.getLogger("hexfault.simulator.dataset")
 
 
 def telemetry_block(tel: Telemetry) -> np.ndarray:
-    """Telemetry columns -> ``(n, 14)`` block in :data:`hexfault.extended.BLOCK_FIELDS` order."""
+    """Telemetry columns -> ``(n, 14)`` block in :data:`hexfault.features.extended.BLOCK_FIELDS`
+    order."""
     return np.ascontiguousarray(
         np.column_stack(
             [
@@ -113,7 +115,8 @@ def simulate_runs(
 
 
 def rows_to_dataset(results: Sequence[RunRows], source: str = "<simulator>") -> Dataset:
-    """Concatenate run rows into a :class:`hexfault.dataset.Dataset` (extended in ``extra``)."""
+    """Concatenate run rows into a :class:`hexfault.method.dataset.Dataset` (extended in
+    ``extra``)."""
     if not results:
         raise ConfigError("no runs to assemble")
     n_per = [r.t.size for r in results]
@@ -155,7 +158,7 @@ def simulate_dataset(
 
     Same arguments -> the same data, whatever ``jobs`` is. ``raw_out`` saves the full-rate
     telemetry of every run to an ``.npz`` (``run<id>_block`` in
-    :data:`hexfault.extended.BLOCK_FIELDS` order and ``run<id>_label``).
+    :data:`hexfault.features.extended.BLOCK_FIELDS` order and ``run<id>_label``).
     """
     if not (sample_interval_s > 0):
         raise ConfigError(f"sample interval must be > 0 s, got {sample_interval_s}")

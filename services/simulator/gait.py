@@ -18,11 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-N_LEGS = 6
-N_JOINTS = 18
-LEG_NAMES: tuple[str, ...] = ("L-front", "L-middle", "L-rear", "R-front", "R-middle", "R-rear")
-"""Leg order of the labels: joint ``j`` = leg ``j // 3``, segment ``j % 3``."""
-SEGMENT_NAMES: tuple[str, ...] = ("coxa", "femur", "tibia")
+from hexfault.vocab import N_JOINTS
+
 LEG_SIDE = np.array([1.0, 1.0, 1.0, -1.0, -1.0, -1.0])
 """+1 for left legs, -1 for right legs."""
 TRIPOD_PHASE = np.array([0.0, 0.5, 0.0, 0.5, 0.0, 0.5])

@@ -25,10 +25,12 @@ from pathlib import Path
 from typing import TextIO
 
 import numpy as np
+
 from hexfault.closing import Closing
 from hexfault.errors import ConfigError
-from hexfault.simulator.sim import HEALTHY, HexapodSim, RunConfig, Telemetry, observe
+from hexfault.simulator.sim import HexapodSim, RunConfig, Telemetry, observe
 from hexfault.telemetry import TelemetrySample
+from hexfault.vocab import HEALTHY
 
 log = logging.getLogger("hexfault.simulator.live")
 

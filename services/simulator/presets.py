@@ -35,6 +35,7 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
+
 from hexfault.errors import ConfigError
 from hexfault.simulator.gait import GaitParams
 from hexfault.simulator.sim import FAULT_MODES, FaultSpec, NoiseParams, RunConfig

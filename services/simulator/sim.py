@@ -21,14 +21,15 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
+
 from hexfault.errors import ConfigError
-from hexfault.simulator.gait import N_JOINTS, Gait, GaitParams
+from hexfault.simulator.gait import Gait, GaitParams
+from hexfault.vocab import HEALTHY, N_JOINTS
 
 MODEL_PATH = Path(__file__).with_name("hexapod.xml")
 PHYSICS_DT_S = 0.002
 CONTROL_STEPS = 5
 FAULT_MODES: tuple[str, ...] = ("locked", "passive", "weak")
-HEALTHY = -1
 
 
 @dataclass(frozen=True)

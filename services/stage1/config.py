@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from hexfault.pipeline_cli import ZenohOptions
+from hexfault.runtime.zconf import ZenohOptions
 
 DEFAULT_STAGE2_TIMEOUT_S = 0.05
 """Deadline of one escalation, s: after it stage 1 answers alone (degraded)."""
@@ -27,7 +27,7 @@ class Stage1Config:
         drain_timeout_s: on SIGINT/SIGTERM, wait at most this long for open escalations, s
             (any still open then gets its degraded stage-1 answer).
         cpu_dma_latency_us: CPU wake-up latency limit held while running, µs
-            (:mod:`hexfault.realtime`); None: not held.
+            (:mod:`hexfault.runtime.realtime`); None: not held.
         cpu_affinity: CPUs the service's threads run on; None: any.
     """
 

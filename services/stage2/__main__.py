@@ -1,21 +1,7 @@
-"""``python -m hexfault.stage2``: parse flags, run :func:`hexfault.stage2.main.main`."""
-
-from __future__ import annotations
+"""``python -m hexfault.stage2``: the same as ``hexfault stage2``."""
 
 import sys
 
-from hexfault.cli import setup_logging
-from hexfault.errors import HexfaultError
-from hexfault.pipeline_cli import LOG_LEVELS
-from hexfault.stage2.main import build_parser, config_from_args, main
+from hexfault.cli import main
 
-if __name__ == "__main__":
-    parser = build_parser()
-    parser.add_argument("--log-level", default="INFO", choices=LOG_LEVELS)
-    args = parser.parse_args()
-    setup_logging(args.log_level)
-    try:
-        sys.exit(main(config_from_args(args, parser)))
-    except HexfaultError as exc:
-        print(f"hexfault stage2: error: {exc}", file=sys.stderr)
-        sys.exit(2)
+sys.exit(main(["stage2", *sys.argv[1:]]))

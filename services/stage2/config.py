@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from hexfault.pipeline_cli import ZenohOptions
+from hexfault.runtime.zconf import ZenohOptions
 
 
 @dataclass
@@ -19,7 +19,7 @@ class Stage2Config:
         health_period_s: health publication period, s.
         drain_timeout_s: on SIGINT/SIGTERM, wait at most this long for queries in progress, s.
         cpu_dma_latency_us: CPU wake-up latency limit held while running, µs
-            (:mod:`hexfault.realtime`); None: not held.
+            (:mod:`hexfault.runtime.realtime`); None: not held.
         cpu_affinity: CPUs the service's threads run on; None: any.
     """
 

@@ -5,7 +5,7 @@ It declares ONE queryable on ``hexfault/*/escalation`` (every robot) and a livel
 queryable is declared *complete*, which is what lets Zenoh pick exactly one of several
 workers for each query (an incomplete queryable would be asked alongside every other one).
 
-Every query gets exactly one reply: a :class:`~hexfault.messages.Stage2Reply`, or an error
+Every query gets exactly one reply: a :class:`~hexfault.runtime.messages.Stage2Reply`, or an error
 reply (text) for a bad payload, a model mismatch or a failed prediction; those are counted
 (``dropped_bad_input``, ``model_mismatch``, ``replied_error``). The forest is warmed up before
 the queryable and token are declared, so the first real query is not slowed by compilation.
@@ -13,20 +13,18 @@ the queryable and token are declared, so the first real query is not slowed by c
 
 from __future__ import annotations
 
-import argparse
 import logging
 import threading
 import time
 
 import numpy as np
 import zenoh
-from hexfault import keys, zconf
-from hexfault.bundle import Stage2Model, load_stage2
-from hexfault.errors import ConfigError, PayloadError
-from hexfault.messages import Escalation, Stage2Reply
-from hexfault.pipeline_cli import ZenohOptions, default_instance
-from hexfault.realtime import affinity_from_args, latency_from_args
-from hexfault.service import BLOCK, ServiceRuntime, direct, freeze_startup_objects
+
+from hexfault.errors import PayloadError
+from hexfault.inference.bundle import Stage2Model, load_stage2
+from hexfault.runtime import keys, zconf
+from hexfault.runtime.messages import Escalation, Stage2Reply
+from hexfault.runtime.service import BLOCK, ServiceRuntime, direct, freeze_startup_objects
 from hexfault.stage2.config import Stage2Config
 
 log = logging.getLogger("hexfault.stage2")
@@ -156,41 +154,3 @@ def main(config: Stage2Config) -> int:
         finally:
             rt.close()
     return 0
-
-
-def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
-    """Flags of the stage-2 worker (``python -m hexfault.stage2`` and ``hexfault stage2``)."""
-    if parser is None:
-        parser = argparse.ArgumentParser(prog="python -m hexfault.stage2")
-    parser.description = (
-        "A stage-2 worker: answers escalations of every robot (queryable on "
-        f"{keys.ALL_ESCALATION}) with the stage-2 forest of a model bundle. Run several for "
-        "redundancy; each escalation is answered by exactly one of them."
-    )
-    zconf.add_service_args(parser, model=True)
-    parser.add_argument("--instance", default=None, metavar="NAME",
-                        help="worker name in health/liveliness keys (default stage2-<host>-<pid>)")
-    parser.add_argument("--health-period", type=float, default=1.0, metavar="S",
-                        help="health publication period, s (default 1)")
-    parser.add_argument("--drain-timeout", type=float, default=2.0, metavar="S",
-                        help="on SIGINT/SIGTERM wait this long for queries in progress "
-                        "(default 2)")
-    return parser
-
-
-def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Stage2Config:
-    """Merge ``--config`` into the flags and build a :class:`Stage2Config`."""
-    zconf.apply_config_file(args, parser)
-    if not args.model:
-        raise ConfigError("--model DIR is required (a bundle written by `hexfault train`)")
-    if args.health_period <= 0 or args.drain_timeout < 0:
-        raise ConfigError("--health-period must be > 0 and --drain-timeout >= 0")
-    return Stage2Config(
-        model=args.model,
-        instance=args.instance or default_instance(SERVICE),
-        zenoh=ZenohOptions.from_args(args),
-        health_period_s=args.health_period,
-        drain_timeout_s=args.drain_timeout,
-        cpu_dma_latency_us=latency_from_args(args),
-        cpu_affinity=affinity_from_args(args),
-    )

@@ -1,0 +1,221 @@
+"""The MCAP writer of the recorder (layout: :mod:`hexfault.runtime.recording`)."""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import IO
+
+from mcap.writer import CompressionType, Writer
+
+from hexfault.errors import PayloadError
+from hexfault.runtime import keys, messages
+from hexfault.runtime.recording import (
+    DEFAULT_CHUNK_SIZE,
+    JSON_ENCODING,
+    JSON_SUFFIX,
+    LIBRARY,
+    META_ENCODING,
+    META_KEY,
+    META_KIND,
+    MSGPACK_ENCODING,
+    PROFILE,
+    SCHEMA_ENCODING,
+    topic_kind,
+)
+
+log = logging.getLogger("hexfault.recorder")
+
+JSON_TOPICS_DEFAULT: tuple[str, ...] = (
+    keys.FAULT, keys.HEALTH_SEGMENT, keys.FEATURES, keys.TRUTH, keys.TELEMETRY,
+)
+_WALL_FIELDS = ("t_decided_ns", "t_ingest_ns", "t_ns")
+
+
+def _message_encoding(zenoh_encoding: str) -> str:
+    mime = zenoh_encoding.partition(";")[0]
+    return MSGPACK_ENCODING if mime == messages.MSGPACK else (mime or "application/octet-stream")
+
+
+@dataclass
+class WriterStats:
+    """Counts of one recording (all files)."""
+
+    messages: int = 0
+    json_messages: int = 0
+    undecodable: int = 0
+    files: list[Path] = field(default_factory=list)
+
+
+class RecordingWriter:
+    """Write received Zenoh samples into a series of MCAP files under ``out_dir``.
+
+    Not thread-safe: one writer thread owns it. Files are named
+    ``<prefix>-<UTC start YYYYmmddTHHMMSSZ>-<index:04d>.mcap`` and split when one exceeds
+    ``max_bytes`` or ``max_seconds`` (None: no limit). ``close()`` finishes the current file
+    (footer, summary) and is idempotent.
+    """
+
+    def __init__(
+        self,
+        out_dir: str | Path,
+        prefix: str = "hexfault",
+        max_bytes: int | None = None,
+        max_seconds: float | None = None,
+        chunk_size: int = DEFAULT_CHUNK_SIZE,
+        flush_interval_s: float = 1.0,
+        json_topics: tuple[str, ...] | None = JSON_TOPICS_DEFAULT,
+        compression: CompressionType = CompressionType.ZSTD,
+    ) -> None:
+        self.out_dir = Path(out_dir)
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.prefix = prefix
+        self.max_bytes = max_bytes
+        self.max_seconds = max_seconds
+        self.chunk_size = chunk_size
+        self.flush_interval_s = flush_interval_s
+        self.json_topics = frozenset(json_topics or ())
+        self.compression = compression
+        self.stats = WriterStats()
+        self._stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+        self._index = 0
+        self._file: IO[bytes] | None = None
+        self._writer: Writer | None = None
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[tuple[str, str], tuple[int, int | None]] = {}
+        self._seq: Counter[int] = Counter()
+        self._opened_at = 0.0
+        self._last_flush = 0.0
+        self._unflushed = 0
+        self._closed = False
+
+    # -- files -----------------------------------------------------------------------------
+    @property
+    def current_path(self) -> Path | None:
+        """The file being written, or None before the first message / after close."""
+        return self.stats.files[-1] if self._writer is not None else None
+
+    def _open_next(self) -> None:
+        self._finish_current()
+        self._index += 1
+        path = self.out_dir / f"{self.prefix}-{self._stamp}-{self._index:04d}.mcap"
+        self._file = open(path, "wb")  # noqa: SIM115 - closed in _finish_current
+        self._writer = Writer(self._file, chunk_size=self.chunk_size, compression=self.compression)
+        self._writer.start(profile=PROFILE, library=LIBRARY)
+        self._schemas.clear()
+        self._channels.clear()
+        self._seq.clear()
+        self._opened_at = time.monotonic()
+        self._last_flush = self._opened_at
+        self._unflushed = 0
+        self.stats.files.append(path)
+        log.info("recording to %s", path)
+
+    def _finish_current(self) -> None:
+        if self._writer is not None:
+            self._writer.finish()
+            self._writer = None
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+    def close(self) -> None:
+        """Finish the current file (footer and summary written). Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        self._finish_current()
+
+    # -- records -------------------------------------------------------------------------------
+    def _schema_id(self, name: str) -> int:
+        sid = self._schemas.get(name)
+        if sid is None:
+            assert self._writer is not None
+            sid = self._writer.register_schema(
+                name=name, encoding=SCHEMA_ENCODING, data=messages.json_schema_bytes(name)
+            )
+            self._schemas[name] = sid
+        return sid
+
+    def _channel_ids(self, key: str, encoding: str, schema: str | None) -> tuple[int, int | None]:
+        ids = self._channels.get((key, encoding))
+        if ids is None:
+            assert self._writer is not None
+            known = schema in messages.SCHEMAS
+            sid = self._schema_id(schema) if known else 0
+            meta = {META_KEY: key, META_ENCODING: encoding}
+            raw = self._writer.register_channel(
+                topic=key, message_encoding=_message_encoding(encoding), schema_id=sid,
+                metadata={**meta, META_KIND: "raw"},
+            )
+            js = None
+            if known and topic_kind(key) in self.json_topics:
+                js = self._writer.register_channel(
+                    topic=key + JSON_SUFFIX, message_encoding=JSON_ENCODING, schema_id=sid,
+                    metadata={**meta, META_KIND: "json"},
+                )
+            ids = (raw, js)
+            self._channels[(key, encoding)] = ids
+        return ids
+
+    def write(self, key: str, encoding: str, payload: bytes, log_time_ns: int) -> None:
+        """Record one received sample (``encoding`` is ``str(sample.encoding)``)."""
+        if self._closed:
+            raise RuntimeError("RecordingWriter is closed")
+        if self._writer is None or self._due_for_split():
+            self._open_next()
+        assert self._writer is not None
+        schema = messages.schema_of_encoding(encoding)
+        raw_id, json_id = self._channel_ids(key, encoding, schema)
+        decoded: messages.Message | None = None
+        if schema in messages.SCHEMAS:
+            try:
+                decoded = messages.SCHEMAS[schema].from_bytes(payload)
+            except PayloadError:
+                self.stats.undecodable += 1
+        publish_time = log_time_ns
+        if decoded is not None:
+            for name in _WALL_FIELDS:
+                value = getattr(decoded, name, None)
+                if isinstance(value, int) and value > 0:
+                    publish_time = value
+                    break
+        self._add(raw_id, log_time_ns, payload, publish_time)
+        self.stats.messages += 1
+        if json_id is not None and decoded is not None:
+            data = json.dumps(decoded.to_json_dict(), allow_nan=False).encode()
+            self._add(json_id, log_time_ns, data, publish_time)
+            self.stats.json_messages += 1
+        self._unflushed += 1
+        self.tick()
+
+    def _add(self, channel_id: int, log_time: int, data: bytes, publish_time: int) -> None:
+        assert self._writer is not None
+        self._seq[channel_id] += 1
+        self._writer.add_message(
+            channel_id=channel_id, log_time=log_time, data=data, publish_time=publish_time,
+            sequence=self._seq[channel_id],
+        )
+
+    def _due_for_split(self) -> bool:
+        if self.max_bytes is not None and self._file is not None:
+            if self._file.tell() >= self.max_bytes:
+                return True
+        if self.max_seconds is not None:
+            return time.monotonic() - self._opened_at >= self.max_seconds
+        return False
+
+    def tick(self) -> None:
+        """Close the open chunk if it is older than ``flush_interval_s`` (bounds SIGKILL loss)."""
+        if self._writer is None or not self._unflushed:
+            return
+        now = time.monotonic()
+        if now - self._last_flush >= self.flush_interval_s:
+            self._writer.flush()  # finishes the chunk and flushes the file object
+            self._last_flush = now
+            self._unflushed = 0

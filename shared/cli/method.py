@@ -1,0 +1,506 @@
+"""``hexfault benchmark``, ``train``, ``predict`` and ``demo``: the method's commands.
+
+Each ``cmd_*`` function takes the parsed namespace and returns an exit code; user errors are
+raised as :class:`~hexfault.errors.HexfaultError` subclasses (the CLI prints them, exit 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import hashlib
+import io
+import logging
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hexfault.argtypes import non_negative_float, non_negative_int, open_unit_float, positive_int
+from hexfault.errors import ConfigError, DataFormatError
+from hexfault.features.paper import FEATURE_SETS, feature_columns
+from hexfault.method.baselines import MODEL_NAMES, make_model
+from hexfault.method.dataset import (
+    Dataset,
+    feature_matrix,
+    load_csv,
+    warn_unused_columns,
+    write_csv,
+)
+from hexfault.method.evaluation import PROTOCOLS, metrics, run_benchmark
+from hexfault.method.tsrf import TwoStageRandomForest
+
+log = logging.getLogger("hexfault.cli.method")
+
+DEMO_DIR = Path("out/demo")
+PREDICTION_COLUMNS = ("predicted", "confidence", "stage")
+
+
+# ------------------------------------------------------------------------------ helpers
+def _seeds(text: str) -> list[int]:
+    try:
+        seeds = [int(s) for s in text.split(",") if s.strip() != ""]
+    except ValueError:
+        raise ConfigError(f"--seeds must be comma-separated integers, got {text!r}") from None
+    if not seeds:
+        raise ConfigError("--seeds is empty")
+    return seeds
+
+
+def _protocols(text: str) -> list[str]:
+    if text == "all":
+        return list(PROTOCOLS)
+    protos = [p.strip() for p in text.split(",") if p.strip()]
+    for p in protos:
+        if p not in PROTOCOLS:
+            raise ConfigError(f"unknown protocol {p!r}; choose {', '.join(PROTOCOLS)} or all")
+    return protos
+
+
+def _models(text: str) -> list[str]:
+    models = [m.strip() for m in text.split(",") if m.strip()]
+    for m in models:
+        if m not in MODEL_NAMES:
+            raise ConfigError(f"unknown model {m!r}; choose from {', '.join(MODEL_NAMES)}")
+    return models
+
+
+def _tsrf_defaults() -> dict[str, Any]:
+    """TSRF's constructor defaults, so the flags' defaults can never drift from the model's."""
+    return TwoStageRandomForest().get_params()
+
+
+def sample_interval(ds: Dataset, given: float | None) -> float:
+    """The fixed sample interval (s): ``given``, else the median ``t`` step within runs."""
+    if given is not None:
+        if not given > 0:
+            raise ConfigError(f"--sample-interval must be > 0 s, got {given}")
+        return float(given)
+    if ds.t is None:
+        raise ConfigError(
+            "the data has no t column: pass --sample-interval SECONDS (the slopes are "
+            "per-sample differences, so a model is tied to its sample interval)"
+        )
+    steps = []
+    runs = ds.run_ids()
+    for r in np.unique(runs):
+        t = np.sort(ds.t[runs == r])
+        if t.size > 1:
+            steps.append(np.diff(t))
+    if not steps:
+        raise ConfigError("cannot infer the sample interval: pass --sample-interval SECONDS")
+    # Rounded to 1 ns: t = k * dt in float carries representation error (0.04999999999999982).
+    dt = round(float(np.median(np.concatenate(steps))), 9)
+    if not dt > 0:
+        raise ConfigError("cannot infer a positive sample interval from t")
+    return dt
+
+
+def _add_data_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", required=True, type=Path, help="CSV in the paper's format")
+    p.add_argument(
+        "--drop-boundary",
+        action="store_true",
+        help="drop run-boundary rows (step > 50x the run's median step); logged",
+    )
+    p.add_argument(
+        "--sort",
+        action="store_true",
+        help="sort rows by (run, t), or without t recover the order by chaining positions "
+        "(each row starts where the previous row's step ends); logged",
+    )
+
+
+def _load(args: argparse.Namespace) -> Dataset:
+    ds = load_csv(args.data, drop_boundary=args.drop_boundary, sort=args.sort)
+    # Before fitting: an unknown feature set fails here with its own clear message.
+    warn_unused_columns(ds, feature_columns(args.features), args.features)
+    return ds
+
+
+# ------------------------------------------------------------------------------ benchmark
+def cmd_benchmark(args: argparse.Namespace) -> int:
+    """Run the six-model benchmark and write the report."""
+    from hexfault.method.report import text_table, write_report
+
+    try:  # fail before an hour of fitting, not after
+        Path(args.out).mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"cannot write the report to {args.out}: {exc}") from exc
+    ds = _load(args)
+    results = run_benchmark(
+        ds,
+        protocols=_protocols(args.protocol),
+        seeds=_seeds(args.seeds),
+        feature_set=args.features,
+        models=_models(args.models),
+        n_estimators=args.n_estimators,
+        n_jobs=args.n_jobs,
+        progress=not args.quiet,
+        tsrf_group_validation=args.tsrf_group_validation,
+    )
+    try:
+        files = write_report(results, args.out)
+    except OSError as exc:
+        raise ConfigError(f"cannot write the report to {args.out}: {exc}") from exc
+    print(text_table(results))
+    print(f"wrote {len(files)} files to {args.out}/ (results.json, results.md, figures)")
+    return 0
+
+
+# ------------------------------------------------------------------------------ train / predict
+def train_bundle(
+    ds: Dataset,
+    out: Path,
+    *,
+    feature_set: str = "paper",
+    seed: int = 0,
+    n_estimators: int | None = None,
+    beta: float | None = None,
+    alpha: float | None = None,
+    max_rounds: int | None = None,
+    sample_interval_s: float | None = None,
+    n_jobs: int | None = None,
+    group_validation: bool = False,
+) -> dict[str, Any]:
+    """Fit TSRF on all of ``ds`` and save a bundle at ``out``; return the training metrics.
+
+    The metrics are the training-set metrics plus TSRF's internal validation split (a
+    stratified 20 % that stage 1 never fitted on and that chose theta and the feedback round).
+    ``group_validation`` makes that split (and the out-of-fold folds) hold out whole runs, so
+    theta is calibrated on runs the forest has not seen (needs a run column).
+    """
+    from hexfault.inference.bundle import save_bundle
+
+    dt = sample_interval(ds, sample_interval_s)
+    x = feature_matrix(ds, feature_set)
+    params: dict[str, Any] = {"n_jobs": n_jobs}
+    if n_estimators is not None:
+        params["n_estimators"] = n_estimators
+    if beta is not None:
+        params["beta"] = beta
+    if alpha is not None:
+        params["alpha"] = alpha
+    if max_rounds is not None:
+        params["max_rounds"] = max_rounds
+    model = make_model("TSRF", random_state=seed, **params)
+    t0 = time.perf_counter()
+    fit_params: dict[str, Any] = {}
+    if group_validation:
+        if ds.run is None:
+            raise DataFormatError(f"{ds.source}: --group-validation needs a run column")
+        fit_params["clf__groups"] = ds.run
+    try:
+        model.fit(x, ds.labels, **fit_params)
+    except ValueError as exc:
+        raise DataFormatError(f"cannot train TSRF on {ds.source}: {exc}") from exc
+    fit_s = time.perf_counter() - t0
+    clf = model.steps[-1][1]
+    train_m = metrics(ds.labels, model.predict(x))
+    best = clf.history_[[int(h["round"]) for h in clf.history_].index(clf.best_round_)]
+    result = {
+        "train": {k: v for k, v in train_m.items() if k != "confusion"},
+        "validation": {
+            "stage2_accuracy": best["val_stage2_accuracy"],
+            "gated_accuracy": best["val_gated_accuracy"],
+            "stage2_share": clf.stage2_share_val_,
+        },
+        "theta": float(clf.theta_),
+        "beta": float(clf.beta),
+        "best_round": int(clf.best_round_),
+        "validation_split": clf.validation_split_,
+        "history": clf.history_,
+        "fit_s": fit_s,
+        "n_rows": len(ds),
+        "seed": seed,
+    }
+    if ds.sha256:
+        data_hash, hash_of = ds.sha256, "file bytes"
+    else:
+        # An in-memory table (e.g. straight from the simulator) has no file to hash.
+        h = hashlib.sha256(np.ascontiguousarray(ds.labels, dtype=np.int64).tobytes())
+        h.update(np.ascontiguousarray(x, dtype=np.float64).tobytes())
+        data_hash, hash_of = h.hexdigest(), "labels (int64) + feature matrix (float64) bytes"
+    save_bundle(
+        out,
+        model,
+        feature_set=feature_set,
+        feature_columns=feature_columns(feature_set),
+        sample_interval_s=dt,
+        train_data_sha256=data_hash,
+        metrics=result,
+        extra={
+            "train_data_sha256_of": hash_of,
+            "source": ds.source,
+            "dropped_boundary_lines": len(ds.dropped_lines),
+            "tsrf_params": {k: v for k, v in clf.get_params().items() if k != "n_jobs"},
+        },
+    )
+    return result
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    """Train TSRF on a CSV and save a model bundle."""
+    ds = _load(args)
+    res = train_bundle(
+        ds,
+        args.out,
+        feature_set=args.features,
+        seed=args.seed,
+        n_estimators=args.n_estimators,
+        beta=args.beta,
+        alpha=args.alpha,
+        max_rounds=args.max_rounds,
+        sample_interval_s=args.sample_interval,
+        n_jobs=args.n_jobs,
+        group_validation=args.group_validation,
+    )
+    print(
+        f"trained TSRF on {res['n_rows']} rows ({args.features}) in {res['fit_s']:.1f} s: "
+        f"train accuracy {res['train']['accuracy']:.4f}, validation gated accuracy "
+        f"{res['validation']['gated_accuracy']:.4f}, theta {res['theta']:.4f} "
+        f"(stage-2 share on validation {res['validation']['stage2_share']:.3f}); "
+        f"bundle written to {args.out}/"
+    )
+    return 0
+
+
+def predict_rows(bundle: Any, ds: Dataset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(pred, confidence, stage)`` of every row of ``ds`` with a loaded bundle."""
+    cols = feature_columns(bundle.feature_set)
+    if list(cols) != list(bundle.feature_columns):
+        raise DataFormatError(
+            f"the bundle's feature columns differ from this version's {bundle.feature_set!r} "
+            "columns; retrain the model"
+        )
+    return bundle.predict(feature_matrix(ds, bundle.feature_set))
+
+
+def cmd_predict(args: argparse.Namespace) -> int:
+    """Classify the rows of a CSV with a saved bundle."""
+    from hexfault.inference.bundle import load_bundle
+
+    bundle = load_bundle(args.model)
+    ds = load_csv(args.data)
+    warn_unused_columns(ds, list(bundle.feature_columns), bundle.feature_set)
+    pred, conf, stage = predict_rows(bundle, ds)
+    # Echo the input rows exactly as written (the loader's line numbers pick them out).
+    text = Path(args.data).read_text(encoding="utf-8-sig")
+    reader = csv.reader(io.StringIO(text))
+    header = next(reader)
+    wanted = {int(line): k for k, line in enumerate(ds.lines)}
+    out_rows: list[list[str] | None] = [None] * len(ds)
+    for row in reader:
+        k = wanted.get(reader.line_num)
+        if k is not None:
+            out_rows[k] = row
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow([*header, *PREDICTION_COLUMNS])
+    for k, row in enumerate(out_rows):
+        assert row is not None
+        w.writerow([*row, int(pred[k]), repr(float(conf[k])), int(stage[k])])
+    if args.out is None:
+        sys.stdout.write(buf.getvalue())
+    else:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(buf.getvalue(), encoding="utf-8")
+        acc = float(np.mean(pred == ds.labels))
+        print(
+            f"predicted {len(ds)} rows -> {args.out} (agreement with the Label column "
+            f"{acc:.4f}; stage 2 answered {np.mean(stage == 2):.3f})",
+            file=sys.stderr,
+        )
+    return 0
+
+
+# ------------------------------------------------------------------------------ demo
+def cmd_demo(args: argparse.Namespace) -> int:
+    """Generate synthetic data, benchmark the six models, train and use a bundle."""
+    from hexfault.inference.bundle import load_bundle
+    from hexfault.method.report import text_table, write_report
+    from hexfault.method.synthetic import generate
+
+    out = Path(args.out)
+    print(
+        "hexfault demo: SYNTHETIC kinematic stand-in data (not MuJoCo, not a real robot); "
+        f"writing to {out}/",
+        flush=True,
+    )
+    ds = generate(runs_per_class=args.runs_per_class, duration_s=args.duration, seed=args.seed)
+    data_path = write_csv(out / "runs.csv", ds)
+    ds = load_csv(data_path)
+    print(f"1/4 generated {len(ds)} rows, {np.unique(ds.run).size} runs -> {data_path}", flush=True)
+    results = run_benchmark(
+        ds,
+        protocols=list(PROTOCOLS),
+        seeds=[args.seed],
+        n_estimators=args.n_estimators,
+        progress=True,
+    )
+    write_report(results, out / "report")
+    print("2/4 benchmark (all protocols):")
+    print(text_table(results), flush=True)
+    res = train_bundle(ds, out / "model", seed=args.seed, n_estimators=args.n_estimators)
+    print(
+        f"3/4 trained TSRF bundle -> {out / 'model'}/ (theta {res['theta']:.3f}, "
+        f"validation gated accuracy {res['validation']['gated_accuracy']:.4f})",
+        flush=True,
+    )
+    new = generate(runs_per_class=1, duration_s=args.duration, seed=args.seed + 1000)
+    new_path = write_csv(out / "new_runs.csv", new)
+    new = load_csv(new_path)
+    bundle = load_bundle(out / "model")
+    pred, _, stage = predict_rows(bundle, new)
+    print(
+        f"4/4 bundle on {len(new)} rows of new runs ({new_path}): accuracy "
+        f"{np.mean(pred == new.labels):.4f}, stage 2 answered {np.mean(stage == 2):.3f}"
+    )
+    print(f"report: {out / 'report' / 'results.md'}")
+    return 0
+
+
+# ------------------------------------------------------------------------------ registration
+class _DefaultsFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Appends ``(default: X)`` only for real defaults.
+
+    A ``None`` default means "computed at run time" (stdout, the t column's step, one job);
+    those options say what happens in their own help text, so ``(default: None)`` would only
+    contradict it. On/off switches (``default: False``) are off unless given, which needs no
+    saying.
+    """
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        if action.default is None or action.default is False:
+            return action.help
+        return super()._get_help_string(action)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``benchmark``, ``train``, ``predict`` and ``demo`` to the ``hexfault`` command."""
+    fmt = _DefaultsFormatter
+    tsrf = _tsrf_defaults()
+
+    p = subparsers.add_parser(
+        "benchmark",
+        help="reproduce the paper's Tables 2-3 and Figures 3-4 on a CSV",
+        description=(
+            "Fit LR, KNN, DT, SGRF, PFRF and TSRF (each behind [-1, 1] scaling fitted on the "
+            "training split) under one or more split protocols and seeds, print train/test "
+            "accuracy, macro one-vs-rest sensitivity/specificity and binary detection "
+            "sensitivity/specificity (mean +- std over seeds), and write results.json, "
+            "results.md and PNG figures to --out."
+        ),
+        formatter_class=fmt,
+    )
+    _add_data_flags(p)
+    p.add_argument(
+        "--protocol",
+        default="random",
+        help="random (stratified 4:1 rows, the paper's), temporal (first 80%% of each run "
+        "trains), group (whole runs held out), a comma list, or all",
+    )
+    p.add_argument("--out", type=Path, default=Path("report"), help="output folder")
+    p.add_argument("--seeds", default="0", help="comma-separated seeds, e.g. 0,1,2")
+    p.add_argument("--features", choices=FEATURE_SETS, default="paper", help="feature set")
+    p.add_argument("--models", default=",".join(MODEL_NAMES), help="comma list of models")
+    p.add_argument(
+        "--n-estimators", type=positive_int, default=tsrf["n_estimators"],
+        help="trees per forest (SGRF, PFRF and each TSRF forest)",
+    )
+    p.add_argument(
+        "--n-jobs", type=int, default=None,
+        help="parallel jobs for forests and KNN (default: 1; -1 = every core)",
+    )
+    p.add_argument(
+        "--tsrf-group-validation",
+        action="store_true",
+        help="TSRF's internal validation split and out-of-fold folds hold out whole runs "
+        "(theta then reflects the stage-2 load on new runs; needs a run column)",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_benchmark)
+
+    p = subparsers.add_parser(
+        "train",
+        help="train TSRF and save a model bundle",
+        description=(
+            "Train the Two-Stage Random Forest on every row of --data and save a model bundle "
+            "(no pickle) that the stage-1/stage-2 services load. The sample interval is taken "
+            "from the t column (or --sample-interval)."
+        ),
+        formatter_class=fmt,
+    )
+    _add_data_flags(p)
+    p.add_argument("--out", type=Path, required=True, help="bundle folder to write")
+    p.add_argument("--features", choices=FEATURE_SETS, default="paper", help="feature set")
+    p.add_argument("--seed", type=int, default=0, help="random seed")
+    p.add_argument(
+        "--n-estimators", type=positive_int, default=tsrf["n_estimators"],
+        help="trees per forest (stage 1, the out-of-fold forests and stage 2)",
+    )
+    p.add_argument(
+        "--beta", type=open_unit_float, default=tsrf["beta"],
+        help="target share of samples sent to stage 2, in (0, 1)",
+    )
+    p.add_argument(
+        "--alpha", type=non_negative_float, default=tsrf["alpha"],
+        help="feedback sharpness: a misclassified training sample is exp(alpha) times likelier "
+        "to be resampled in the next round (0: no emphasis)",
+    )
+    p.add_argument(
+        "--max-rounds", type=non_negative_int, default=tsrf["max_rounds"],
+        help="feedback rounds after round 0 (0 disables feedback); the round with the best "
+        "validation score is kept",
+    )
+    p.add_argument(
+        "--sample-interval",
+        type=float,
+        default=None,
+        help="sample interval, s (default: the median step of the t column within runs)",
+    )
+    p.add_argument(
+        "--n-jobs", type=int, default=None,
+        help="parallel jobs for the forests (default: 1; -1 = every core)",
+    )
+    p.add_argument(
+        "--group-validation",
+        action="store_true",
+        help="calibrate theta and stage 2 on whole held-out runs (needs a run column): the "
+        "stage-2 share on new runs then matches beta; costs accuracy when runs are few",
+    )
+    p.set_defaults(func=cmd_train)
+
+    p = subparsers.add_parser(
+        "predict",
+        help="classify CSV rows with a saved bundle",
+        description=(
+            "Load a model bundle (checked: schema, version, file hashes) and classify every "
+            "row of --data. Output: the input rows with predicted, confidence (probability of "
+            "the answering stage) and stage (1 or 2) columns, to --out or stdout."
+        ),
+        formatter_class=fmt,
+    )
+    p.add_argument("--model", type=Path, required=True, help="bundle folder")
+    p.add_argument("--data", type=Path, required=True, help="CSV in the paper's format")
+    p.add_argument("--out", type=Path, default=None, help="output CSV (default: stdout)")
+    p.set_defaults(func=cmd_predict)
+
+    p = subparsers.add_parser(
+        "demo",
+        help="synthetic data -> benchmark -> bundle -> predict, in about a minute",
+        description=(
+            "Generate a small SYNTHETIC dataset in the paper's format (a seeded kinematic "
+            "stand-in, not MuJoCo), run the benchmark under all protocols, train and save a "
+            "TSRF bundle, and classify new synthetic runs with it."
+        ),
+        formatter_class=fmt,
+    )
+    p.add_argument("--out", type=Path, default=DEMO_DIR, help="output folder")
+    p.add_argument("--seed", type=int, default=0, help="random seed")
+    p.add_argument("--runs-per-class", type=positive_int, default=4, help="runs per class")
+    p.add_argument("--duration", type=float, default=10.0, help="seconds per run")
+    p.add_argument("--n-estimators", type=positive_int, default=30, help="trees per forest")
+    p.set_defaults(func=cmd_demo)

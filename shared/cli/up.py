@@ -1,0 +1,536 @@
+"""``hexfault up``: the whole pipeline on one machine, each part its own process.
+
+Started in this order (each waits for the previous to be reachable / alive):
+
+1. the Zenoh router (``python -m hexfault.router``) on ``--listen``;
+2. the recorder (``--record DIR``) on ``hexfault/**``;
+3. one stage-2 worker;
+4. per robot ``r<k>``: stage 1 (``--robot r<k>``) and a featurizer reading MAVLink on a free
+   loopback UDP port (``--source mavlink:udpin:127.0.0.1:<port>``);
+5. per robot a MuJoCo simulator (``hexfault sim --mavlink udpout:127.0.0.1:<port>``), the
+   ``k``-th ``--fault J@Ts`` going to robot ``k``. The simulator writes its ground truth to a
+   JSON-lines file; this launcher relays each record to ``hexfault/<robot>/truth`` (so the
+   recorder keeps it and ``hexfault eval`` can score the run). Detectors never read it.
+
+The terminal shows the latest decision per robot with the ground truth next to it. Ctrl-C,
+SIGTERM or ``--duration`` stop everything in the reverse order (simulators first, router
+last), each with SIGTERM so it drains and flushes; the exit code is 0 when every part stopped
+cleanly. Children run in their own process group, so a terminal's Ctrl-C reaches only this
+launcher, which then stops them in order.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import logging
+import os
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO
+
+import zenoh
+
+from hexfault.errors import ConfigError, HexfaultError, PayloadError
+from hexfault.runtime import keys, zconf
+from hexfault.runtime.messages import Decision, Truth
+
+log = logging.getLogger("hexfault.up")
+
+PYTHON = sys.executable
+DEFAULT_LISTEN = zconf.DEFAULT_ROUTER_LISTEN
+STARTUP_TIMEOUT_S = 60.0
+
+
+@dataclass
+class UpConfig:
+    """Settings of ``hexfault up``.
+
+    Attributes:
+        listen: the router's endpoint (loopback by default).
+        robots: number of simulated robots (``r1`` ... ``rN``).
+        faults: ``J@Ts`` per robot, in robot order (robots without one walk healthy).
+        fault_mode: ``locked`` (default), ``passive`` or ``weak``.
+        model: model bundle folder; None: the cached default model (trained on first use).
+        record: folder for the MCAP recording; None: no recorder.
+        duration_s: stop after this many wall-clock seconds; None: until Ctrl-C.
+        speed: simulated seconds per wall second.
+        rate_hz: telemetry rate of each simulator, Hz.
+        features_rate_hz: feature vectors (hence decisions) per robot per second, Hz.
+        stage2_timeout_s: stage-1 escalation deadline, s.
+        seed: base seed; robot ``k`` walks with seed ``seed + k``.
+        view: show the live terminal view.
+        log_dir: where each child's stderr goes (default: ``<record>/logs`` or a temp dir).
+        low_latency: run featurizer, stage 1 and stage 2 as Zenoh peers (direct links on
+            loopback, found through the router; the recorder and the view stay clients) and
+            hold the CPU wake-up latency at 0 µs (:mod:`hexfault.runtime.realtime`; needs root).
+    """
+
+    listen: str = DEFAULT_LISTEN
+    robots: int = 1
+    faults: list[str] = field(default_factory=list)
+    fault_mode: str = "locked"
+    model: str | Path | None = None
+    record: str | Path | None = None
+    duration_s: float | None = None
+    speed: float = 1.0
+    rate_hz: float = 50.0
+    features_rate_hz: float = 10.0
+    stage2_timeout_s: float = 0.05
+    seed: int = 0
+    view: bool = True
+    log_dir: str | Path | None = None
+    low_latency: bool = False
+
+
+#: Flags ``--low-latency`` gives the featurizer, stage 1 and stage 2 (docs/pipeline.md).
+LOW_LATENCY_ARGS: tuple[str, ...] = ("--mode", "peer", "--cpu-dma-latency", "0")
+
+
+@dataclass
+class _Child:
+    name: str
+    argv: list[str]
+    proc: subprocess.Popen
+    log_path: Path
+    log_file: IO[bytes]
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _host_port(endpoint: str) -> tuple[str, int]:
+    try:
+        proto, rest = endpoint.split("/", 1)
+        host, port = rest.rsplit(":", 1)
+        return host.strip("[]"), int(port)
+    except ValueError as exc:
+        raise ConfigError(f"--listen {endpoint!r}: expected tcp/HOST:PORT") from exc
+
+
+def _connectable(endpoint: str) -> str:
+    """The endpoint clients use to reach a router listening on ``endpoint``."""
+    host, port = _host_port(endpoint)
+    if host in ("0.0.0.0", "::", ""):
+        host = "127.0.0.1"
+    return f"tcp/{host}:{port}"
+
+
+class Launcher:
+    """Starts, watches and stops the child processes of ``hexfault up``."""
+
+    def __init__(self, config: UpConfig, model: Path, log_dir: Path) -> None:
+        self.config = config
+        self.model = model
+        self.log_dir = log_dir
+        self.children: list[_Child] = []
+        self.connect = _connectable(config.listen)
+        self.robots = [f"r{k}" for k in range(1, config.robots + 1)]
+        self.truth_files: dict[str, Path] = {}
+
+    def spawn(self, name: str, argv: list[str]) -> _Child:
+        """Start ``python -m ...`` in its own process group, stderr to ``<log_dir>/<name>.log``."""
+        log_path = self.log_dir / f"{name}.log"
+        fh = open(log_path, "ab")  # noqa: SIM115 - closed in stop()
+        proc = subprocess.Popen(
+            [PYTHON, *argv], stdin=subprocess.DEVNULL, stdout=fh, stderr=fh,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"}, start_new_session=True,
+        )
+        child = _Child(name, argv, proc, log_path, fh)
+        self.children.append(child)
+        log.debug("started %s (pid %d): %s", name, proc.pid, " ".join(argv))
+        return child
+
+    def check_alive(self) -> list[str]:
+        """Names of children that exited on their own."""
+        return [c.name for c in self.children if c.proc.poll() is not None]
+
+    def _fail_if_dead(self, what: str) -> None:
+        dead = self.check_alive()
+        if dead:
+            c = next(c for c in self.children if c.name == dead[0])
+            tail = c.log_path.read_text(errors="replace").strip().splitlines()[-5:]
+            raise HexfaultError(f"{dead[0]} exited with {c.proc.returncode} while {what}:\n  "
+                                + "\n  ".join(tail))
+
+    def wait_port(self, timeout_s: float = 20.0) -> None:
+        """Wait until the router accepts TCP connections."""
+        host, port = _host_port(self.connect)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self._fail_if_dead("starting the router")
+            with contextlib.suppress(OSError), socket.create_connection((host, port), 0.2):
+                return
+            time.sleep(0.05)
+        raise HexfaultError(f"router did not listen on {self.connect} within {timeout_s} s")
+
+    def wait_alive(self, session: zenoh.Session, tokens: list[str], stop: threading.Event,
+                   timeout_s: float = STARTUP_TIMEOUT_S) -> None:
+        """Wait until every liveliness token in ``tokens`` exists."""
+        deadline = time.monotonic() + timeout_s
+        missing = set(tokens)
+        while missing and time.monotonic() < deadline and not stop.is_set():
+            self._fail_if_dead("starting up")
+            for reply in session.liveliness().get(keys.ALL_ALIVE, timeout=1.0):
+                if reply.ok is not None:
+                    missing.discard(str(reply.ok.key_expr))
+            if missing:
+                time.sleep(0.2)
+        if missing and not stop.is_set():
+            raise HexfaultError(f"not alive after {timeout_s} s: {', '.join(sorted(missing))}")
+
+    def stop(self, names_in_order: list[list[str]], timeout_s: float = 10.0,
+             finish: bool = False) -> dict[str, int]:
+        """SIGTERM the children group by group (waiting for each group); return exit codes.
+
+        With ``finish``, any child not named is then killed and the log files are closed.
+        """
+        codes: dict[str, int] = {}
+        by_name = {c.name: c for c in self.children}
+        for group in names_in_order:
+            live = [by_name[n] for n in group if n in by_name]
+            for c in live:
+                if c.proc.poll() is None:
+                    with contextlib.suppress(ProcessLookupError):
+                        c.proc.send_signal(signal.SIGTERM)
+            for c in live:
+                try:
+                    codes[c.name] = c.proc.wait(timeout_s)
+                except subprocess.TimeoutExpired:
+                    log.warning("%s did not stop within %.0f s: killing it", c.name, timeout_s)
+                    c.proc.kill()
+                    codes[c.name] = c.proc.wait(5)
+        if not finish:
+            return codes
+        for c in self.children:
+            if c.proc.poll() is None:
+                log.warning("%s still running at the end: killing it", c.name)
+                c.proc.kill()
+                codes[c.name] = c.proc.wait(5)
+            with contextlib.suppress(Exception):
+                c.log_file.close()
+        return codes
+
+
+class TruthRelay:
+    """Tails the simulators' truth files and publishes each record on ``hexfault/<r>/truth``."""
+
+    def __init__(self, session: zenoh.Session, files: dict[str, Path]) -> None:
+        self.session = session
+        self.files = files
+        self.pubs = {r: session.declare_publisher(keys.truth(r), encoding=Truth.encoding())
+                     for r in files}
+        self.latest: dict[str, Truth] = {}
+        self.published = 0
+        self.bad = 0
+        self._pos = dict.fromkeys(files, 0)
+        self._partial = dict.fromkeys(files, "")
+
+    def poll(self) -> None:
+        """Publish every complete new line of every truth file."""
+        for robot, path in self.files.items():
+            try:
+                with open(path, encoding="utf-8") as fh:
+                    fh.seek(self._pos[robot])
+                    data = fh.read()
+                    self._pos[robot] = fh.tell()
+            except FileNotFoundError:
+                continue
+            text = self._partial[robot] + data
+            lines = text.split("\n")
+            self._partial[robot] = lines.pop()  # an unfinished last line waits for more
+            for line in lines:
+                if not line.strip():
+                    continue
+                try:
+                    d = json.loads(line)
+                    msg = Truth(robot=robot, t=d["t"], label=d["label"],
+                                fault_mode=d["fault_mode"], onset=d["onset"])
+                except (ValueError, KeyError, TypeError, PayloadError) as exc:
+                    self.bad += 1
+                    log.warning("bad truth record in %s: %s", path, exc)
+                    continue
+                self.pubs[robot].put(msg.to_bytes())
+                self.latest[robot] = msg
+                self.published += 1
+
+    def close(self) -> None:
+        """Undeclare the publishers (idempotent)."""
+        for p in self.pubs.values():
+            with contextlib.suppress(Exception):
+                p.undeclare()
+        self.pubs = {}
+
+
+class LiveView:
+    """Latest decision per robot, counts, and decision latency, from ``hexfault/*/fault``."""
+
+    def __init__(self, robots: list[str]) -> None:
+        self.robots = robots
+        self.lock = threading.Lock()
+        self.last: dict[str, Decision] = {}
+        self.count = dict.fromkeys(robots, 0)
+        self.stage2 = dict.fromkeys(robots, 0)
+        self.degraded = dict.fromkeys(robots, 0)
+        self.faulty = dict.fromkeys(robots, 0)
+        self.latency_ms: dict[str, deque[float]] = {r: deque(maxlen=200) for r in robots}
+        self.bad = 0
+
+    def on_decision(self, sample: zenoh.Sample) -> None:
+        """Subscriber callback: remember one decision."""
+        try:
+            d = Decision.from_bytes(sample.payload)
+        except PayloadError:
+            self.bad += 1
+            return
+        now = time.time_ns()
+        with self.lock:
+            self.last[d.robot] = d
+            self.count[d.robot] = self.count.get(d.robot, 0) + 1
+            self.stage2[d.robot] = self.stage2.get(d.robot, 0) + (d.stage == 2)
+            self.degraded[d.robot] = self.degraded.get(d.robot, 0) + d.degraded
+            self.faulty[d.robot] = self.faulty.get(d.robot, 0) + d.fault
+            self.latency_ms.setdefault(d.robot, deque(maxlen=200)).append(
+                (now - d.t_ingest_ns) / 1e6)
+
+    def render(self, truth: dict[str, Truth], elapsed_s: float) -> str:
+        """The view as text."""
+        def name(label: int | None) -> str:
+            if label is None:
+                return "?"
+            if label == -1:
+                return "healthy"
+            return f"joint {label} (leg {label // 3} {('coxa', 'femur', 'tibia')[label % 3]})"
+
+        lines = [f"hexfault up: {len(self.robots)} robot(s), {elapsed_s:6.1f} s  "
+                 "(Ctrl-C stops everything)",
+                 f"{'robot':<6} {'t [s]':>7}  {'decision':<26} {'conf':>5} {'st':>2}  "
+                 f"{'truth':<26} {'n':>6} {'st2':>5} {'degr':>5} {'lat ms':>7}"]
+        with self.lock:
+            for r in self.robots:
+                d = self.last.get(r)
+                tr = truth.get(r)
+                lat = self.latency_ms.get(r)
+                med = f"{statistics.median(lat):7.2f}" if lat else "      -"
+                dec = name(d.label) + (" DEGRADED" if d is not None and d.degraded else "") \
+                    if d is not None else "waiting..."
+                lines.append(
+                    f"{r:<6} {d.t if d else float('nan'):7.1f}  {dec:<26} "
+                    f"{d.confidence if d else float('nan'):5.2f} {d.stage if d else '-':>2}  "
+                    f"{name(tr.label) if tr else '?':<26} {self.count.get(r, 0):>6} "
+                    f"{self.stage2.get(r, 0):>5} {self.degraded.get(r, 0):>5} {med}"
+                )
+        return "\n".join(lines)
+
+
+def main(config: UpConfig) -> int:
+    """Run the pipeline until Ctrl-C/SIGTERM or ``duration_s``; 0 when all stopped cleanly."""
+    from hexfault.simulator.cli import parse_fault
+
+    if config.robots < 1:
+        raise ConfigError("--robots must be >= 1")
+    if len(config.faults) > config.robots:
+        raise ConfigError(f"{len(config.faults)} --fault flags for {config.robots} robot(s): "
+                          "the k-th --fault goes to robot k")
+    for f in config.faults:
+        parse_fault(f)  # ConfigError on a bad J@Ts
+    if config.model is None:
+        from hexfault.cli.default_model import ensure_default_model
+
+        model = ensure_default_model(progress=True)
+    else:
+        model = Path(config.model)
+        if not (model / "manifest.json").is_file():
+            raise ConfigError(f"--model {model}: not a model bundle (no manifest.json)")
+    record = Path(config.record) if config.record else None
+    if config.log_dir:
+        log_dir = Path(config.log_dir)
+    elif record is not None:
+        log_dir = record / "logs"
+    else:
+        import tempfile
+
+        log_dir = Path(tempfile.mkdtemp(prefix="hexfault-up-"))
+    log_dir.mkdir(parents=True, exist_ok=True)
+
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: object) -> None:
+        log.info("received %s: stopping", signal.Signals(signum).name)
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+
+    ln = Launcher(config, model, log_dir)
+    conn = ["--connect", ln.connect, "--connect-timeout", "10"]
+    fast = list(LOW_LATENCY_ARGS) if config.low_latency else []
+    order: list[list[str]] = []
+    t_start = time.monotonic()
+    codes: dict[str, int] = {}
+    try:
+        ln.spawn("router", ["-m", "hexfault.router", "--listen", config.listen,
+                            "--name", "up", "--log-level", "WARNING"])
+        ln.wait_port()
+        tokens = [keys.alive("router", "up")]
+        if record is not None:
+            ln.spawn("recorder", ["-m", "hexfault.recorder", "--out", str(record), *conn])
+            tokens.append(keys.alive("recorder", "recorder"))
+        ln.spawn("stage2", ["-m", "hexfault.stage2", "--model", str(model), "--instance",
+                            "w1", *conn, *fast])
+        tokens.append(keys.alive("stage2", "w1"))
+        ports: dict[str, int] = {}
+        for r in ln.robots:
+            ports[r] = _free_udp_port()
+            ln.spawn(f"stage1-{r}", ["-m", "hexfault.stage1", "--model", str(model), "--robot",
+                                     r, "--stage2-timeout", str(config.stage2_timeout_s),
+                                     *conn, *fast])
+            ln.spawn(f"featurizer-{r}", [
+                "-m", "hexfault.featurizer", "--model", str(model), "--robot", r,
+                "--source", f"mavlink:udpin:127.0.0.1:{ports[r]}",
+                "--rate", str(config.features_rate_hz), *conn, *fast])
+            tokens += [keys.alive("stage1", r), keys.alive("featurizer", r)]
+        with zconf.open_session(zconf.make_config(connect=[ln.connect],
+                                                  connect_timeout_s=10)) as session:
+            view = LiveView(ln.robots)
+            sub = session.declare_subscriber(keys.ALL_FAULT, view.on_decision)
+            ln.wait_alive(session, tokens, stop)
+            for k, r in enumerate(ln.robots):
+                truth_path = log_dir / f"truth-{r}.jsonl"
+                ln.truth_files[r] = truth_path
+                argv = ["-m", "hexfault", "--log-level", "WARNING", "sim",
+                        "--mavlink", f"udpout:127.0.0.1:{ports[r]}", "--robot", r,
+                        "--robot-id", str(k + 1), "--seed", str(config.seed + k + 1),
+                        "--rate", str(config.rate_hz), "--speed", str(config.speed),
+                        "--truth", str(truth_path)]
+                if k < len(config.faults):
+                    argv += ["--fault", config.faults[k], "--fault-mode", config.fault_mode]
+                ln.spawn(f"sim-{r}", argv)
+            relay = TruthRelay(session, ln.truth_files)
+            order = [[f"sim-{r}" for r in ln.robots], [f"featurizer-{r}" for r in ln.robots],
+                     [f"stage1-{r}" for r in ln.robots], ["stage2"], ["recorder"], ["router"]]
+            log.info("pipeline up: %d robot(s), router %s, logs in %s", len(ln.robots),
+                     config.listen, log_dir)
+            tty = sys.stdout.isatty()
+            t_run = time.monotonic()
+            next_view = 0.0
+            while not stop.is_set():
+                relay.poll()
+                now = time.monotonic()
+                if config.duration_s is not None and now - t_run >= config.duration_s:
+                    break
+                dead = ln.check_alive()
+                if dead:
+                    log.error("%s exited on its own; stopping (see %s)", ", ".join(dead),
+                              log_dir)
+                    break
+                if config.view and now >= next_view:
+                    text = view.render(relay.latest, now - t_run)
+                    sys.stdout.write(("\x1b[H\x1b[2J" + text + "\n") if tty else text + "\n")
+                    sys.stdout.flush()
+                    next_view = now + (0.5 if tty else 5.0)
+                stop.wait(0.1)
+            # Simulators first; the truth relay keeps going until they are gone.
+            codes.update(ln.stop([order[0]]))
+            relay.poll()
+            time.sleep(0.3)  # let the last samples through featurizer and stage 1
+            relay.close()
+            sub.undeclare()
+            if config.view:
+                print(view.render(relay.latest, time.monotonic() - t_run))
+    finally:
+        rest = order[1:] if order else [[c.name for c in reversed(ln.children)]]
+        codes.update(ln.stop(rest, finish=True))
+    bad = {n: c for n, c in codes.items() if c != 0}
+    log.info("stopped after %.1f s%s", time.monotonic() - t_start,
+             "" if not bad else f"; non-zero exits: {bad}")
+    if bad:
+        print(f"hexfault up: parts exited with errors: {bad} (logs in {log_dir})",
+              file=sys.stderr)
+        return 1
+    return 0
+
+
+def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
+    """Flags of ``hexfault up``."""
+    if parser is None:
+        parser = argparse.ArgumentParser(prog="hexfault up")
+    parser.description = (
+        "Start the whole pipeline on this machine: Zenoh router, N MuJoCo hexapods sending "
+        "MAVLink over UDP, a featurizer and stage 1 per robot, a stage-2 worker and (with "
+        "--record) the MCAP recorder, each its own process. Shows the decisions per robot "
+        "live; Ctrl-C or --duration stops everything cleanly."
+    )
+    parser.add_argument("--listen", default=DEFAULT_LISTEN, metavar="ENDPOINT",
+                        help=f"the router's endpoint (default {DEFAULT_LISTEN})")
+    parser.add_argument("--robots", type=int, default=1, metavar="N",
+                        help="simulated robots r1..rN (default 1)")
+    parser.add_argument("--fault", action="append", default=None, metavar="J@Ts",
+                        help="joint J fails at T s; the k-th --fault goes to robot k "
+                        "(repeatable; robots without one walk healthy)")
+    parser.add_argument("--fault-mode", choices=("locked", "passive", "weak"), default="locked",
+                        help="kind of fault (default locked, the paper's)")
+    parser.add_argument("--model", default=None, metavar="DIR",
+                        help="model bundle (default: a model trained once on simulated data "
+                        "and cached in $HEXFAULT_CACHE or ~/.cache/hexfault)")
+    parser.add_argument("--record", default=None, metavar="DIR",
+                        help="record everything to MCAP files in DIR (then: hexfault eval DIR)")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="stop after S wall-clock seconds (default: until Ctrl-C)")
+    parser.add_argument("--speed", type=float, default=1.0, metavar="X",
+                        help="simulated seconds per wall second (default 1: real time)")
+    parser.add_argument("--rate", type=float, default=50.0, metavar="HZ",
+                        help="telemetry rate per robot, Hz (default 50)")
+    parser.add_argument("--features-rate", type=float, default=10.0, metavar="HZ",
+                        help="decisions per robot per second (default 10)")
+    parser.add_argument("--stage2-timeout", type=float, default=0.05, metavar="S",
+                        help="stage-1 escalation deadline, s (default 0.05)")
+    parser.add_argument("--seed", type=int, default=0, help="base seed of the robots")
+    parser.add_argument("--no-view", action="store_true", help="no live terminal view")
+    parser.add_argument("--low-latency", action="store_true",
+                        help="featurizer, stage 1 and stage 2 as Zenoh peers linked directly "
+                        "(fewer router hops) holding /dev/cpu_dma_latency at 0 (needs root; "
+                        "idle CPUs then poll). See docs/pipeline.md for what it buys")
+    parser.add_argument("--log-dir", default=None, metavar="DIR",
+                        help="children's logs (default DIR/logs of --record, else a temp dir)")
+    return parser
+
+
+def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) -> UpConfig:
+    """Build :class:`UpConfig` from the parsed flags."""
+    if args.duration is not None and args.duration <= 0:
+        raise ConfigError("--duration must be > 0 s")
+    return UpConfig(
+        listen=args.listen, robots=args.robots, faults=list(args.fault or []),
+        fault_mode=args.fault_mode, model=args.model, record=args.record,
+        duration_s=args.duration, speed=args.speed, rate_hz=args.rate,
+        features_rate_hz=args.features_rate, stage2_timeout_s=args.stage2_timeout,
+        seed=args.seed, view=not args.no_view, log_dir=args.log_dir,
+        low_latency=args.low_latency,
+    )
+
+
+HELP = "start the whole pipeline locally with simulated robots and a live view"
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``hexfault up`` to the ``hexfault`` command."""
+    p = subparsers.add_parser("up", help=HELP, description=HELP)
+    build_parser(p)
+
+    def run(args: argparse.Namespace) -> int:
+        return main(config_from_args(args, p))
+
+    p.set_defaults(func=run)

@@ -1,0 +1,379 @@
+"""One helper that builds every hexfault Zenoh configuration, from a file and/or flags.
+
+Defaults (chosen for a robot behind an edge router; see ``docs/deploy.md``):
+
+- mode ``client``; clients connect to ``tcp/127.0.0.1:7447`` unless told otherwise;
+- a ``router`` or ``peer`` with no listen endpoint listens on loopback only
+  (``tcp/127.0.0.1:7447`` / ``tcp/127.0.0.1:0``), never on every interface by accident;
+- multicast scouting is OFF unless the config file explicitly sets
+  ``scouting/multicast/enabled`` (endpoints are always explicit).
+
+Flags override the file: ``--mode`` replaces the file's mode, ``--connect``/``--listen``
+replace the file's endpoint lists.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import logging
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import zenoh
+
+from hexfault.errors import ConfigError
+
+log = logging.getLogger("hexfault.runtime.zconf")
+
+DEFAULT_PORT = 7447
+DEFAULT_CONNECT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
+DEFAULT_ROUTER_LISTEN = f"tcp/127.0.0.1:{DEFAULT_PORT}"
+DEFAULT_PEER_LISTEN = "tcp/127.0.0.1:0"
+MODES: tuple[str, ...] = ("client", "peer", "router")
+
+_zenoh_log_initialised = False
+
+
+def add_zenoh_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add ``--connect``, ``--listen``, ``--mode``, ``--zenoh-config`` to ``parser``."""
+    group = parser.add_argument_group("Zenoh")
+    group.add_argument(
+        "--connect", action="append", metavar="ENDPOINT", default=None,
+        help=f"endpoint to connect to, e.g. tcp/10.0.0.2:7447 (repeatable; default "
+        f"{DEFAULT_CONNECT} in client mode)",
+    )
+    group.add_argument(
+        "--listen", action="append", metavar="ENDPOINT", default=None,
+        help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable; routers default to "
+        f"{DEFAULT_ROUTER_LISTEN})",
+    )
+    group.add_argument(
+        "--mode", choices=MODES, default=None,
+        help="Zenoh session mode (default: the config file's, else client)",
+    )
+    group.add_argument(
+        "--zenoh-config", metavar="FILE", default=None,
+        help="Zenoh json5 config file; the flags above override it",
+    )
+    group.add_argument(
+        "--connect-timeout", type=float, metavar="S", default=None,
+        help="keep retrying the connection for S seconds at start-up (default: fail at once)",
+    )
+    return parser
+
+
+def config_from_args(args: argparse.Namespace, default_mode: str = "client") -> zenoh.Config:
+    """Build the Zenoh config from the flags added by :func:`add_zenoh_args`."""
+    return ZenohOptions.from_args(args).to_config(default_mode)
+
+
+def _insert(config: zenoh.Config, key: str, value: object) -> None:
+    try:
+        config.insert_json5(key, json.dumps(value))
+    except Exception as exc:  # zenoh.ZError: the value does not fit the key
+        raise ConfigError(f"invalid Zenoh setting {key}={value!r}: {exc}") from exc
+
+
+def make_config(
+    mode: str | None = None,
+    connect: Sequence[str] | None = None,
+    listen: Sequence[str] | None = None,
+    file: str | Path | None = None,
+    connect_timeout_s: float | None = None,
+    default_mode: str = "client",
+) -> zenoh.Config:
+    """Build a ``zenoh.Config``.
+
+    Args:
+        mode: ``client``, ``peer`` or ``router``; None keeps the file's mode, else ``default_mode``.
+        connect: endpoints to connect to (replace the file's); None keeps the file's, else the
+            default ``tcp/127.0.0.1:7447`` for clients.
+        listen: endpoints to listen on (replace the file's); None keeps the file's, else
+            loopback for routers and peers.
+        file: a Zenoh json5 config file.
+        connect_timeout_s: retry connecting for this long at open, s (None: Zenoh's default,
+            which fails at once when nothing is reachable).
+    """
+    if mode is not None and mode not in MODES:
+        raise ConfigError(f"invalid Zenoh mode {mode!r}: choose from {', '.join(MODES)}")
+    if file is not None:
+        path = Path(file)
+        if not path.is_file():
+            raise ConfigError(f"Zenoh config file not found: {path}")
+        try:
+            config = zenoh.Config.from_file(str(path))
+        except Exception as exc:
+            raise ConfigError(f"invalid Zenoh config file {path}: {exc}") from exc
+    else:
+        config = zenoh.Config()
+
+    file_mode = get_setting(config, "mode")
+    effective = mode or file_mode or default_mode
+    if effective not in MODES:
+        raise ConfigError(f"invalid Zenoh mode {effective!r} in {file}")
+    _insert(config, "mode", effective)
+
+    if get_setting(config, "scouting/multicast/enabled") is None:
+        # Unset in the file (or no file): never discover by multicast; endpoints are explicit.
+        _insert(config, "scouting/multicast/enabled", False)
+
+    if connect is not None:
+        _insert(config, "connect/endpoints", list(connect))
+    elif not _endpoints(config, "connect") and effective == "client":
+        _insert(config, "connect/endpoints", [DEFAULT_CONNECT])
+
+    if listen is not None:
+        _insert(config, "listen/endpoints", list(listen))
+    elif not _file_sets(config, "listen") and effective in ("router", "peer"):
+        default = DEFAULT_ROUTER_LISTEN if effective == "router" else DEFAULT_PEER_LISTEN
+        _insert(config, "listen/endpoints", [default])
+
+    if connect_timeout_s is not None:
+        if connect_timeout_s < 0:
+            raise ConfigError("--connect-timeout must be >= 0")
+        _insert(config, "connect/timeout_ms", int(connect_timeout_s * 1000))
+    return config
+
+
+def get_setting(config: zenoh.Config, key: str) -> object:
+    """A config value as a Python object (``Config.get_json`` returns JSON text; unset is None)."""
+    return json.loads(config.get_json(key))
+
+
+def _endpoints(config: zenoh.Config, section: str) -> list[str]:
+    value = get_setting(config, f"{section}/endpoints")
+    if isinstance(value, dict):  # per-mode form {"router": [...], "peer": [...]}
+        return list(value.get(str(get_setting(config, "mode") or "peer")) or [])
+    return list(value or [])
+
+
+def _file_sets(config: zenoh.Config, section: str) -> bool:
+    # Zenoh's built-in listen default is a per-mode dict on every interface ("tcp/[::]:7447");
+    # a file that sets listen endpoints gives a list.
+    value = get_setting(config, f"{section}/endpoints")
+    return isinstance(value, list)
+
+
+def endpoints_of(config: zenoh.Config) -> dict[str, list[str]]:
+    """``{"connect": [...], "listen": [...]}`` of a config, for logs and errors."""
+    return {"connect": _endpoints(config, "connect"), "listen": _endpoints(config, "listen")}
+
+
+def init_zenoh_logging(level: str = "error") -> None:
+    """Route Zenoh's own (Rust) logs to stderr at ``level`` unless RUST_LOG says otherwise."""
+    global _zenoh_log_initialised
+    if not _zenoh_log_initialised:
+        with contextlib.suppress(Exception):  # already initialised by another caller
+            zenoh.init_log_from_env_or(level)
+        _zenoh_log_initialised = True
+
+
+def open_raw(config: zenoh.Config) -> zenoh.Session:
+    """``zenoh.open`` with a clear :class:`ConfigError` when nothing is reachable."""
+    init_zenoh_logging()
+    try:
+        return zenoh.open(config)
+    except Exception as exc:  # zenoh.ZError ("Unable to connect to any of ...")
+        eps = endpoints_of(config)
+        raise ConfigError(
+            f"cannot open Zenoh session (mode {get_setting(config, 'mode')}, connect "
+            f"{eps['connect']}, listen {eps['listen']}): {exc}"
+        ) from exc
+
+
+@contextlib.contextmanager
+def open_session(
+    config: zenoh.Config, undeclare: Sequence[object] | None = None
+) -> Iterator[zenoh.Session]:
+    """Open a session and always close it, even on error.
+
+    Closing a session whose FIFO subscriber is not drained can hang, and a process that exits
+    with an open session can abort with a pyo3 panic, so the entities in ``undeclare`` (a
+    list the caller may append to while the block runs) are undeclared first, newest first.
+    """
+    session = open_raw(config)
+    tracked = undeclare if undeclare is not None else []
+    try:
+        yield session
+    finally:
+        for obj in reversed(list(tracked)):
+            with contextlib.suppress(Exception):
+                obj.undeclare()  # type: ignore[attr-defined]
+        try:
+            session.close()
+        except Exception as exc:  # closing must never mask the block's own error
+            log.warning("closing Zenoh session failed: %s", exc)
+
+
+def config_example(*, robot: str | None = None, model: bool = False) -> str:
+    """A ``--config`` example (JSON text) made only of settings the service accepts.
+
+    ``robot`` and ``model`` as in :func:`add_service_args`; ``connect`` every service has.
+    """
+    example: dict[str, object] = {"connect": ["tcp/10.0.0.2:7447"]}
+    if robot == "one":
+        example["robot"] = "r1"
+    elif robot == "many":
+        example["robot"] = ["r1", "r2"]
+    if model:
+        example["model"] = "models/default"
+    # argparse %-formats help strings; JSON text has no %, but keep it safe anyway.
+    return json.dumps(example).replace("%", "%%")
+
+
+def add_service_args(
+    parser: argparse.ArgumentParser,
+    *,
+    robot: str | None = None,
+    model: bool = False,
+) -> argparse.ArgumentParser:
+    """Add the common service flags: ``--config FILE`` plus the Zenoh flags, and optionally
+    ``--robot`` (``robot="one"`` a single id, ``robot="many"`` repeatable) and ``--model DIR``.
+
+    Call :func:`apply_config_file` on the parsed namespace to merge the ``--config`` file.
+    """
+    parser.add_argument(
+        "--config", metavar="FILE", default=None,
+        help="JSON file of settings named like the long flags (e.g. "
+        f"{config_example(robot=robot, model=model)}); flags given on the command line win",
+    )
+    if robot == "one":
+        parser.add_argument("--robot", metavar="ID", default=None, help="robot id")
+    elif robot == "many":
+        parser.add_argument(
+            "--robot", metavar="ID", action="append", default=None,
+            help="robot id (repeatable; default: every robot)",
+        )
+    if model:
+        parser.add_argument("--model", metavar="DIR", default=None, help="model bundle directory")
+    add_zenoh_args(parser)
+    from hexfault.runtime.realtime import add_realtime_args  # late: realtime needs nothing of Zenoh
+
+    add_realtime_args(parser)
+    return parser
+
+
+def apply_config_file(
+    args: argparse.Namespace, parser: argparse.ArgumentParser
+) -> argparse.Namespace:
+    """Fill every setting not given on the command line from ``args.config`` (a JSON object).
+
+    Keys are flag names with ``-`` or ``_`` (``zenoh-config`` or ``zenoh_config``). Unknown
+    keys raise :class:`ConfigError`, so a typo in a deployed file is not silently ignored.
+    """
+    path = getattr(args, "config", None)
+    if not path:
+        return args
+    try:
+        data = json.loads(Path(path).read_text())
+    except FileNotFoundError as exc:
+        raise ConfigError(f"config file not found: {path}") from exc
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"invalid config file {path}: {exc}") from exc
+    if not isinstance(data, dict):
+        raise ConfigError(f"config file {path} must hold a JSON object")
+    # Every long option name (and dest) -> dest; argparse has no public accessor for these.
+    actions: dict[str, argparse.Action] = {}
+    for action in parser._actions:
+        actions[action.dest] = action
+        for opt in action.option_strings:
+            if opt.startswith("--"):
+                actions[opt[2:].replace("-", "_")] = action
+    for raw_key, value in data.items():
+        action = actions.get(str(raw_key).replace("-", "_"))
+        if action is not None and action.dest == "log_level":
+            # Logging is set up before the file is read; accepting the key would ignore it.
+            raise ConfigError(
+                f"config file {path}: {raw_key!r} is not a config-file setting; "
+                "pass --log-level on the command line"
+            )
+        if action is None or action.dest in ("help", "config"):
+            raise ConfigError(f"config file {path}: unknown setting {raw_key!r}")
+        if getattr(args, action.dest, None) == parser.get_default(action.dest):
+            setattr(args, action.dest, _coerce(action, value, f"config file {path}: {raw_key}"))
+    return args
+
+
+def _coerce(action: argparse.Action, value: object, where: str) -> object:
+    """Convert a JSON value the way argparse would convert the flag's text."""
+    if isinstance(action, argparse._AppendAction):
+        items = value if isinstance(value, list) else [value]
+        return [_coerce_one(action, v, where) for v in items]
+    if isinstance(action, (argparse._StoreTrueAction, argparse._StoreFalseAction)):
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where} must be true or false")
+        return value
+    if value is None:
+        return None
+    return _coerce_one(action, value, where)
+
+
+def _coerce_one(action: argparse.Action, value: object, where: str) -> object:
+    if isinstance(value, (dict, list)):
+        raise ConfigError(f"{where} must be a single value")
+    if action.type is not None and not isinstance(value, bool):
+        try:
+            value = action.type(value)  # type: ignore[misc]
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"{where}: {exc}") from exc
+    if action.choices is not None and value not in action.choices:
+        raise ConfigError(f"{where} must be one of {', '.join(map(str, action.choices))}")
+    return value
+
+
+@dataclass
+class ZenohOptions:
+    """How a service reaches Zenoh: the Zenoh part of every service config, the router's too.
+
+    Built from the flags of :func:`add_zenoh_args` (the router defines its own subset).
+
+    Attributes:
+        mode: ``client`` (default), ``peer`` or ``router``; None keeps the file's.
+        connect: endpoints to connect to (None: the file's, else ``tcp/127.0.0.1:7447`` for
+            clients).
+        listen: endpoints to listen on (None: the file's, else loopback for routers and peers).
+        zenoh_config: a Zenoh json5 file (the other fields override it).
+        connect_timeout_s: keep retrying the connection at start-up for this long, s.
+    """
+
+    mode: str | None = None
+    connect: list[str] | None = None
+    listen: list[str] | None = None
+    zenoh_config: str | Path | None = None
+    connect_timeout_s: float | None = None
+
+    def to_config(self, default_mode: str = "client") -> zenoh.Config:
+        """The ``zenoh.Config`` (see :func:`make_config`; multicast scouting off unless the
+        file turns it on)."""
+        return make_config(
+            mode=self.mode, connect=self.connect, listen=self.listen, file=self.zenoh_config,
+            connect_timeout_s=self.connect_timeout_s, default_mode=default_mode,
+        )
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> ZenohOptions:
+        """From the flags of :func:`add_zenoh_args`; a flag the parser lacks counts as unset."""
+        return cls(
+            mode=getattr(args, "mode", None) or None, connect=getattr(args, "connect", None),
+            listen=getattr(args, "listen", None),
+            zenoh_config=getattr(args, "zenoh_config", None),
+            connect_timeout_s=getattr(args, "connect_timeout", None),
+        )
+
+    def to_argv(self) -> list[str]:
+        """The same options as command-line flags (for starting a service process)."""
+        argv: list[str] = []
+        if self.mode:
+            argv += ["--mode", self.mode]
+        for ep in self.connect or []:
+            argv += ["--connect", ep]
+        for ep in self.listen or []:
+            argv += ["--listen", ep]
+        if self.zenoh_config:
+            argv += ["--zenoh-config", str(self.zenoh_config)]
+        if self.connect_timeout_s is not None:
+            argv += ["--connect-timeout", str(self.connect_timeout_s)]
+        return argv
