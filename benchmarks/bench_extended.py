@@ -7,16 +7,15 @@ Writes ``benchmarks/results/extended.json``. Run: ``.venv/bin/python benchmarks/
    noise) with its full-rate telemetry, through :func:`hexfault.simulator.dataset.
    simulate_dataset` (so the rows are exactly what ``hexfault simulate`` writes).
 2. For each split seed, hold out whole runs with :func:`hexfault.method.evaluation.split`
-(``group``:
-   20 % of each class's runs) and fit TSRF (``hexfault.method.baselines.make_model("TSRF")``) on the
-   ``paper``, ``paper+physics`` and ``extended`` features of the training runs; score the held-out
+   (``group``: 20 % of each class's runs) and fit TSRF
+   (``hexfault.method.baselines.make_model("TSRF")``) on the ``paper``, ``paper+physics`` and
+   ``extended`` features of the training runs; score the held-out
    runs' rows with :func:`hexfault.method.evaluation.metrics`.
 3. Detection latency, as the live pipeline would see it: replay every held-out faulty run's
    telemetry through :class:`hexfault.features.streaming.StreamingFeaturizer` and decide at 10 Hz
-   with
-   the extended TSRF; the time from onset to the first decision naming the right joint, its
-   median over runs (runs never named correctly are counted as missed), and false alarms
-   (decisions naming a fault while the robot is healthy) per hour of healthy walking.
+   with the extended TSRF; the time from onset to the first decision naming the right joint, its
+   median over runs (runs never named correctly are counted as missed), and false alarms (decisions
+   naming a fault while the robot is healthy) per hour of healthy walking.
 """
 
 from __future__ import annotations

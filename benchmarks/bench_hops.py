@@ -10,7 +10,8 @@ First, without Zenoh, the same small piece of code is timed back to back and aft
     .venv/bin/python benchmarks/bench_hops.py [--pings 300] [--out benchmarks/results/hops.json]
     .venv/bin/python benchmarks/bench_hops.py --table benchmarks/results/hops.json   # Markdown
 
-Run it on an otherwise idle machine; it takes about 3 minutes.
+Run it on an otherwise idle machine; it takes a few minutes
+(measured: benchmarks/results/measurements.md#bench-hops).
 """
 
 from __future__ import annotations
@@ -19,7 +20,6 @@ import argparse
 import datetime as dt
 import json
 import os
-import platform
 import socket
 import statistics
 import subprocess
@@ -27,6 +27,8 @@ import sys
 import threading
 import time
 from pathlib import Path
+
+from hexfault.provenance import machine_info
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "benchmarks" / "results" / "hops.json"
@@ -224,13 +226,11 @@ def main() -> int:
                     print(f"{path:6s} pause {r['pause_ms']:4.0f} ms  dma0 {hold!s:5s} "
                           f"cpu0 {pin!s:5s}  median {r.get('median_ms', float('nan')):.3f} "
                           f"p90 {r.get('p90_ms', float('nan')):.3f} ms", flush=True)
-    from importlib.metadata import version
 
     result = {
         "benchmark": "hops",
         "date_utc": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
-        "machine": {"platform": platform.platform(), "python": platform.python_version(),
-                    "cpu_count": os.cpu_count(), "eclipse-zenoh": version("eclipse-zenoh"),
+        "machine": {**machine_info(("numpy", "eclipse-zenoh")),
                     "loadavg_at_start": load0, "loadavg_at_end": os.getloadavg()},
         "pings_per_row": args.pings,
         "rows": rows,

@@ -1,4 +1,4 @@
-"""Compact forest evaluator vs scikit-learn: latency, batch speed, size, RSS (issue 5).
+"""Compact forest evaluator vs scikit-learn: latency, batch speed, size, RSS.
 
 Thin wrapper over ``hexfault bench inference`` (the code lives in ``hexfault.inference.bench``,
 since ``benchmarks/`` is not installed). Writes ``benchmarks/results/inference.json``::

@@ -33,7 +33,6 @@ import contextlib
 import datetime as dt
 import json
 import os
-import platform
 import socket
 import statistics
 import subprocess
@@ -43,6 +42,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from hexfault.provenance import machine_info
 
 REPO = Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
@@ -180,19 +181,9 @@ def simulated_telemetry(robots: list[str], duration_s: float, seed: int) -> dict
 
 
 def _machine() -> dict[str, object]:
-    import zenoh
-
-    info: dict[str, object] = {
-        "platform": platform.platform(), "python": platform.python_version(),
-        "cpu_count": os.cpu_count(), "processor": platform.processor() or platform.machine(),
-    }
-    with contextlib.suppress(Exception):
-        from importlib.metadata import version
-
-        info["eclipse-zenoh"] = version("eclipse-zenoh")
+    info: dict[str, object] = machine_info(("numpy", "eclipse-zenoh"))
     with contextlib.suppress(OSError):
         info["loadavg_at_start"] = os.getloadavg()
-    del zenoh
     return info
 
 
@@ -569,7 +560,8 @@ def main() -> int:
     p.add_argument("--features-rate", type=float, default=10.0,
                    help="feature vectors per robot per second (10)")
     p.add_argument("--duration", type=float, default=60.0, help="publishing time, s (60)")
-    p.add_argument("--full", action="store_true", help="the issue's 10-minute run")
+    p.add_argument("--full", action="store_true",
+                   help="the 10-minute run (10 robots x 50 Hz, no-loss check)")
     p.add_argument("--warmup", type=float, default=5.0,
                    help="source seconds not counted in the latency (5)")
     p.add_argument("--sim-seconds", type=float, default=60.0,

@@ -19,29 +19,21 @@ import argparse
 import datetime as dt
 import json
 import os
-import platform
 import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
 
-import mujoco
 import numpy as np
+
+from hexfault.provenance import machine_info
 
 
 def machine() -> dict[str, object]:
     """Machine facts stored with the numbers."""
     load = os.getloadavg() if hasattr(os, "getloadavg") else None
-    return {
-        "platform": platform.platform(),
-        "python": platform.python_version(),
-        "processor": platform.processor() or platform.machine(),
-        "cpu_count": os.cpu_count(),
-        "mujoco": mujoco.__version__,
-        "numpy": np.__version__,
-        "load_average_at_start": load,
-    }
+    return {**machine_info(("numpy", "mujoco")), "load_average_at_start": load}
 
 
 def per_core(duration_s: float, terrain: str, repeats: int = 3) -> dict[str, object]:
@@ -74,7 +66,8 @@ def per_core(duration_s: float, terrain: str, repeats: int = 3) -> dict[str, obj
 
 
 def live_tick(duration_s: float) -> dict[str, float]:
-    from hexfault.simulator.live import LiveSimConfig, run_live
+    from hexfault.simulator.config import LiveSimConfig
+    from hexfault.simulator.live import run_live
     from hexfault.simulator.mavlink_out import MavlinkSender
     from hexfault.simulator.presets import run_config
 

@@ -1,8 +1,9 @@
 """One Markdown table of ``bench_pipeline.py`` result files (latency in ms, no loss, load).
 
 Usage: ``python benchmarks/summarize_pipeline.py benchmarks/results/pipeline*.json``. Files
-of ``--compute`` runs are skipped. The targets are the issue's: median < 1 ms and p99 < 5 ms
-for all decisions, median < 2 ms through stage 2, received = decided.
+of ``--compute`` runs are skipped. The targets are the pipeline's latency and loss
+requirements: median < 1 ms and p99 < 5 ms for all decisions, median < 2 ms through stage 2,
+received = decided.
 """
 
 from __future__ import annotations

@@ -1,87 +1,16 @@
-"""Shared pytest fixtures: free loopback ports, a real router subprocess, session helpers.
+"""Shared pytest fixtures: a real router subprocess and Zenoh client sessions.
 
-Kept small and generic so every area's tests can use them (``router`` starts
-``python -m hexfault.router`` on a free loopback port; ``zsession`` opens client sessions to it
-and closes them afterwards).
+``router`` starts ``python -m hexfault.router`` on a free loopback port; ``zsession`` opens
+client sessions to it and closes them afterwards. Plain helpers live in ``support.py``.
 """
 
 from __future__ import annotations
 
 import contextlib
-import os
-import socket
-import subprocess
-import sys
-import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
-from pathlib import Path
 
 import pytest
-
-PYTHON = sys.executable
-REPO = Path(__file__).resolve().parents[1]
-
-
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that was free a moment ago (bind port 0, read it back)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_port(port: int, timeout: float = 10.0, proc: subprocess.Popen | None = None) -> None:
-    """Wait until something accepts TCP connections on 127.0.0.1:``port``."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if proc is not None and proc.poll() is not None:
-            raise RuntimeError(f"process exited with {proc.returncode} before port {port} opened")
-        with contextlib.suppress(OSError), socket.create_connection(("127.0.0.1", port), 0.2):
-            return
-        time.sleep(0.05)
-    raise TimeoutError(f"nothing listening on 127.0.0.1:{port} after {timeout} s")
-
-
-def stop_process(proc: subprocess.Popen, timeout: float = 10.0) -> int:
-    """SIGTERM ``proc`` and wait; SIGKILL it if it does not exit within ``timeout`` s."""
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
-    return proc.returncode
-
-
-@dataclass
-class Router:
-    """A running router subprocess and its endpoint."""
-
-    proc: subprocess.Popen
-    port: int
-
-    @property
-    def endpoint(self) -> str:
-        return f"tcp/127.0.0.1:{self.port}"
-
-
-def start_router(
-    port: int | None = None, connect: list[str] | None = None, name: str = "test"
-) -> Router:
-    """Start ``python -m hexfault.router`` on a free loopback port and wait until it listens."""
-    port = port or free_port()
-    cmd = [PYTHON, "-m", "hexfault.router", "--listen", f"tcp/127.0.0.1:{port}",
-           "--name", name, "--log-level", "WARNING"]
-    for ep in connect or []:
-        cmd += ["--connect", ep]
-    proc = subprocess.Popen(cmd, env={**os.environ, "PYTHONUNBUFFERED": "1"})
-    try:
-        wait_port(port, proc=proc)
-    except Exception:
-        stop_process(proc)
-        raise
-    return Router(proc, port)
+from support import Router, start_router, stop_process
 
 
 @pytest.fixture

@@ -1,4 +1,5 @@
-"""The recorder service: subscribe to ``hexfault/**`` and write MCAP (see :mod:`.mcapio`).
+"""The recorder service: subscribe to ``hexfault/**`` and write MCAP
+(:mod:`hexfault.recorder.writer`).
 
 Samples go from the Zenoh callback into a bounded queue; the main thread drains it into the
 MCAP writer, so a slow disk never blocks Zenoh's threads. A full queue drops the sample and

@@ -1,17 +1,16 @@
-"""``hexfault simulate`` (data sets) and ``hexfault sim`` (live MAVLink telemetry)."""
+"""Command line of the simulator: ``hexfault simulate`` (data sets) and ``hexfault sim`` (live
+MAVLink telemetry; settings :class:`~hexfault.simulator.config.SimConfig`, run by
+:func:`hexfault.simulator.main.main`)."""
 
 from __future__ import annotations
 
 import argparse
 import logging
 import re
-import signal
-import sys
-import threading
 from dataclasses import replace
-from types import FrameType
 
 from hexfault.errors import ConfigError
+from hexfault.simulator.config import LiveSimConfig, SimConfig
 
 log = logging.getLogger("hexfault.simulator")
 
@@ -171,25 +170,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _install_stop(stop: threading.Event) -> None:
-    def handler(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, handler)
-    signal.signal(signal.SIGTERM, handler)
-
-
-def cmd_sim(args: argparse.Namespace) -> int:
-    """Run one robot live."""
-    from hexfault.simulator.live import JsonlTruthWriter, LiveSimConfig, run_live
-    from hexfault.simulator.mavlink_out import MavlinkSender
+def config_from_args(args: argparse.Namespace) -> SimConfig:
+    """Build the :class:`~hexfault.simulator.config.SimConfig` of ``hexfault sim``."""
     from hexfault.simulator.presets import run_config
     from hexfault.simulator.sim import FaultSpec
 
-    if args.mavlink is None and args.tlog is None:
-        raise ConfigError("give --mavlink URL and/or --tlog PATH (where should telemetry go?)")
-    if args.speed < 0:
-        raise ConfigError(f"--speed must be >= 0, got {args.speed}")
     fault = None
     label = -1
     if args.fault is not None:
@@ -198,31 +183,16 @@ def cmd_sim(args: argparse.Namespace) -> int:
         label = joint
     run = run_config(args.preset, label, 0, args.seed, args.duration or 60.0)
     run = replace(run, fault=fault, terrain=args.terrain)
-    robot = args.robot or f"robot{args.robot_id}"
-    cfg = LiveSimConfig(
-        run=run, robot=robot, rate_hz=args.rate, speed=args.speed, duration_s=args.duration
+    live = LiveSimConfig(
+        run=run, robot=args.robot or f"robot{args.robot_id}", rate_hz=args.rate,
+        speed=args.speed, duration_s=args.duration,
     )
-    cfg.period_ms()  # validate the rate before opening anything
-    stop = threading.Event()
-    _install_stop(stop)
-    truth = JsonlTruthWriter(args.truth) if args.truth else None
-    try:
-        with MavlinkSender(args.mavlink, args.robot_id, args.tlog, baud=args.baud) as sender:
-            what = "none" if fault is None else f"{fault.mode} joint {fault.joint}@{fault.onset_s}s"
-            log.info(
-                "robot %s (system %d): %s at %g Hz, speed %g, fault %s",
-                robot, args.robot_id, args.mavlink or "-", args.rate, args.speed, what,
-            )  # fmt: skip
-            stats = run_live(cfg, stop, sender.send_sample, truth, heartbeat=sender.heartbeat)
-            sent = sender.packets_sent
-            errors = sender.send_errors
-    finally:
-        if truth is not None:
-            truth.close()
-    print(
-        f"sim {robot}: {stats.samples} samples, {stats.sim_time_s:.2f} s simulated in "
-        f"{stats.wall_time_s:.2f} s, {sent} packets ({errors} send errors), "
-        f"{stats.late_ticks} late ticks",
-        file=sys.stderr,
-    )
-    return 0
+    return SimConfig(live=live, mavlink=args.mavlink, tlog=args.tlog, truth=args.truth,
+                     system_id=args.robot_id, baud=args.baud)
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    """Run one robot live."""
+    from hexfault.simulator.main import main
+
+    return main(config_from_args(args))

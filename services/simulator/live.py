@@ -20,7 +20,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TextIO
 
@@ -28,7 +28,8 @@ import numpy as np
 
 from hexfault.closing import Closing
 from hexfault.errors import ConfigError
-from hexfault.simulator.sim import HexapodSim, RunConfig, Telemetry, observe
+from hexfault.simulator.config import LiveSimConfig
+from hexfault.simulator.sim import HexapodSim, Telemetry, observe
 from hexfault.telemetry import TelemetrySample
 from hexfault.vocab import HEALTHY
 
@@ -84,39 +85,6 @@ class JsonlTruthWriter(Closing):
         if self._f is not None:
             self._f.close()
             self._f = None
-
-
-@dataclass
-class LiveSimConfig:
-    """Configuration of one live simulated robot.
-
-    Attributes:
-        run: the robot, its variation and its fault (:class:`RunConfig`); its
-            ``telemetry_period_ms`` is set from ``rate_hz``.
-        robot: robot id put into samples and truth records.
-        rate_hz: telemetry rate, Hz (the period must be a whole multiple of 2 ms: 50, 100,
-            125, 250, 25 ... Hz).
-        speed: simulated seconds per wall-clock second (1 = real time); 0 = as fast as possible.
-        duration_s: stop after this much telemetry time, s (``None``: until ``stop`` is set).
-    """
-
-    run: RunConfig = field(default_factory=RunConfig)
-    robot: str = "robot1"
-    rate_hz: float = 50.0
-    speed: float = 1.0
-    duration_s: float | None = None
-
-    def period_ms(self) -> int:
-        """Telemetry period, ms."""
-        if not (self.rate_hz > 0 and math.isfinite(self.rate_hz)):
-            raise ConfigError(f"telemetry rate must be > 0 Hz, got {self.rate_hz}")
-        period = 1000.0 / self.rate_hz
-        if abs(period - round(period)) > 1e-9 or round(period) % 2:
-            raise ConfigError(
-                f"telemetry rate {self.rate_hz} Hz gives a {period:g} ms period; it must be a "
-                "whole, even number of ms (the physics step is 2 ms): e.g. 25, 50, 100, 125, 250"
-            )
-        return int(round(period))
 
 
 @dataclass

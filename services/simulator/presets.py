@@ -2,8 +2,8 @@
 
 ``paper`` reproduces the paper's set-up: the fault is present from the start, the robot walks
 straight ahead from the same start point with the nominal gait on flat ground, and the sensors
-are nearly perfect (1 mm, 0.1 deg). ``realistic`` is the harder set the issue asks for, at or
-beyond every required minimum:
+are nearly perfect (1 mm, 0.1 deg). ``realistic`` is the harder set with per-run variation,
+at or beyond every required minimum:
 
 ============================ ====================================================
 gait frequency               nominal (1 Hz) x U(0.8, 1.2)
@@ -22,8 +22,8 @@ velocity / rate noise        sigma 0.01 m/s, 0.01 rad/s
 fault onset                  U(0.2, 0.6) x run duration (mid-walk)
 ============================ ====================================================
 
-This is the issue's minimum variation on every axis (none is narrower), plus a random start
-point and start phase. Turning rate and body height stay nominal.
+Every axis varies at least as much as the required minimum (none is narrower), plus a random
+start point and start phase. Turning rate and body height stay nominal.
 
 Every run's parameters come from ``SeedSequence([seed, label + 1, run_index])``, so a run does
 not depend on how many runs or jobs there are.

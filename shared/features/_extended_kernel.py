@@ -1,12 +1,10 @@
-"""Compiled kernels of :mod:`hexfault.features.extended` (numba, ``cache=True``): the 9-signal
-statistics
-and the start of the window.
+"""Compiled kernels of :mod:`hexfault.features.extended` (numba, ``cache=True``): the
+9-signal statistics and the start of the window.
 
 It computes exactly what :func:`hexfault.features.extended._features_of_window_numpy` computes, bit
-for
-bit: the same elementwise operations in the same order, and sums done with numpy's own pairwise
-summation (:func:`_sum` reproduces ``np.add.reduce`` on a contiguous float64 row: blocks of at
-most 128 items summed with 8 interleaved accumulators, longer rows split in two at a multiple
+for bit: the same elementwise operations in the same order, and sums done with numpy's own pairwise
+summation (:func:`_sum` reproduces ``np.add.reduce`` on a contiguous float64 row: blocks of at most
+128 items summed with 8 interleaved accumulators, longer rows split in two at a multiple
 of 8). ``fastmath`` is off, so no operation is reordered or fused. ``tests/test_sim_featurize.py``
 checks the equality against a per-signal reference.
 

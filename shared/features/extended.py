@@ -26,10 +26,9 @@ sample: every sample whose phase lies less than ``window_cycles`` cycles behind 
 the harmonics unbiased whatever the gait frequency is.
 
 Input is a telemetry block: a C-contiguous ``(m, len(BLOCK_FIELDS))`` float64 array, one row per
-sample, oldest first (see :data:`BLOCK_FIELDS`).
-:func:`hexfault.features.streaming.StreamingFeaturizer`
-and :func:`hexfault.features.streaming.offline_rows` both build such blocks and call
-:func:`extended_features`, which is why live and training features are identical.
+sample, oldest first (see :data:`BLOCK_FIELDS`). :class:`~hexfault.features.streaming.
+StreamingFeaturizer` and :func:`~hexfault.features.streaming.offline_rows` both build such blocks
+and call :func:`extended_features`, which is why live and training features are identical.
 """
 
 from __future__ import annotations
@@ -111,10 +110,9 @@ def window_start(phase: np.ndarray, window_cycles: int) -> int | None:
     window is every sample after it), or ``None`` when ``phase`` does not cover that many
     cycles (or has NaN inside them).
 
-    Only the trailing samples are looked at, so a longer history gives the same answer. The
-    compiled kernel (:func:`hexfault.features._extended_kernel.window_start`) walks back only as
-    far as
-    it must; :func:`_window_start_numpy` is the same rule in numpy and gives the same index.
+    Only the trailing samples are looked at, so a longer history gives the same answer. The compiled
+    kernel (:func:`hexfault.features._extended_kernel.window_start`) walks back only as far as it
+    must; :func:`_window_start_numpy` is the same rule in numpy and gives the same index.
     """
     if _nb is not None and phase.dtype == np.float64:
         k = _nb.window_start(phase, float(window_cycles))
@@ -193,9 +191,11 @@ if _nb is not None and (
 def _yaw_change(yaw: np.ndarray) -> float:
     """``np.unwrap(yaw)[-1] - np.unwrap(yaw)[0]`` (rad), with the very same operations.
 
-    ``np.unwrap`` builds the whole unwrapped series and costs about 30 us here; only its end
-    points are needed. Each step below is the one ``np.unwrap`` (numpy 2.x, default
-    ``period = 2 pi``) performs, so the result is bit-identical.
+    ``np.unwrap`` builds the whole unwrapped series, work the live featurizer would pay on
+    every vector, yet only its end points are needed
+    (measured: benchmarks/results/measurements.md#features-extended). Each step below is the one
+    ``np.unwrap`` (numpy 2.x, default ``period = 2 pi``) performs, so the result is
+    bit-identical.
     """
     dd = yaw[1:] - yaw[:-1]
     big = np.abs(dd) >= _HALF_PERIOD
@@ -229,9 +229,11 @@ def _features_of_window_numpy(w: np.ndarray, window_cycles: int) -> np.ndarray:
     the sample axis, which is the pairwise summation ``np.mean`` and ``np.std`` use on each
     1-D signal; the harmonics reduce the elementwise products ``(s - mean) * cos(k phi)`` the
     same way. The result is therefore bit-identical to computing every statistic one signal at
-    a time (checked over a realistic data set, see docs/pipeline.md), about 6x faster. A BLAS
-    matrix product would be a little faster still, but its summation order depends on the
-    kernel and on memory alignment, and online and offline rows must stay bit-identical.
+    a time (checked over a realistic data set, see docs/pipeline.md), with one numpy call per
+    statistic instead of one per signal and statistic
+    (measured: benchmarks/results/measurements.md#features-extended). A BLAS matrix
+    product would be a little faster still, but its summation order depends on the kernel
+    and on memory alignment, and online and offline rows must stay bit-identical.
     """
     m = w.shape[0]
     yaw = w[:, _F["yaw"]]

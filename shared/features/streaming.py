@@ -18,12 +18,11 @@ sample at ``t_e`` (the state at the newest instant the row has seen; -1 before o
 
 Offline and online
 ------------------
-:class:`StreamingFeaturizer` takes one sample at a time (``push``) and answers
-``features_now()`` whenever asked (the live service asks at 10 Hz while telemetry arrives at
-50 Hz). :func:`offline_rows` computes the rows of a whole recording at ``t0 + k *
-sample_interval_s``. Both build the same telemetry block
-(:data:`hexfault.features.extended.BLOCK_FIELDS`)
-and call the same code on the same samples, so the rows are identical (a test proves it).
+:class:`StreamingFeaturizer` takes one sample at a time (``push``) and answers ``features_now()``
+whenever asked (the live service asks at 10 Hz while telemetry arrives at 50 Hz).
+:func:`offline_rows` computes the rows of a whole recording at ``t0 + k * sample_interval_s``. Both
+build the same telemetry block (:data:`hexfault.features.extended.BLOCK_FIELDS`) and call the same
+code on the same samples, so the rows are identical (a test proves it).
 
 Bad input never raises out of ``push``: a sample with a non-finite position/attitude/velocity,
 or one not newer than the previous sample, is dropped and counted in :attr:`StreamingFeaturizer.

@@ -1,10 +1,9 @@
 """Compiled kernels of :mod:`hexfault.inference.forest` (numba, ``cache=True``).
 
 Importing this module fails if numba is missing; :mod:`hexfault.inference.forest` then uses its
-numpy
-fallback. Kernels never raise: they return a status code that the Python wrapper turns into
-``ValueError``, so the hot path stays one dispatch. ``fastmath`` is off on purpose: results
-must round exactly like numpy/scikit-learn (no FMA contraction, IEEE NaN rules).
+numpy fallback. Kernels never raise: they return a status code that the Python wrapper turns into
+``ValueError``, so the hot path stays one dispatch. ``fastmath`` is off on purpose: results must
+round exactly like numpy/scikit-learn (no FMA contraction, IEEE NaN rules).
 
 Why the traversal looks like this (measured, see ``docs/inference.md``): walking one tree at a
 time spends most of its time in mispredicted branches and in waiting for one node load after
@@ -31,8 +30,8 @@ _BLOCK = 64
 
 # The per-node and per-leaf code below is written out inline on purpose: as helper functions
 # taking the arrays, every call paid numba's reference counting on each array argument,
-# which cost more than the arithmetic (measured: 4.2 us vs 1.0 us to add 100 leaves, 16 us
-# vs 12.5 us for a whole 100-tree sample).
+# which cost more than the arithmetic
+# (measured: benchmarks/results/measurements.md#inference-kernel).
 
 
 @njit(**_OPTS)

@@ -1,12 +1,11 @@
-"""The inference benchmark behind ``hexfault bench inference`` (issue 5).
+"""The inference benchmark behind ``hexfault bench inference``.
 
 It fits a realistic TSRF (``hexfault.method.tsrf``: 100 fully grown trees per forest, 19 classes,
 9 features, ~20k noisy training rows generated with numpy from a seed), saves it as a bundle,
 and measures in one run, on this machine:
 
-* stage 1 on one sample through :meth:`hexfault.inference.bundle.Stage1Model.decide_one` (scaling,
-  the
-  compact forest, argmax, gate) against scikit-learn's ``predict_proba`` on one row;
+* stage 1 on one sample through :meth:`hexfault.inference.bundle.Stage1Model.decide_one`
+  (scaling, the compact forest, argmax, gate) against scikit-learn's ``predict_proba`` on one row;
 * a batch of 10,000 rows (``--batch-rows``), compact forest against scikit-learn with
   ``n_jobs=1``; the result keys ``batch10k_us_per_row`` / ``sklearn_batch10k_us_per_row`` keep
   that historical name whatever the size, and ``batch_rows`` beside them gives the real size;

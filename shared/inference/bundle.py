@@ -373,7 +373,9 @@ class Stage1Model(_BundleMeta):
         self._labels = [int(c) for c in self.classes]
         self._scale_args = (self.scale_, self.min_, lo, hi, self.clip)
         self._kernel_args = forest._kernel_args
-        # Compile or load the kernels now (numba cache: ~0.1-2 s), not on the first sample.
+        # Compile or load the kernels now (numba's cache), not on the first sample: either
+        # takes far longer than one decision
+        # (measured: benchmarks/results/measurements.md#inference-bundle).
         self.decide_one(np.zeros(self.n_features))
 
     def scale(self, x_raw: np.ndarray) -> np.ndarray:

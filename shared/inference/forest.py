@@ -194,8 +194,9 @@ class CompactForest:
             if name not in arrays:
                 raise BundleError(f"compact forest is missing array {name!r}")
         # np.asarray turns a np.memmap into a plain ndarray view of the same mapping: numba
-        # dispatches on plain arrays in ~0.1 us per argument but on ndarray subclasses ~30x
-        # slower (measured: 4.4 us vs 1.9 us per one-row call).
+        # dispatches much faster on plain arrays than on ndarray subclasses, and every
+        # one-row call pays that dispatch per array argument
+        # (measured: benchmarks/results/measurements.md#inference-forest).
         self._arrays = {name: np.asarray(arrays[name]) for name in ARRAY_NAMES}
         for name, arr in self._arrays.items():
             setattr(self, name, arr)

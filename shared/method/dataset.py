@@ -511,8 +511,8 @@ def unused_columns(ds: Dataset, used: Sequence[str]) -> tuple[list[str], list[st
 def warn_unused_columns(ds: Dataset, used: Sequence[str], feature_set: str) -> list[str]:
     """Log once which extra columns the feature set ``feature_set`` will not use.
 
-    Issue 2: columns beyond the paper's are kept (``run``, ``t`` and ``extra``), but the
-    user must be told when the model will ignore some. One WARNING names every ignored
+    Columns beyond the paper's are kept (``run``, ``t`` and ``extra``), so the user must be
+    told when the model will ignore some. One WARNING names every ignored
     non-ground-truth column (and mentions the ground-truth ones present); when only
     ground-truth columns are unused, that is expected, so it is logged at INFO.
     Returns the ignored columns (ground truth first).

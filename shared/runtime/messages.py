@@ -307,8 +307,9 @@ def unpack(payload: Any) -> Any:
 
 
 @dataclass(frozen=True, slots=True)
-class Telemetry(Message):
-    """One telemetry sample (the fields of :class:`~hexfault.telemetry.TelemetrySample`).
+class Telemetry(TelemetrySample, Message):
+    """One telemetry sample: the fields of :class:`~hexfault.telemetry.TelemetrySample` (which
+    this extends) plus ``t_ingest_ns``.
 
     Units: ``t`` s (source clock), positions m (NED), velocities m/s, angles rad, rates rad/s,
     ``gait_phase`` in [0, 1) or NaN, ``t_ingest_ns`` wall-clock ns when it entered hexfault.
@@ -324,23 +325,8 @@ class Telemetry(Message):
         "gait_phase": "float?", "t_ingest_ns": "int",
     }
 
-    robot: str
-    t: float
-    seq: int
-    x: float
-    y: float
-    z: float
-    vx: float
-    vy: float
-    vz: float
-    roll: float
-    pitch: float
-    yaw: float
-    rollspeed: float
-    pitchspeed: float
-    yawspeed: float
-    gait_phase: float
-    t_ingest_ns: int
+    # Keyword-only: it follows the sample's fields, the last of which has a default.
+    t_ingest_ns: int = field(kw_only=True)
 
     @classmethod
     def from_sample(cls, sample: TelemetrySample, t_ingest_ns: int | None = None) -> Telemetry:

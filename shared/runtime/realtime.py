@@ -5,19 +5,20 @@ Linux lets a process cap how deep idle CPUs may sleep by writing a 32-bit limit 
 ``/dev/cpu_dma_latency`` and keeping the file open (the PM QoS interface; ``cyclictest`` and
 tuned's ``latency-performance`` profile do the same). With ``0`` an idle CPU polls instead of
 halting, so a message that arrives wakes its process at once instead of after a deep-idle
-exit. Measured on this project's 2-core VM (``benchmarks/bench_hops.py``): a Zenoh round trip
-through the router between two processes, pings 2 ms apart, fell from 0.69 ms to 0.39 ms.
-The cost is power: idle cores spin. The limit ends when the file is closed, at the latest
-when the process exits, so a crash cannot leave the machine tuned.
+exit, which shortens a Zenoh round trip between two processes (``benchmarks/bench_hops.py``;
+measured: benchmarks/results/measurements.md#runtime-realtime). The cost is power: idle cores spin.
+The limit ends when the file is closed, at the latest when the process exits, so a crash
+cannot leave the machine tuned.
 
 Writing the file needs root (or write permission on the device). Without it a service logs one
 warning and runs untuned; it never fails to start for this.
 
 CPU affinity (``--cpu-affinity``) keeps a service's threads on the CPUs given, so a hand-off
 between two services on one core wakes a process on the core that just ran, with its caches
-filled: two processes on one core had a round trip of 0.14 ms against 0.39 ms on free cores
-(latency held at 0, 2 ms apart; ``bench_hops.py``). In the whole pipeline on this 2-core VM
-it made no measurable difference (docs/pipeline.md). Any user may set it.
+filled. Whether that pays off depends on the machine and the load: it shortens a single hop,
+but need not change the whole pipeline's latency (measured with ``bench_hops.py`` and
+``bench_pipeline.py``: benchmarks/results/measurements.md#runtime-realtime,
+docs/pipeline.md). Any user may set it.
 """
 
 from __future__ import annotations

@@ -40,8 +40,8 @@ from hexfault.runtime.realtime import CpuLatencyHold, pin_process
 #: Congestion control of every data-path put, query and reply (telemetry, features,
 #: escalations, decisions): a full Zenoh queue makes the put wait instead of dropping (the
 #: default for puts), since a lost decision would break the "exactly one decision per vector"
-#: rule. Observed here: with the default (and express puts), 1-3 of 3000 telemetry samples per
-#: robot were lost at full benchmark load on 2 busy cores.
+#: rule. With the default (and express puts), telemetry samples were lost at full benchmark
+#: load (measured: benchmarks/results/measurements.md#runtime-service).
 BLOCK = zenoh.CongestionControl.BLOCK
 
 
@@ -49,8 +49,8 @@ def direct(fn: Callable[[Any], None]) -> zenoh.handlers.Callback:
     """A Zenoh handler that runs ``fn`` on Zenoh's own receive thread (``indirect=False``).
 
     The default hands every sample to a separate Python thread first; running it in place saves
-    that hop (about a tenth of a millisecond here). ``fn`` must not block for long: it holds up
-    the session's reception while it runs.
+    that hop (measured: benchmarks/results/measurements.md#runtime-service). ``fn`` must not block
+    for long: it holds up the session's reception while it runs.
     """
     return zenoh.handlers.Callback(fn, indirect=False)
 
@@ -58,9 +58,10 @@ def direct(fn: Callable[[Any], None]) -> zenoh.handlers.Callback:
 def freeze_startup_objects() -> None:
     """Move every object alive now (modules, the model, compiled kernels) out of the cyclic GC.
 
-    A service imports numpy, numba and its model before it takes input: about 110 000 objects
-    that live as long as the process. A full (generation 2) collection walks all of them,
-    17-28 ms measured here (50 ms the first time), and a message arriving meanwhile waits.
+    A service imports numpy, numba and its model before it takes input: many objects that
+    live as long as the process. A full (generation 2) collection walks all of them, and a
+    message arriving meanwhile waits
+    (measured: benchmarks/results/measurements.md#runtime-service).
     After :func:`gc.freeze` a collection only walks objects made since. Call it once, when
     start-up is done and before the first input.
     """
@@ -118,8 +119,7 @@ class ServiceRuntime(Closing):
             before the session was opened, so an early SIGTERM is not lost).
         cpu_dma_latency_us: hold this CPU wake-up latency limit, µs, from :meth:`start` to
             :meth:`close` (:class:`hexfault.runtime.realtime.CpuLatencyHold`); None holds nothing.
-            The
-            gauge ``cpu_latency_held`` (1 or 0) then shows in health whether it took effect.
+            The gauge ``cpu_latency_held`` (1 or 0) then shows in health whether it took effect.
         cpu_affinity: pin every thread of the process to these CPUs at :meth:`start`
             (:func:`hexfault.runtime.realtime.pin_process`); None leaves them free.
     """

@@ -15,7 +15,8 @@ import pytest
 
 from hexfault.errors import DataFormatError
 from hexfault.runtime.mavlink import TelemetryReader
-from hexfault.simulator.live import LiveSimConfig, run_live
+from hexfault.simulator.config import LiveSimConfig
+from hexfault.simulator.live import run_live
 from hexfault.simulator.mavlink_out import MavlinkSender
 from hexfault.simulator.presets import run_config
 from hexfault.simulator.sim import FaultSpec, simulate_run

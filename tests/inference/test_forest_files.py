@@ -1,4 +1,4 @@
-"""The compact forest's on-disk form: round trip, mmap, and refusal of bad files (issue 5)."""
+"""The compact forest's on-disk form: round trip, mmap, and refusal of bad files."""
 
 from __future__ import annotations
 

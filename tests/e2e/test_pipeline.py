@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from conftest import PYTHON, free_port, start_router, stop_process
+from support import PYTHON, free_port, start_router, stop_process
 
 from hexfault.cli.logeval import evaluate, iter_raw, mcap_files
 from hexfault.runtime import keys, messages, zconf

@@ -14,8 +14,8 @@ from pathlib import Path
 import msgpack
 import pytest
 import zenoh
-from conftest import PYTHON, stop_process
 from mcap.reader import make_reader
+from support import PYTHON, stop_process
 
 from hexfault.recorder import info as mcap_info
 from hexfault.recorder import repair, writer

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from conftest import PYTHON, Router, start_router, stop_process
+from support import PYTHON, Router, start_router, stop_process
 
 from hexfault.runtime import keys, zconf
 from hexfault.runtime.messages import Decision, Escalation, Features, Health, Telemetry

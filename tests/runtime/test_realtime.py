@@ -14,7 +14,7 @@ import time
 
 import pytest
 import zenoh
-from conftest import free_port
+from support import free_port
 
 from hexfault.errors import ConfigError
 from hexfault.runtime import realtime, zconf
@@ -180,7 +180,7 @@ def test_a_service_pins_itself_and_says_so_in_health(tmp_path):
     """A real router process started with --cpu-affinity 0: all its threads stay on CPU 0."""
     import subprocess
 
-    from conftest import PYTHON, stop_process, wait_port
+    from support import PYTHON, stop_process, wait_port
     port = free_port()
     log = open(tmp_path / "router.log", "wb")  # noqa: SIM115
     proc = subprocess.Popen([PYTHON, "-m", "hexfault.router", "--listen",

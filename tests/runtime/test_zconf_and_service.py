@@ -72,7 +72,7 @@ def test_argparse_helpers(tmp_path):
 
 
 def test_open_session_unreachable_is_config_error():
-    from conftest import free_port
+    from support import free_port
 
     cfg = zconf.make_config(connect=[f"tcp/127.0.0.1:{free_port()}"])
     with pytest.raises(ConfigError, match="cannot open Zenoh session"), zconf.open_session(cfg):
@@ -131,7 +131,7 @@ def test_runtime_health_liveliness_watchdog(router, zsession, caplog):
 
 
 def test_connect_timeout_waits_for_a_late_router():
-    from conftest import free_port, start_router, stop_process
+    from support import free_port, start_router, stop_process
 
     port = free_port()
     cfg = zconf.make_config(connect=[f"tcp/127.0.0.1:{port}"], connect_timeout_s=10)

@@ -1,32 +1,25 @@
-"""Unit tests of the pipeline logic without the network: stage-1 gating and its exactly-once
-bookkeeping, the featurizer's per-robot emission, and the scoring of ``hexfault eval``.
+"""Stage 1 without the network: gating and its exactly-once bookkeeping.
 
 Transport is replaced by small recording functions here; the same code runs over real Zenoh
-in ``test_pipeline_live.py`` and ``test_pipeline_e2e.py``.
+in ``tests/e2e/``.
 """
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from hexfault.cli.logeval import DecisionRow, TruthRow, evaluate, score_robot
-from hexfault.featurizer.main import RobotStream
 from hexfault.inference.bundle import load_stage1
 from hexfault.runtime.messages import (
     Decision,
     Escalation,
     Features,
     Stage2Reply,
-    Truth,
-    decision_for,
 )
 from hexfault.runtime.service import ServiceRuntime
 from hexfault.stage1.main import EXPIRY_GRACE_S, Gate
-from hexfault.telemetry import TelemetrySample
 
 
 @pytest.fixture(scope="module")
@@ -164,105 +157,6 @@ def test_bad_input_is_counted_not_decided(model_dir):
     assert (c["received"], c["dropped_bad_input"], c["dropped_mismatch"]) == (4, 2, 2)
 
 
-def _walk(n: int, dt: float = 0.02, t0: float = 0.0, robot: str = "r1") -> list[TelemetrySample]:
-    out = []
-    for i in range(n):
-        t = t0 + i * dt
-        out.append(TelemetrySample(robot, t, i, 0.1 * t, 0.03 * math.sin(t), -0.12, 0.1, 0.0,
-                                   0.0, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0, (t % 1.0)))
-    return out
-
-
-def test_robot_stream_emits_at_rate_in_source_time():
-    rs = RobotStream("r1", "paper", 0.1, rate_hz=10.0)
-    out = [rs.push(s, 1) for s in _walk(251)]
-    feats = [f for f, ok in out if f is not None]
-    assert all(ok for _, ok in out)
-    # 5 s of 50 Hz telemetry: a vector every 0.1 s once 0.1 s of history exists.
-    assert len(feats) == 50
-    ts = np.array([f.t for f in feats])
-    assert np.allclose(np.diff(ts), 0.1, atol=1e-6) and ts[0] == pytest.approx(0.1)
-    assert all(len(f.values) == 9 and f.feature_set == "paper" for f in feats)
-    # Same samples, same vectors (deterministic).
-    rs2 = RobotStream("r1", "paper", 0.1, rate_hz=10.0)
-    again = [f for f, _ in (rs2.push(s, 1) for s in _walk(251)) if f is not None]
-    assert [f.values for f in again] == [f.values for f in feats]
-
-
-def test_robot_stream_rejects_bad_samples_and_restarts():
-    rs = RobotStream("r1", "paper", 0.1, rate_hz=10.0)
-    walk = _walk(20)
-    for s in walk:
-        rs.push(s, 1)
-    nan = TelemetrySample("r1", 1.0, 99, float("nan"), 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
-    assert rs.push(nan, 1) == (None, False)
-    assert rs.push(walk[-1], 1) == (None, False)  # not newer
-    # A new run from t=0 (time went back more than a second) starts over, not dropped.
-    for s in _walk(20, t0=5.0):
-        rs.push(s, 1)
-    f, ok = rs.push(_walk(1)[0], 1)
-    assert ok and f is None and rs.restarts == 1
-
-
-def _d(t: float, label: int, robot: str = "r1") -> DecisionRow:
-    return DecisionRow(robot, t, int(t * 10), label, label != -1, 1, False)
-
-
-def test_score_robot_numbers():
-    truth = [TruthRow("r1", 0.0, -1, "locked", 2.0), TruthRow("r1", 2.0, 7, "locked", 2.0)]
-    dec = [_d(0.1 * k, -1) for k in range(20)]  # 0.0 .. 1.9 healthy, all right
-    dec[5] = _d(0.5, 3)  # one false alarm episode ...
-    dec[6] = _d(0.6, 3)  # ... two decisions long
-    dec += [_d(2.0, -1), _d(2.1, 2), _d(2.2, 7), _d(2.3, 7)]
-    s = score_robot("r1", dec, truth)
-    assert s.decisions == s.matched == 24
-    assert s.correct == 18 + 2
-    assert s.false_alarm_episodes == 1
-    assert s.healthy_time_s == pytest.approx(1.9)
-    assert s.false_alarms_per_hour == pytest.approx(3600 / 1.9)
-    (o,) = s.onsets
-    assert o["joint"] == 7 and o["time_to_detect_s"] == pytest.approx(0.2)
-    assert o["time_to_first_alarm_s"] == pytest.approx(0.1)
-    assert s.sensitivity == pytest.approx(3 / 4) and s.specificity == pytest.approx(18 / 20)
-
-
-def test_evaluate_reads_a_real_mcap(tmp_path):
-    from mcap.writer import Writer
-
-    path = tmp_path / "run.mcap"
-    with open(path, "wb") as fh:
-        w = Writer(fh)
-        w.start()
-        chans = {k: w.register_channel(topic=f"hexfault/r1/{k}", message_encoding="msgpack",
-                                       schema_id=0) for k in ("fault", "truth")}
-        json_chan = w.register_channel(topic="hexfault/r1/fault/json", message_encoding="json",
-                                       schema_id=0)
-
-        def add(chan: int, data: bytes, t: float) -> None:
-            w.add_message(chan, log_time=int(t * 1e9), data=data, publish_time=int(t * 1e9))
-
-        add(chans["truth"], Truth(robot="r1", t=0.0, label=-1, fault_mode="locked",
-                                  onset=1.0).to_bytes(), 0.0)
-        add(chans["truth"], Truth(robot="r1", t=1.0, label=11, fault_mode="locked",
-                                  onset=1.0).to_bytes(), 1.0)
-        for k in range(20):
-            t = 0.1 * k
-            label = -1 if t < 1.45 else 11
-            d = decision_for(label, robot="r1", t=t, seq=k, confidence=0.9, stage=1, theta=0.5,
-                             model="m", t_ingest_ns=0)
-            add(chans["fault"], d.to_bytes(), t)
-            add(json_chan, b"{}", t)  # the Foxglove copy must not be counted
-        add(chans["fault"], b"\xc1 not a decision", 2.0)
-        w.finish()
-    rep = evaluate([tmp_path])
-    assert rep.decisions == 20 and rep.bad_payloads == 1
-    assert rep.time_to_detect_s == [pytest.approx(0.5)]
-    assert rep.accuracy == pytest.approx(15 / 20)  # t = 1.0 .. 1.4 still called healthy
-    assert rep.false_alarm_episodes == 0
-    js = rep.to_json()
-    assert js["robots"][0]["onsets"][0]["joint"] == 11
-
-
 def test_a_gate_for_several_robots_counts_each_robot(model_dir):
     """received = decided must be checkable per robot when one stage 1 serves many."""
     path, rows = model_dir
@@ -280,27 +174,3 @@ def test_a_gate_for_several_robots_counts_each_robot(model_dir):
                  t_ingest_ns=1)
     one.on_features("hexfault/r1/features", f.to_bytes())
     assert not [k for k in one.rt.counters if ":" in k]  # one robot: the totals say it all
-
-
-def test_a_featurizer_for_several_robots_counts_each_robot():
-    """The featurizer's per-robot counters, on a real (peer, listen-only) Zenoh session."""
-    from conftest import free_port
-
-    from hexfault.featurizer.config import FeaturizerConfig
-    from hexfault.featurizer.main import Featurizer
-    from hexfault.runtime import zconf
-
-    cfg = FeaturizerConfig(feature_set="paper", sample_interval_s=0.1, rate_hz=10.0)
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    with zconf.open_session(zconf.make_config(mode="peer", listen=[ep])) as session:
-        rt = ServiceRuntime("featurizer", "t", session, start=False)
-        fz = Featurizer(cfg, session, rt)
-        for s in _walk(51):
-            fz.on_sample(s, 1, "test")
-        for s in _walk(26, robot="r2"):
-            fz.on_sample(s, 1, "test")
-        c = dict(rt.counters)
-        rt.close()
-    assert (c["received:r1"], c["received:r2"]) == (51, 26)
-    assert c["published:r1"] == 10 and c["published:r2"] == 5
-    assert c["published"] == c["published:r1"] + c["published:r2"]

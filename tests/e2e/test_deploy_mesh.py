@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from conftest import PYTHON, REPO, Router, free_port, stop_process, wait_port
+from support import PYTHON, REPO, Router, free_port, stop_process, wait_port
 
 from hexfault.runtime import keys, messages, zconf
 
@@ -231,7 +231,7 @@ def _real_vectors(model: Path) -> tuple[str, np.ndarray, np.ndarray, np.ndarray]
 
 
 def test_real_stage1_at_site_a_escalates_to_real_stage2_at_site_b(default_model, tmp_path):
-    """Issue 4: two router processes; the robot's stage 1 on router A, the stage-2 worker on
+    """Two router processes; the robot's stage 1 on router A, the stage-2 worker on
     router B; escalations cross the mesh and come back as stage-2 decisions, none degraded."""
     feature_set, x, t, want_stage = _real_vectors(default_model)
     assert (want_stage == 2).sum() >= 3, f"too few escalating vectors: {np.bincount(want_stage)}"

@@ -1,4 +1,4 @@
-"""CompactForest gives scikit-learn's predict_proba on forests of many shapes (issue 5)."""
+"""CompactForest gives scikit-learn's predict_proba on forests of many shapes."""
 
 from __future__ import annotations
 

@@ -1,0 +1,71 @@
+"""The scoring of ``hexfault eval``: per-robot numbers, and a real MCAP recording read back.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from hexfault.cli.logeval import DecisionRow, TruthRow, evaluate, score_robot
+from hexfault.runtime.messages import (
+    Truth,
+    decision_for,
+)
+
+
+def _d(t: float, label: int, robot: str = "r1") -> DecisionRow:
+    return DecisionRow(robot, t, int(t * 10), label, label != -1, 1, False)
+
+
+def test_score_robot_numbers():
+    truth = [TruthRow("r1", 0.0, -1, "locked", 2.0), TruthRow("r1", 2.0, 7, "locked", 2.0)]
+    dec = [_d(0.1 * k, -1) for k in range(20)]  # 0.0 .. 1.9 healthy, all right
+    dec[5] = _d(0.5, 3)  # one false alarm episode ...
+    dec[6] = _d(0.6, 3)  # ... two decisions long
+    dec += [_d(2.0, -1), _d(2.1, 2), _d(2.2, 7), _d(2.3, 7)]
+    s = score_robot("r1", dec, truth)
+    assert s.decisions == s.matched == 24
+    assert s.correct == 18 + 2
+    assert s.false_alarm_episodes == 1
+    assert s.healthy_time_s == pytest.approx(1.9)
+    assert s.false_alarms_per_hour == pytest.approx(3600 / 1.9)
+    (o,) = s.onsets
+    assert o["joint"] == 7 and o["time_to_detect_s"] == pytest.approx(0.2)
+    assert o["time_to_first_alarm_s"] == pytest.approx(0.1)
+    assert s.sensitivity == pytest.approx(3 / 4) and s.specificity == pytest.approx(18 / 20)
+
+
+def test_evaluate_reads_a_real_mcap(tmp_path):
+    from mcap.writer import Writer
+
+    path = tmp_path / "run.mcap"
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start()
+        chans = {k: w.register_channel(topic=f"hexfault/r1/{k}", message_encoding="msgpack",
+                                       schema_id=0) for k in ("fault", "truth")}
+        json_chan = w.register_channel(topic="hexfault/r1/fault/json", message_encoding="json",
+                                       schema_id=0)
+
+        def add(chan: int, data: bytes, t: float) -> None:
+            w.add_message(chan, log_time=int(t * 1e9), data=data, publish_time=int(t * 1e9))
+
+        add(chans["truth"], Truth(robot="r1", t=0.0, label=-1, fault_mode="locked",
+                                  onset=1.0).to_bytes(), 0.0)
+        add(chans["truth"], Truth(robot="r1", t=1.0, label=11, fault_mode="locked",
+                                  onset=1.0).to_bytes(), 1.0)
+        for k in range(20):
+            t = 0.1 * k
+            label = -1 if t < 1.45 else 11
+            d = decision_for(label, robot="r1", t=t, seq=k, confidence=0.9, stage=1, theta=0.5,
+                             model="m", t_ingest_ns=0)
+            add(chans["fault"], d.to_bytes(), t)
+            add(json_chan, b"{}", t)  # the Foxglove copy must not be counted
+        add(chans["fault"], b"\xc1 not a decision", 2.0)
+        w.finish()
+    rep = evaluate([tmp_path])
+    assert rep.decisions == 20 and rep.bad_payloads == 1
+    assert rep.time_to_detect_s == [pytest.approx(0.5)]
+    assert rep.accuracy == pytest.approx(15 / 20)  # t = 1.0 .. 1.4 still called healthy
+    assert rep.false_alarm_episodes == 0
+    js = rep.to_json()
+    assert js["robots"][0]["onsets"][0]["joint"] == 11
