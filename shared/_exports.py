@@ -13,10 +13,12 @@ from typing import Any
 
 
 def lazy(
-    package: str, homes: dict[str, str]
-) -> tuple[Callable[[str], Any], Callable[[], list[str]]]:
-    """``(__getattr__, __dir__)`` for ``package``: public name ``n`` lives in the submodule
-    ``homes[n]``; a name that maps to itself is a submodule."""
+    package: str, modules: dict[str, tuple[str, ...]]
+) -> tuple[Callable[[str], Any], Callable[[], list[str]], list[str]]:
+    """``(__getattr__, __dir__, __all__)`` for ``package``, whose submodule ``m`` exports the
+    names ``modules[m]``; the submodules themselves are public too."""
+    homes = {name: module for module, names in modules.items() for name in names}
+    homes.update({module: module for module in modules})
 
     def __getattr__(name: str) -> Any:
         home = homes.get(name)
@@ -30,7 +32,7 @@ def lazy(
     def __dir__() -> list[str]:
         return sorted(set(globals_of(package)) | set(homes))
 
-    return __getattr__, __dir__
+    return __getattr__, __dir__, sorted(homes)
 
 
 def globals_of(package: str) -> dict[str, Any]:

@@ -264,3 +264,34 @@ def test_entry_points_may_call_the_cli(tmp_path: Path) -> None:
         "services/stage2/__main__.py": "from hexfault.cli import main\nmain(['stage2'])\n",
     }
     assert violations(_probe_tree(tmp_path, files)) == []
+
+
+@pytest.mark.parametrize("package", [f"hexfault.{p}" for p in SUBPACKAGES if p != "cli"])
+def test_every_public_name_of_a_subpackage_resolves(package: str) -> None:
+    import importlib
+
+    module = importlib.import_module(package)
+    assert module.__all__, package
+    for name in module.__all__:
+        assert getattr(module, name) is not None, f"{package}.{name}"
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        module.nope  # noqa: B018
+
+
+def test_subpackages_import_their_modules_only_when_used() -> None:
+    """``from hexfault.runtime import keys`` (what a stage-1 process does) loads neither the
+    MCAP reader nor pymavlink; asking for the reader loads it."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from hexfault.runtime import keys\n"
+        "assert 'mcap' not in sys.modules and 'pymavlink' not in sys.modules, 'eager'\n"
+        "import hexfault.runtime as r\n"
+        "r.iter_file\n"
+        "assert 'mcap' in sys.modules\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0, out.stderr

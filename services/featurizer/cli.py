@@ -12,6 +12,7 @@ from hexfault.features.streaming import FEATURE_SETS, columns_of
 from hexfault.featurizer.config import DEFAULT_RATE_HZ, FeaturizerConfig
 from hexfault.featurizer.main import SERVICE, main
 from hexfault.inference.bundle import read_manifest
+from hexfault.programs import add_program
 from hexfault.runtime import keys, zconf
 from hexfault.runtime.realtime import affinity_from_args, latency_from_args
 
@@ -97,10 +98,4 @@ def config_from_args(
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``hexfault featurizer`` to the ``hexfault`` command."""
-    p = subparsers.add_parser("featurizer", help=HELP, description=HELP)
-    build_parser(p)
-
-    def run(args: argparse.Namespace) -> int:
-        return main(config_from_args(args, p))
-
-    p.set_defaults(func=run)
+    add_program(subparsers, "featurizer", HELP, build_parser, config_from_args, main)

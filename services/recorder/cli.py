@@ -12,20 +12,13 @@ import argparse
 import json
 from pathlib import Path
 
+from hexfault.programs import add_program
 from hexfault.recorder import info as mcap_info
 from hexfault.recorder import main as recorder_main
 from hexfault.recorder import repair, writer
 from hexfault.recorder import replay as replay_mod
 from hexfault.recorder.config import REPLAY_TOPICS, RecorderConfig, ReplayConfig
 from hexfault.runtime import keys, recording, zconf
-
-
-def _run_recorder(args: argparse.Namespace) -> int:
-    return recorder_main.main(config_from_args(args, args._parser))
-
-
-def _run_replay(args: argparse.Namespace) -> int:
-    return replay_mod.main(replay_config_from_args(args))
 
 
 def _run_info(args: argparse.Namespace) -> int:
@@ -136,13 +129,10 @@ def replay_config_from_args(args: argparse.Namespace) -> ReplayConfig:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``hexfault recorder``, ``replay`` and ``mcap info|recover``."""
-    p = subparsers.add_parser("recorder", help="record hexfault/** into MCAP files")
-    build_parser(p)
-    p.set_defaults(func=_run_recorder, _parser=p)
-
-    p = subparsers.add_parser("replay", help="publish a recording back into Zenoh")
-    build_replay_parser(p)
-    p.set_defaults(func=_run_replay)
+    add_program(subparsers, "recorder", "record hexfault/** into MCAP files", build_parser,
+                config_from_args, recorder_main.main)
+    add_program(subparsers, "replay", "publish a recording back into Zenoh", build_replay_parser,
+                lambda args, _parser: replay_config_from_args(args), replay_mod.main)
 
     mcap = subparsers.add_parser("mcap", help="inspect or repair MCAP recordings",
                                  description="Inspect or repair hexfault MCAP recordings.")

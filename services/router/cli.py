@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 
+from hexfault.programs import add_program
 from hexfault.router.config import RouterConfig
 from hexfault.router.main import main
 from hexfault.runtime import zconf
@@ -60,10 +61,4 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``hexfault router`` to the ``hexfault`` command."""
-    p = subparsers.add_parser("router", help=HELP, description=HELP)
-    build_parser(p)
-
-    def run(args: argparse.Namespace) -> int:
-        return main(config_from_args(args, p))
-
-    p.set_defaults(func=run)
+    add_program(subparsers, "router", HELP, build_parser, config_from_args, main)

@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 
 from hexfault.errors import ConfigError
+from hexfault.programs import add_program
 from hexfault.runtime import keys, zconf
 from hexfault.runtime.realtime import affinity_from_args, latency_from_args
 from hexfault.stage2.config import Stage2Config
@@ -56,10 +57,4 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``hexfault stage2`` to the ``hexfault`` command."""
-    p = subparsers.add_parser("stage2", help=HELP, description=HELP)
-    build_parser(p)
-
-    def run(args: argparse.Namespace) -> int:
-        return main(config_from_args(args, p))
-
-    p.set_defaults(func=run)
+    add_program(subparsers, "stage2", HELP, build_parser, config_from_args, main)

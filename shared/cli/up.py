@@ -41,6 +41,7 @@ from typing import IO
 import zenoh
 
 from hexfault.errors import ConfigError, HexfaultError, PayloadError
+from hexfault.programs import add_program
 from hexfault.runtime import keys, zconf
 from hexfault.runtime.messages import Decision, Truth
 
@@ -527,10 +528,4 @@ HELP = "start the whole pipeline locally with simulated robots and a live view"
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``hexfault up`` to the ``hexfault`` command."""
-    p = subparsers.add_parser("up", help=HELP, description=HELP)
-    build_parser(p)
-
-    def run(args: argparse.Namespace) -> int:
-        return main(config_from_args(args, p))
-
-    p.set_defaults(func=run)
+    add_program(subparsers, "up", HELP, build_parser, config_from_args, main)

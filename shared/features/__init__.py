@@ -7,57 +7,17 @@ See ``docs/architecture.md`` for who may import whom.
 
 from hexfault._exports import lazy
 
-_HOMES: dict[str, str] = {
-    "PAPER_COLUMNS": "paper",
-    "PHYSICS_COLUMNS": "paper",
-    "FEATURE_SETS": "paper",
-    "FEATURE_SCHEMA_VERSION": "paper",
-    "PHYSICS_EPS": "paper",
-    "paper_rows": "paper",
-    "physics_features": "paper",
-    "paper_plus_physics": "paper",
-    "OnlinePaperFeaturizer": "paper",
-    "feature_columns": "paper",
-    "BLOCK_FIELDS": "extended",
-    "SIGNALS": "extended",
-    "EXTENDED_COLUMNS": "extended",
-    "DEFAULT_WINDOW_CYCLES": "extended",
-    "extended_features": "extended",
-    "window_start": "extended",
-    "DEFAULT_WINDOW_S": "streaming",
-    "columns_of": "streaming",
-    "FeatureVector": "streaming",
-    "StreamingFeaturizer": "streaming",
-    "offline_rows": "streaming",
-}
-
-__all__ = [
-    "BLOCK_FIELDS",
-    "DEFAULT_WINDOW_CYCLES",
-    "DEFAULT_WINDOW_S",
-    "EXTENDED_COLUMNS",
-    "FEATURE_SCHEMA_VERSION",
-    "FEATURE_SETS",
-    "FeatureVector",
-    "OnlinePaperFeaturizer",
-    "PAPER_COLUMNS",
-    "PHYSICS_COLUMNS",
-    "PHYSICS_EPS",
-    "SIGNALS",
-    "StreamingFeaturizer",
-    "columns_of",
-    "extended",
-    "extended_features",
-    "feature_columns",
-    "offline_rows",
-    "paper",
-    "paper_plus_physics",
-    "paper_rows",
-    "physics_features",
-    "streaming",
-    "window_start",
-]
-
-_MODULES: tuple[str, ...] = ("extended", "paper", "streaming",)
-
-__getattr__, __dir__ = lazy(__name__, {**_HOMES, **{m: m for m in _MODULES}})
+__getattr__, __dir__, __all__ = lazy(__name__, {
+    "extended": (
+        "BLOCK_FIELDS", "SIGNALS", "EXTENDED_COLUMNS", "DEFAULT_WINDOW_CYCLES",
+        "extended_features", "window_start",
+    ),
+    "paper": (
+        "PAPER_COLUMNS", "PHYSICS_COLUMNS", "FEATURE_SETS", "FEATURE_SCHEMA_VERSION",
+        "PHYSICS_EPS", "paper_rows", "physics_features", "paper_plus_physics",
+        "OnlinePaperFeaturizer", "feature_columns",
+    ),
+    "streaming": (
+        "DEFAULT_WINDOW_S", "columns_of", "FeatureVector", "StreamingFeaturizer", "offline_rows",
+    ),
+})
