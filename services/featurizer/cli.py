@@ -19,10 +19,8 @@ from hexfault.runtime.realtime import affinity_from_args, latency_from_args
 HELP = "turn robot telemetry (MAVLink or Zenoh) into feature vectors"
 
 
-def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
+def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Flags of the featurizer (``python -m hexfault.featurizer`` and ``hexfault featurizer``)."""
-    if parser is None:
-        parser = argparse.ArgumentParser(prog="python -m hexfault.featurizer")
     parser.description = (
         "Turn robot telemetry into the model's feature vectors: reads MAVLink "
         "(--source mavlink:udpin:127.0.0.1:14550, a serial device or a .tlog) or "

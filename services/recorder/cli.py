@@ -34,10 +34,8 @@ def _run_recover(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
+def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """The recorder's flags (``python -m hexfault.recorder`` and ``hexfault recorder``)."""
-    if parser is None:
-        parser = argparse.ArgumentParser(prog="python -m hexfault.recorder")
     parser.description = (
         "Record every hexfault message (hexfault/**) into MCAP files: the exact msgpack bytes "
         "per key, plus JSON copies (topic <key>/json) that Foxglove can display. Chunked, "
@@ -87,10 +85,8 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
     )
 
 
-def build_replay_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
+def build_replay_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """The replay flags (``hexfault replay``)."""
-    if parser is None:
-        parser = argparse.ArgumentParser(prog="hexfault replay")
     parser.description = (
         "Publish recorded hexfault payloads (exact bytes, original keys and encodings) back "
         "into Zenoh, with the original timing, --rate N times faster, or --fast."

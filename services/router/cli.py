@@ -16,10 +16,8 @@ from hexfault.runtime.realtime import add_realtime_args, affinity_from_args, lat
 HELP = "run a Zenoh router (Python, router mode)"
 
 
-def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
+def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """The router's flags (shared by ``python -m hexfault.router`` and ``hexfault router``)."""
-    if parser is None:
-        parser = argparse.ArgumentParser(prog="python -m hexfault.router")
     parser.description = (
         "Run a Zenoh router for hexfault (a Python session in router mode). Clients connect "
         "to its --listen endpoints; --connect links it to other routers (mesh)."

@@ -17,10 +17,8 @@ from hexfault.stage1.main import SERVICE, main
 HELP = "stage-1 forest with theta gating; publishes decisions, escalates to stage 2"
 
 
-def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
+def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Flags of stage 1 (``python -m hexfault.stage1`` and ``hexfault stage1``)."""
-    if parser is None:
-        parser = argparse.ArgumentParser(prog="python -m hexfault.stage1")
     parser.description = (
         "Stage 1 of the Two-Stage Random Forest: computes P1 for every feature vector on "
         "hexfault/<robot>/features and publishes one decision per vector on "

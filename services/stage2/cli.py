@@ -17,10 +17,8 @@ from hexfault.stage2.main import SERVICE, main
 HELP = "a stage-2 worker answering escalations"
 
 
-def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
+def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Flags of the stage-2 worker (``python -m hexfault.stage2`` and ``hexfault stage2``)."""
-    if parser is None:
-        parser = argparse.ArgumentParser(prog="python -m hexfault.stage2")
     parser.description = (
         "A stage-2 worker: answers escalations of every robot (queryable on "
         f"{keys.ALL_ESCALATION}) with the stage-2 forest of a model bundle. Run several for "

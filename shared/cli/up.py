@@ -464,10 +464,8 @@ def main(config: UpConfig) -> int:
     return 0
 
 
-def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
+def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Flags of ``hexfault up``."""
-    if parser is None:
-        parser = argparse.ArgumentParser(prog="hexfault up")
     parser.description = (
         "Start the whole pipeline on this machine: Zenoh router, N MuJoCo hexapods sending "
         "MAVLink over UDP, a featurizer and stage 1 per robot, a stage-2 worker and (with "

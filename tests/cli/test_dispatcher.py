@@ -100,3 +100,61 @@ def test_config_help_example_is_accepted_by_each_service(tmp_path: Path) -> None
     sub = subs["stage2"]
     with pytest.raises(ConfigError, match="--log-level on the command line"):
         zconf.apply_config_file(sub.parse_args(["--config", str(cfg)]), sub)
+
+
+def _top_level(parser: argparse.ArgumentParser) -> set[str]:
+    return {p for p in _subparsers(parser) if " " not in p}
+
+
+def test_the_command_table_names_the_module_of_every_command() -> None:
+    """``COMMANDS`` is the truth: the full parser has exactly its commands, and building the
+    parser for one command (what ``hexfault <command>`` does) registers that command."""
+    from hexfault import cli
+
+    assert _top_level(build_parser()) == set(cli.COMMANDS)
+    for command, module in cli.COMMANDS.items():
+        assert command in _top_level(build_parser(command)), (command, module)
+
+
+def test_a_missing_command_module_is_an_error_not_a_hidden_command(monkeypatch) -> None:
+    from hexfault import cli
+
+    monkeypatch.setitem(cli.COMMANDS, "ghost", "hexfault.cli._no_such_module")
+    with pytest.raises(ModuleNotFoundError, match="hexfault.cli._no_such_module"):
+        build_parser()
+    with pytest.raises(ModuleNotFoundError):
+        cli.main(["ghost"])
+
+
+@pytest.mark.parametrize("service", ["featurizer", "stage1", "stage2", "router"])
+def test_a_robot_side_service_loads_neither_scikit_learn_nor_mujoco(service: str) -> None:
+    """``python -m hexfault.<service>`` goes through ``hexfault.cli.main`` but imports only the
+    module of its own command."""
+    code = (
+        "import sys\n"
+        "from hexfault.cli import build_parser\n"
+        f"build_parser({service!r}).parse_args([{service!r}, '--help'])\n"
+    )
+    probe = (
+        "import runpy, sys, atexit\n"
+        "atexit.register(lambda: print(sorted(m for m in ('sklearn', 'mujoco', 'matplotlib') "
+        "if m in sys.modules), file=sys.stderr))\n"
+        f"exec({code!r})\n"
+    )
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr  # argparse exits 0 after --help
+    assert f"usage: hexfault {service}" in out.stdout
+    loaded = out.stderr.strip().splitlines()[-1]
+    # scipy is not in the list: numba imports it when it is installed (stage 1 runs without it,
+    # tests/inference/test_bundle.py).
+    assert not {"sklearn", "mujoco", "matplotlib"} & set(eval(loaded)), loaded
+
+
+@pytest.mark.parametrize("service", ["featurizer", "stage1", "stage2", "recorder", "router"])
+def test_python_dash_m_service_is_the_hexfault_subcommand(service: str) -> None:
+    out = subprocess.run([sys.executable, "-m", f"hexfault.{service}", "--help"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith(f"usage: hexfault {service}"), out.stdout[:200]
+    assert "--log-level" in out.stdout

@@ -4,7 +4,6 @@ the services started from them; the example subscriber works with plain zenoh.""
 
 from __future__ import annotations
 
-import importlib
 import json
 import os
 import re
@@ -19,6 +18,7 @@ import pytest
 import zenoh
 from support import PYTHON, REPO, Router, free_port, stop_process, wait_port
 
+from hexfault.cli import build_parser
 from hexfault.runtime import keys, messages, zconf
 
 DEPLOY = REPO / "deploy"
@@ -75,10 +75,10 @@ def test_systemd_unit_commands_parse(unit):
             name = Path(resolved[i + 1]).name
             assert (DEPLOY / "zenoh" / name).is_file(), f"{unit.name}: {name} not in deploy/zenoh"
     service = resolved[0]
-    module = importlib.import_module(f"hexfault.{service}.cli")
-    parser = module.build_parser()
+    parser = build_parser(service)  # only the module that owns the subcommand, as at run time
     parser.exit_on_error = False
-    parser.parse_args(resolved[1:])  # raises SystemExit on an unknown flag
+    args = parser.parse_args(resolved)  # raises SystemExit on an unknown flag
+    assert args.command == service
 
 
 def _start_router_with(file: str, port: int, connect: list[str] | None = None) -> Router:
