@@ -5,3 +5,12 @@ The repository folders map onto this namespace: ``shared/`` is ``hexfault`` itse
 """
 
 __version__ = "0.1.0"
+
+from hexfault._exports import lazy  # noqa: E402 - after __version__, which it does not need
+
+__getattr__, __dir__, __all__ = lazy(__name__, {
+    "errors": ("HexfaultError", "ConfigError", "DataFormatError", "PayloadError", "BundleError"),
+    "telemetry": ("TelemetrySample",),
+    "vocab": ("CLASSES", "HEALTHY", "N_JOINTS", "SEGMENTS", "LEGS", "LEG_NAMES", "class_name"),
+})
+__all__ += ["__version__"]

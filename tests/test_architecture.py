@@ -266,7 +266,10 @@ def test_entry_points_may_call_the_cli(tmp_path: Path) -> None:
     assert violations(_probe_tree(tmp_path, files)) == []
 
 
-@pytest.mark.parametrize("package", [f"hexfault.{p}" for p in SUBPACKAGES if p != "cli"])
+@pytest.mark.parametrize(
+    "package",
+    [ROOT_PACKAGE] + [f"hexfault.{p}" for p in (*SUBPACKAGES, *SERVICES) if p != "cli"],
+)
 def test_every_public_name_of_a_subpackage_resolves(package: str) -> None:
     import importlib
 
