@@ -229,8 +229,8 @@ def _features_of_window_numpy(w: np.ndarray, window_cycles: int) -> np.ndarray:
     the sample axis, which is the pairwise summation ``np.mean`` and ``np.std`` use on each
     1-D signal; the harmonics reduce the elementwise products ``(s - mean) * cos(k phi)`` the
     same way. The result is therefore bit-identical to computing every statistic one signal at
-    a time (checked over a realistic data set, see docs/pipeline.md), with one numpy call per
-    statistic instead of one per signal and statistic
+    a time (checked over realistic runs by ``tests/features/test_streaming.py``), with one
+    numpy call per statistic instead of one per signal and statistic
     (measured: benchmarks/results/measurements.md#features-extended). A BLAS matrix
     product would be a little faster still, but its summation order depends on the kernel
     and on memory alignment, and online and offline rows must stay bit-identical.
