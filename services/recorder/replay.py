@@ -21,7 +21,7 @@ import logging
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import zenoh
@@ -68,34 +68,27 @@ class ReplayStats:
     sent: int = 0
     read: int = 0
     files: int = 0
-    damaged_files: int = 0
-    damaged_chunks: int = 0
-    skipped_bytes: int = 0
-    orphaned_messages: int = 0
-    truncated_files: int = 0
+    unread: recording.ReadTotals = field(default_factory=recording.ReadTotals)
 
     @property
     def lost_data(self) -> bool:
         """Something inside a file could not be read (not counting an unfinished tail)."""
-        return bool(self.damaged_chunks or self.skipped_bytes or self.orphaned_messages)
+        return self.unread.lost_data
 
     def add(self, result: recording.StreamResult) -> None:
         """Fold one file's read result in."""
         self.files += 1
         self.read += result.messages
-        self.damaged_files += result.damaged
-        self.damaged_chunks += result.damaged_chunks
-        self.skipped_bytes += result.skipped_bytes
-        self.orphaned_messages += result.orphaned_messages
-        self.truncated_files += result.truncated
+        self.unread.add(result)
 
     def line(self, seconds: float) -> str:
         """The final report line."""
+        u = self.unread
         return (f"replayed {self.sent} messages in {seconds:.2f} s from {self.files} file(s) "
-                f"({self.read} messages read); skipped {self.damaged_chunks} damaged chunk(s) "
-                f"({self.skipped_bytes} bytes) in {self.damaged_files} file(s), "
-                f"{self.orphaned_messages} message(s) of lost channels, "
-                f"{self.truncated_files} truncated file(s)")
+                f"({self.read} messages read); skipped {u.damaged_chunks} damaged chunk(s) "
+                f"({u.skipped_bytes} bytes) in {u.files_damaged} file(s), "
+                f"{u.orphaned_messages} message(s) of lost channels, "
+                f"{u.truncated_files} truncated file(s)")
 
 
 def replay(cfg: ReplayConfig, session: zenoh.Session, stop: threading.Event,

@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from hexfault.errors import DataFormatError, PayloadError
+from hexfault.runtime import recording
 
 log = logging.getLogger("hexfault.eval")
 
@@ -87,48 +88,8 @@ class RobotScore:
     onsets: list[dict[str, Any]] = field(default_factory=list)
 
 
-@dataclass
-class ReadStats:
-    """What could not be read from the recording(s), summed over files (see
-    :class:`hexfault.recorder.recording.StreamResult`)."""
-
-    files_damaged: int = 0
-    files_unfinished: int = 0
-    damaged_chunks: int = 0
-    skipped_bytes: int = 0
-    orphaned_messages: int = 0
-    truncated_files: int = 0
-    problems: list[str] = field(default_factory=list)
-
-    def add(self, result: Any) -> None:
-        """Fold one file's ``StreamResult`` in."""
-        self.files_damaged += bool(result.damaged)
-        self.files_unfinished += not result.finished
-        self.damaged_chunks += result.damaged_chunks
-        self.skipped_bytes += result.skipped_bytes
-        self.orphaned_messages += result.orphaned_messages
-        self.truncated_files += bool(result.truncated)
-        self.problems.extend(result.errors)
-
-    def describe(self) -> str:
-        """"" when nothing was lost, else one line of counts."""
-        parts = []
-        if self.damaged_chunks:
-            parts.append(f"{self.damaged_chunks} damaged chunk(s)")
-        if self.skipped_bytes:
-            parts.append(f"{self.skipped_bytes} byte(s) skipped")
-        if self.orphaned_messages:
-            parts.append(f"{self.orphaned_messages} message(s) of lost channels")
-        if self.truncated_files:
-            parts.append(f"{self.truncated_files} truncated file(s)")
-        return ", ".join(parts)
-
-    def describe_unfinished(self) -> str:
-        """"" when every file had a footer, else a note (not damage: a killed recorder)."""
-        if not self.files_unfinished:
-            return ""
-        return (f"{self.files_unfinished} file(s) without footer (unfinished recording, read "
-                "up to the last complete chunk)")
+ReadStats = recording.ReadTotals
+"""What could not be read from the recording(s), summed over files."""
 
 
 @dataclass
@@ -190,13 +151,11 @@ def mcap_files(paths: Sequence[str | os.PathLike[str]]) -> list[Path]:
 def iter_raw(path: Path, stats: ReadStats | None = None) -> Iterator[tuple[str, str, bytes]]:
     """Yield ``(topic, message_encoding, data)`` of every readable message in one MCAP file.
 
-    Reads with the recorder's robust reader (:func:`hexfault.recorder.recording.iter_file`): a
+    Reads with the robust recording reader (:func:`hexfault.runtime.recording.iter_file`): a
     file whose writer died gives every complete chunk, a damaged chunk is skipped (warning
     naming file, byte offset and chunk) and the chunks after it are still read. A missing,
     empty or non-MCAP file raises :class:`DataFormatError`. Losses are added to ``stats``.
     """
-    from hexfault.runtime import recording
-
     result = recording.StreamResult()
     for _schema, channel, message in recording.iter_file(path, result):
         yield channel.topic, channel.message_encoding, message.data

@@ -128,6 +128,55 @@ class StreamResult:
         return ", ".join(parts)
 
 
+@dataclass
+class ReadTotals:
+    """What could not be read from several recordings: their :class:`StreamResult`\\ s summed
+    (``hexfault eval`` and ``hexfault replay`` report it)."""
+
+    files_damaged: int = 0
+    files_unfinished: int = 0
+    damaged_chunks: int = 0
+    skipped_bytes: int = 0
+    orphaned_messages: int = 0
+    truncated_files: int = 0
+    problems: list[str] = field(default_factory=list)
+
+    def add(self, result: StreamResult) -> None:
+        """Fold one file's ``StreamResult`` in."""
+        self.files_damaged += bool(result.damaged)
+        self.files_unfinished += not result.finished
+        self.damaged_chunks += result.damaged_chunks
+        self.skipped_bytes += result.skipped_bytes
+        self.orphaned_messages += result.orphaned_messages
+        self.truncated_files += bool(result.truncated)
+        self.problems.extend(result.errors)
+
+    @property
+    def lost_data(self) -> bool:
+        """Something inside a file could not be read (not counting an unfinished tail)."""
+        return bool(self.damaged_chunks or self.skipped_bytes or self.orphaned_messages)
+
+    def describe(self) -> str:
+        """"" when nothing was lost, else one line of counts."""
+        parts = []
+        if self.damaged_chunks:
+            parts.append(f"{self.damaged_chunks} damaged chunk(s)")
+        if self.skipped_bytes:
+            parts.append(f"{self.skipped_bytes} byte(s) skipped")
+        if self.orphaned_messages:
+            parts.append(f"{self.orphaned_messages} message(s) of lost channels")
+        if self.truncated_files:
+            parts.append(f"{self.truncated_files} truncated file(s)")
+        return ", ".join(parts)
+
+    def describe_unfinished(self) -> str:
+        """"" when every file had a footer, else a note (not damage: a killed recorder)."""
+        if not self.files_unfinished:
+            return ""
+        return (f"{self.files_unfinished} file(s) without footer (unfinished recording, read "
+                "up to the last complete chunk)")
+
+
 def check_mcap(path: str | Path) -> Path:
     """Return ``path`` if it is a non-empty file starting with the MCAP magic bytes, else raise
     :class:`DataFormatError` with a message saying what it is instead."""
