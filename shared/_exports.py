@@ -26,15 +26,15 @@ def lazy(
             raise AttributeError(f"module {package!r} has no attribute {name!r}")
         module = importlib.import_module(f"{package}.{home}")
         value = module if home == name else getattr(module, name)
-        globals_of(package)[name] = value  # the next lookup is a plain attribute
+        _globals_of(package)[name] = value  # the next lookup is a plain attribute
         return value
 
     def __dir__() -> list[str]:
-        return sorted(set(globals_of(package)) | set(homes))
+        return sorted(set(_globals_of(package)) | set(homes))
 
     return __getattr__, __dir__, sorted(homes)
 
 
-def globals_of(package: str) -> dict[str, Any]:
+def _globals_of(package: str) -> dict[str, Any]:
     """The namespace of an imported package."""
     return vars(importlib.import_module(package))

@@ -99,7 +99,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--raw", default=None, help="also save full-rate telemetry of every run to this .npz"
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.set_defaults(func=cmd_simulate)
+    p.set_defaults(func=_cmd_simulate)
 
     s = subparsers.add_parser(
         "sim",
@@ -143,10 +143,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--terrain", choices=["flat", "rough"], default="flat",
         help="ground (default flat: the rough height field is 24 m wide, for runs < ~90 s)",
     )  # fmt: skip
-    s.set_defaults(func=cmd_sim)
+    s.set_defaults(func=_cmd_sim)
 
 
-def cmd_simulate(args: argparse.Namespace) -> int:
+def _cmd_simulate(args: argparse.Namespace) -> int:
     """Generate a data set."""
     from hexfault.method.dataset import write_csv
     from hexfault.simulator.dataset import simulate_dataset
@@ -191,7 +191,7 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
                      system_id=args.robot_id, baud=args.baud)
 
 
-def cmd_sim(args: argparse.Namespace) -> int:
+def _cmd_sim(args: argparse.Namespace) -> int:
     """Run one robot live."""
     from hexfault.simulator.main import main
 

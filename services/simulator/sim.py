@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import mujoco
@@ -450,8 +450,3 @@ def simulate_run(config: RunConfig, duration_s: float) -> Telemetry:
     ticks = list(sim.ticks(duration_s))
     noise_rng = np.random.default_rng([config.seed, 2])
     return observe(ticks, config.noise, noise_rng)
-
-
-def with_fault(config: RunConfig, fault: FaultSpec | None) -> RunConfig:
-    """A copy of ``config`` with another fault (or none)."""
-    return replace(config, fault=fault)

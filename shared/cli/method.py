@@ -121,7 +121,7 @@ def _load(args: argparse.Namespace) -> Dataset:
 
 
 # ------------------------------------------------------------------------------ benchmark
-def cmd_benchmark(args: argparse.Namespace) -> int:
+def _cmd_benchmark(args: argparse.Namespace) -> int:
     """Run the six-model benchmark and write the report."""
     from hexfault.method.report import text_table, write_report
 
@@ -241,7 +241,7 @@ def train_bundle(
     return result
 
 
-def cmd_train(args: argparse.Namespace) -> int:
+def _cmd_train(args: argparse.Namespace) -> int:
     """Train TSRF on a CSV and save a model bundle."""
     ds = _load(args)
     res = train_bundle(
@@ -267,7 +267,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-def predict_rows(bundle: Any, ds: Dataset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _predict_rows(bundle: Any, ds: Dataset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(pred, confidence, stage)`` of every row of ``ds`` with a loaded bundle."""
     cols = feature_columns(bundle.feature_set)
     if list(cols) != list(bundle.feature_columns):
@@ -278,14 +278,14 @@ def predict_rows(bundle: Any, ds: Dataset) -> tuple[np.ndarray, np.ndarray, np.n
     return bundle.predict(feature_matrix(ds, bundle.feature_set))
 
 
-def cmd_predict(args: argparse.Namespace) -> int:
+def _cmd_predict(args: argparse.Namespace) -> int:
     """Classify the rows of a CSV with a saved bundle."""
     from hexfault.inference.bundle import load_bundle
 
     bundle = load_bundle(args.model)
     ds = load_csv(args.data)
     warn_unused_columns(ds, list(bundle.feature_columns), bundle.feature_set)
-    pred, conf, stage = predict_rows(bundle, ds)
+    pred, conf, stage = _predict_rows(bundle, ds)
     # Echo the input rows exactly as written (the loader's line numbers pick them out).
     text = Path(args.data).read_text(encoding="utf-8-sig")
     reader = csv.reader(io.StringIO(text))
@@ -317,7 +317,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
 
 
 # ------------------------------------------------------------------------------ demo
-def cmd_demo(args: argparse.Namespace) -> int:
+def _cmd_demo(args: argparse.Namespace) -> int:
     """Generate synthetic data, benchmark the six models, train and use a bundle."""
     from hexfault.inference.bundle import load_bundle
     from hexfault.method.report import text_table, write_report
@@ -353,7 +353,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     new_path = write_csv(out / "new_runs.csv", new)
     new = load_csv(new_path)
     bundle = load_bundle(out / "model")
-    pred, _, stage = predict_rows(bundle, new)
+    pred, _, stage = _predict_rows(bundle, new)
     print(
         f"4/4 bundle on {len(new)} rows of new runs ({new_path}): accuracy "
         f"{np.mean(pred == new.labels):.4f}, stage 2 answered {np.mean(stage == 2):.3f}"
@@ -421,7 +421,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "(theta then reflects the stage-2 load on new runs; needs a run column)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=cmd_benchmark)
+    p.set_defaults(func=_cmd_benchmark)
 
     p = subparsers.add_parser(
         "train",
@@ -471,7 +471,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="calibrate theta and stage 2 on whole held-out runs (needs a run column): the "
         "stage-2 share on new runs then matches beta; costs accuracy when runs are few",
     )
-    p.set_defaults(func=cmd_train)
+    p.set_defaults(func=_cmd_train)
 
     p = subparsers.add_parser(
         "predict",
@@ -486,7 +486,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--model", type=Path, required=True, help="bundle folder")
     p.add_argument("--data", type=Path, required=True, help="CSV in the paper's format")
     p.add_argument("--out", type=Path, default=None, help="output CSV (default: stdout)")
-    p.set_defaults(func=cmd_predict)
+    p.set_defaults(func=_cmd_predict)
 
     p = subparsers.add_parser(
         "demo",
@@ -503,4 +503,4 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--runs-per-class", type=positive_int, default=4, help="runs per class")
     p.add_argument("--duration", type=float, default=10.0, help="seconds per run")
     p.add_argument("--n-estimators", type=positive_int, default=30, help="trees per forest")
-    p.set_defaults(func=cmd_demo)
+    p.set_defaults(func=_cmd_demo)

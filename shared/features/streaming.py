@@ -100,7 +100,7 @@ class FeatureVector:
     columns: tuple[str, ...]
 
 
-def sample_row(s: TelemetrySample) -> tuple[float, ...]:
+def _sample_row(s: TelemetrySample) -> tuple[float, ...]:
     """A telemetry sample as one block row (:data:`hexfault.features.extended.BLOCK_FIELDS`
     order)."""
     return (
@@ -109,9 +109,9 @@ def sample_row(s: TelemetrySample) -> tuple[float, ...]:
     )  # fmt: skip
 
 
-def samples_to_block(samples: Sequence[TelemetrySample]) -> tuple[np.ndarray, np.ndarray]:
+def _samples_to_block(samples: Sequence[TelemetrySample]) -> tuple[np.ndarray, np.ndarray]:
     """Samples -> ``(block (n, 14) float64, seq (n,) int64)``."""
-    block = np.array([sample_row(s) for s in samples], dtype=np.float64).reshape(-1, _N_FIELDS)
+    block = np.array([_sample_row(s) for s in samples], dtype=np.float64).reshape(-1, _N_FIELDS)
     seq = np.array([s.seq for s in samples], dtype=np.int64)
     return block, seq
 
@@ -229,7 +229,7 @@ class StreamingFeaturizer:
 
     def push(self, sample: TelemetrySample) -> None:
         """Add one telemetry sample (never raises on bad values: drops and counts)."""
-        row = sample_row(sample)
+        row = _sample_row(sample)
         # gait_phase may be NaN (unknown); everything else must be finite.
         if not all(map(math.isfinite, row[:-1])):
             self.counters["dropped_bad"] += 1
@@ -327,7 +327,7 @@ def offline_rows(
                 f"telemetry block must have shape (n, {_N_FIELDS}), got {block.shape}"
             )
     else:
-        block, _ = samples_to_block(samples)
+        block, _ = _samples_to_block(samples)
     d = len(p.columns)
     if block.shape[0] == 0:
         return np.empty((0, d)), np.empty(0)

@@ -41,7 +41,7 @@ N_CLASSES = 19
 N_FEATURES = 9
 
 
-def make_data(n_rows: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+def _make_data(n_rows: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """Noisy 19-class data in 9 features: class centres plus unit noise (overlapping classes).
 
     Labels are -1..17 like the project's; the overlap makes fully grown trees deep and large,
@@ -217,8 +217,8 @@ def run(
 
     say = log or (lambda _msg: None)
     load_before = _loadavg()
-    x, y = make_data(rows, seed)
-    xt, _ = make_data(max(batch_rows, single_calls), seed + 1)
+    x, y = _make_data(rows, seed)
+    xt, _ = _make_data(max(batch_rows, single_calls), seed + 1)
     say(f"fitting TSRF: {trees} trees per forest, {rows} rows (80% train, 20% validation)")
     t0 = time.perf_counter()
     pipe = make_model("TSRF", random_state=seed, n_estimators=trees, max_rounds=0, n_folds=2,

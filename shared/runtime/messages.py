@@ -285,7 +285,7 @@ def _json_safe(value: Any) -> Any:
     return value
 
 
-def to_bytes_like(payload: Any) -> bytes:
+def _to_bytes_like(payload: Any) -> bytes:
     """Bytes of ``payload``: ``bytes``/``bytearray``/``memoryview`` or a ``zenoh.ZBytes``."""
     if isinstance(payload, bytes):
         return payload
@@ -299,7 +299,7 @@ def to_bytes_like(payload: Any) -> bytes:
 
 def unpack(payload: Any) -> Any:
     """msgpack-decode one complete object; raises :class:`PayloadError` on any failure."""
-    data = to_bytes_like(payload)
+    data = _to_bytes_like(payload)
     try:
         return msgpack.unpackb(data, raw=False, strict_map_key=True, use_list=True)
     except Exception as exc:  # msgpack raises several unrelated types (ExtraData, ValueError...)

@@ -62,7 +62,7 @@ def parse_latency_us(text: str | int | None) -> int | None:
     return value
 
 
-def default_latency_us() -> int | None:
+def _default_latency_us() -> int | None:
     """The limit named by ``$HEXFAULT_CPU_DMA_LATENCY_US`` (None when unset or empty)."""
     return parse_latency_us(os.environ.get(ENV_CPU_DMA_LATENCY))
 
@@ -156,7 +156,7 @@ def latency_from_args(args: argparse.Namespace) -> int | None:
         except ValueError as exc:
             raise ConfigError(f"--cpu-dma-latency: {exc}") from None
     try:
-        return default_latency_us()
+        return _default_latency_us()
     except ValueError as exc:
         raise ConfigError(f"${ENV_CPU_DMA_LATENCY}: {exc}") from None
 
@@ -216,7 +216,7 @@ def pin_process(cpus: frozenset[int] | None) -> bool:
 _cpus_arg = from_parser(parse_cpus, "give CPU numbers, e.g. 1 or 0,2-3")
 
 
-def add_affinity_arg(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+def _add_affinity_arg(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Add ``--cpu-affinity CPUS``."""
     parser.add_argument(
         "--cpu-affinity", type=_cpus_arg, metavar="CPUS", default=None,
@@ -227,7 +227,7 @@ def add_affinity_arg(parser: argparse.ArgumentParser) -> argparse.ArgumentParser
 
 def add_realtime_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Add ``--cpu-dma-latency`` and ``--cpu-affinity`` (every long-running service has both)."""
-    return add_affinity_arg(add_latency_arg(parser))
+    return _add_affinity_arg(add_latency_arg(parser))
 
 
 def affinity_from_args(args: argparse.Namespace) -> frozenset[int] | None:

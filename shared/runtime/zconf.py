@@ -162,7 +162,7 @@ def endpoints_of(config: zenoh.Config) -> dict[str, list[str]]:
     return {"connect": _endpoints(config, "connect"), "listen": _endpoints(config, "listen")}
 
 
-def init_zenoh_logging(level: str = "error") -> None:
+def _init_zenoh_logging(level: str = "error") -> None:
     """Route Zenoh's own (Rust) logs to stderr at ``level`` unless RUST_LOG says otherwise."""
     global _zenoh_log_initialised
     if not _zenoh_log_initialised:
@@ -173,7 +173,7 @@ def init_zenoh_logging(level: str = "error") -> None:
 
 def open_raw(config: zenoh.Config) -> zenoh.Session:
     """``zenoh.open`` with a clear :class:`ConfigError` when nothing is reachable."""
-    init_zenoh_logging()
+    _init_zenoh_logging()
     try:
         return zenoh.open(config)
     except Exception as exc:  # zenoh.ZError ("Unable to connect to any of ...")
@@ -208,7 +208,7 @@ def open_session(
             log.warning("closing Zenoh session failed: %s", exc)
 
 
-def config_example(*, robot: str | None = None, model: bool = False) -> str:
+def _config_example(*, robot: str | None = None, model: bool = False) -> str:
     """A ``--config`` example (JSON text) made only of settings the service accepts.
 
     ``robot`` and ``model`` as in :func:`add_service_args`; ``connect`` every service has.
@@ -238,7 +238,7 @@ def add_service_args(
     parser.add_argument(
         "--config", metavar="FILE", default=None,
         help="JSON file of settings named like the long flags (e.g. "
-        f"{config_example(robot=robot, model=model)}); flags given on the command line win",
+        f"{_config_example(robot=robot, model=model)}); flags given on the command line win",
     )
     if robot == "one":
         parser.add_argument("--robot", metavar="ID", default=None, help="robot id")
