@@ -80,6 +80,18 @@ _SUMMARY_READERS: dict[int, Any] = {int(Opcode.SCHEMA): Schema.read,
                                     int(Opcode.CHANNEL): Channel.read}
 
 
+def _losses(damaged_chunks: int, skipped_bytes: int, orphaned_messages: int) -> list[str]:
+    """The words for what damage took, in the order every report gives them."""
+    parts = []
+    if damaged_chunks:
+        parts.append(f"{damaged_chunks} damaged chunk(s)")
+    if skipped_bytes:
+        parts.append(f"{skipped_bytes} byte(s) skipped")
+    if orphaned_messages:
+        parts.append(f"{orphaned_messages} message(s) of lost channels")
+    return parts
+
+
 @dataclass
 class StreamResult:
     """What :func:`iter_file` found once exhausted.
@@ -116,13 +128,7 @@ class StreamResult:
 
     def describe(self) -> str:
         """One-line summary of what could not be read ("" when everything was read)."""
-        parts = []
-        if self.damaged_chunks:
-            parts.append(f"{self.damaged_chunks} damaged chunk(s)")
-        if self.skipped_bytes:
-            parts.append(f"{self.skipped_bytes} byte(s) skipped")
-        if self.orphaned_messages:
-            parts.append(f"{self.orphaned_messages} message(s) of lost channels")
+        parts = _losses(self.damaged_chunks, self.skipped_bytes, self.orphaned_messages)
         if self.truncated:
             parts.append("truncated last record (unfinished file)")
         return ", ".join(parts)
@@ -158,13 +164,7 @@ class ReadTotals:
 
     def describe(self) -> str:
         """"" when nothing was lost, else one line of counts."""
-        parts = []
-        if self.damaged_chunks:
-            parts.append(f"{self.damaged_chunks} damaged chunk(s)")
-        if self.skipped_bytes:
-            parts.append(f"{self.skipped_bytes} byte(s) skipped")
-        if self.orphaned_messages:
-            parts.append(f"{self.orphaned_messages} message(s) of lost channels")
+        parts = _losses(self.damaged_chunks, self.skipped_bytes, self.orphaned_messages)
         if self.truncated_files:
             parts.append(f"{self.truncated_files} truncated file(s)")
         return ", ".join(parts)
