@@ -22,6 +22,7 @@ as ``hexfault.cli.COMMANDS`` does).
 from __future__ import annotations
 
 import ast
+import re
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -29,8 +30,9 @@ import pytest
 from support import REPO
 
 ROOT_PACKAGE = "hexfault"
-SERVICES: tuple[str, ...] = (
-    "featurizer", "stage1", "stage2", "recorder", "router", "simulator",
+# Every folder of services/ is a service (a new one is covered without editing this file).
+SERVICES: tuple[str, ...] = tuple(
+    sorted(p.parent.name for p in (REPO / "services").glob("*/__init__.py"))
 )
 SUBPACKAGES: tuple[str, ...] = ("features", "method", "inference", "runtime", "cli")
 
@@ -202,6 +204,20 @@ def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
 
 
 # ------------------------------------------------------------------------------------- tests
+def test_the_walker_maps_the_folders_as_the_install_does() -> None:
+    """``pyproject.toml`` installs exactly the packages the walker reads."""
+    text = (REPO / "pyproject.toml").read_text()
+    mapped = set(re.findall(r'"hexfault\.(\w+)" = "services/(\w+)"', text))
+    assert mapped == {(s, s) for s in SERVICES}
+    packages = set(re.findall(r'"(hexfault(?:\.\w+)?)"', text.split("packages = [", 1)[1]
+                              .split("]", 1)[0]))
+    expected = {ROOT_PACKAGE} | {f"hexfault.{p}" for p in (*SUBPACKAGES, *SERVICES)}
+    assert packages == expected
+    # A new folder of shared/ needs a place in the layers (ALLOWED) before it can pass.
+    folders = {p.parent.name for p in (REPO / "shared").glob("*/__init__.py")}
+    assert folders == set(SUBPACKAGES), "give the new subpackage a layer in ALLOWED"
+
+
 def test_the_package_keeps_the_import_rule() -> None:
     modules = collect(REPO)
     assert len(modules) > 60, "the walker found too few modules: is the layout mapped right?"
