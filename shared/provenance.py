@@ -32,9 +32,9 @@ def _cpu_model() -> str:
 def machine_info(packages: Iterable[str] = DEFAULT_PACKAGES) -> dict[str, Any]:
     """CPU model and count, OS, Python, load average and package versions (None: absent).
 
-    ``cpu_count`` and ``cores`` are the same number, and ``platform`` and ``os`` the same
-    string: the method's reports have always read the first of each, the inference
-    benchmark's summary the second.
+    ``cpu_count`` and ``cores`` are the same number, ``platform`` and ``os`` the same string,
+    and ``scikit_learn`` repeats ``scikit-learn``: the method's reports have always written the
+    first of each, the inference benchmark the second, and readers of either keep working.
     """
     info: dict[str, Any] = {
         "cpu": _cpu_model(),
@@ -55,6 +55,8 @@ def machine_info(packages: Iterable[str] = DEFAULT_PACKAGES) -> dict[str, Any]:
             info[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
             info[name] = None
+    if "scikit-learn" in info:
+        info["scikit_learn"] = info["scikit-learn"]
     return info
 
 
