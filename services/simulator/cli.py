@@ -8,9 +8,12 @@ import argparse
 import logging
 import re
 from dataclasses import replace
+from typing import TYPE_CHECKING
 
 from hexfault.errors import ConfigError
-from hexfault.simulator.config import LiveSimConfig, SimConfig
+
+if TYPE_CHECKING:  # the config imports MuJoCo; `hexfault up` and --help must not pay for it
+    from hexfault.simulator.config import SimConfig
 
 log = logging.getLogger("hexfault.simulator")
 
@@ -172,6 +175,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 def config_from_args(args: argparse.Namespace) -> SimConfig:
     """Build the :class:`~hexfault.simulator.config.SimConfig` of ``hexfault sim``."""
+    from hexfault.simulator.config import LiveSimConfig, SimConfig
     from hexfault.simulator.presets import run_config
     from hexfault.simulator.sim import FaultSpec
 

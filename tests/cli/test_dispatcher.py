@@ -126,10 +126,11 @@ def test_a_missing_command_module_is_an_error_not_a_hidden_command(monkeypatch) 
         cli.main(["ghost"])
 
 
-@pytest.mark.parametrize("service", ["featurizer", "stage1", "stage2", "router"])
+@pytest.mark.parametrize("service", ["featurizer", "stage1", "stage2", "router", "up", "sim"])
 def test_a_robot_side_service_loads_neither_scikit_learn_nor_mujoco(service: str) -> None:
     """``python -m hexfault.<service>`` goes through ``hexfault.cli.main`` but imports only the
-    module of its own command."""
+    module of its own command; the launcher and the simulator's command line load MuJoCo only
+    when a robot is really simulated."""
     code = (
         "import sys\n"
         "from hexfault.cli import build_parser\n"
