@@ -88,10 +88,6 @@ class RobotScore:
     onsets: list[dict[str, Any]] = field(default_factory=list)
 
 
-ReadStats = recording.ReadTotals
-"""What could not be read from the recording(s), summed over files."""
-
-
 @dataclass
 class EvalReport:
     """Scores over all robots, plus the per-robot breakdown."""
@@ -111,7 +107,7 @@ class EvalReport:
     undetected_faults: int
     bad_payloads: int
     truth_records: int
-    unreadable: ReadStats = field(default_factory=ReadStats)
+    unreadable: recording.ReadTotals = field(default_factory=recording.ReadTotals)
 
     def to_json(self) -> dict[str, Any]:
         """Plain JSON-ready dict; NaN becomes ``None`` so the output is strict JSON."""
@@ -148,7 +144,9 @@ def mcap_files(paths: Sequence[str | os.PathLike[str]]) -> list[Path]:
     return out
 
 
-def iter_raw(path: Path, stats: ReadStats | None = None) -> Iterator[tuple[str, str, bytes]]:
+def iter_raw(
+    path: Path, stats: recording.ReadTotals | None = None
+) -> Iterator[tuple[str, str, bytes]]:
     """Yield ``(topic, message_encoding, data)`` of every readable message in one MCAP file.
 
     Reads with the robust recording reader (:func:`hexfault.runtime.recording.iter_file`): a
@@ -172,7 +170,7 @@ def _topic_kind(topic: str) -> tuple[str, str] | None:
 
 
 def load_records(
-    paths: Iterable[Path], stats: ReadStats | None = None,
+    paths: Iterable[Path], stats: recording.ReadTotals | None = None,
 ) -> tuple[dict[str, list[DecisionRow]], dict[str, list[TruthRow]], int]:
     """Decisions and truth per robot from the msgpack channels, plus the bad-payload count;
     what could not be read is added to ``stats``."""
@@ -284,7 +282,7 @@ def evaluate(
 ) -> EvalReport:
     """Score every robot found in the recording(s) at ``paths`` (files or directories)."""
     files = mcap_files(paths)
-    stats = ReadStats()
+    stats = recording.ReadTotals()
     decisions, truths, bad = load_records(files, stats)
     if not decisions:
         lost = stats.describe()
