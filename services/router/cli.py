@@ -49,7 +49,7 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
     """Merge ``--config`` into the flags and build a :class:`RouterConfig`."""
     zconf.apply_config_file(args, parser)
     return RouterConfig(
-        zenoh=zconf.ZenohOptions(mode="router", listen=args.listen, connect=args.connect,
+        zenoh=zconf.ZenohOptions(listen=args.listen, connect=args.connect,
                                  zenoh_config=args.zenoh_config),
         name=args.name, health_period_s=args.health_period,
         cpu_dma_latency_us=latency_from_args(args),

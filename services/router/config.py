@@ -22,7 +22,7 @@ class RouterConfig:
         cpu_affinity: CPUs the router's threads run on; None: any.
     """
 
-    zenoh: ZenohOptions = field(default_factory=lambda: ZenohOptions(mode="router"))
+    zenoh: ZenohOptions = field(default_factory=ZenohOptions)
     name: str = "edge"
     health_period_s: float = 1.0
     cpu_dma_latency_us: int | None = None

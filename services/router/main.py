@@ -20,7 +20,8 @@ log = logging.getLogger("hexfault.router")
 def main(config: RouterConfig) -> int:
     """Run the router until SIGINT/SIGTERM; returns the exit code (0 on a clean stop)."""
     keys.validate_name(config.name, "router name")
-    zc = dataclasses.replace(config.zenoh, mode="router").to_config(default_mode="router")
+    # Always a router, whatever mode the options (or their file) name.
+    zc = dataclasses.replace(config.zenoh, mode="router").to_config()
     eps = zconf.endpoints_of(zc)
     # Handlers first: a SIGTERM that arrives while the session opens still stops us cleanly.
     stop = threading.Event()
