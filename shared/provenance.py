@@ -46,10 +46,7 @@ def machine_info(packages: Iterable[str] = DEFAULT_PACKAGES) -> dict[str, Any]:
         "os": platform.platform(),
         "python": platform.python_version(),
     }
-    try:
-        info["loadavg"] = [round(v, 2) for v in os.getloadavg()]
-    except OSError:
-        info["loadavg"] = None
+    info["loadavg"] = load_average()
     for name in packages:
         try:
             info[name] = metadata.version(name)
@@ -58,6 +55,14 @@ def machine_info(packages: Iterable[str] = DEFAULT_PACKAGES) -> dict[str, Any]:
     if "scikit-learn" in info:
         info["scikit_learn"] = info["scikit-learn"]
     return info
+
+
+def load_average() -> list[float] | None:
+    """The 1, 5 and 15 minute load averages, rounded to 0.01 (None where the OS has none)."""
+    try:
+        return [round(v, 2) for v in os.getloadavg()]
+    except OSError:
+        return None
 
 
 def sha256_file(path: str | os.PathLike[str]) -> str:

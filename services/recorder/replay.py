@@ -36,7 +36,6 @@ from hexfault.runtime.service import install_signal_handlers
 log = logging.getLogger("hexfault.replay")
 
 
-
 def _selected(channel_topic: str, meta: dict[str, str], cfg: ReplayConfig) -> bool:
     if meta.get(recording.META_KIND) == "json" or channel_topic.endswith(recording.JSON_SUFFIX):
         return False

@@ -86,8 +86,6 @@ def _proba_into(x: Array, roots: Array, nodes: Array, leaf_ptr: Array, leaf_clas
         out[c] = out[c] / n
 
 
-
-
 @njit(**_OPTS)
 def proba_one_checked(x: Array, roots: Array, nodes: Array, leaf_ptr: Array,
                       leaf_class: Array, leaf_prob: Array, out: Array) -> int:

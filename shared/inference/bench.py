@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from hexfault.provenance import machine_info
+from hexfault.provenance import load_average, machine_info
 
 N_CLASSES = 19
 N_FEATURES = 9
@@ -106,15 +106,6 @@ def _best_of(fn: Callable[[], object], repeats: int) -> float:
         fn()
         best = min(best, time.perf_counter() - t0)
     return best
-
-
-
-
-def _loadavg() -> list[float] | None:
-    try:
-        return [round(v, 2) for v in os.getloadavg()]
-    except OSError:
-        return None
 
 
 def _proc_status(pid: int) -> dict[str, int]:
@@ -216,7 +207,7 @@ def run(
     from hexfault.inference.forest import NUMBA_AVAILABLE, CompactForest
 
     say = log or (lambda _msg: None)
-    load_before = _loadavg()
+    load_before = load_average()
     x, y = _make_data(rows, seed)
     xt, _ = _make_data(max(batch_rows, single_calls), seed + 1)
     say(f"fitting TSRF: {trees} trees per forest, {rows} rows (80% train, 20% validation)")
@@ -341,7 +332,7 @@ def run(
                 "stage1_loop_process_numpy_fallback": _child_rss(path, no_numba=True),
                 "same_imports_no_model_no_numba": _child_rss(None, no_numba=True),
             }
-    results["loadavg_after"] = _loadavg()
+    results["loadavg_after"] = load_average()
     single, batch = results["single"], results["batch"]
     results.update({
         "stage1_single_median_us": single["stage1_decide_one"]["median_us"],

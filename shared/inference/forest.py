@@ -148,8 +148,6 @@ def as_kernel_row(x: np.ndarray) -> np.ndarray:
     return x
 
 
-
-
 def _tree_arrays(tree: Any) -> tuple[Any, np.ndarray]:
     """``(tree_, leaf value matrix (n_nodes, n_classes) as predict_proba returns it)``."""
     t = tree.tree_

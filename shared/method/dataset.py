@@ -578,8 +578,6 @@ def write_csv(path: str | Path, ds: Dataset) -> Path:
     return path
 
 
-
-
 def feature_matrix(ds: Dataset, feature_set: str) -> np.ndarray:
     """The ``(n, d)`` float64 model input of a dataset for a feature set.
 
