@@ -34,19 +34,21 @@ ROOT_PACKAGE = "hexfault"
 SERVICES: tuple[str, ...] = tuple(
     sorted(p.parent.name for p in (REPO / "services").glob("*/__init__.py"))
 )
-SUBPACKAGES: tuple[str, ...] = ("features", "method", "inference", "runtime", "cli")
+SUBPACKAGES: tuple[str, ...] = ("features", "diagnosis", "method", "inference", "runtime",
+                                 "cli")
 
 # layer -> the layers it may import (besides itself)
 ALLOWED: dict[str, frozenset[str]] = {
     "root": frozenset(),
     "features": frozenset({"root"}),
+    "diagnosis": frozenset({"features", "root"}),
     "inference": frozenset({"features", "root"}),
     "runtime": frozenset({"features", "root"}),
-    "method": frozenset({"features", "inference", "root"}),
-    "service": frozenset({"runtime", "inference", "features", "root"}),
-    "simulator": frozenset({"runtime", "inference", "features", "method", "root"}),
-    "cli": frozenset({"service", "simulator", "runtime", "inference", "features", "method",
-                      "root"}),
+    "method": frozenset({"diagnosis", "features", "inference", "root"}),
+    "service": frozenset({"runtime", "diagnosis", "inference", "features", "root"}),
+    "simulator": frozenset({"runtime", "diagnosis", "inference", "features", "method", "root"}),
+    "cli": frozenset({"service", "simulator", "runtime", "diagnosis", "inference", "features",
+                      "method", "root"}),
 }
 
 

@@ -39,7 +39,39 @@ def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         help="health publication period, s (default 1)")
     parser.add_argument("--drain-timeout", type=float, default=1.0, metavar="S",
                         help="on SIGINT/SIGTERM wait this long for open escalations (default 1)")
+    g = parser.add_argument_group(
+        "fault state (hexfault/<robot>/status; defaults come from the bundle, see "
+        "docs/diagnosis.md)")
+    g.add_argument("--auto-clear", type=float, default=None, metavar="S",
+                   help="clear a latched fault after S s of healthy evidence (default: never; "
+                        "only a reset query on hexfault/<robot>/status/reset clears it)")
+    g.add_argument("--stale-after", type=float, default=None, metavar="S",
+                   help="state 'stale' after S s without a decision (default 2)")
+    g.add_argument("--diagnosis", action="append", default=[], metavar="NAME=VALUE",
+                   help="any other fault-state parameter, e.g. declare_p=0.995 or "
+                        "evidence_weight=0.8 (repeatable)")
     return parser
+
+
+def diagnosis_overrides(args: argparse.Namespace) -> dict[str, float]:
+    """``--auto-clear``, ``--stale-after`` and ``--diagnosis NAME=VALUE`` as one map."""
+    out: dict[str, float] = {}
+    for item in getattr(args, "diagnosis", None) or []:
+        name, sep, value = str(item).partition("=")
+        try:
+            if not sep:
+                raise ValueError
+            out[name.strip()] = float(value)
+        except ValueError:
+            raise ConfigError(f"--diagnosis wants NAME=NUMBER, got {item!r}") from None
+    if getattr(args, "auto_clear", None) is not None:
+        out["auto_clear_s"] = float(args.auto_clear)
+    if getattr(args, "stale_after", None) is not None:
+        out["stale_after_s"] = float(args.stale_after)
+    from hexfault.diagnosis import TrackerParams
+
+    TrackerParams.from_dict(out)  # names and ranges checked now, not after the model loads
+    return out
 
 
 def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Stage1Config:
@@ -60,7 +92,7 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         zenoh=zconf.ZenohOptions.from_args(args), stage2_timeout_s=args.stage2_timeout,
         expect_within_s=args.expect_within, health_period_s=args.health_period,
         drain_timeout_s=args.drain_timeout, cpu_dma_latency_us=latency_from_args(args),
-        cpu_affinity=affinity_from_args(args),
+        cpu_affinity=affinity_from_args(args), diagnosis=diagnosis_overrides(args),
     )
 
 

@@ -29,6 +29,8 @@ class Stage1Config:
         cpu_dma_latency_us: CPU wake-up latency limit held while running, µs
             (:mod:`hexfault.runtime.realtime`); None: not held.
         cpu_affinity: CPUs the service's threads run on; None: any.
+        diagnosis: fault-state parameters that override the bundle's
+            (:class:`hexfault.diagnosis.TrackerParams` names, e.g. ``auto_clear_s``).
     """
 
     model: str | Path
@@ -41,3 +43,4 @@ class Stage1Config:
     drain_timeout_s: float = 1.0
     cpu_dma_latency_us: int | None = None
     cpu_affinity: frozenset[int] | None = None
+    diagnosis: dict[str, float] = field(default_factory=dict)

@@ -35,7 +35,14 @@ import zenoh
 from hexfault.errors import ConfigError, PayloadError
 from hexfault.inference.bundle import Stage1Decision, Stage1Model, load_stage1
 from hexfault.runtime import keys, zconf
-from hexfault.runtime.messages import Decision, Escalation, Features, Stage2Reply, decision_for
+from hexfault.runtime.messages import (
+    Decision,
+    Escalation,
+    Features,
+    Stage2Reply,
+    Status,
+    decision_for,
+)
 from hexfault.runtime.service import (
     BLOCK,
     PER_ROBOT_PUBLISHED,
@@ -45,6 +52,7 @@ from hexfault.runtime.service import (
     freeze_startup_objects,
 )
 from hexfault.stage1.config import DEFAULT_STAGE2_TIMEOUT_S, Stage1Config
+from hexfault.stage1.status import StatusKeeper, load_diagnosis, tracker_params
 
 log = logging.getLogger("hexfault.stage1")
 
@@ -91,6 +99,8 @@ class Gate:
             err_text | None)`` per reply and ``on_done()`` when the query ends; must not block.
         stage2_alive: True while at least one stage-2 worker's liveliness token exists.
         robots: accepted robot ids (empty: any).
+        observe: called with every scored feature vector and its stage-1 result after the
+            decision was published or escalated (the fault state); must not raise.
     """
 
     def __init__(
@@ -103,8 +113,10 @@ class Gate:
         stage2_alive: Callable[[], bool],
         timeout_s: float = DEFAULT_STAGE2_TIMEOUT_S,
         robots: frozenset[str] = frozenset(),
+        observe: Callable[[Features, Stage1Decision], None] | None = None,
     ) -> None:
         self.model = model
+        self.observe = observe
         self.rt = runtime
         self.publish = publish
         self.escalate = escalate
@@ -152,11 +164,12 @@ class Gate:
             return
         if not s1.escalate:
             self._decide(feats, s1.label, s1.confidence, stage=1)
-            return
-        if not self.stage2_alive():
+        elif not self.stage2_alive():
             self._decide(feats, s1.label, s1.confidence, stage=1, reason="no-stage2-worker")
-            return
-        self._send(feats, s1)
+        else:
+            self._send(feats, s1)
+        if self.observe is not None:
+            self.observe(feats, s1)
 
     def _send(self, feats: Features, s1: Stage1Decision) -> None:
         entry = _Pending(next(self._ids), feats, s1, time.monotonic())
@@ -328,6 +341,68 @@ class _Stage2Watch:
             return bool(self._alive)
 
 
+def _robot_of(key: str, suffix: str) -> str | None:
+    """The robot id of an exact ``hexfault/<robot>/status[/suffix]`` key, else None."""
+    parts = key.split("/")
+    want = 3 if not suffix else 4
+    if len(parts) != want or parts[0] != keys.PREFIX or parts[2] != keys.STATUS:
+        return None
+    if suffix and parts[3] != suffix:
+        return None
+    try:
+        return keys.validate_robot_id(parts[1])
+    except ConfigError:
+        return None
+
+
+def _status_queryables(
+    session: zenoh.Session, keeper: StatusKeeper, robots: list[str]
+) -> list[zenoh.Queryable]:
+    """``hexfault/<robot>/status`` (the current state, also for wildcard gets) and
+    ``hexfault/<robot>/status/{reset,ack}`` (exact robot keys only)."""
+    rt = keeper.rt
+
+    def on_status(query: zenoh.Query) -> None:
+        qk = zenoh.KeyExpr(str(query.key_expr))
+        for robot in keeper.robots():
+            k = keys.status(robot)
+            if qk.intersects(zenoh.KeyExpr(k)):
+                st = keeper.current(robot)
+                if st is not None:
+                    query.reply(k, st.to_bytes(), encoding=Status.encoding())
+
+    def operator(action: str) -> Callable[[zenoh.Query], None]:
+        def handle(query: zenoh.Query) -> None:
+            key = str(query.key_expr)
+            robot = _robot_of(key, action)
+            if robot is None:
+                # Broad gets (hexfault/**) reach this queryable too: they get no reply and
+                # change nothing; only an exact robot key resets or acknowledges.
+                rt.incr("status_queries_ignored")
+                return
+            by = str(query.parameters.get("by") or "operator")[:64]
+            st = keeper.reset(robot, by) if action == keys.RESET else keeper.acknowledge(robot, by)
+            if st is None:
+                query.reply_err(f"no fault state for robot {robot!r} here")
+                return
+            query.reply(key, st.to_bytes(), encoding=Status.encoding())
+
+        return handle
+
+    if robots:
+        status_keys = [keys.status(r) for r in robots]
+        reset_keys = [keys.status_reset(r) for r in robots]
+        ack_keys = [keys.status_ack(r) for r in robots]
+    else:
+        status_keys = [keys.ALL_STATUS]
+        reset_keys = [f"{keys.ALL_STATUS}/{keys.RESET}"]
+        ack_keys = [f"{keys.ALL_STATUS}/{keys.ACK}"]
+    out = [session.declare_queryable(k, on_status) for k in status_keys]
+    out += [session.declare_queryable(k, operator(keys.RESET)) for k in reset_keys]
+    out += [session.declare_queryable(k, operator(keys.ACK)) for k in ack_keys]
+    return out
+
+
 def main(config: Stage1Config) -> int:
     """Run stage 1 until SIGINT/SIGTERM; returns 0 on a clean stop."""
     for r in config.robots:
@@ -336,6 +411,8 @@ def main(config: Stage1Config) -> int:
     if config.stage2_timeout_s <= 0:
         raise ConfigError("--stage2-timeout must be > 0")
     model = load_stage1(config.model)
+    diag = load_diagnosis(model)
+    params = tracker_params(model, diag, config.diagnosis)
     zc = config.zenoh.to_config()
     with zconf.open_session(zc) as session:
         rt = ServiceRuntime(SERVICE, config.instance, session, config.health_period_s,
@@ -382,10 +459,34 @@ def main(config: Stage1Config) -> int:
                     congestion_control=BLOCK,
                 )
 
+            status_pubs: dict[str, zenoh.Publisher] = {}
+
+            def publish_status(st: Status) -> None:
+                pub = status_pubs.get(st.robot)
+                if pub is None:
+                    with pub_lock:
+                        pub = status_pubs.get(st.robot)
+                        if pub is None:
+                            pub = session.declare_publisher(
+                                keys.status(st.robot), encoding=Status.encoding(),
+                                congestion_control=BLOCK,
+                            )
+                            status_pubs[st.robot] = rt.track(pub)
+                pub.put(st.to_bytes())
+
+            keeper = StatusKeeper(model, params, diag, publish_status, rt)
+            for r in config.robots:
+                keeper.watch(r)
+            for q in _status_queryables(session, keeper, config.robots):
+                rt.track(q)
+
+            def observe(feats: Features, s1: Stage1Decision) -> None:
+                keeper.on_decision(feats.robot, feats.t, s1.p1, np.asarray(feats.values))
+
             watch = _Stage2Watch(session, rt)
             rt.track(watch.sub)
             gate = Gate(model, rt, publish, escalate, watch, timeout,
-                        frozenset(config.robots))
+                        frozenset(config.robots), observe=observe)
             subs_keys = [keys.features(r) for r in config.robots] or [keys.ALL_FEATURES]
             what = f"feature vectors on {', '.join(subs_keys)}"
             rt.expect(what, config.expect_within_s)
@@ -404,6 +505,7 @@ def main(config: Stage1Config) -> int:
                      rt.snapshot().get("stage2_workers", 0))
             while not rt.stop.wait(0.05):
                 gate.expire()
+                keeper.tick()
             rt.set_state("stopping")
             # Drain: no new input, then let open escalations finish or give them their
             # degraded answer, so every accepted vector still gets its one decision.

@@ -41,6 +41,7 @@ COMMANDS: dict[str, str] = {
     "stage2": "hexfault.stage2.cli",
     "up": "hexfault.cli.up",
     "eval": "hexfault.cli.logeval",
+    "explain": "hexfault.cli.explain",
 }
 """Every subcommand of ``hexfault`` and the module whose ``register`` adds it."""
 

@@ -35,8 +35,8 @@ log = logging.getLogger("hexfault.cli.default_model")
 
 RECIPE: dict[str, Any] = {
     "preset": "realistic",
-    "runs_per_class": 4,
-    "duration_s": 30.0,
+    "runs_per_class": 6,
+    "duration_s": 60.0,
     "sample_interval_s": 0.5,
     "seed": 0,
     "fault_modes": ["locked"],
@@ -56,12 +56,16 @@ def recipe_id(recipe: dict[str, Any] | None = None) -> str:
     """A short hash of the recipe, package version and simulator data version (folder suffix)."""
     # DATA_VERSION changes whenever the simulator would give other data for the same seed, so
     # a model trained on an older simulator is never reused.
+    from hexfault.diagnosis import DIAGNOSIS_VERSION
     from hexfault.features.streaming import columns_of
     from hexfault.simulator import DATA_VERSION
 
     r = recipe or RECIPE
+    # The diagnosis model (novelty, healthy reference) is part of the bundle: a new version
+    # of it needs a new model too.
     text = json.dumps({"recipe": r, "version": __version__, "simulator_data": DATA_VERSION,
-                       "columns": list(columns_of(r["feature_set"]))}, sort_keys=True)
+                       "columns": list(columns_of(r["feature_set"])),
+                       "diagnosis": DIAGNOSIS_VERSION}, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 

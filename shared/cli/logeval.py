@@ -11,7 +11,11 @@ with the ground-truth label in force at the decision's *source* time ``t`` (s), 
   joint, per fault episode; also the time to the first alarm of any joint;
 - false alarms per hour of healthy walking: an *alarm episode* is a maximal run of consecutive
   decisions with ``fault: true`` while the truth is healthy; the rate is episodes divided by the
-  healthy time covered by decisions (gaps longer than ``max_gap_s`` are not counted as covered).
+  healthy time covered by decisions (gaps longer than ``max_gap_s`` are not counted as covered);
+- the latched fault state (``hexfault/<robot>/status``), per fault episode: the first
+  declaration after the onset (``right`` joint, ``wrong`` joint, ``unknown`` fault, or
+  ``never``) and the time from onset to it; declarations while the truth was healthy are
+  false declarations, reported per hour of healthy time, with the ``suspect`` episodes.
 
 Nothing here reads the live system: it is a pure function of the recording, so a replayed
 recording and the live one can be compared number for number.
@@ -65,6 +69,17 @@ class TruthRow:
     onset: float | None
 
 
+@dataclass(frozen=True, slots=True)
+class StatusRow:
+    """One recorded fault-state change (times in s, robot clock)."""
+
+    robot: str
+    t: float
+    state: str
+    joint: int
+    declared_t: float
+
+
 @dataclass
 class RobotScore:
     """Scores of one robot (times in s)."""
@@ -86,6 +101,9 @@ class RobotScore:
     false_alarm_episodes: int = 0
     false_alarms_per_hour: float = float("nan")
     onsets: list[dict[str, Any]] = field(default_factory=list)
+    status_changes: int = 0
+    false_declarations: int = 0
+    suspect_episodes: int = 0
 
 
 @dataclass
@@ -108,6 +126,11 @@ class EvalReport:
     bad_payloads: int
     truth_records: int
     unreadable: recording.ReadTotals = field(default_factory=recording.ReadTotals)
+    status_changes: int = 0
+    declarations: dict[str, int] = field(default_factory=dict)
+    median_time_to_declare_s: float = float("nan")
+    false_declarations: int = 0
+    false_declarations_per_hour: float = float("nan")
 
     def to_json(self) -> dict[str, Any]:
         """Plain JSON-ready dict; NaN becomes ``None`` so the output is strict JSON."""
@@ -164,17 +187,18 @@ def iter_raw(
 def _topic_kind(topic: str) -> tuple[str, str] | None:
     """``hexfault/<robot>/fault`` -> ``(robot, "fault")``; other topics -> None."""
     parts = topic.split("/")
-    if len(parts) == 3 and parts[0] == "hexfault" and parts[2] in ("fault", "truth"):
+    if len(parts) == 3 and parts[0] == "hexfault" and parts[2] in ("fault", "truth", "status"):
         return parts[1], parts[2]
     return None
 
 
 def load_records(
     paths: Iterable[Path], stats: recording.ReadTotals | None = None,
+    statuses: dict[str, list[StatusRow]] | None = None,
 ) -> tuple[dict[str, list[DecisionRow]], dict[str, list[TruthRow]], int]:
     """Decisions and truth per robot from the msgpack channels, plus the bad-payload count;
-    what could not be read is added to ``stats``."""
-    from hexfault.runtime.messages import Decision, Truth
+    what could not be read is added to ``stats``, fault-state changes to ``statuses``."""
+    from hexfault.runtime.messages import Decision, Status, Truth
 
     decisions: dict[str, list[DecisionRow]] = {}
     truths: dict[str, list[TruthRow]] = {}
@@ -188,7 +212,13 @@ def load_records(
                 continue
             robot, what = kind
             try:
-                if what == "fault":
+                if what == "status":
+                    st = Status.from_bytes(data)
+                    if statuses is not None and st.change:
+                        statuses.setdefault(st.robot, []).append(
+                            StatusRow(st.robot, float(st.t), st.state, int(st.joint),
+                                      float(st.declared_t)))
+                elif what == "fault":
                     d = Decision.from_bytes(data)
                     decisions.setdefault(d.robot, []).append(
                         DecisionRow(
@@ -209,7 +239,41 @@ def load_records(
         rows.sort(key=lambda r: (r.t, r.seq))
     for trows in truths.values():
         trows.sort(key=lambda r: r.t)
+    for srows in (statuses or {}).values():
+        srows.sort(key=lambda r: r.t)
     return decisions, truths, bad
+
+
+_DECLARED = ("fault", "unknown-fault")
+
+
+def score_status(s: RobotScore, status: Sequence[StatusRow], truth: Sequence[TruthRow]) -> None:
+    """Add the fault-state episode metrics of one robot to ``s`` (see the module docstring)."""
+    truth_t = [tr.t for tr in truth]
+    s.status_changes = len(status)
+    prev = "ok"
+    for row in status:
+        if row.state == "suspect" and prev != "suspect":
+            s.suspect_episodes += 1
+        if row.state in _DECLARED and prev not in _DECLARED:
+            i = bisect.bisect_right(truth_t, row.t) - 1
+            if i >= 0 and truth[i].label == -1:
+                s.false_declarations += 1
+        if row.state != "stale":
+            prev = row.state
+    for ep in s.onsets:
+        onset = ep["onset_s"]
+        first = next((r for r in status if r.state in _DECLARED and r.t >= onset), None)
+        if first is None:
+            ep["declared"] = "never"
+            ep["time_to_declare_s"] = None
+            continue
+        if first.state == "unknown-fault":
+            ep["declared"] = "unknown"
+        else:
+            ep["declared"] = "right" if first.joint == ep["joint"] else "wrong"
+        ep["declared_joint"] = first.joint
+        ep["time_to_declare_s"] = first.t - onset
 
 
 def score_robot(
@@ -283,7 +347,8 @@ def evaluate(
     """Score every robot found in the recording(s) at ``paths`` (files or directories)."""
     files = mcap_files(paths)
     stats = recording.ReadTotals()
-    decisions, truths, bad = load_records(files, stats)
+    statuses: dict[str, list[StatusRow]] = {}
+    decisions, truths, bad = load_records(files, stats, statuses)
     if not decisions:
         lost = stats.describe()
         raise DataFormatError(
@@ -295,7 +360,18 @@ def evaluate(
         if robot not in truths:
             log.warning("robot %s: decisions but no ground truth (hexfault/%s/truth)", robot, robot)
         robots.append(score_robot(robot, decisions[robot], truths.get(robot, []), max_gap_s))
+        if robot in statuses:
+            score_status(robots[-1], statuses[robot], truths.get(robot, []))
     matched = sum(r.matched for r in robots)
+    declared: dict[str, int] = {}
+    ttdecl = []
+    for r in robots:
+        for o in r.onsets:
+            if "declared" in o:
+                declared[o["declared"]] = declared.get(o["declared"], 0) + 1
+                if o["declared"] == "right":
+                    ttdecl.append(o["time_to_declare_s"])
+    false_decl = sum(r.false_declarations for r in robots)
     ttd = [o["time_to_detect_s"] for r in robots for o in r.onsets]
     detected = [x for x in ttd if x is not None]
     healthy_s = sum(r.healthy_time_s for r in robots)
@@ -323,6 +399,12 @@ def evaluate(
         bad_payloads=bad,
         truth_records=sum(len(v) for v in truths.values()),
         unreadable=stats,
+        status_changes=sum(r.status_changes for r in robots),
+        declarations=declared,
+        median_time_to_declare_s=statistics.median(ttdecl) if ttdecl else float("nan"),
+        false_declarations=false_decl,
+        false_declarations_per_hour=(false_decl / (healthy_s / 3600.0) if healthy_s > 0
+                                     else float("nan")),
     )
 
 
@@ -355,6 +437,14 @@ def format_report(rep: EvalReport) -> str:
         f"median time to detect {_fmt(rep.median_time_to_detect_s, '.2f')} s, "
         f"{rep.undetected_faults} fault(s) never named, {rep.bad_payloads} bad payload(s)"
     )
+    if rep.status_changes:
+        decl = ", ".join(f"{v} {k}" for k, v in sorted(rep.declarations.items())) or "none"
+        lines.append(
+            f"fault state: {rep.status_changes} change(s); fault episodes declared: {decl}; "
+            f"median time to declare {_fmt(rep.median_time_to_declare_s, '.2f')} s; "
+            f"{rep.false_declarations} false declaration(s) "
+            f"({_fmt(rep.false_declarations_per_hour, '.1f')}/h of healthy time)"
+        )
     unfinished = rep.unreadable.describe_unfinished()
     if unfinished:
         lines.append(f"note: {unfinished}")

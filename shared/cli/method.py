@@ -223,6 +223,15 @@ def train_bundle(
         h = hashlib.sha256(np.ascontiguousarray(ds.labels, dtype=np.int64).tobytes())
         h.update(np.ascontiguousarray(x, dtype=np.float64).tobytes())
         data_hash, hash_of = h.hexdigest(), "labels (int64) + feature matrix (float64) bytes"
+    extra: dict[str, Any] = {
+        "train_data_sha256_of": hash_of,
+        "source": ds.source,
+        "dropped_boundary_lines": len(ds.dropped_lines),
+        "tsrf_params": {k: v for k, v in clf.get_params().items() if k != "n_jobs"},
+    }
+    diag = _fit_diagnosis(ds, x, feature_columns(feature_set), seed)
+    if diag is not None:
+        extra["diagnosis"] = diag
     save_bundle(
         out,
         model,
@@ -231,14 +240,24 @@ def train_bundle(
         sample_interval_s=dt,
         train_data_sha256=data_hash,
         metrics=result,
-        extra={
-            "train_data_sha256_of": hash_of,
-            "source": ds.source,
-            "dropped_boundary_lines": len(ds.dropped_lines),
-            "tsrf_params": {k: v for k, v in clf.get_params().items() if k != "n_jobs"},
-        },
+        extra=extra,
     )
     return result
+
+
+def _fit_diagnosis(ds: Dataset, x: np.ndarray, columns: list[str],
+                   seed: int) -> dict[str, Any] | None:
+    """The fault-state layer's model (``extra.diagnosis``), or None if the data cannot give
+    one (a class with no rows): the bundle then works without novelty and evidence."""
+    from hexfault.diagnosis import TrackerParams, fit_diagnosis
+
+    try:
+        dm = fit_diagnosis(x, ds.labels, ds.run, list(columns),
+                           params=TrackerParams().to_dict(), seed=seed)
+    except ConfigError as exc:
+        log.warning("no diagnosis model in this bundle: %s", exc)
+        return None
+    return dm.to_dict()
 
 
 def _cmd_train(args: argparse.Namespace) -> int:

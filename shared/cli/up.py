@@ -43,7 +43,7 @@ import zenoh
 from hexfault.errors import ConfigError, HexfaultError, PayloadError
 from hexfault.programs import add_program
 from hexfault.runtime import keys, zconf
-from hexfault.runtime.messages import Decision, Truth
+from hexfault.runtime.messages import Decision, Status, Truth
 
 log = logging.getLogger("hexfault.up")
 
@@ -287,7 +287,31 @@ class LiveView:
         self.degraded = dict.fromkeys(robots, 0)
         self.faulty = dict.fromkeys(robots, 0)
         self.latency_ms: dict[str, deque[float]] = {r: deque(maxlen=200) for r in robots}
+        self.status: dict[str, Status] = {}
         self.bad = 0
+
+    def on_status(self, sample: zenoh.Sample) -> None:
+        """Subscriber callback: remember a robot's fault state."""
+        try:
+            st = Status.from_bytes(sample.payload)
+        except PayloadError:
+            self.bad += 1
+            return
+        with self.lock:
+            self.status[st.robot] = st
+
+    @staticmethod
+    def state_text(st: Status | None) -> str:
+        """``fault J3 L2-coxa``, ``suspect (J3?)``, ``ok``..., or ``-`` before the first."""
+        if st is None:
+            return "-"
+        if st.state == "fault":
+            return f"FAULT J{st.joint} {st.leg}-{st.segment}"
+        if st.state == "unknown-fault":
+            return "UNKNOWN FAULT"
+        if st.state == "suspect":
+            return f"suspect (J{st.joint}?)"
+        return st.state
 
     def on_decision(self, sample: zenoh.Sample) -> None:
         """Subscriber callback: remember one decision."""
@@ -317,8 +341,8 @@ class LiveView:
 
         lines = [f"hexfault up: {len(self.robots)} robot(s), {elapsed_s:6.1f} s  "
                  "(Ctrl-C stops everything)",
-                 f"{'robot':<6} {'t [s]':>7}  {'decision':<26} {'conf':>5} {'st':>2}  "
-                 f"{'truth':<26} {'n':>6} {'st2':>5} {'degr':>5} {'lat ms':>7}"]
+                 f"{'robot':<6} {'t [s]':>7}  {'state':<20} {'decision':<26} {'conf':>5} "
+                 f"{'st':>2}  {'truth':<26} {'n':>6} {'st2':>5} {'degr':>5} {'lat ms':>7}"]
         with self.lock:
             for r in self.robots:
                 d = self.last.get(r)
@@ -327,8 +351,9 @@ class LiveView:
                 med = f"{statistics.median(lat):7.2f}" if lat else "      -"
                 dec = name(d.label) + (" DEGRADED" if d is not None and d.degraded else "") \
                     if d is not None else "waiting..."
+                state = self.state_text(self.status.get(r))
                 lines.append(
-                    f"{r:<6} {d.t if d else float('nan'):7.1f}  {dec:<26} "
+                    f"{r:<6} {d.t if d else float('nan'):7.1f}  {state:<20} {dec:<26} "
                     f"{d.confidence if d else float('nan'):5.2f} {d.stage if d else '-':>2}  "
                     f"{name(tr.label) if tr else '?':<26} {self.count.get(r, 0):>6} "
                     f"{self.stage2.get(r, 0):>5} {self.degraded.get(r, 0):>5} {med}"
@@ -407,6 +432,7 @@ def main(config: UpConfig) -> int:
                                                   connect_timeout_s=10)) as session:
             view = LiveView(ln.robots)
             sub = session.declare_subscriber(keys.ALL_FAULT, view.on_decision)
+            status_sub = session.declare_subscriber(keys.ALL_STATUS, view.on_status)
             ln.wait_alive(session, tokens, stop)
             for k, r in enumerate(ln.robots):
                 truth_path = log_dir / f"truth-{r}.jsonl"
@@ -449,6 +475,7 @@ def main(config: UpConfig) -> int:
             time.sleep(0.3)  # let the last samples through featurizer and stage 1
             relay.close()
             sub.undeclare()
+            status_sub.undeclare()
             if config.view:
                 print(view.render(relay.latest, time.monotonic() - t_run))
     finally:

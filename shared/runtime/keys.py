@@ -7,6 +7,10 @@ Layout (one robot id segment in each robot key)::
     hexfault/<robot>/escalation     Escalation    stage1 -> stage2 (a query; stage-2 replies)
     hexfault/<robot>/fault          Decision      stage1 -> everyone (the product's output)
     hexfault/<robot>/truth          Truth         simulator ground truth (never read by detectors)
+    hexfault/<robot>/status         Status        stage1 -> everyone (latched fault state; also
+                                                  a queryable answering with the current one)
+    hexfault/<robot>/status/reset   (query)       operator -> stage1: clear a latched fault
+    hexfault/<robot>/status/ack     (query)       operator -> stage1: acknowledge it
     hexfault/health/<service>/<instance>  Health  every service, once per period
     hexfault/alive/<service>/<instance>   liveliness token of every running service
 
@@ -31,7 +35,10 @@ FEATURES = "features"
 ESCALATION = "escalation"
 FAULT = "fault"
 TRUTH = "truth"
-ROBOT_TOPICS: tuple[str, ...] = (TELEMETRY, FEATURES, ESCALATION, FAULT, TRUTH)
+STATUS = "status"
+ROBOT_TOPICS: tuple[str, ...] = (TELEMETRY, FEATURES, ESCALATION, FAULT, TRUTH, STATUS)
+RESET = "reset"
+ACK = "ack"
 
 HEALTH_SEGMENT = "health"
 ALIVE_SEGMENT = "alive"
@@ -45,6 +52,7 @@ ALL_FEATURES = f"{PREFIX}/*/{FEATURES}"
 ALL_ESCALATION = f"{PREFIX}/*/{ESCALATION}"
 ALL_FAULT = f"{PREFIX}/*/{FAULT}"
 ALL_TRUTH = f"{PREFIX}/*/{TRUTH}"
+ALL_STATUS = f"{PREFIX}/*/{STATUS}"
 ALL_HEALTH = f"{PREFIX}/{HEALTH_SEGMENT}/**"
 ALL_ALIVE = f"{PREFIX}/{ALIVE_SEGMENT}/**"
 ALIVE_STAGE2 = f"{PREFIX}/{ALIVE_SEGMENT}/stage2/*"
@@ -95,6 +103,22 @@ def truth(robot: str) -> str:
     """``hexfault/<robot>/truth``: simulator ground truth
     (:class:`hexfault.runtime.messages.Truth`)."""
     return _robot_key(robot, TRUTH)
+
+
+def status(robot: str) -> str:
+    """``hexfault/<robot>/status``: the latched fault state
+    (:class:`hexfault.runtime.messages.Status`); a ``get`` on it returns the current one."""
+    return _robot_key(robot, STATUS)
+
+
+def status_reset(robot: str) -> str:
+    """``hexfault/<robot>/status/reset``: query to clear the robot's latched fault."""
+    return f"{_robot_key(robot, STATUS)}/{RESET}"
+
+
+def status_ack(robot: str) -> str:
+    """``hexfault/<robot>/status/ack``: query to acknowledge the robot's latched fault."""
+    return f"{_robot_key(robot, STATUS)}/{ACK}"
 
 
 def health(service: str, instance: str) -> str:

@@ -126,6 +126,20 @@ def _v_counters(schema: str, name: str, value: Any) -> Any:
     return dict(value)
 
 
+def _v_ints(schema: str, name: str, value: Any) -> Any:
+    if not isinstance(value, (list, tuple)) or any(
+        isinstance(v, bool) or not isinstance(v, int) for v in value
+    ):
+        raise _fail(schema, name, "must be a list of integers")
+    return list(value)
+
+
+def _v_strs(schema: str, name: str, value: Any) -> Any:
+    if not isinstance(value, (list, tuple)) or any(not isinstance(v, str) for v in value):
+        raise _fail(schema, name, "must be a list of strings")
+    return list(value)
+
+
 def _optional(check: Any) -> Any:
     def v(schema: str, name: str, value: Any) -> Any:
         return None if value is None else check(schema, name, value)
@@ -138,7 +152,7 @@ _isinf = math.isinf
 _ONLY_FLOAT = frozenset({float})
 _VALIDATORS: dict[str, Any] = {
     "str": _v_str, "int": _v_int, "float": _v_float, "float?": _v_float_nan, "bool": _v_bool,
-    "floats": _v_floats, "counters": _v_counters,
+    "floats": _v_floats, "counters": _v_counters, "ints": _v_ints, "strs": _v_strs,
     "opt_int": _optional(_v_int), "opt_float": _optional(_v_float),
     "opt_str": _optional(_v_str),
 }
@@ -536,9 +550,94 @@ class Health(Message):
             raise _fail(self.SCHEMA, "state", f"must be one of {HEALTH_STATES}")
 
 
+STATUS_STATES: tuple[str, ...] = ("ok", "suspect", "fault", "unknown-fault", "stale")
+STATUS_LEVELS: dict[str, str] = {"ok": "OK", "suspect": "WARN", "fault": "ERROR",
+                                 "unknown-fault": "ERROR", "stale": "STALE"}
+
+
+@dataclass(frozen=True, slots=True)
+class Status(Message):
+    """The latched fault state of one robot (``hexfault/<robot>/status``), on every change
+    (``change: true``) and once a second.
+
+    ``state`` is ``ok``/``suspect``/``fault``/``unknown-fault``/``stale`` with the ROS 2
+    diagnostics ``level`` OK/WARN/ERROR/ERROR/STALE. ``joint`` is the declared joint (``fault``)
+    or the leading suspect (``suspect``), -1 for none; ``leg``/``segment`` follow it ("" for
+    none) and ``joint_mask`` has bit ``joint`` set for a declared fault. Times are the robot's
+    clock in s, -1.0 for none: ``t`` the latest decision, ``onset_t`` the estimated onset (when
+    the evidence started), ``declared_t`` the declaration. ``confidence`` is the posterior of the
+    state's hypothesis, ``p_healthy`` that of healthy, ``novelty`` the latest novelty score (1.0 =
+    the calibrated healthy 99.9th percentile). The evidence of a declaration: ``top_joints`` /
+    ``top_p`` (the three most likely joints), ``evidence_leg``, and the features furthest from
+    the healthy reference: ``evidence_features`` (names), ``evidence_z`` (z-scores),
+    ``evidence_phase`` (gait phase 0..1 of the peak deviation, -1.0 for a non-harmonic
+    feature). ``t_pub_ns`` wall clock ns. No field is optional (Foxglove-friendly: one type
+    per property).
+    """
+
+    SCHEMA: ClassVar[str] = "hexfault/status/v1"
+    KINDS: ClassVar[dict[str, str]] = {
+        "robot": "str", "seq": "int", "t": "float", "state": "str", "level": "str",
+        "joint": "int", "leg": "str", "segment": "str", "joint_mask": "int",
+        "onset_t": "float", "declared_t": "float", "confidence": "float",
+        "p_healthy": "float", "latched": "bool", "acknowledged": "bool",
+        "auto_clear_s": "float", "reason": "str", "change": "bool", "novelty": "float",
+        "decisions": "int", "top_joints": "ints", "top_p": "floats", "evidence_leg": "str",
+        "evidence_features": "strs", "evidence_z": "floats", "evidence_phase": "floats",
+        "model": "str", "t_pub_ns": "int",
+    }
+
+    robot: str
+    seq: int
+    t: float
+    state: str
+    level: str
+    joint: int
+    leg: str
+    segment: str
+    joint_mask: int
+    onset_t: float
+    declared_t: float
+    confidence: float
+    p_healthy: float
+    latched: bool
+    acknowledged: bool
+    auto_clear_s: float
+    reason: str
+    change: bool
+    novelty: float
+    decisions: int
+    top_joints: list[int]
+    top_p: list[float]
+    evidence_leg: str
+    evidence_features: list[str]
+    evidence_z: list[float]
+    evidence_phase: list[float]
+    model: str
+    t_pub_ns: int
+
+    def _validate(self) -> None:
+        s = self.SCHEMA
+        if self.state not in STATUS_STATES:
+            raise _fail(s, "state", f"must be one of {STATUS_STATES}, got {self.state!r}")
+        if self.level != STATUS_LEVELS[self.state]:
+            raise _fail(s, "level", f"must be {STATUS_LEVELS[self.state]!r} for state "
+                        f"{self.state!r}, got {self.level!r}")
+        if not -1 <= self.joint < N_JOINTS:
+            raise _fail(s, "joint", f"must be in -1..17, got {self.joint}")
+        if not 0 <= self.joint_mask < (1 << N_JOINTS):
+            raise _fail(s, "joint_mask", "must be an 18-bit mask")
+        _check_unit(s, "confidence", self.confidence)
+        _check_unit(s, "p_healthy", self.p_healthy)
+        if len(self.top_joints) != len(self.top_p):
+            raise _fail(s, "top_p", "must have one probability per top joint")
+        if not len(self.evidence_features) == len(self.evidence_z) == len(self.evidence_phase):
+            raise _fail(s, "evidence_z", "evidence lists must have the same length")
+
+
 SCHEMAS: dict[str, type[Message]] = {
     cls.SCHEMA: cls
-    for cls in (Telemetry, Features, Escalation, Stage2Reply, Decision, Truth, Health)
+    for cls in (Telemetry, Features, Escalation, Stage2Reply, Decision, Truth, Health, Status)
 }
 
 

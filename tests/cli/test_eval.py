@@ -5,7 +5,14 @@ from __future__ import annotations
 
 import pytest
 
-from hexfault.cli.logeval import DecisionRow, TruthRow, evaluate, score_robot
+from hexfault.cli.logeval import (
+    DecisionRow,
+    StatusRow,
+    TruthRow,
+    evaluate,
+    score_robot,
+    score_status,
+)
 from hexfault.runtime.messages import (
     Truth,
     decision_for,
@@ -32,6 +39,31 @@ def test_score_robot_numbers():
     assert o["joint"] == 7 and o["time_to_detect_s"] == pytest.approx(0.2)
     assert o["time_to_first_alarm_s"] == pytest.approx(0.1)
     assert s.sensitivity == pytest.approx(3 / 4) and s.specificity == pytest.approx(18 / 20)
+
+
+def test_status_episode_metrics():
+    truth = [TruthRow("r1", 0.0, -1, "locked", 5.0), TruthRow("r1", 5.0, 7, "locked", 5.0)]
+    dec = [_d(0.1 * k, -1 if k < 50 else 7) for k in range(100)]
+    s = score_robot("r1", dec, truth)
+    status = [
+        StatusRow("r1", 1.0, "suspect", 3, -1.0),
+        StatusRow("r1", 1.5, "fault", 3, 1.5),  # declared while healthy: a false declaration
+        StatusRow("r1", 2.0, "ok", -1, -1.0),  # (reset)
+        StatusRow("r1", 5.8, "suspect", 7, -1.0),
+        StatusRow("r1", 6.2, "stale", 7, -1.0),  # stale does not start a new episode
+        StatusRow("r1", 6.4, "suspect", 7, -1.0),
+        StatusRow("r1", 6.5, "fault", 7, 6.5),
+    ]
+    score_status(s, status, truth)
+    assert s.false_declarations == 1 and s.suspect_episodes == 2
+    (o,) = s.onsets
+    assert o["declared"] == "right" and o["time_to_declare_s"] == pytest.approx(1.5)
+    s2 = score_robot("r1", dec, truth)
+    score_status(s2, [StatusRow("r1", 6.0, "unknown-fault", -1, 6.0)], truth)
+    assert s2.onsets[0]["declared"] == "unknown" and s2.false_declarations == 0
+    s3 = score_robot("r1", dec, truth)
+    score_status(s3, [StatusRow("r1", 6.0, "fault", 8, 6.0)], truth)
+    assert s3.onsets[0]["declared"] == "wrong"
 
 
 def test_evaluate_reads_a_real_mcap(tmp_path):

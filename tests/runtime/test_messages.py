@@ -34,7 +34,46 @@ def _examples() -> list[messages.Message]:
         messages.Truth(robot="r1", t=3.0, label=-1, fault_mode="none", onset=None),
         messages.Health(service="stage1", instance="r1", t_ns=10, state="ok",
                         counters={"received": 3}),
+        _status(),
     ]
+
+
+def _status(**kw) -> messages.Status:
+    fields = dict(
+        robot="r1", seq=3, t=12.5, state="fault", level="ERROR", joint=4, leg="L2",
+        segment="femur", joint_mask=1 << 4, onset_t=11.0, declared_t=12.4, confidence=0.995,
+        p_healthy=0.001, latched=True, acknowledged=False, auto_clear_s=0.0,
+        reason="declared joint 4", change=True, novelty=0.7, decisions=125,
+        top_joints=[4, 5, 3], top_p=[0.99, 0.006, 0.004], evidence_leg="L2",
+        evidence_features=["pitch_h2c", "roll_mean"], evidence_z=[5.2, -3.1],
+        evidence_phase=[0.25, -1.0], model="m1", t_pub_ns=99,
+    )
+    fields.update(kw)
+    return messages.Status(**fields)
+
+
+@pytest.mark.parametrize("bad", [
+    {"state": "broken"},
+    {"level": "OK"},  # disagrees with state fault
+    {"joint": 18},
+    {"joint_mask": 1 << 18},
+    {"confidence": 1.5},
+    {"top_p": [0.9]},
+    {"evidence_z": [1.0]},
+    {"top_joints": [1, "2", 3]},
+    {"evidence_features": ["a", 2]},
+])
+def test_status_rejects_inconsistent_fields(bad):
+    with pytest.raises(PayloadError):
+        _status(**bad)
+
+
+def test_status_round_trips_and_has_one_json_type_per_property():
+    s = _status()
+    assert messages.Status.from_bytes(s.to_bytes()) == s
+    doc = messages.json_schema(messages.Status.SCHEMA)
+    for name, prop in doc["properties"].items():
+        assert isinstance(prop.get("type"), str), name  # Foxglove needs a single type
 
 
 def _same(a: messages.Message, b: messages.Message) -> bool:
@@ -153,7 +192,7 @@ def test_telemetry_sample_round_trip():
 _JSON_TYPES = {"str": "string", "int": "integer", "float": "number", "bool": "boolean",
                "float?": ["number", "null"], "opt_int": ["integer", "null"],
                "opt_float": ["number", "null"], "opt_str": ["string", "null"],
-               "floats": "array", "counters": "object"}
+               "floats": "array", "counters": "object", "ints": "array", "strs": "array"}
 
 
 @pytest.mark.parametrize("name", sorted(messages.SCHEMAS))

@@ -1,0 +1,309 @@
+"""The fault-state layer measured as its users live with it: per fault episode, per
+robot-hour of healthy walking, on faults it was never trained on, and per decision.
+
+Writes ``benchmarks/results/diagnosis.json``. Run:
+``.venv/bin/python benchmarks/bench_diagnosis.py`` (about 15-25 min on 2 cores; ``--quick``
+for a small smoke run).
+
+Everything goes through the deployed code: training is ``hexfault train``'s
+:func:`hexfault.cli.method.train_bundle` (TSRF + the diagnosis model in the bundle); the
+streams are the simulator's runs featurised by :func:`hexfault.features.streaming.offline_rows`
+at 10 Hz (the live featurizer's rows, tested equal); P1 comes from the bundle's
+:class:`hexfault.inference.bundle.Stage1Model` and the states from
+:class:`hexfault.diagnosis.FaultTracker` via :func:`hexfault.diagnosis.replay`, the object
+stage 1 runs.
+
+Seeds (fixed here; none of them was used to train or tune anything):
+
+- training: simulator seed ``TRAIN_SEED`` = 0 (the first 10 or 4 runs per class of 60 s);
+- the tracker's defaults were tuned on seeds 7 (faulty and healthy) and 8 (passive/weak):
+  ``TUNE_SEEDS``, never evaluated here;
+- evaluation: ``EVAL_FAULT_SEED`` = 9001 (18 joints x 6 locked-joint walks of 60 s, onset
+  mid-walk), ``EVAL_HEALTHY_SEED`` = 9002 (600 healthy walks of 60 s = 10 robot-hours; 60 s
+  because the rough height field is 24 m across and longer walks leave it),
+  ``EVAL_UNSEEN_SEED`` = 9003 (fault modes never trained on: ``UNSEEN_MODES``).
+
+All on the ``realistic`` preset (random heading, gait +-20 %, rough terrain in 35 % of runs,
+friction, payload, sensor noise).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+TRAIN_SEED = 0
+TUNE_SEEDS = (7, 8)
+EVAL_FAULT_SEED = 9001
+EVAL_HEALTHY_SEED = 9002
+EVAL_UNSEEN_SEED = 9003
+UNSEEN_MODES: tuple[str, ...] = ("passive", "weak")
+DURATION_S = 60.0
+DECISION_INTERVAL_S = 0.1
+TRAIN_INTERVAL_S = 0.5
+FAST_PROFILE: dict[str, float] = {"evidence_weight": 2.0, "recovery_per_s": 0.1}
+"""A faster-declaring alternative to the defaults, measured beside them (the trade-off)."""
+
+
+def _streams(specs: list, jobs: int, label: str) -> list[dict[str, Any]]:
+    from hexfault.simulator.dataset import simulate_runs
+
+    t0 = time.perf_counter()
+    res = simulate_runs(specs, DECISION_INTERVAL_S, jobs=jobs, progress=True)
+    print(f"  {label}: {len(res)} runs simulated + featurised in "
+          f"{time.perf_counter() - t0:.0f} s", flush=True)
+    out = []
+    for spec, r in zip(specs, res, strict=True):
+        f = spec.config.fault
+        out.append({"label": spec.label, "onset": -1.0 if f is None else f.onset_s,
+                    "mode": "none" if f is None else f.mode, "t": r.t, "x": r.extended,
+                    "y": r.labels})
+    return out
+
+
+def _classify(kind: str, decl: Any, label: int, onset: float) -> str:
+    if decl is None:
+        return "never"
+    if label < 0 or decl.t < onset:
+        return "false"
+    if decl.state == "unknown-fault":
+        return "unknown"
+    if decl.joint == label:
+        return "right"
+    if decl.joint // 3 == label // 3:
+        return "right-leg"
+    return "wrong"
+
+
+def evaluate(bundle_path: Path, streams: dict[str, list[dict[str, Any]]],
+             params_override: dict[str, float] | None = None) -> dict[str, Any]:
+    """Every metric of one bundle on the evaluation streams."""
+    from hexfault.diagnosis import (
+        FAULT,
+        SUSPECT,
+        UNKNOWN_FAULT,
+        DiagnosisModel,
+        TrackerParams,
+        first_declaration,
+        replay,
+    )
+    from hexfault.inference.bundle import load_bundle
+
+    bundle = load_bundle(bundle_path)
+    s1 = bundle.stage1
+    dm = DiagnosisModel.from_dict(bundle.manifest["extra"]["diagnosis"],
+                                  columns=bundle.feature_columns)
+    pd = dict(dm.params)
+    pd.update(params_override or {})
+    params = TrackerParams.from_dict(pd)
+    out: dict[str, Any] = {"params": params.to_dict()}
+
+    def run(stream: dict[str, Any]) -> tuple[Any, Any, np.ndarray]:
+        p1 = s1.proba(s1.scale(stream["x"]))
+        changes, tracker = replay(stream["t"], p1, bundle.classes, params, dm, stream["x"])
+        return changes, tracker, p1
+
+    # -- faulty episodes
+    outcomes: dict[str, int] = {}
+    latency: list[float] = []
+    first_raw: list[float] = []
+    per_joint: dict[int, dict[str, int]] = {}
+    correct = total = 0
+    for st in streams["fault"]:
+        changes, _, p1 = run(st)
+        d = first_declaration(changes)
+        c = _classify("fault", d, st["label"], st["onset"])
+        outcomes[c] = outcomes.get(c, 0) + 1
+        per_joint.setdefault(st["label"], {}).setdefault(c, 0)
+        per_joint[st["label"]][c] += 1
+        if c == "right":
+            latency.append(d.t - st["onset"])
+        raw = bundle.classes[np.argmax(p1, axis=1)]
+        ok = np.flatnonzero((raw == st["label"]) & (st["t"] >= st["onset"]))
+        first_raw.append(float(st["t"][ok[0]] - st["onset"]) if ok.size else float("inf"))
+        pred, _, _ = bundle.predict(st["x"])
+        correct += int(np.sum(pred == st["y"]))
+        total += int(pred.size)
+    n = len(streams["fault"])
+    lat = np.asarray(latency)
+    out["episodes"] = {
+        "n": n, "outcomes": outcomes,
+        "right_share": outcomes.get("right", 0) / n,
+        "wrong_joint_share": (outcomes.get("wrong", 0) + outcomes.get("right-leg", 0)) / n,
+        "unknown_share": outcomes.get("unknown", 0) / n,
+        "never_share": outcomes.get("never", 0) / n,
+        "false_before_onset": outcomes.get("false", 0),
+        "latency_median_s": float(np.median(lat)) if lat.size else None,
+        "latency_p90_s": float(np.quantile(lat, 0.9)) if lat.size else None,
+        "first_correct_raw_decision_median_s": float(np.median(first_raw)),
+        "per_joint": {str(k): v for k, v in sorted(per_joint.items())},
+    }
+    # -- healthy hours
+    false_decl = suspect_eps = 0
+    hours = 0.0
+    h_correct = h_total = 0
+    for st in streams["healthy"]:
+        changes, _, _ = run(st)
+        hours += (st["t"][-1] - st["t"][0]) / 3600.0 if st["t"].size else 0.0
+        false_decl += sum(c.state in (FAULT, UNKNOWN_FAULT) for c in changes)
+        suspect_eps += sum(c.state == SUSPECT for c in changes)
+        pred, _, _ = bundle.predict(st["x"])
+        h_correct += int(np.sum(pred == st["y"]))
+        h_total += int(pred.size)
+    out["healthy"] = {
+        "robot_hours": hours, "false_declarations": false_decl,
+        "false_declarations_per_hour": false_decl / hours if hours else None,
+        "suspect_episodes": suspect_eps,
+        "suspect_episodes_per_hour": suspect_eps / hours if hours else None,
+        "raw_fault_decisions_per_hour": (h_total - h_correct) / hours if hours else None,
+    }
+    out["per_decision"] = {
+        "accuracy_all_streams": (correct + h_correct) / max(total + h_total, 1),
+        "accuracy_fault_walks": correct / max(total, 1),
+        "healthy_decisions_named_a_fault": (h_total - h_correct) / max(h_total, 1),
+    }
+    # -- unseen modes
+    u: dict[str, int] = {}
+    by_mode: dict[str, dict[str, int]] = {}
+    for st in streams["unseen"]:
+        changes, _, _ = run(st)
+        c = _classify("unseen", first_declaration(changes), st["label"], st["onset"])
+        u[c] = u.get(c, 0) + 1
+        by_mode.setdefault(st["mode"], {}).setdefault(c, 0)
+        by_mode[st["mode"]][c] += 1
+    nu = max(len(streams["unseen"]), 1)
+    out["unseen"] = {
+        "n": len(streams["unseen"]), "outcomes": u, "by_mode": by_mode,
+        "unknown_or_right_leg_share": (u.get("unknown", 0) + u.get("right", 0)
+                                       + u.get("right-leg", 0)) / nu,
+        "confident_wrong_joint_share": u.get("wrong", 0) / nu,
+        "never_share": u.get("never", 0) / nu,
+    }
+    return out
+
+
+def tracker_cost(bundle_path: Path, n: int = 20000) -> dict[str, float]:
+    """Cost of one tracker update and one novelty score per decision, µs (median of 5)."""
+    from hexfault.diagnosis import DiagnosisModel, FaultTracker, TrackerParams
+    from hexfault.inference.bundle import load_bundle
+
+    b = load_bundle(bundle_path)
+    dm = DiagnosisModel.from_dict(b.manifest["extra"]["diagnosis"], columns=b.feature_columns)
+    rng = np.random.default_rng(0)
+    p = rng.dirichlet(np.ones(19), size=256)
+    x = dm.healthy_mean + rng.normal(size=(256, len(dm.columns))) * dm.healthy_std
+    upd, nov = [], []
+    for _ in range(5):
+        tr = FaultTracker(b.classes, TrackerParams.from_dict(dm.params), explain=dm.explain)
+        t0 = time.perf_counter()
+        for k in range(n):
+            tr.update(k * 0.1, p[k % 256], 0.5, x[k % 256])
+        upd.append((time.perf_counter() - t0) / n * 1e6)
+        t0 = time.perf_counter()
+        for k in range(n // 4):
+            dm.novelty(x[k % 256])
+        nov.append((time.perf_counter() - t0) / (n // 4) * 1e6)
+    return {"tracker_update_us": float(np.median(upd)), "novelty_us": float(np.median(nov))}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs-per-class", type=int, nargs="+", default=[10, 4])
+    ap.add_argument("--fault-runs", type=int, default=6, help="eval walks per joint")
+    ap.add_argument("--healthy-runs", type=int, default=600, help="eval healthy walks of 60 s")
+    ap.add_argument("--unseen-runs", type=int, default=2, help="unseen-mode walks per joint")
+    ap.add_argument("--trees", type=int, default=100)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--quick", action="store_true", help="small smoke run (not for the README)")
+    ap.add_argument("--out", default=str(Path(__file__).with_name("results") / "diagnosis.json"))
+    ap.add_argument("--keep", default=None, help="keep the trained bundles here")
+    args = ap.parse_args()
+    if args.quick:
+        args.fault_runs, args.healthy_runs, args.unseen_runs = 1, 10, 1
+        args.runs_per_class = [4]
+
+    from hexfault.cli.method import train_bundle
+    from hexfault.provenance import machine_info
+    from hexfault.simulator.dataset import rows_to_dataset, simulate_runs
+    from hexfault.simulator.presets import run_specs
+
+    t_start = time.perf_counter()
+    joints = tuple(range(18))
+    print("evaluation streams (seeds never used in training or tuning):", flush=True)
+    streams = {
+        "fault": _streams(run_specs("realistic", args.fault_runs, DURATION_S, EVAL_FAULT_SEED,
+                                    labels=joints), args.jobs, f"faulty (seed {EVAL_FAULT_SEED})"),
+        "healthy": _streams(run_specs("realistic", args.healthy_runs, DURATION_S,
+                                      EVAL_HEALTHY_SEED, labels=(-1,)), args.jobs,
+                            f"healthy (seed {EVAL_HEALTHY_SEED})"),
+        "unseen": _streams(run_specs("realistic", args.unseen_runs, DURATION_S,
+                                     EVAL_UNSEEN_SEED, UNSEEN_MODES, labels=joints), args.jobs,
+                           f"unseen modes {UNSEEN_MODES} (seed {EVAL_UNSEEN_SEED})"),
+    }
+    max_rpc = max(args.runs_per_class)
+    t0 = time.perf_counter()
+    specs = run_specs("realistic", max_rpc, DURATION_S, TRAIN_SEED)
+    train_runs = simulate_runs(specs, TRAIN_INTERVAL_S, jobs=args.jobs, progress=True)
+    print(f"training runs (seed {TRAIN_SEED}): {len(train_runs)} in "
+          f"{time.perf_counter() - t0:.0f} s", flush=True)
+    workdir = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="hexfault-diag-"))
+    results: dict[str, Any] = {}
+    cost = None
+    for rpc in args.runs_per_class:
+        subset = [r for s, r in zip(specs, train_runs, strict=True) if s.index < rpc]
+        ds = rows_to_dataset(subset, source=f"simulator realistic seed={TRAIN_SEED} rpc={rpc}")
+        path = workdir / f"tsrf-{rpc}"
+        t0 = time.perf_counter()
+        m = train_bundle(ds, path, feature_set="extended", seed=0, n_estimators=args.trees,
+                         sample_interval_s=TRAIN_INTERVAL_S, n_jobs=args.jobs)
+        fit_s = time.perf_counter() - t0
+        print(f"trained TSRF on {rpc} runs/class ({len(ds)} rows) in {fit_s:.0f} s", flush=True)
+        r = evaluate(path, streams)
+        r["train_s"] = fit_s
+        r["theta"] = m["theta"]
+        r["fast_profile"] = evaluate(path, streams, FAST_PROFILE)
+        results[str(rpc)] = r
+        ep, h, un = r["episodes"], r["healthy"], r["unseen"]
+        print(f"  {rpc} runs/class: episodes right {ep['right_share']:.3f}, wrong "
+              f"{ep['wrong_joint_share']:.3f}, never {ep['never_share']:.3f}; latency median "
+              f"{ep['latency_median_s']} s p90 {ep['latency_p90_s']} s; false declarations "
+              f"{h['false_declarations']} in {h['robot_hours']:.1f} h; unseen good "
+              f"{un['unknown_or_right_leg_share']:.3f} wrong "
+              f"{un['confident_wrong_joint_share']:.3f}",
+              flush=True)
+        if cost is None:
+            cost = tracker_cost(path)
+    doc = {
+        "benchmark": "bench_diagnosis",
+        "date_utc": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
+        "machine": machine_info(),
+        "seeds": {"train": TRAIN_SEED, "tuned_on": list(TUNE_SEEDS),
+                  "eval_fault": EVAL_FAULT_SEED, "eval_healthy": EVAL_HEALTHY_SEED,
+                  "eval_unseen": EVAL_UNSEEN_SEED},
+        "unseen_modes": list(UNSEEN_MODES),
+        "fast_profile": FAST_PROFILE,
+        "duration_s": DURATION_S,
+        "decision_interval_s": DECISION_INTERVAL_S,
+        "quick": bool(args.quick),
+        "results": results,
+        "cost": cost,
+        "total_s": time.perf_counter() - t_start,
+    }
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    with open(args.out, "w", encoding="utf-8") as fh:
+        json.dump(doc, fh, indent=1, default=float)
+        fh.write("\n")
+    print(f"wrote {args.out} ({doc['total_s']:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,240 @@
+"""What the fault-state layer learns from the training data, stored in the model bundle.
+
+:class:`DiagnosisModel` holds three things, fitted by :func:`fit_diagnosis` on the raw
+training features and stored as plain JSON in the bundle manifest
+(``extra.diagnosis``, so the bundle's content hash covers it):
+
+- **the healthy reference**: mean and standard deviation of every feature over healthy rows.
+  :meth:`DiagnosisModel.explain` ranks the features of a window by ``z = (x - mean) / std``
+  and, for the gait harmonics (``<signal>_h<k>{c,s}``), reconstructs the signal's deviation
+  over one gait cycle from the harmonic differences and names the gait phase (0..1) where it
+  peaks;
+- **the novelty detector**: features standardised, projected on their first ``n_components``
+  principal axes, and the Mahalanobis distance (pooled within-class covariance, shrunk) to
+  the nearest of the 19 class means. :meth:`DiagnosisModel.novelty` divides it by the 99.9th
+  percentile of the same distance on *held-out* healthy runs (runs the projection never saw),
+  so 1.0 is "as unusual as the rarest healthy window in a thousand";
+- **the class prior** of the training rows (the forest's implicit prior), which the tracker
+  divides out of the probabilities.
+
+Plus the tracker's parameters (:class:`~hexfault.diagnosis.tracker.TrackerParams`), so the
+bundle says how its state machine was tuned.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from hexfault.errors import BundleError, ConfigError
+from hexfault.vocab import HEALTHY, N_JOINTS
+
+DIAGNOSIS_VERSION = 1
+"""Version of the ``extra.diagnosis`` map in a bundle manifest."""
+
+NOVELTY_QUANTILE = 0.999
+"""Quantile of held-out healthy distances that novelty 1.0 stands for."""
+
+_HARMONIC = re.compile(r"^(?P<signal>.+)_h(?P<k>[1-9])(?P<cs>[cs])$")
+_PHASES = np.linspace(0.0, 1.0, 100, endpoint=False)
+
+
+@dataclass
+class DiagnosisModel:
+    """Healthy reference, novelty detector and prior (see the module docstring)."""
+
+    columns: list[str]
+    healthy_mean: np.ndarray
+    healthy_std: np.ndarray
+    center: np.ndarray
+    spread: np.ndarray
+    components: np.ndarray  # (d, k)
+    class_means: np.ndarray  # (19, k)
+    precision: np.ndarray  # (k, k)
+    distance_scale: float
+    prior: np.ndarray  # (19,)
+    params: dict[str, float]
+
+    def __post_init__(self) -> None:
+        d = len(self.columns)
+        k = self.components.shape[1] if self.components.ndim == 2 else -1
+        shapes = {
+            "healthy_mean": (self.healthy_mean.shape, (d,)),
+            "healthy_std": (self.healthy_std.shape, (d,)),
+            "center": (self.center.shape, (d,)),
+            "spread": (self.spread.shape, (d,)),
+            "components": (self.components.shape, (d, k)),
+            "class_means": (self.class_means.shape, (N_JOINTS + 1, k)),
+            "precision": (self.precision.shape, (k, k)),
+            "prior": (self.prior.shape, (N_JOINTS + 1,)),
+        }
+        for name, (got, want) in shapes.items():
+            if got != want:
+                raise BundleError(f"diagnosis model: {name} has shape {got}, expected {want}")
+            if not np.all(np.isfinite(getattr(self, name))):
+                raise BundleError(f"diagnosis model: {name} has non-finite values")
+        if not (math.isfinite(self.distance_scale) and self.distance_scale > 0):
+            raise BundleError("diagnosis model: distance_scale must be a positive number")
+        self._proj = self.components / self.spread[:, None]
+        self._offset = (self.center / self.spread) @ self.components
+        self._harm = self._harmonic_index()
+
+    # -- run time ----------------------------------------------------------------------------
+    def novelty(self, x_raw: np.ndarray) -> float:
+        """Novelty of one raw feature row: nearest-class Mahalanobis distance / calibrated
+        scale (1.0 = the held-out healthy 99.9th percentile)."""
+        z = np.asarray(x_raw, dtype=np.float64) @ self._proj - self._offset
+        diff = self.class_means - z
+        m = np.einsum("ck,kl,cl->c", diff, self.precision, diff)
+        return float(math.sqrt(max(float(m.min()), 0.0)) / self.distance_scale)
+
+    def novelty_batch(self, x_raw: np.ndarray) -> np.ndarray:
+        """:meth:`novelty` of every row of a 2-D array."""
+        z = np.asarray(x_raw, dtype=np.float64) @ self._proj - self._offset
+        diff = z[:, None, :] - self.class_means[None]
+        m = np.einsum("nck,kl,ncl->nc", diff, self.precision, diff)
+        return np.sqrt(np.maximum(m.min(axis=1), 0.0)) / self.distance_scale
+
+    def explain(self, x_raw: np.ndarray, top: int = 5) -> tuple[list[str], list[float],
+                                                                 list[float]]:
+        """The ``top`` features furthest from healthy: names, z-scores, and for gait
+        harmonics the gait phase (0..1) where the signal's deviation peaks (-1.0 otherwise)."""
+        x = np.asarray(x_raw, dtype=np.float64)
+        z = (x - self.healthy_mean) / self.healthy_std
+        order = np.argsort(-np.abs(z))[:top]
+        names = [self.columns[i] for i in order]
+        phases = []
+        for i in order:
+            sig = self._harm_signal.get(i)
+            phases.append(-1.0 if sig is None else self._peak_phase(sig, x))
+        return names, [round(float(z[i]), 2) for i in order], phases
+
+    def _harmonic_index(self) -> dict[str, list[tuple[int, int, str]]]:
+        by_signal: dict[str, list[tuple[int, int, str]]] = {}
+        self._harm_signal: dict[int, str] = {}
+        for i, name in enumerate(self.columns):
+            m = _HARMONIC.match(name)
+            if m:
+                by_signal.setdefault(m["signal"], []).append((i, int(m["k"]), m["cs"]))
+                self._harm_signal[i] = m["signal"]
+        return by_signal
+
+    def _peak_phase(self, signal: str, x: np.ndarray) -> float:
+        dev = np.zeros_like(_PHASES)
+        for i, k, cs in self._harm[signal]:
+            delta = x[i] - self.healthy_mean[i]
+            basis = np.cos if cs == "c" else np.sin
+            dev += delta * basis(2 * np.pi * k * _PHASES)
+        return round(float(_PHASES[int(np.argmax(np.abs(dev)))]), 2)
+
+    # -- storage -------------------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON map stored as ``extra.diagnosis`` in the bundle manifest."""
+        return {
+            "version": DIAGNOSIS_VERSION,
+            "columns": list(self.columns),
+            "healthy_mean": self.healthy_mean.tolist(),
+            "healthy_std": self.healthy_std.tolist(),
+            "center": self.center.tolist(),
+            "spread": self.spread.tolist(),
+            "components": self.components.tolist(),
+            "class_means": self.class_means.tolist(),
+            "precision": self.precision.tolist(),
+            "distance_scale": float(self.distance_scale),
+            "prior": self.prior.tolist(),
+            "params": dict(self.params),
+        }
+
+    @classmethod
+    def from_dict(cls, d: Any, columns: list[str] | None = None) -> DiagnosisModel:
+        """Rebuild from :meth:`to_dict`'s map; :class:`BundleError` on anything malformed."""
+        if not isinstance(d, dict):
+            raise BundleError("diagnosis model: not a map")
+        if d.get("version") != DIAGNOSIS_VERSION:
+            raise BundleError(f"diagnosis model: unsupported version {d.get('version')!r} "
+                              f"(this hexfault reads {DIAGNOSIS_VERSION})")
+        try:
+            arr = {k: np.asarray(d[k], dtype=np.float64) for k in (
+                "healthy_mean", "healthy_std", "center", "spread", "components",
+                "class_means", "precision", "prior")}
+            model = cls(columns=[str(c) for c in d["columns"]],
+                        distance_scale=float(d["distance_scale"]),
+                        params={str(k): float(v) for k, v in dict(d["params"]).items()}, **arr)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise BundleError(f"diagnosis model: malformed ({exc})") from None
+        if columns is not None and list(columns) != model.columns:
+            raise BundleError("diagnosis model: feature columns differ from the model's")
+        return model
+
+
+def fit_diagnosis(
+    x_raw: np.ndarray,
+    y: np.ndarray,
+    groups: np.ndarray | None,
+    columns: list[str],
+    *,
+    params: dict[str, float] | None = None,
+    n_components: int = 20,
+    shrinkage: float = 1e-3,
+    holdout: float = 0.2,
+    seed: int = 0,
+) -> DiagnosisModel:
+    """Fit the healthy reference, the novelty detector and the prior.
+
+    ``groups`` (run ids) let the novelty scale be calibrated on healthy runs the projection
+    never saw: a seeded ``holdout`` share of the healthy runs is left out of the fit and its
+    distances give the scale. Without groups, every 5th healthy row is held out instead
+    (optimistic: neighbouring rows are alike).
+    """
+    x = np.asarray(x_raw, dtype=np.float64)
+    y = np.asarray(y).astype(np.int64)
+    if x.ndim != 2 or x.shape[0] != y.shape[0] or x.shape[1] != len(columns):
+        raise ConfigError(f"diagnosis fit: features {x.shape} do not match {len(y)} labels and "
+                          f"{len(columns)} columns")
+    classes = np.arange(HEALTHY, N_JOINTS)
+    missing = [int(c) for c in classes if not np.any(y == c)]
+    if missing:
+        raise ConfigError(f"diagnosis fit: no training rows of class(es) {missing}")
+    healthy = y == HEALTHY
+    rng = np.random.default_rng(seed)
+    if groups is not None:
+        g = np.asarray(groups)
+        hruns = np.unique(g[healthy])
+        n_out = max(1, int(round(holdout * hruns.size))) if hruns.size > 1 else 0
+        out_runs = rng.choice(hruns, size=n_out, replace=False) if n_out else np.array([])
+        held = healthy & np.isin(g, out_runs)
+    else:
+        idx = np.flatnonzero(healthy)
+        held = np.zeros_like(healthy)
+        held[idx[::5]] = True
+    fit = ~held
+    xf, yf = x[fit], y[fit]
+    center = xf.mean(axis=0)
+    spread = xf.std(axis=0)
+    spread[spread < 1e-12] = 1.0
+    zf = (xf - center) / spread
+    k = int(min(n_components, zf.shape[1], max(1, zf.shape[0] - 1)))
+    _, _, vt = np.linalg.svd(zf - zf.mean(axis=0), full_matrices=False)
+    comps = vt[:k].T
+    proj = zf @ comps
+    means = np.vstack([proj[yf == c].mean(axis=0) for c in classes])
+    resid = proj - means[yf - HEALTHY]
+    cov = np.cov(resid.T) + shrinkage * np.eye(k)
+    prec = np.linalg.inv(cov)
+    hmean = x[healthy].mean(axis=0)
+    hstd = x[healthy].std(axis=0)
+    hstd[hstd < 1e-12] = 1.0
+    counts = np.array([np.sum(y == c) for c in classes], dtype=np.float64)
+    model = DiagnosisModel(
+        columns=list(columns), healthy_mean=hmean, healthy_std=hstd, center=center,
+        spread=spread, components=comps, class_means=means, precision=prec,
+        distance_scale=1.0, prior=counts / counts.sum(), params=dict(params or {}),
+    )
+    if held.any():
+        dist = model.novelty_batch(x[held])
+        model.distance_scale = float(max(np.quantile(dist, NOVELTY_QUANTILE), 1e-9))
+    return model

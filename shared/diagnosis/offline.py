@@ -1,0 +1,61 @@
+"""The fault-state layer run over a recorded or simulated stream, exactly as the service runs it.
+
+:func:`replay` feeds :class:`~hexfault.diagnosis.tracker.FaultTracker` one decision at a time
+(the same object stage 1 uses), so the benchmark, ``hexfault explain`` and the tests measure
+the code that is deployed, not a vectorised copy of it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hexfault.diagnosis.model import DiagnosisModel
+from hexfault.diagnosis.tracker import FAULT, UNKNOWN_FAULT, FaultTracker, TrackerParams
+
+
+@dataclass(frozen=True)
+class Declaration:
+    """One state change of a replay: robot time ``t`` s, the new state and its joint."""
+
+    t: float
+    state: str
+    joint: int
+    confidence: float
+    reason: str
+
+
+def replay(
+    t: np.ndarray,
+    proba: np.ndarray,
+    classes: np.ndarray | list[int],
+    params: TrackerParams,
+    model: DiagnosisModel | None = None,
+    x_raw: np.ndarray | None = None,
+    novelty: np.ndarray | None = None,
+) -> tuple[list[Declaration], FaultTracker]:
+    """Every state change over one stream (decisions at times ``t`` s with probabilities
+    ``proba``); the novelty comes from ``novelty`` or, if None, from ``model`` and ``x_raw``."""
+    tracker = FaultTracker(classes, params, explain=None if model is None else model.explain)
+    if novelty is None:
+        novelty = (model.novelty_batch(x_raw) if model is not None and x_raw is not None
+                   else np.zeros(len(t)))
+    out: list[Declaration] = []
+    for k in range(len(t)):
+        x = None if x_raw is None else x_raw[k]
+        if tracker.update(float(t[k]), proba[k], float(novelty[k]), x):
+            s = tracker.snapshot()
+            out.append(Declaration(float(t[k]), s.state, s.joint, s.confidence, s.reason))
+    return out, tracker
+
+
+def first_declaration(changes: list[Declaration]) -> Declaration | None:
+    """The first latched declaration (``fault`` or ``unknown-fault``), or None."""
+    for c in changes:
+        if c.state in (FAULT, UNKNOWN_FAULT):
+            return c
+    return None
+
+
+

@@ -1,0 +1,184 @@
+"""The fault-state filter on hand-made probability sequences."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hexfault.diagnosis import (
+    FAULT,
+    OK,
+    STALE,
+    SUSPECT,
+    UNKNOWN_FAULT,
+    FaultTracker,
+    TrackerParams,
+    fit_diagnosis,
+    replay,
+    transition_matrix,
+)
+from hexfault.errors import ConfigError
+
+CLASSES = list(range(-1, 18))
+DT = 0.1
+
+
+def proba(label: int, p: float = 0.8) -> np.ndarray:
+    """A probability vector with ``p`` on ``label`` and the rest spread evenly."""
+    v = np.full(19, (1.0 - p) / 18)
+    v[label + 1] = p
+    return v
+
+
+def feed(tr: FaultTracker, seq: list[np.ndarray], t0: float = 0.0) -> list[str]:
+    states = []
+    for k, p in enumerate(seq):
+        tr.update(t0 + k * DT, p)
+        states.append(tr.state)
+    return states
+
+
+def test_transition_rows_are_distributions():
+    a = transition_matrix(TrackerParams(), DT)
+    assert a.shape == (20, 20)
+    np.testing.assert_allclose(a.sum(axis=1), 1.0)
+    assert np.all(a >= 0)
+
+
+def test_healthy_stream_stays_ok():
+    tr = FaultTracker(CLASSES)
+    assert set(feed(tr, [proba(-1)] * 600)) == {OK}
+
+
+def test_one_odd_decision_is_not_a_fault_but_persistence_is():
+    tr = FaultTracker(CLASSES)
+    states = feed(tr, [proba(-1)] * 50 + [proba(5, 0.9)] + [proba(-1)] * 50)
+    assert FAULT not in states and UNKNOWN_FAULT not in states
+    tr = FaultTracker(CLASSES)
+    states = feed(tr, [proba(-1)] * 50 + [proba(5, 0.7)] * 40)
+    assert FAULT in states
+    first = states.index(FAULT)
+    assert SUSPECT in states[:first]  # evidence accumulates before the declaration
+    snap = tr.snapshot()
+    assert (snap.joint, snap.leg, snap.segment, snap.joint_mask) == (5, "L2", "tibia", 1 << 5)
+    assert snap.latched and snap.level == "ERROR"
+    assert 5.0 <= snap.onset_t <= snap.declared_t
+    assert snap.evidence.top_joints[0] == 5 and snap.evidence.leg == "L2"
+
+
+def test_declared_fault_latches_until_reset():
+    tr = FaultTracker(CLASSES)
+    feed(tr, [proba(7, 0.8)] * 40)
+    assert tr.state == FAULT
+    states = feed(tr, [proba(-1, 0.95)] * 600, t0=4.0)  # a minute of healthy evidence
+    assert set(states) == {FAULT}
+    assert tr.snapshot().joint == 7
+    assert tr.acknowledge("alice") and tr.snapshot().acknowledged
+    tr.reset("alice")
+    s = tr.snapshot()
+    assert s.state == OK and not s.latched and s.joint == -1 and "alice" in s.reason
+    assert set(feed(tr, [proba(-1)] * 100, t0=70.0)) == {OK}
+
+
+def test_auto_clear_after_configured_healthy_time():
+    tr = FaultTracker(CLASSES, TrackerParams(auto_clear_s=5.0))
+    feed(tr, [proba(7, 0.8)] * 40)
+    assert tr.state == FAULT
+    states = feed(tr, [proba(-1, 0.95)] * 200, t0=4.0)
+    assert states[-1] == OK
+    cleared = states.index(OK)
+    assert cleared * DT >= 5.0  # not before the healthy period
+    assert "auto-cleared" in tr.snapshot().reason
+
+
+def test_stale_on_silence_then_back():
+    tr = FaultTracker(CLASSES, TrackerParams(stale_after_s=2.0))
+    feed(tr, [proba(-1)] * 10)
+    assert not tr.mark_stale(1.0) and tr.state == OK
+    assert tr.mark_stale(2.5) and tr.state == STALE
+    assert not tr.mark_stale(3.0)  # reported once
+    assert tr.snapshot().level == "STALE"
+    assert tr.update(2.0, proba(-1))  # a decision again: a state change back
+    assert tr.state == OK
+
+
+def test_latched_fault_survives_staleness():
+    tr = FaultTracker(CLASSES)
+    feed(tr, [proba(3, 0.8)] * 40)
+    tr.mark_stale(10.0)
+    assert tr.state == STALE and tr.snapshot().joint == 3
+    tr.update(20.0, proba(-1))
+    assert tr.state == FAULT
+
+
+def test_no_flapping_at_the_boundary():
+    """Evidence hovering at the suspect threshold must not toggle the state every decision."""
+    tr = FaultTracker(CLASSES)
+    # Alternating mildly faulty / healthy decisions for a minute.
+    seq = [proba(9, 0.5) if k % 2 else proba(-1, 0.5) for k in range(600)]
+    states = feed(tr, seq)
+    changes = sum(a != b for a, b in zip(states, states[1:], strict=False))
+    assert changes <= 4, changes
+    assert FAULT not in states
+
+
+def test_spread_probabilities_become_unknown_fault():
+    tr = FaultTracker(CLASSES)
+    spread = np.full(19, 0.6 / 17)
+    spread[0] = 0.02  # not healthy ...
+    spread[[4, 5, 8]] = [0.15, 0.12, 0.11]  # ... and no joint stands out
+    spread /= spread.sum()
+    states = feed(tr, [proba(-1)] * 20 + [spread] * 100)
+    assert UNKNOWN_FAULT in states and FAULT not in states
+    assert tr.snapshot().joint_mask == 0
+
+
+def test_novelty_turns_a_confident_wrong_joint_into_unknown():
+    base = [proba(-1)] * 20
+    tr = FaultTracker(CLASSES)
+    for k, p in enumerate(base):
+        tr.update(k * DT, p)
+    for k in range(100):
+        tr.update(2.0 + k * DT, proba(11, 0.6), novelty=4.0)
+    assert tr.state == UNKNOWN_FAULT
+
+
+def test_bad_input_is_refused():
+    tr = FaultTracker(CLASSES)
+    with pytest.raises(ValueError):
+        tr.update(0.0, np.ones(5))
+    with pytest.raises(ValueError):
+        tr.update(0.0, np.full(19, np.nan))
+    with pytest.raises(ConfigError):
+        FaultTracker([0, 1, 2])
+    with pytest.raises(ConfigError):
+        TrackerParams(declare_p=0.4, suspect_p=0.5)
+    with pytest.raises(ConfigError):
+        TrackerParams.from_dict({"no_such_thing": 1.0})
+
+
+def test_diagnosis_model_round_trip_and_evidence():
+    rng = np.random.default_rng(0)
+    cols = ["pitch_mean", "pitch_h1c", "pitch_h1s", "roll_std"]
+    y = np.repeat(np.arange(-1, 18), 40)
+    x = rng.normal(size=(y.size, 4))
+    x[y == 4, 1] += 6.0  # joint 4 moves the first pitch harmonic
+    runs = np.repeat(np.arange(y.size // 10), 10)
+    dm = fit_diagnosis(x, y, runs, cols, n_components=3)
+    again = type(dm).from_dict(dm.to_dict(), columns=cols)
+    row = x[y == 4][0]
+    assert again.novelty(row) == pytest.approx(dm.novelty(row))
+    names, z, phase = dm.explain(row, top=2)
+    assert names[0] == "pitch_h1c" and z[0] > 3
+    assert phase[0] in (0.0, 0.5)  # a pure cosine deviation peaks at phase 0 (or 0.5)
+    assert dm.novelty(row + 50.0) > 5 * dm.novelty(row)
+
+
+def test_replay_matches_a_hand_fed_tracker():
+    seq = [proba(-1)] * 30 + [proba(2, 0.75)] * 40
+    t = np.arange(len(seq)) * DT
+    changes, tr = replay(t, np.vstack(seq), CLASSES, TrackerParams())
+    hand = FaultTracker(CLASSES)
+    feed(hand, seq)
+    assert tr.snapshot().declared_t == hand.snapshot().declared_t
+    assert [c.state for c in changes][-1] == FAULT

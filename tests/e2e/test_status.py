@@ -1,0 +1,139 @@
+"""The latched fault state in a live pipeline (real router, simulators, featurizers and stage 1
+as separate processes; no stage-2 worker, so the state is shown to need only the robot side):
+a locked joint ends in ``fault`` on that joint, a healthy robot stays ``ok``, a late joiner gets
+the state by query, a reset query clears it (a wildcard one changes nothing), and a robot whose
+telemetry stops goes ``stale``.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+from support import PYTHON, start_router, stop_process
+
+from hexfault.runtime import keys, messages, zconf
+
+ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
+FAULT_JOINT = 3
+ONSET_S = 6.0
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def default_model() -> Path:
+    from hexfault.cli.default_model import ensure_default_model
+
+    return ensure_default_model(progress=False)
+
+
+def _udp_port() -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class _Statuses:
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.by_robot: dict[str, list[messages.Status]] = {}
+
+    def __call__(self, sample: zenoh.Sample) -> None:
+        st = messages.Status.from_bytes(sample.payload)
+        with self.lock:
+            self.by_robot.setdefault(st.robot, []).append(st)
+
+    def latest(self, robot: str) -> messages.Status | None:
+        with self.lock:
+            seq = self.by_robot.get(robot) or []
+            return seq[-1] if seq else None
+
+    def states(self, robot: str) -> list[str]:
+        with self.lock:
+            return [s.state for s in self.by_robot.get(robot, [])]
+
+    def wait(self, robot: str, pred, timeout: float) -> messages.Status:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            st = self.latest(robot)
+            if st is not None and pred(st):
+                return st
+            time.sleep(0.05)
+        raise AssertionError(f"{robot}: condition not met in {timeout} s; states "
+                             f"{self.states(robot)[-20:]}")
+
+
+def test_fault_state_live(default_model, tmp_path):
+    router = start_router()
+    procs: dict[str, subprocess.Popen] = {}
+    logs = []
+
+    def spawn(name: str, argv: list[str]) -> None:
+        fh = open(tmp_path / f"{name}.log", "w")  # noqa: SIM115 - closed below
+        logs.append(fh)
+        procs[name] = subprocess.Popen([PYTHON, *argv], env=ENV, stdout=fh, stderr=fh)
+
+    conn = ["--connect", router.endpoint]
+    session = zconf.open_raw(zconf.make_config(connect=[router.endpoint]))
+    seen = _Statuses()
+    sub = session.declare_subscriber(keys.ALL_STATUS, seen)
+    try:
+        spawn("stage1", ["-m", "hexfault.stage1", "--model", str(default_model), "--robot",
+                         "r1", "--robot", "r2", *conn])
+        ports = {}
+        for r in ("r1", "r2"):
+            ports[r] = _udp_port()
+            spawn(f"fz-{r}", ["-m", "hexfault.featurizer", "--model", str(default_model),
+                              "--robot", r, "--source", f"mavlink:udpin:127.0.0.1:{ports[r]}",
+                              *conn])
+        time.sleep(3.0)  # services up before the robots start walking
+        for k, r in enumerate(("r1", "r2")):
+            argv = ["-m", "hexfault", "--log-level", "WARNING", "sim", "--mavlink",
+                    f"udpout:127.0.0.1:{ports[r]}", "--robot", r, "--robot-id", str(k + 1),
+                    "--seed", str(k + 1), "--speed", "1"]
+            if r == "r1":
+                argv += ["--fault", f"{FAULT_JOINT}@{ONSET_S}s"]
+            spawn(f"sim-{r}", argv)
+        # The locked joint is declared, on the right joint, after the onset.
+        st = seen.wait("r1", lambda s: s.state in ("fault", "unknown-fault"), timeout=40)
+        assert st.state == "fault" and st.joint == FAULT_JOINT, st
+        assert st.latched and st.level == "ERROR" and st.joint_mask == 1 << FAULT_JOINT
+        assert st.declared_t >= ONSET_S and st.onset_t >= ONSET_S - 1.0
+        assert st.top_joints[0] == FAULT_JOINT and st.evidence_features
+        # A late joiner asks and gets the current state at once.
+        replies = list(session.get(keys.status("r1"), timeout=5.0))
+        got = [messages.Status.from_bytes(r.ok.payload) for r in replies if r.ok is not None]
+        assert [(g.state, g.joint) for g in got] == [("fault", FAULT_JOINT)]
+        # A wildcard reset reaches the queryable but changes nothing and gets no reply.
+        assert [r for r in session.get("hexfault/*/status/reset", timeout=2.0)
+                if r.ok is not None] == []
+        time.sleep(0.5)
+        assert seen.latest("r1").state == "fault"
+        # The healthy robot: no suspect, no fault, ever (stale only before its first decision).
+        assert set(seen.states("r2")) <= {"ok", "stale"}, seen.states("r2")
+        assert seen.latest("r2").state == "ok"
+        # An exact reset clears the latch (the fault may be declared again later: it is real).
+        replies = list(session.get(keys.status_reset("r1") + "?by=pytest", timeout=5.0))
+        after = [messages.Status.from_bytes(r.ok.payload) for r in replies if r.ok is not None]
+        assert len(after) == 1 and after[0].state == "ok" and "pytest" in after[0].reason
+        # Telemetry stops: stale within the timeout (2 s) plus the 1 Hz clock.
+        stop_process(procs.pop("sim-r1"))
+        st = seen.wait("r1", lambda s: s.state == "stale", timeout=6)
+        assert st.level == "STALE"
+        assert seen.latest("r2").state == "ok"
+    finally:
+        sub.undeclare()
+        session.close()
+        for p in procs.values():
+            stop_process(p)
+        stop_process(router.proc)
+        for fh in logs:
+            fh.close()
