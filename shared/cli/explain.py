@@ -145,7 +145,10 @@ def draw(res: dict[str, Any], png: str | Path) -> Path:
     ax1.set_ylabel("stage-1 probability")
     ax1.set_ylim(-0.02, 1.08)
     ax1.legend(loc="center left", fontsize=8)
-    ax1.set_title(f"run {res['run']}: truth {res['true_label']} - fault state replay")
+    from hexfault.vocab import class_name
+
+    ax1.set_title(f"run {res['run']}: truth {class_name(res['true_label'])} - fault state "
+                  f"replay (model {res['model_id']})")
     dm = res["diag"]
     names = decl["features"] if decl is not None else []
     if not names:  # no declaration: the features that moved most on average

@@ -63,6 +63,8 @@ LEVELS: dict[str, str] = {OK: "OK", SUSPECT: "WARN", FAULT: "ERROR", UNKNOWN_FAU
 """The ROS 2 diagnostics level of each state."""
 
 _N_STATES = N_JOINTS + 2  # H, J0..J17, U
+ONSET_P = 0.01
+"""P(not healthy) at which an excursion starts: the estimated onset of a declared fault."""
 _U = N_JOINTS + 1
 
 
@@ -228,7 +230,8 @@ class FaultTracker:
         self._log_prior = np.log(pr / pr.sum())
         self._explain = explain
         self._dt_cache: dict[float, np.ndarray] = {}
-        self._recent: deque[np.ndarray] = deque(maxlen=20)
+        self._recent: deque[tuple[float, np.ndarray]] = deque(maxlen=20)
+        self._ph_hist: deque[tuple[float, float]] = deque(maxlen=100)
         self.reset_filter()
         self._state = OK
         self._latched_joint = -1
@@ -241,6 +244,7 @@ class FaultTracker:
         self._evidence = Evidence()
         self._healthy_since: float | None = None
         self._faulty_since: float | None = None
+        self._early_since: float | None = None
         self.decisions = 0
 
     # -- the filter --------------------------------------------------------------------------
@@ -252,6 +256,7 @@ class FaultTracker:
         self._t_last: float | None = None
         self._nov = 0.0
         self._recent.clear()
+        self._ph_hist.clear()
 
     def _log_transition(self, dt: float) -> np.ndarray:
         key = round(dt, 3)
@@ -300,9 +305,10 @@ class FaultTracker:
         lp -= math.log(np.exp(lp).sum())
         self._log_b = lp
         self._nov = float(novelty)
+        self._ph_hist.append((t, float(proba[0])))
         self.decisions += 1
         if x_raw is not None:
-            self._recent.append(np.asarray(x_raw, dtype=np.float64))
+            self._recent.append((t, np.asarray(x_raw, dtype=np.float64)))
         self._last_seen_t = t
         was_stale = self._stale
         self._stale = False
@@ -313,6 +319,13 @@ class FaultTracker:
         b = np.exp(self._log_b)
         faulty = 1.0 - b[0]
         before = self._state
+        # The onset estimate: when the current excursion away from healthy began (the first
+        # decision with P(not healthy) >= ONSET_P), earlier than the suspect threshold.
+        if faulty >= ONSET_P:
+            if self._early_since is None:
+                self._early_since = t
+        else:
+            self._early_since = None
         if faulty >= p.suspect_p:
             if self._faulty_since is None:
                 self._faulty_since = t
@@ -336,7 +349,7 @@ class FaultTracker:
                               f"{self._nov:.2f}")
             elif faulty >= p.suspect_p:
                 if self._state != SUSPECT:
-                    self._onset_t = self._faulty_since if self._faulty_since is not None else t
+                    self._onset_t = self._onset_estimate(t)
                     self._state = SUSPECT
                     self._reason = f"evidence accumulating: P(not healthy) {faulty:.2f}"
             elif self._state != OK:
@@ -347,6 +360,19 @@ class FaultTracker:
               and t - self._healthy_since >= p.auto_clear_s):
             self._clear(f"auto-cleared after {p.auto_clear_s:g} s healthy")
         return self._state != before
+
+    def _onset_estimate(self, t: float) -> float:
+        """The start of the latest unbroken run of decisions whose P(healthy) < 0.5 (the
+        classifier's own onset), else the start of the posterior's excursion."""
+        start = None
+        for tk, ph in reversed(self._ph_hist):
+            if ph >= 0.5:
+                break
+            start = tk
+        for since in (start, self._early_since, self._faulty_since):
+            if since is not None:
+                return since
+        return t
 
     def _since_text(self, t: float) -> str:
         if self._faulty_since is None:
@@ -360,7 +386,7 @@ class FaultTracker:
         self._latched_joint = joint
         self._declared_t = t
         if self._onset_t < 0:
-            self._onset_t = self._faulty_since if self._faulty_since is not None else t
+            self._onset_t = self._onset_estimate(t)
         self._reason = reason
         self._evidence = self._make_evidence(b)
 
@@ -372,7 +398,13 @@ class FaultTracker:
         legs = pj.reshape(6, 3).sum(axis=1)
         ev.leg = LEGS[int(np.argmax(legs))]
         if self._explain is not None and self._recent:
-            x = np.mean(np.vstack(self._recent), axis=0)
+            # The windows since the evidence started (at least the last 3, at most 2 s):
+            # what moved, not the healthy time before it.
+            since = self._faulty_since if self._faulty_since is not None else -math.inf
+            rows = [x for (tk, x) in self._recent if tk >= since] or []
+            if len(rows) < 3:
+                rows = [x for (_, x) in list(self._recent)[-3:]]
+            x = np.mean(np.vstack(rows), axis=0)
             names, z, phase = self._explain(x)  # type: ignore[operator]
             ev.features, ev.z, ev.phase = list(names), list(z), list(phase)
         return ev
@@ -394,6 +426,7 @@ class FaultTracker:
         self.reset_filter()
         self._faulty_since = None
         self._healthy_since = None
+        self._early_since = None
         self._clear(f"reset by {by}")
 
     def acknowledge(self, by: str = "operator") -> bool:

@@ -182,3 +182,34 @@ def test_replay_matches_a_hand_fed_tracker():
     feed(hand, seq)
     assert tr.snapshot().declared_t == hand.snapshot().declared_t
     assert [c.state for c in changes][-1] == FAULT
+
+
+def test_explain_cli_on_a_simulated_run(tmp_path):
+    """``hexfault explain`` on a real simulated locked-joint run, with the default model."""
+    import subprocess
+
+    from support import PYTHON
+
+    from hexfault.cli.default_model import ensure_default_model
+    from hexfault.method.dataset import write_csv
+    from hexfault.simulator.dataset import rows_to_dataset, simulate_runs
+    from hexfault.simulator.presets import run_specs
+
+    model = ensure_default_model(progress=False)
+    specs = run_specs("realistic", 1, 25.0, 4242, labels=(3,))
+    csv = write_csv(tmp_path / "run.csv", rows_to_dataset(simulate_runs(specs, 0.1, jobs=1,
+                                                                         progress=False)))
+    png = tmp_path / "why.png"
+    proc = subprocess.run(
+        [PYTHON, "-m", "hexfault", "explain", "--model", str(model), "--data", str(csv),
+         "--run", str(specs[0].run_id), "--png", str(png)],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "truth J3 L2-coxa" in proc.stdout
+    assert png.is_file() and png.stat().st_size > 10_000
+    bad = subprocess.run(
+        [PYTHON, "-m", "hexfault", "explain", "--model", str(model), "--data", str(csv),
+         "--run", "999"], capture_output=True, text=True, timeout=60,
+    )
+    assert bad.returncode == 2 and "run '999' is not in" in bad.stderr
