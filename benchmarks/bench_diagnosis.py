@@ -105,10 +105,14 @@ def evaluate(bundle_path: Path, streams: dict[str, list[dict[str, Any]]],
     pd.update(params_override or {})
     params = TrackerParams.from_dict(pd)
     out: dict[str, Any] = {"params": params.to_dict()}
+    escalated = rows = 0
 
     def run(stream: dict[str, Any]) -> tuple[Any, Any, np.ndarray]:
         p1 = s1.proba(s1.scale(stream["x"]))
         changes, tracker = replay(stream["t"], p1, bundle.classes, params, dm, stream["x"])
+        nonlocal escalated, rows
+        escalated += int(np.sum(p1.max(axis=1) <= s1.theta))
+        rows += int(p1.shape[0])
         return changes, tracker, p1
 
     # -- faulty episodes
@@ -166,6 +170,8 @@ def evaluate(bundle_path: Path, streams: dict[str, list[dict[str, Any]]],
         "raw_fault_decisions_per_hour": (h_total - h_correct) / hours if hours else None,
     }
     out["per_decision"] = {
+        "stage2_share_new_walks": escalated / max(rows, 1),
+        "beta": bundle.beta,
         "accuracy_all_streams": (correct + h_correct) / max(total + h_total, 1),
         "accuracy_fault_walks": correct / max(total, 1),
         "healthy_decisions_named_a_fault": (h_total - h_correct) / max(h_total, 1),

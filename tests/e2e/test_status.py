@@ -7,6 +7,7 @@ telemetry stops goes ``stale``.
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import threading
@@ -15,7 +16,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from support import PYTHON, start_router, stop_process
+from support import PYTHON, REPO, start_router, stop_process
 
 from hexfault.runtime import keys, messages, zconf
 
@@ -112,6 +113,12 @@ def test_fault_state_live(default_model, tmp_path):
         replies = list(session.get(keys.status("r1"), timeout=5.0))
         got = [messages.Status.from_bytes(r.ok.payload) for r in replies if r.ok is not None]
         assert [(g.state, g.joint) for g in got] == [("fault", FAULT_JOINT)]
+        # The example watcher (zenoh + msgpack only) prints the current state at once.
+        ex = subprocess.run(
+            [PYTHON, str(REPO / "examples" / "watch_status.py"), "--connect", router.endpoint,
+             "--robot", "r1", "--count", "1"], capture_output=True, text=True, timeout=30)
+        assert ex.returncode == 0, ex.stderr[-2000:]
+        assert f"ERROR fault joint {FAULT_JOINT}" in ex.stdout and "evidence: leg" in ex.stdout
         # A wildcard reset reaches the queryable but changes nothing and gets no reply.
         assert [r for r in session.get("hexfault/*/status/reset", timeout=2.0)
                 if r.ok is not None] == []
@@ -120,10 +127,16 @@ def test_fault_state_live(default_model, tmp_path):
         # The healthy robot: no suspect, no fault, ever (stale only before its first decision).
         assert set(seen.states("r2")) <= {"ok", "stale"}, seen.states("r2")
         assert seen.latest("r2").state == "ok"
-        # An exact reset clears the latch (the fault may be declared again later: it is real).
-        replies = list(session.get(keys.status_reset("r1") + "?by=pytest", timeout=5.0))
-        after = [messages.Status.from_bytes(r.ok.payload) for r in replies if r.ok is not None]
-        assert len(after) == 1 and after[0].state == "ok" and "pytest" in after[0].reason
+        # An exact reset (here by the example) clears the latch; the fault may be declared
+        # again later: it is real.
+        ex = subprocess.run(
+            [PYTHON, str(REPO / "examples" / "watch_status.py"), "--connect", router.endpoint,
+             "--reset", "r1", "--by", "pytest", "--json"], capture_output=True, text=True,
+            timeout=30)
+        assert ex.returncode == 0, ex.stderr[-2000:]
+        after = [json.loads(line) for line in ex.stdout.splitlines() if line.startswith("{")]
+        assert len(after) == 1 and after[0]["state"] == "ok" and "pytest" in after[0]["reason"]
+        assert seen.wait("r1", lambda s: s.reason == after[0]["reason"], timeout=3)
         # Telemetry stops: stale within the timeout (2 s) plus the 1 Hz clock.
         stop_process(procs.pop("sim-r1"))
         st = seen.wait("r1", lambda s: s.state == "stale", timeout=6)
