@@ -120,6 +120,7 @@ def evaluate(bundle_path: Path, streams: dict[str, list[dict[str, Any]]],
     latency: list[float] = []
     first_raw: list[float] = []
     per_joint: dict[int, dict[str, int]] = {}
+    joint_lat: dict[int, list[float]] = {}
     correct = total = 0
     for st in streams["fault"]:
         changes, _, p1 = run(st)
@@ -130,6 +131,7 @@ def evaluate(bundle_path: Path, streams: dict[str, list[dict[str, Any]]],
         per_joint[st["label"]][c] += 1
         if c == "right":
             latency.append(d.t - st["onset"])
+            joint_lat.setdefault(st["label"], []).append(d.t - st["onset"])
         raw = bundle.classes[np.argmax(p1, axis=1)]
         ok = np.flatnonzero((raw == st["label"]) & (st["t"] >= st["onset"]))
         first_raw.append(float(st["t"][ok[0]] - st["onset"]) if ok.size else float("inf"))
@@ -149,6 +151,12 @@ def evaluate(bundle_path: Path, streams: dict[str, list[dict[str, Any]]],
         "latency_p90_s": float(np.quantile(lat, 0.9)) if lat.size else None,
         "first_correct_raw_decision_median_s": float(np.median(first_raw)),
         "per_joint": {str(k): v for k, v in sorted(per_joint.items())},
+        "per_joint_latency_max_s": {str(k): max(v) for k, v in sorted(joint_lat.items())},
+        # Joints whose every walk was declared right within 3 s (the default model's target).
+        "joints_all_right_within_3s": sum(
+            1 for j, v in per_joint.items()
+            if v.get("right", 0) == sum(v.values()) and max(joint_lat.get(j, [99.0])) <= 3.0
+        ),
     }
     # -- healthy hours
     false_decl = suspect_eps = 0
@@ -231,6 +239,8 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="small smoke run (not for the README)")
     ap.add_argument("--out", default=str(Path(__file__).with_name("results") / "diagnosis.json"))
     ap.add_argument("--keep", default=None, help="keep the trained bundles here")
+    ap.add_argument("--no-default-model", action="store_true",
+                    help="skip training and measuring the default model of hexfault up")
     args = ap.parse_args()
     if args.quick:
         args.fault_runs, args.healthy_runs, args.unseen_runs = 1, 10, 1
@@ -287,6 +297,22 @@ def main() -> int:
               flush=True)
         if cost is None:
             cost = tracker_cost(path)
+    if not args.no_default_model:
+        from hexfault.cli.default_model import RECIPE, train_default_model
+
+        path = workdir / "default-model"
+        t0 = time.perf_counter()
+        train_default_model(path, progress=True, jobs=args.jobs)
+        fit_s = time.perf_counter() - t0
+        print(f"default model (recipe {RECIPE}) trained in {fit_s:.0f} s", flush=True)
+        r = evaluate(path, streams)
+        r["train_s"] = fit_s
+        r["recipe"] = RECIPE
+        results["default"] = r
+        print(f"  default model: episodes right {r['episodes']['right_share']:.3f}, latency "
+              f"median {r['episodes']['latency_median_s']} s; false declarations "
+              f"{r['healthy']['false_declarations']} in {r['healthy']['robot_hours']:.1f} h",
+              flush=True)
     doc = {
         "benchmark": "bench_diagnosis",
         "date_utc": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),

@@ -181,6 +181,8 @@ class StatusKeeper:
         if count:
             self._seq[robot] = seq + 1
             self._last_pub[robot] = time.monotonic()
+        else:  # a query reply repeats the latest published state's number
+            seq = max(seq - 1, 0)
         ev = s.evidence
         return Status(
             robot=robot, seq=seq, t=s.t, state=s.state, level=s.level, joint=s.joint,

@@ -1,0 +1,108 @@
+"""The stage-1 fault-state keeper without the network: every scored vector reaches the tracker
+after its decision, changes are published, the 1 Hz repeat and staleness come from the clock,
+reset/acknowledge work, and a bundle's diagnosis model and parameter overrides are used.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hexfault.errors import ConfigError
+from hexfault.inference.bundle import load_stage1
+from hexfault.runtime.messages import Features, Status
+from hexfault.runtime.service import ServiceRuntime
+from hexfault.stage1.main import Gate, _robot_of
+from hexfault.stage1.status import StatusKeeper, diagnosis_of, tracker_params
+
+
+@pytest.fixture(scope="module")
+def model_dir(tmp_path_factory) -> tuple[Path, np.ndarray, np.ndarray]:
+    from hexfault.cli.method import train_bundle
+    from hexfault.method.synthetic import generate
+
+    ds = generate(runs_per_class=2, duration_s=4.0, sample_interval_s=0.05, seed=5)
+    out = tmp_path_factory.mktemp("m") / "bundle"
+    train_bundle(ds, out, n_estimators=8, seed=0)
+    return out, ds.paper, ds.labels
+
+
+def _rig(model_dir, **overrides):
+    model = load_stage1(model_dir[0])
+    diag = diagnosis_of(model)
+    rt = ServiceRuntime("stage1", "t", session=None, start=False)
+    out: list[Status] = []
+    keeper = StatusKeeper(model, tracker_params(model, diag, overrides), diag, out.append, rt)
+    gate = Gate(model, rt, lambda d: None, lambda *a: None, lambda: False, timeout_s=0.05,
+                observe=lambda f, s1: keeper.on_decision(f.robot, f.t, s1.p1,
+                                                         np.asarray(f.values)))
+    return model, keeper, gate, rt, out
+
+
+def _feed(gate, rows, t0=0.0):
+    for k, row in enumerate(rows):
+        f = Features(robot="r1", t=t0 + 0.1 * k, seq=k, feature_set="paper",
+                     values=list(map(float, row)), t_ingest_ns=1)
+        gate.on_features("hexfault/r1/features", f.to_bytes())
+
+
+def test_bundle_carries_the_diagnosis_model(model_dir):
+    model = load_stage1(model_dir[0])
+    diag = diagnosis_of(model)
+    assert diag is not None and diag.columns == model.feature_columns
+    assert tracker_params(model, diag, {"auto_clear_s": 5.0}).auto_clear_s == 5.0
+    with pytest.raises(ConfigError):
+        tracker_params(model, diag, {"nonsense": 1.0})
+
+
+def test_fault_rows_are_declared_and_published(model_dir):
+    _, rows, labels = model_dir
+    model, keeper, gate, rt, out = _rig(model_dir)
+    _feed(gate, rows[labels == -1][:30])
+    joint_rows = rows[labels == 5][:60]
+    _feed(gate, joint_rows, t0=3.0)
+    states = [s.state for s in out]
+    assert "fault" in states, states
+    st = next(s for s in out if s.state == "fault")
+    assert st.change and st.joint == 5 and st.robot == "r1" and st.model == model.model_id
+    assert rt.snapshot()["status_declared"] == 1
+    # The late-joiner answer is the same state, not a new publication.
+    cur = keeper.current("r1")
+    assert cur.state == "fault" and not cur.change and cur.seq == out[-1].seq
+    # Reset: ok, published; acknowledge with nothing latched changes nothing.
+    n = len(out)
+    assert keeper.reset("r1", "tester").state == "ok" and len(out) == n + 1
+    assert "tester" in out[-1].reason
+    assert keeper.acknowledge("r1", "tester").acknowledged is False
+    assert keeper.reset("nobody", "tester") is None
+
+
+def test_repeat_and_stale_from_the_clock(model_dir):
+    _, rows, labels = model_dir
+    _, keeper, gate, rt, out = _rig(model_dir, stale_after_s=2.0)
+    keeper.watch("r2")  # a configured robot that never sends anything
+    _feed(gate, rows[labels == -1][:5])
+    n = len(out)
+    now = time.monotonic()
+    keeper.tick(now + 1.1)  # the 1 Hz repeat, unchanged
+    rep = out[n:]
+    assert rep and all(not s.change for s in rep)
+    keeper.tick(now + 2.5)  # silence: both stale, each once
+    stale = [s for s in out if s.state == "stale"]
+    assert {s.robot for s in stale} == {"r1", "r2"} and all(s.change for s in stale)
+    assert all(s.level == "STALE" for s in stale)
+    keeper.tick(now + 3.0)
+    assert len([s for s in out if s.state == "stale" and s.change]) == 2
+    _feed(gate, rows[labels == -1][:1], t0=10.0)  # r1 speaks again
+    assert out[-1].robot == "r1" and out[-1].state == "ok" and out[-1].change
+
+
+def test_operator_keys_need_an_exact_robot():
+    assert _robot_of("hexfault/r1/status/reset", "reset") == "r1"
+    assert _robot_of("hexfault/*/status/reset", "reset") is None
+    assert _robot_of("hexfault/**", "reset") is None
+    assert _robot_of("hexfault/r1/status/ack", "reset") is None
+    assert _robot_of("hexfault/health/status/reset", "reset") is None
