@@ -72,17 +72,27 @@ def _tsrf_defaults() -> dict[str, Any]:
     return TwoStageRandomForest().get_params()
 
 
-def sample_interval(ds: Dataset, given: float | None) -> float:
-    """The fixed sample interval (s): ``given``, else the median ``t`` step within runs."""
+def sample_interval(ds: Dataset, given: float | None) -> float | None:
+    """The fixed sample interval (s): ``given``, else the median ``t`` step within runs, else
+    ``None`` (unknown: a file in the paper's format without ``t``).
+
+    An unknown interval does not stop training or benchmarking (neither needs it); the bundle
+    records it as unknown and only the live featurizer, which must difference telemetry at
+    the model's interval, then asks for ``--sample-interval``.
+    """
     if given is not None:
         if not given > 0:
             raise ConfigError(f"--sample-interval must be > 0 s, got {given}")
         return float(given)
     if ds.t is None:
-        raise ConfigError(
-            "the data has no t column: pass --sample-interval SECONDS (the slopes are "
-            "per-sample differences, so a model is tied to its sample interval)"
+        log.warning(
+            "%s: no t column, so the sample interval is unknown; the model bundle records it "
+            "as unknown (training needs none), and the live featurizer will refuse the model "
+            "unless given --sample-interval S (seconds between the rows); pass "
+            "--sample-interval here to record it",
+            ds.source,
         )
+        return None
     steps = []
     runs = ds.run_ids()
     for r in np.unique(runs):
@@ -105,16 +115,28 @@ def _add_data_flags(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="drop run-boundary rows (step > 50x the run's median step); logged",
     )
-    p.add_argument(
+    order = p.add_mutually_exclusive_group()
+    order.add_argument(
         "--sort",
         action="store_true",
         help="sort rows by (run, t), or without t recover the order by chaining positions "
         "(each row starts where the previous row's step ends); logged",
     )
+    order.add_argument(
+        "--reorder",
+        action="store_true",
+        help="put shuffled rows back in time order by chaining positions: X[k] + slop(x)[k] "
+        "= X[k+1] and Z[k] - slop(z)[k] = Z[k+1] (t is not used); reports how many rows "
+        "chained into how many chains; without a run column the chains become the runs, so "
+        "--protocol temporal and group work on them",
+    )
 
 
 def _load(args: argparse.Namespace) -> Dataset:
-    ds = load_csv(args.data, drop_boundary=args.drop_boundary, sort=args.sort)
+    ds = load_csv(args.data, drop_boundary=args.drop_boundary, sort=args.sort,
+                  reorder=args.reorder)
+    if ds.chain_report is not None:
+        print(f"reorder: {ds.chain_report.summary()}", file=sys.stderr, flush=True)
     # Before fitting: an unknown feature set fails here with its own clear message.
     warn_unused_columns(ds, feature_columns(args.features), args.features)
     return ds
@@ -141,6 +163,8 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
         progress=not args.quiet,
         tsrf_group_validation=args.tsrf_group_validation,
     )
+    if ds.chain_report is not None:
+        results["data"]["reorder"] = ds.chain_report.as_dict()
     try:
         files = write_report(results, args.out)
     except OSError as exc:
@@ -235,6 +259,7 @@ def train_bundle(
             "train_data_sha256_of": hash_of,
             "source": ds.source,
             "dropped_boundary_lines": len(ds.dropped_lines),
+            "reorder": None if ds.chain_report is None else ds.chain_report.as_dict(),
             "tsrf_params": {k: v for k, v in clf.get_params().items() if k != "n_jobs"},
         },
     )
@@ -429,7 +454,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description=(
             "Train the Two-Stage Random Forest on every row of --data and save a model bundle "
             "(no pickle) that the stage-1/stage-2 services load. The sample interval is taken "
-            "from the t column (or --sample-interval)."
+            "from the t column (or --sample-interval); a file without t (like the paper's "
+            "published log) trains too, and the bundle records the interval as unknown."
         ),
         formatter_class=fmt,
     )
@@ -459,7 +485,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--sample-interval",
         type=float,
         default=None,
-        help="sample interval, s (default: the median step of the t column within runs)",
+        help="sample interval, s (default: the median step of the t column within runs; "
+        "without t it is recorded as unknown, and the live featurizer then needs "
+        "--sample-interval)",
     )
     p.add_argument(
         "--n-jobs", type=int, default=None,

@@ -3,8 +3,9 @@
 Layout of a bundle folder::
 
     manifest.json        schema, version, model_id, classes, theta, beta, feature schema,
-                         scaler min_/scale_, sample interval (s), training-data SHA-256,
-                         library versions, metrics, creation time, SHA-256 of every file
+                         scaler min_/scale_, sample interval (s; null = unknown),
+                         training-data SHA-256, library versions, metrics, creation
+                         time, SHA-256 of every file
     stage1/forest.*      compact stage-1 forest (input: scaled features xs)
     stage2/forest.*      compact stage-2 forest (input: [xs, P1])
 
@@ -40,8 +41,15 @@ from hexfault.provenance import sha256_file
 BUNDLE_SCHEMA = "hexfault-bundle"
 """The ``schema`` string of every bundle manifest."""
 
-BUNDLE_VERSION = 1
-"""Manifest/layout version this code writes and reads; any other version is refused."""
+BUNDLE_VERSION = 2
+"""Manifest/layout version this code writes.
+
+Version 2 lets ``sample_interval_s`` be ``null``: the model was trained on rows whose sample
+interval is unknown (a CSV in the paper's format without a ``t`` column). Nothing else
+changed, so version 1 bundles (always a positive interval) are still read."""
+
+READABLE_VERSIONS: tuple[int, ...] = (1, 2)
+"""Manifest versions this code reads; any other version is refused."""
 
 MANIFEST_NAME = "manifest.json"
 STAGE1_DIR = "stage1"
@@ -144,7 +152,7 @@ def save_bundle(
     *,
     feature_set: str,
     feature_columns: list[str],
-    sample_interval_s: float,
+    sample_interval_s: float | None,
     train_data_sha256: str,
     metrics: dict,
     extra: dict | None = None,
@@ -153,9 +161,10 @@ def save_bundle(
     """Write a fitted TSRF ``pipeline`` as a bundle folder at ``path``; return the path.
 
     ``sample_interval_s`` is the feature sample interval in seconds (the slopes are per-sample
-    differences, so a model is tied to it). The folder is written next to ``path`` and renamed
-    into place, so a reader never sees half a bundle; an existing bundle at ``path`` is
-    replaced, any other existing non-empty folder is refused.
+    differences, so a model is tied to it), or ``None`` when it is unknown (recorded as
+    ``null``; the live featurizer then needs it given explicitly). The folder is written next
+    to ``path`` and renamed into place, so a reader never sees half a bundle; an existing
+    bundle at ``path`` is replaced, any other existing non-empty folder is refused.
     """
     scaler, clf = _split_pipeline(pipeline)
     classes = np.asarray(clf.classes_)
@@ -168,9 +177,9 @@ def save_bundle(
     theta = float(clf.theta_)
     if not math.isfinite(theta):
         raise BundleError(f"theta_ must be finite, got {theta}")
-    if not (isinstance(sample_interval_s, (int, float)) and sample_interval_s > 0):
-        raise BundleError(f"sample_interval_s must be a positive number of seconds, got "
-                          f"{sample_interval_s!r}")
+    if sample_interval_s is not None and not _positive_seconds(sample_interval_s):
+        raise BundleError(f"sample_interval_s must be a positive number of seconds or None "
+                          f"(unknown), got {sample_interval_s!r}")
     beta = getattr(clf, "beta", None)
     try:
         # Columns of P1 and P2 follow classes_ (a class a stage never saw gets 0).
@@ -216,7 +225,9 @@ def save_bundle(
                 "min": [float(v) for v in scaler.min_],
                 "scale": [float(v) for v in scaler.scale_],
             },
-            "sample_interval_s": float(sample_interval_s),
+            "sample_interval_s": (
+                None if sample_interval_s is None else float(sample_interval_s)
+            ),
             "train_data_sha256": str(train_data_sha256),
             "library_versions": _library_versions(),
             "metrics": _jsonable(metrics or {}),
@@ -256,9 +267,10 @@ def read_manifest(path: str | os.PathLike[str]) -> dict[str, Any]:
         raise BundleError(f"bundle manifest {mpath} is unreadable: {exc}") from None
     if not isinstance(manifest, dict) or manifest.get("schema") != BUNDLE_SCHEMA:
         raise BundleError(f"{mpath}: not a {BUNDLE_SCHEMA} manifest")
-    if manifest.get("version") != BUNDLE_VERSION:
-        raise BundleError(f"{mpath}: unsupported bundle version {manifest.get('version')!r} "
-                          f"(this hexfault reads version {BUNDLE_VERSION})")
+    version = manifest.get("version")
+    if version not in READABLE_VERSIONS:
+        raise BundleError(f"{mpath}: unsupported bundle version {version!r} (this hexfault "
+                          f"reads versions {', '.join(map(str, READABLE_VERSIONS))})")
     required = ("classes", "theta", "feature_set", "feature_columns", "scaler",
                 "sample_interval_s", "files", "stage1", "stage2", "model_id", "n_features")
     missing = [k for k in required if k not in manifest]
@@ -271,8 +283,18 @@ def read_manifest(path: str | os.PathLike[str]) -> dict[str, Any]:
     if content_id != manifest["model_id"]:
         raise BundleError(f"{mpath}: content hash {content_id} does not match model_id "
                           f"{manifest['model_id']!r} (manifest edited or corrupted)")
+    interval = manifest["sample_interval_s"]
+    # Only version 2 may say "unknown" (null); version 1 always recorded a number.
+    if not (_positive_seconds(interval) or (interval is None and version >= 2)):
+        raise BundleError(f"{mpath}: sample_interval_s must be a positive number of seconds"
+                          f"{' or null' if version >= 2 else ''}, got {interval!r}")
     _check_feature_schema(Path(path), manifest)
     return manifest
+
+
+def _positive_seconds(value: Any) -> bool:
+    return (isinstance(value, (int, float)) and not isinstance(value, bool)
+            and math.isfinite(value) and value > 0)
 
 
 def _load_forest(path: Path, manifest: dict[str, Any], stage: str) -> CompactForest:
@@ -322,7 +344,9 @@ class _BundleMeta:
         self.theta = float(manifest["theta"])
         beta = manifest.get("beta")
         self.beta: float | None = None if beta is None else float(beta)
-        self.sample_interval_s = float(manifest["sample_interval_s"])
+        interval = manifest["sample_interval_s"]
+        # None: trained on rows of unknown interval (paper-format CSV without t).
+        self.sample_interval_s: float | None = None if interval is None else float(interval)
         self.n_features = int(manifest["n_features"])
         self.n_classes = int(self.classes.shape[0])
         if len(self.feature_columns) != self.n_features:

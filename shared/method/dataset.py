@@ -35,7 +35,10 @@ Two properties of real logs are *detected and reported*, never silently fixed:
   starts where row ``k``'s step ends (``X[k] + slop(x)[k] == X[k+1]``, likewise ``Z``). The
   result is :attr:`Dataset.in_time_order` plus a warning; ``sort=True`` sorts rows by
   ``(run, t)``, or without ``t`` recovers the order by chaining (:func:`chain_order`), and
-  logs it.
+  logs it. ``reorder=True`` (:func:`reorder`, ``--reorder``) always orders by chaining,
+  reports how many rows chained into how many chains (:class:`ChainReport`), and, when there
+  is no ``run`` column, makes the chains the runs, so the ``temporal`` and ``group`` protocols
+  can use them.
 """
 
 from __future__ import annotations
@@ -51,7 +54,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hexfault.errors import DataFormatError
+from hexfault.errors import ConfigError, DataFormatError
 from hexfault.features.paper import PAPER_COLUMNS, feature_columns, paper_plus_physics
 from hexfault.vocab import N_JOINTS
 
@@ -87,6 +90,7 @@ class Dataset:
         in_time_order: False when the rows were detected not to be in time order.
         boundary_lines: file lines of detected run-boundary rows still in the table.
         dropped_lines: file lines of rows dropped by ``drop_boundary``.
+        chain_report: what ``reorder`` found, when the rows were reordered by chaining.
     """
 
     labels: np.ndarray
@@ -100,6 +104,7 @@ class Dataset:
     in_time_order: bool = True
     boundary_lines: list[int] = field(default_factory=list)
     dropped_lines: list[int] = field(default_factory=list)
+    chain_report: ChainReport | None = None
 
     def __post_init__(self) -> None:
         self.labels = np.asarray(self.labels, dtype=np.int64)
@@ -260,14 +265,85 @@ def _order_problem(ds: Dataset) -> str | None:
     return None
 
 
-def chain_order(ds: Dataset) -> tuple[np.ndarray, int]:
-    """Recover time order without a ``t`` column by chaining rows; ``(order, n_chains)``.
+CHAIN_TOLERANCE = 0.05
+"""Chaining tolerance: a row's end must meet its successor's start within this fraction of the
+median step (``hypot(slop(x), slop(z))``)."""
+CHAIN_CLEAR_FACTOR = 10.0
+"""A link is made only when the runner-up start is at least this many times farther than the
+nearest one (or outside the tolerance); otherwise the link is ambiguous and is not guessed."""
 
-    Row ``k`` ends at ``(X + slop(x), Z - slop(z))``; its successor is the row (same run when
-    there is a run column) that starts there, within 5 % of the median step. Where two rows
-    claim one successor the closer wins. Chains are emitted whole, in order of their earliest
-    file row, so an already ordered file keeps its order. Rows whose successor is ambiguous or
-    missing end a chain; nothing is dropped.
+
+@dataclass(frozen=True)
+class ChainReport:
+    """What chaining rows by position found (:func:`reorder`, ``--reorder``).
+
+    Attributes:
+        n_rows: rows chained.
+        n_chains: chains found (a row with neither predecessor nor successor is a chain of 1).
+        n_links: successor links kept (``n_rows - n_chains``).
+        chained_rows: rows in chains of two or more rows.
+        single_rows: rows in chains of one row (nothing starts where they end, and they start
+            where nothing ends).
+        longest: rows in the longest chain.
+        ambiguous: rows with two starts near their end, neither clearly nearer (duplicated rows,
+            a robot standing still): not linked.
+        contested: rows that lost their successor to a nearer claimant: not linked.
+        boundary_cuts: links not made after a run-boundary row (step > ``boundary_k`` x the
+            median step: in a concatenated log that row differences into the next run).
+        cycles: chains that closed on themselves (only possible in damaged data); cut open.
+        runs_split: runs (of a ``run`` column) whose rows form more than one chain.
+        tolerance_m: the distance within which an end meets a start, m.
+        chains_are_runs: True when the chains became the ``run`` column (the file had none).
+    """
+
+    n_rows: int
+    n_chains: int
+    n_links: int
+    chained_rows: int
+    single_rows: int
+    longest: int
+    ambiguous: int
+    contested: int
+    boundary_cuts: int
+    cycles: int
+    runs_split: int
+    tolerance_m: float
+    chains_are_runs: bool = False
+
+    def summary(self) -> str:
+        """One line for people: how many rows chained into how many chains, and why not more."""
+        why = [
+            f"{v} {what}"
+            for v, what in (
+                (self.ambiguous, "ambiguous (two candidate successors)"),
+                (self.contested, "lost a successor to a nearer row"),
+                (self.boundary_cuts, "cut after run-boundary rows"),
+                (self.cycles, "cycles cut open"),
+                (self.runs_split, "runs split into several chains"),
+            )
+            if v
+        ]
+        return (
+            f"{self.chained_rows} of {self.n_rows} rows chained into "
+            f"{self.n_chains - self.single_rows} chains (longest {self.longest} rows), "
+            f"{self.single_rows} rows in no chain; {self.n_chains} chains in all"
+            f"{' used as runs' if self.chains_are_runs else ''}; tolerance "
+            f"{self.tolerance_m:.3g} m" + (f"; {', '.join(why)}" if why else "")
+        )
+
+    def as_dict(self) -> dict[str, object]:
+        """Plain-JSON form (for results.json and the bundle manifest)."""
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+
+def _chains(ds: Dataset, boundary_k: float) -> tuple[list[list[int]], dict[str, float]]:
+    """Chains of row indices (each in time order), in order of their earliest file row.
+
+    Row ``k`` ends at ``(X + slop(x), Z - slop(z))`` (:mod:`hexfault.features.paper`:
+    ``slop(x) = dX``, ``slop(z) = -dZ``); its successor is the row of the same run (when there
+    is a run column) that starts there, within :data:`CHAIN_TOLERANCE` of the median step, and
+    clearly nearer than any other (:data:`CHAIN_CLEAR_FACTOR`). Where two rows claim one
+    successor the nearer wins. No link is made after a run-boundary row.
     """
     from scipy.spatial import cKDTree
 
@@ -276,48 +352,128 @@ def chain_order(ds: Dataset) -> tuple[np.ndarray, int]:
     start = np.column_stack([p[:, 0], p[:, 2]])
     end = np.column_stack([p[:, 0] + p[:, 3], p[:, 2] - p[:, 8]])
     step = np.hypot(p[:, 3], p[:, 8])
-    tol = 0.05 * float(np.median(step)) + 1e-9
+    tol = CHAIN_TOLERANCE * float(np.median(step)) + 1e-9
     succ = np.full(n, -1, dtype=np.int64)
     best = np.full(n, np.inf)  # distance of the row currently claiming each successor
-    runs = ds.run_ids()
-    for idx in _group_slices(runs):
+    stats = {"ambiguous": 0, "contested": 0, "boundary_cuts": 0, "cycles": 0, "tol": tol}
+    boundary = boundary_mask(ds, boundary_k)
+    for idx in _group_slices(ds.run_ids()):
+        if idx.size < 2:
+            continue
         tree = cKDTree(start[idx])
-        bound = tol + 1e-9 * float(np.abs(end[idx]).max())  # float rounding of large X, Z
-        dist, j = tree.query(end[idx], k=2, distance_upper_bound=bound)
+        eps = 1e-9 * float(np.abs(end[idx]).max())  # float rounding of large X, Z
+        k = min(3, idx.size)
+        dist, j = tree.query(end[idx], k=k, distance_upper_bound=tol + eps)
         for a in range(idx.size):
-            for d, b in zip(dist[a], j[a], strict=True):
-                if not np.isfinite(d) or b == a:
-                    continue
-                src, dst = idx[a], idx[b]
-                if d < best[dst]:
-                    if best[dst] < np.inf:
-                        succ[succ == dst] = -1  # the previous, farther claimant loses it
-                    succ[src], best[dst] = dst, d
-                break
+            cand = [(float(d), int(b)) for d, b in zip(dist[a], j[a], strict=True)
+                    if np.isfinite(d) and b != a]
+            if not cand:
+                continue
+            src = idx[a]
+            if boundary[src]:
+                stats["boundary_cuts"] += 1
+                continue
+            d1, b1 = cand[0]
+            if len(cand) > 1 and not cand[1][0] > CHAIN_CLEAR_FACTOR * d1 + eps:
+                stats["ambiguous"] += 1
+                continue
+            dst = idx[b1]
+            if d1 < best[dst]:
+                if best[dst] < np.inf:
+                    succ[succ == dst] = -1  # the previous, farther claimant loses it
+                    stats["contested"] += 1
+                succ[src], best[dst] = dst, d1
+            else:
+                stats["contested"] += 1
     has_pred = np.zeros(n, dtype=bool)
     has_pred[succ[succ >= 0]] = True
-    order: list[int] = []
     seen = np.zeros(n, dtype=bool)
-    heads = [i for i in range(n) if not has_pred[i]]
-    n_chains = 0
-    for head in heads + list(range(n)):  # the second pass picks up pure cycles, if any
-        if seen[head]:
-            continue
-        n_chains += 1
-        k = head
-        while k >= 0 and not seen[k]:
-            seen[k] = True
-            order.append(k)
-            k = int(succ[k])
-    # Chains in order of their earliest file row keep an ordered file unchanged.
     chains: list[list[int]] = []
-    for k in order:
-        if not chains or k != int(succ[chains[-1][-1]]):
-            chains.append([k])
-        else:
-            chains[-1].append(k)
+    heads = [i for i in range(n) if not has_pred[i]]
+    for pass_no, candidates in enumerate((heads, range(n))):
+        for head in candidates:
+            if seen[head]:
+                continue
+            if pass_no == 1:
+                stats["cycles"] += 1  # every row has a predecessor: a closed loop
+            chain = []
+            k2 = int(head)
+            while k2 >= 0 and not seen[k2]:
+                seen[k2] = True
+                chain.append(k2)
+                k2 = int(succ[k2])
+            chains.append(chain)
+    # Chains in order of their earliest file row keep an ordered file unchanged.
     chains.sort(key=min)
+    return chains, stats
+
+
+def chain_order(ds: Dataset, boundary_k: float = DEFAULT_BOUNDARY_K) -> tuple[np.ndarray, int]:
+    """Recover time order without a ``t`` column by chaining rows; ``(order, n_chains)``.
+
+    The rule is :func:`reorder`'s. Chains are emitted whole, in order of their earliest file
+    row, so an already ordered file keeps its order; rows that do not chain end a chain;
+    nothing is dropped.
+    """
+    chains, _ = _chains(ds, boundary_k)
     return np.array([k for c in chains for k in c], dtype=np.int64), len(chains)
+
+
+def _reorder(ds: Dataset, boundary_k: float = DEFAULT_BOUNDARY_K) -> tuple[Dataset, ChainReport]:
+    """Put shuffled rows back in time order by chaining positions; ``(dataset, report)``.
+
+    Since ``slop(x) = dX`` and ``slop(z) = -dZ`` (per sample), row ``k`` ends where row
+    ``k + 1`` starts: ``X[k] + slop(x)[k] = X[k+1]`` and ``Z[k] - slop(z)[k] = Z[k+1]``. Rows
+    are linked that way (rule in :func:`_chains`; ``t`` is not used), and the chains are laid
+    out one after the other, each in time order. When the file has no ``run`` column, the
+    chains become the runs (ids 0, 1, ... in output order), so the ``temporal`` and ``group``
+    protocols work on them; with a ``run`` column rows chain only within their run and the
+    runs are kept. Nothing is dropped or guessed: an ambiguous or broken link ends a chain,
+    and the report counts why.
+    """
+    if len(ds) == 0:
+        raise DataFormatError(f"{ds.source}: no rows to reorder")
+    chains, stats = _chains(ds, boundary_k)
+    order = np.array([k for c in chains for k in c], dtype=np.int64)
+    out = ds.subset(order)
+    out.sha256, out.source = ds.sha256, ds.source
+    out.boundary_lines, out.dropped_lines = list(ds.boundary_lines), list(ds.dropped_lines)
+    chains_are_runs = ds.run is None
+    runs_split = 0
+    if chains_are_runs:
+        out.run = np.concatenate(
+            [np.full(len(c), i, dtype=np.int64) for i, c in enumerate(chains)]
+        )
+    else:
+        run = ds.run_ids()
+        per_run: dict[object, int] = {}
+        for c in chains:
+            per_run[run[c[0]].item()] = per_run.get(run[c[0]].item(), 0) + 1
+        runs_split = sum(1 for v in per_run.values() if v > 1)
+    # Without t, each chain is in time order by construction: with chains as runs that is the
+    # whole check; with a run column, runs split into several chains may still fail it.
+    out.in_time_order = (ds.t is None and chains_are_runs) or _order_problem(out) is None
+    lengths = np.array([len(c) for c in chains])
+    report = ChainReport(
+        n_rows=len(ds),
+        n_chains=len(chains),
+        n_links=len(ds) - len(chains),
+        chained_rows=int(lengths[lengths > 1].sum()),
+        single_rows=int(np.count_nonzero(lengths == 1)),
+        longest=int(lengths.max()),
+        ambiguous=int(stats["ambiguous"]),
+        contested=int(stats["contested"]),
+        boundary_cuts=int(stats["boundary_cuts"]),
+        cycles=int(stats["cycles"]),
+        runs_split=runs_split,
+        tolerance_m=float(stats["tol"]),
+        chains_are_runs=chains_are_runs,
+    )
+    log.info("%s: reordered by chaining: %s", ds.source, report.summary())
+    return out, report
+
+
+reorder = _reorder  # public name; load_csv's ``reorder`` flag shadows it inside load_csv
 
 
 def load_csv(
@@ -326,6 +482,7 @@ def load_csv(
     drop_boundary: bool = False,
     boundary_k: float = DEFAULT_BOUNDARY_K,
     sort: bool = False,
+    reorder: bool = False,
 ) -> Dataset:
     """Load and validate a CSV in the paper's format.
 
@@ -335,10 +492,16 @@ def load_csv(
         boundary_k: the boundary rule's multiple of the per-run median step.
         sort: sort rows by ``(run, t)``, or by chaining positions when there is no ``t``
             (:func:`chain_order`); logged.
+        reorder: put rows in time order by chaining positions (:func:`reorder`, whatever the
+            ``t`` column says); without a ``run`` column the chains become the runs. The
+            report is in :attr:`Dataset.chain_report` and logged.
 
     Raises:
         DataFormatError: on any format problem, naming the file line.
+        ConfigError: ``sort`` and ``reorder`` both asked for.
     """
+    if sort and reorder:
+        raise ConfigError("sort and reorder are two ways to order rows: choose one")
     path = Path(path)
     try:
         raw = path.read_bytes()
@@ -358,7 +521,9 @@ def load_csv(
             path,
             int(ds.lines[-1]),
         )
-    return _postprocess(ds, drop_boundary=drop_boundary, boundary_k=boundary_k, sort=sort)
+    return _postprocess(
+        ds, drop_boundary=drop_boundary, boundary_k=boundary_k, sort=sort, reorder=reorder
+    )
 
 
 def _parse(text: str, source: str) -> Dataset:
@@ -441,11 +606,16 @@ def _parse(text: str, source: str) -> Dataset:
     )
 
 
-def _postprocess(ds: Dataset, *, drop_boundary: bool, boundary_k: float, sort: bool) -> Dataset:
+def _postprocess(
+    ds: Dataset, *, drop_boundary: bool, boundary_k: float, sort: bool, reorder: bool = False
+) -> Dataset:
     if len(ds) == 0:
         raise DataFormatError(f"{ds.source}: no data rows")
     assert ds.lines is not None
-    if sort:
+    report = None
+    if reorder:
+        ds, report = _reorder(ds, boundary_k)  # logs its report
+    elif sort:
         if ds.t is not None:
             order = np.lexsort((ds.t, ds.run_ids()))
             how = "(run, t)"
@@ -457,12 +627,14 @@ def _postprocess(ds: Dataset, *, drop_boundary: bool, boundary_k: float, sort: b
         digest, src = ds.sha256, ds.source
         ds = ds.subset(order)
         ds.sha256, ds.source = digest, src
-    problem = _order_problem(ds)
+    problem = None if report is not None and ds.in_time_order else _order_problem(ds)
     ds.in_time_order = problem is None
+    ds.chain_report = report
     if problem:
         log.warning(
             "%s: rows are not in time order: %s. The random and group protocols are "
-            "unaffected; the temporal protocol needs a t column (then it orders by t).",
+            "unaffected; the temporal protocol needs a t column (then it orders by t) or "
+            "--reorder (chains rows by position).",
             ds.source,
             problem,
         )
@@ -480,6 +652,7 @@ def _postprocess(ds: Dataset, *, drop_boundary: bool, boundary_k: float, sort: b
         digest, src, order_ok = ds.sha256, ds.source, ds.in_time_order
         ds = ds.subset(np.nonzero(keep)[0])
         ds.sha256, ds.source, ds.in_time_order = digest, src, order_ok
+        ds.chain_report = report
         ds.dropped_lines = lines
     elif lines:
         ds.boundary_lines = lines

@@ -171,7 +171,7 @@ def test_tampered_or_unknown_bundles_refused(saved: Path, tmp_path: Path) -> Non
     with pytest.raises(BundleError, match="model_id"):
         load_stage1(b)
     _edit_manifest(b, version=BUNDLE_VERSION + 1)
-    with pytest.raises(BundleError, match="unsupported bundle version 2"):
+    with pytest.raises(BundleError, match=f"unsupported bundle version {BUNDLE_VERSION + 1}"):
         load_bundle(b)
     _edit_manifest(b, schema="other", version=BUNDLE_VERSION)
     with pytest.raises(BundleError, match="not a hexfault-bundle"):
@@ -379,3 +379,30 @@ print("ok", d.label, label)
                          timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.startswith("ok")
+
+
+def test_unknown_sample_interval_recorded_and_older_bundles_still_load(
+    pipeline, saved: Path, tmp_path: Path
+) -> None:
+    unknown = save_bundle(tmp_path / "unknown", pipeline, feature_set="test",
+                          feature_columns=COLUMNS, sample_interval_s=None,
+                          train_data_sha256="0", metrics={})
+    m = json.loads((unknown / "manifest.json").read_text())
+    assert m["version"] == BUNDLE_VERSION == 2 and m["sample_interval_s"] is None
+    b = load_bundle(unknown)
+    assert b.sample_interval_s is None and load_stage1(unknown).sample_interval_s is None
+    x = np.random.default_rng(0).normal(size=(5, 6))
+    assert b.predict(x)[0].shape == (5,)  # predicting needs no interval
+    # A version 1 bundle (written before "unknown" existed) still loads, with its number ...
+    old = _copy(saved, tmp_path)
+    m1 = json.loads((old / "manifest.json").read_text())
+    m1["version"] = 1
+    m1["model_id"] = bundle_mod._content_id(m1)
+    (old / "manifest.json").write_text(json.dumps(m1))
+    assert load_bundle(old).sample_interval_s == 0.02
+    # ... but version 1 never said "unknown": a null there is a damaged manifest.
+    m1["sample_interval_s"] = None
+    m1["model_id"] = bundle_mod._content_id(m1)
+    (old / "manifest.json").write_text(json.dumps(m1))
+    with pytest.raises(BundleError, match="sample_interval_s must be a positive number"):
+        load_bundle(old)
