@@ -35,7 +35,8 @@ def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--feature-set", choices=FEATURE_SETS, default=None,
                         help="feature set (default: the model's, else paper)")
     parser.add_argument("--sample-interval", type=float, default=None, metavar="S",
-                        help="sample interval, s (default: the model's, else 1.0)")
+                        help="sample interval, s (default: the model's, else 1.0); required "
+                        "with a model trained on rows of unknown interval (a CSV without t)")
     parser.add_argument("--rate", type=float, default=DEFAULT_RATE_HZ, metavar="HZ",
                         help=f"feature vectors per second per robot (default {DEFAULT_RATE_HZ})")
     parser.add_argument("--window", type=float, default=None, metavar="S",
@@ -57,10 +58,22 @@ def config_from_args(
     """Merge ``--config`` into the flags and build a :class:`FeaturizerConfig`."""
     zconf.apply_config_file(args, parser)
     feature_set, interval = args.feature_set, args.sample_interval
+    if interval is not None and not interval > 0:
+        raise ConfigError(f"--sample-interval must be > 0 s, got {interval}")
     if args.model:
         manifest = read_manifest(args.model)
         feature_set = feature_set or str(manifest["feature_set"])
-        interval = interval or float(manifest["sample_interval_s"])
+        if interval is None:
+            recorded = manifest["sample_interval_s"]
+            if recorded is None:
+                # The slopes are per-sample differences: the wrong interval gives the model
+                # features on another scale, so refuse rather than assume 1 s.
+                raise ConfigError(
+                    f"model {args.model} records its sample interval as unknown (it was "
+                    "trained on rows without a t column): pass --sample-interval S, the "
+                    "seconds between the rows it was trained on"
+                )
+            interval = float(recorded)
         if feature_set != manifest["feature_set"]:
             raise ConfigError(f"--feature-set {feature_set} but the model uses "
                               f"{manifest['feature_set']}")
