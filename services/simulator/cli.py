@@ -14,21 +14,58 @@ from hexfault.errors import ConfigError
 
 if TYPE_CHECKING:  # the config imports MuJoCo; `hexfault up` and --help must not pay for it
     from hexfault.simulator.config import SimConfig
+    from hexfault.simulator.sim import FaultSpec
 
 log = logging.getLogger("hexfault.simulator")
 
-_FAULT_RE = re.compile(r"^\s*(\d+)\s*(?:@\s*([0-9]*\.?[0-9]+)\s*s?)?\s*$")
+_FAULT_RE = re.compile(
+    r"^\s*(\d+)\s*(?:\+\s*(\d+)\s*)?(?:@\s*([0-9]*\.?[0-9]+)\s*s?)?\s*$"
+)
+FAULT_MODE_CHOICES: tuple[str, ...] = ("locked", "passive", "weak", "double", "short-tibia")
+"""``--fault-mode`` values (the same as :data:`hexfault.simulator.sim.FAULT_MODES`, kept here so
+``--help`` does not import MuJoCo; a test checks they agree)."""
+UNSEEN = "unseen"
+"""``--fault-modes unseen``: every mode but the paper's ``locked``."""
 
 
-def parse_fault(text: str) -> tuple[int, float]:
-    """``"7@5s"`` -> (joint 7, onset 5.0 s); ``"7"`` -> onset 0 (faulty from the start)."""
+def parse_fault(text: str) -> tuple[tuple[int, ...], float]:
+    """``"7@5s"`` -> ((7,), 5.0 s); ``"3+9@10s"`` -> ((3, 9), 10.0 s), two joints at once;
+    ``"7"`` -> onset 0 (faulty from the start)."""
     m = _FAULT_RE.match(text)
     if not m:
-        raise ConfigError(f"--fault must look like J@Ts (e.g. 7@5s) or J, got {text!r}")
-    joint = int(m.group(1))
-    if not 0 <= joint <= 17:
-        raise ConfigError(f"--fault joint must be 0..17, got {joint}")
-    return joint, float(m.group(2)) if m.group(2) else 0.0
+        raise ConfigError(
+            f"--fault must look like J@Ts (e.g. 7@5s), J1+J2@Ts (two joints, e.g. 3+9@10s) or "
+            f"J, got {text!r}"
+        )
+    joints = tuple(int(g) for g in m.group(1, 2) if g is not None)
+    for joint in joints:
+        if not 0 <= joint <= 17:
+            raise ConfigError(f"--fault joint must be 0..17, got {joint}")
+    if len(joints) == 2 and joints[0] == joints[1]:
+        raise ConfigError(f"--fault {text!r} names joint {joints[0]} twice")
+    return joints, float(m.group(3)) if m.group(3) else 0.0
+
+
+def fault_spec(text: str, mode: str) -> FaultSpec:
+    """The :class:`~hexfault.simulator.sim.FaultSpec` of ``--fault TEXT --fault-mode MODE``.
+
+    Two joints (``3+9@10s``) are the ``double`` mode (both locked); ``--fault-mode double``
+    needs them, every other mode takes one joint.
+    """
+    from hexfault.simulator.sim import DOUBLE, FaultSpec
+
+    joints, onset = parse_fault(text)
+    if len(joints) == 2:
+        if mode not in ("locked", DOUBLE):
+            raise ConfigError(
+                f"--fault {text} names two joints: that is the double mode (both locked), "
+                f"not --fault-mode {mode}"
+            )
+        return FaultSpec(joints[0], onset, DOUBLE, second_joint=joints[1])
+    if mode == DOUBLE:
+        raise ConfigError(f"--fault-mode double needs two joints, e.g. --fault "
+                          f"{joints[0]}+{(joints[0] + 6) % 18}@{onset:g}s")
+    return FaultSpec(joints[0], onset, mode)
 
 
 def _positive(kind: type) -> object:
@@ -45,13 +82,14 @@ def _positive(kind: type) -> object:
 
 
 def _modes(text: str) -> tuple[str, ...]:
-    from hexfault.simulator.sim import FAULT_MODES
-
+    if text.strip() == UNSEEN:
+        return tuple(m for m in FAULT_MODE_CHOICES if m != "locked")
     modes = tuple(m.strip() for m in text.split(",") if m.strip())
-    bad = [m for m in modes if m not in FAULT_MODES]
-    if not modes or bad:
+    bad = [m for m in modes if m not in FAULT_MODE_CHOICES]
+    if not modes or bad or len(set(modes)) != len(modes):
         raise argparse.ArgumentTypeError(
-            f"fault modes must be a comma list of {', '.join(FAULT_MODES)}, got {text!r}"
+            f"fault modes must be a comma list of distinct {', '.join(FAULT_MODE_CHOICES)} "
+            f"(or {UNSEEN}), got {text!r}"
         )
     return modes
 
@@ -70,7 +108,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "gait, near-perfect sensors, one run per class. --preset realistic: random heading, "
             "gait frequency/stride +-20%, rough terrain in 35% of runs, payload, friction, "
             "sensor noise 5 mm / 0.5 deg, mid-walk onset. Same --seed, same file, byte for "
-            "byte, whatever --jobs is."
+            "byte, whatever --jobs is. --fault-modes cycles each class's runs through the given "
+            "modes (each run's mode is in fault_mode, its joints and legs in fault_joints and "
+            "fault_legs); --fault-modes unseen --no-healthy writes a set of only the faults a "
+            "locked-trained model never saw, for open-set evaluation."
         ),
     )
     p.add_argument("--out", required=True, help="output CSV path")
@@ -95,8 +136,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--fault-modes",
         type=_modes,
         default=("locked",),
-        help="comma list of locked,passive,weak drawn per run (default locked, the paper's)",
+        help="comma list of locked,passive,weak,double,short-tibia, cycled over each class's "
+        "runs (default locked, the paper's); 'unseen' = passive,weak,double,short-tibia. "
+        "double: the class's joint and a second one drawn from the seed, both locked; "
+        "short-tibia: the class's leg gets a tibia half as long (Label = that leg's tibia)",
     )
+    p.add_argument(
+        "--no-healthy", action="store_true",
+        help="leave out the healthy runs (class -1): 18 classes, e.g. for an unseen-mode set",
+    )  # fmt: skip
     p.add_argument("--jobs", type=_positive(int), default=2, help="worker processes (default 2)")
     p.add_argument(
         "--raw", default=None, help="also save full-rate telemetry of every run to this .npz"
@@ -121,10 +169,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     s.add_argument("--tlog", default=None, help="also write the packets to this .tlog")
     s.add_argument("--truth", default=None, help="write ground truth to this .jsonl")
     s.add_argument("--rate", type=_positive(float), default=50.0, help="telemetry Hz (default 50)")
-    s.add_argument("--fault", default=None, help="J@Ts: joint J (0..17) fails at T s (J: from 0)")
     s.add_argument(
-        "--fault-mode", choices=["locked", "passive", "weak"], default="locked",
-        help="fault kind (default locked, the paper's)",
+        "--fault", default=None, metavar="J@Ts",
+        help="J@Ts: joint J (0..17) fails at T s (J alone: from 0); J1+J2@Ts: two joints "
+        "locked at once (the double mode)",
+    )  # fmt: skip
+    s.add_argument(
+        "--fault-mode", choices=FAULT_MODE_CHOICES, default="locked",
+        help="fault kind (default locked, the paper's): passive (no torque), weak (a quarter "
+        "of the gain), double (two joints locked; given by J1+J2), short-tibia (J must be a "
+        "tibia: 2, 5, 8, 11, 14, 17; that leg's tibia is halved at T)",
     )  # fmt: skip
     s.add_argument(
         "--speed",
@@ -166,10 +220,19 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         jobs=args.jobs,
         progress=not args.no_progress,
         raw_out=args.raw,
+        healthy=not args.no_healthy,
     )
     path = write_csv(args.out, ds)
-    log.info("wrote %d rows (%d runs x 19 classes) to %s", ds.n, rpc, path)
-    print(f"{path}: {ds.n} rows, {rpc * 19} runs, preset {args.preset}, seed {args.seed}")
+    n_classes = 18 if args.no_healthy else 19
+    run_modes = {}
+    for r, mode in zip(ds.run.tolist(), ds.extra["fault_mode"].tolist(), strict=True):
+        run_modes[r] = mode
+    modes = list(run_modes.values())
+    counts = ", ".join(f"{m} {modes.count(m)}" for m in ("none", *args.fault_modes)
+                       if m in modes)
+    log.info("wrote %d rows (%d runs x %d classes) to %s", ds.n, rpc, n_classes, path)
+    print(f"{path}: {ds.n} rows, {rpc * n_classes} runs ({counts}), preset {args.preset}, "
+          f"seed {args.seed}")
     return 0
 
 
@@ -177,14 +240,12 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
     """Build the :class:`~hexfault.simulator.config.SimConfig` of ``hexfault sim``."""
     from hexfault.simulator.config import LiveSimConfig, SimConfig
     from hexfault.simulator.presets import run_config
-    from hexfault.simulator.sim import FaultSpec
 
     fault = None
     label = -1
     if args.fault is not None:
-        joint, onset = parse_fault(args.fault)
-        fault = FaultSpec(joint, onset, args.fault_mode)
-        label = joint
+        fault = fault_spec(args.fault, args.fault_mode)
+        label = fault.joint
     run = run_config(args.preset, label, 0, args.seed, args.duration or 60.0)
     run = replace(run, fault=fault, terrain=args.terrain)
     live = LiveSimConfig(

@@ -6,11 +6,16 @@ featurizer runs, for the paper features and the extended ones. A row exists at `
 sample_interval_s`` once both are computable (the extended window needs two gait cycles, so the
 first rows of a run start after about 2-3 s). Columns::
 
-    Label, X..slop(z) (paper), run, t, fault_mode, onset, <EXTENDED_COLUMNS>
+    Label, X..slop(z) (paper), run, t, fault_mode, onset, fault_joints, fault_legs,
+    <EXTENDED_COLUMNS>
 
-``Label`` is the ground truth at ``t`` (-1 before onset); ``fault_mode`` is the run's fault
-(``none`` for healthy runs) and ``onset`` its onset time (s; NaN for healthy runs). These three
-are ground truth for evaluation, not features.
+``Label`` is the class at ``t`` (-1 before onset, else the paper's class: the faulty joint; for
+the two modes that are not one joint it is the nearest class: the first joint of a ``double``
+fault, the leg's tibia joint for ``short-tibia``); ``fault_mode`` is the run's fault (``none``
+for healthy runs), ``onset`` its onset time (s; NaN for healthy runs), ``fault_joints`` the
+joints it is on (``"7"``, ``"3+9"``; ``none`` for healthy runs) and ``fault_legs`` their legs
+(``"2"``, ``"1+3"``; ``none``). These are ground truth for evaluation, never features; for the
+modes a model never saw, ``fault_mode``, ``fault_joints`` and ``fault_legs`` are the truth.
 
 Runs are simulated in ``jobs`` worker processes (spawned, so a parent with threads is safe) and
 assembled in run order, so the output does not depend on ``jobs``.
@@ -34,8 +39,18 @@ from hexfault.method.dataset import Dataset
 from hexfault.progress import Progress
 from hexfault.simulator.presets import RunSpec, run_specs
 from hexfault.simulator.sim import Telemetry, simulate_run
+from hexfault.vocab import N_JOINTS
 
 log = logging.getLogger("hexfault.simulator.dataset")
+
+
+NO_FAULT = "none"
+"""``fault_mode``, ``fault_joints`` and ``fault_legs`` of a healthy run."""
+
+
+def join_ids(ids: Sequence[int]) -> str:
+    """Joints or legs as ground truth text: ``(3, 9)`` -> ``"3+9"``, ``(7,)`` -> ``"7"``."""
+    return "+".join(str(int(i)) for i in ids)
 
 
 def telemetry_block(tel: Telemetry) -> np.ndarray:
@@ -62,6 +77,8 @@ class RunRows:
     t: np.ndarray
     fault_mode: str
     onset: float
+    fault_joints: str = "none"
+    fault_legs: str = "none"
     raw_block: np.ndarray | None = None
     raw_label: np.ndarray | None = None
 
@@ -83,6 +100,8 @@ def _run_rows(args: tuple[RunSpec, float, bool]) -> RunRows:
         t=common,
         fault_mode="none" if fault is None else fault.mode,
         onset=float("nan") if fault is None else fault.onset_s,
+        fault_joints=NO_FAULT if fault is None else join_ids(fault.joints),
+        fault_legs=NO_FAULT if fault is None else join_ids(fault.legs),
         raw_block=block if keep_raw else None,
         raw_label=tel.label if keep_raw else None,
     )
@@ -129,6 +148,11 @@ def rows_to_dataset(results: Sequence[RunRows], source: str = "<simulator>") -> 
         ).astype(str),
         "onset": np.concatenate([np.full(n, r.onset) for r, n in zip(results, n_per, strict=True)]),
     }
+    for name in ("fault_joints", "fault_legs"):
+        extra[name] = np.concatenate(
+            [np.full(n, getattr(r, name), dtype=object) for r, n in zip(results, n_per,
+                                                                        strict=True)]
+        ).astype(str)
     for j, name in enumerate(EXTENDED_COLUMNS):
         extra[name] = ext[:, j]
     return Dataset(
@@ -153,16 +177,22 @@ def simulate_dataset(
     jobs: int = 2,
     progress: bool = True,
     raw_out: str | Path | None = None,
+    healthy: bool = True,
 ) -> Dataset:
     """Simulate a whole data set (19 classes x ``runs_per_class`` runs) and return it.
 
-    Same arguments -> the same data, whatever ``jobs`` is. ``raw_out`` saves the full-rate
-    telemetry of every run to an ``.npz`` (``run<id>_block`` in
-    :data:`hexfault.features.extended.BLOCK_FIELDS` order and ``run<id>_label``).
+    Same arguments -> the same data, whatever ``jobs`` is. ``fault_modes`` cycle with the run
+    (:mod:`hexfault.simulator.presets`); ``fault_modes=UNSEEN_FAULT_MODES, healthy=False``
+    gives a set of only the modes a ``locked``-trained model never saw (open-set evaluation;
+    ``hexfault simulate --fault-modes unseen --no-healthy``). ``healthy=False`` leaves out
+    the healthy class (18 classes). ``raw_out`` saves the full-rate telemetry of every run to
+    an ``.npz`` (``run<id>_block`` in :data:`hexfault.features.extended.BLOCK_FIELDS` order
+    and ``run<id>_label``). Run ids are the same with or without the healthy runs.
     """
     if not (sample_interval_s > 0):
         raise ConfigError(f"sample interval must be > 0 s, got {sample_interval_s}")
-    specs = run_specs(preset, runs_per_class, duration_s, seed, fault_modes)
+    labels = tuple(range(-1 if healthy else 0, N_JOINTS))
+    specs = run_specs(preset, runs_per_class, duration_s, seed, tuple(fault_modes), labels)
     jobs = max(1, min(jobs, os.cpu_count() or 1, len(specs)))
     results = simulate_runs(
         specs, sample_interval_s, jobs=jobs, progress=progress, keep_raw=raw_out is not None
@@ -175,4 +205,5 @@ def simulate_dataset(
             arrays[f"run{r.run_id}_label"] = r.raw_label
         Path(raw_out).parent.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(raw_out, **arrays)
-    return rows_to_dataset(results, source=f"simulator preset={preset} seed={seed}")
+    modes = "" if tuple(fault_modes) == ("locked",) else f" fault_modes={'+'.join(fault_modes)}"
+    return rows_to_dataset(results, source=f"simulator preset={preset} seed={seed}{modes}")

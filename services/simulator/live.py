@@ -43,10 +43,15 @@ class TruthRecord:
     Attributes:
         robot: robot id.
         t: telemetry time, s.
-        label: -1 healthy, else the faulty joint 0..17.
-        fault_mode: ``none``, ``locked``, ``passive`` or ``weak`` (the configured fault, also
-            before its onset).
+        label: -1 healthy, else the faulty joint 0..17 (for ``double`` the first of its two
+            joints, for ``short-tibia`` the leg's tibia joint: the nearest of the 19 classes).
+        fault_mode: ``none`` or a mode of :data:`hexfault.simulator.sim.FAULT_MODES`
+            (``locked``, ``passive``, ``weak``, ``double``, ``short-tibia``): the configured
+            fault, also before its onset.
         onset: the fault's onset time, s (``None`` for a healthy run).
+        fault_joints: the joints the fault is on, ``"7"`` or ``"3+9"`` (``none`` for a healthy
+            run); in the JSON lines of ``--truth``, not (yet) in the ``hexfault/truth/v1``
+            payload, which has no such field.
     """
 
     robot: str
@@ -54,6 +59,7 @@ class TruthRecord:
     label: int
     fault_mode: str
     onset: float | None
+    fault_joints: str = "none"
 
     def to_json(self) -> str:
         """One JSON object (no NaN: a missing onset is ``null``)."""
@@ -132,6 +138,7 @@ def run_live(
     fault = run.fault
     mode = "none" if fault is None else fault.mode
     onset = None if fault is None else fault.onset_s
+    joints = "none" if fault is None else "+".join(str(j) for j in fault.joints)
     stats = LiveStats()
     last_label: int | None = None
     next_truth_s = 0.0
@@ -169,7 +176,7 @@ def run_live(
             heartbeat()
             next_hb_s += 1.0
         if truth_sink is not None and (label != last_label or t >= next_truth_s - 1e-9):
-            truth_sink(TruthRecord(config.robot, t, label, mode, onset))
+            truth_sink(TruthRecord(config.robot, t, label, mode, onset, joints))
             last_label = label
             while next_truth_s <= t + 1e-9:
                 next_truth_s += 1.0

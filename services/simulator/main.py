@@ -25,7 +25,8 @@ def main(config: SimConfig) -> int:
     try:
         with MavlinkSender(config.mavlink, config.system_id, config.tlog,
                            baud=config.baud) as sender:
-            what = "none" if fault is None else f"{fault.mode} joint {fault.joint}@{fault.onset_s}s"
+            what = ("none" if fault is None else
+                    f"{fault.mode} joint {'+'.join(map(str, fault.joints))}@{fault.onset_s}s")
             log.info(
                 "robot %s (system %d): %s at %g Hz, speed %g, fault %s",
                 cfg.robot, config.system_id, config.mavlink or "-", cfg.rate_hz, cfg.speed, what,

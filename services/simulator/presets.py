@@ -22,6 +22,12 @@ velocity / rate noise        sigma 0.01 m/s, 0.01 rad/s
 fault onset                  U(0.2, 0.6) x run duration (mid-walk)
 ============================ ====================================================
 
+Fault modes: with several ``fault_modes``, run ``index`` of class ``label`` gets
+``fault_modes[(label + 1 + index) % len(fault_modes)]``, so every class cycles through the
+modes and each mode gets (nearly) the same number of runs. A ``double`` run locks the class's
+joint and a second joint drawn uniformly from the other 17; a ``short-tibia`` run shortens the
+tibia of the class's leg (its fault joint, and ``Label``, is that leg's tibia joint).
+
 Every axis varies at least as much as the required minimum (none is narrower), plus a random
 start point and start phase. Turning rate and body height stay nominal.
 
@@ -38,7 +44,16 @@ import numpy as np
 
 from hexfault.errors import ConfigError
 from hexfault.simulator.gait import GaitParams
-from hexfault.simulator.sim import FAULT_MODES, FaultSpec, NoiseParams, RunConfig
+from hexfault.simulator.sim import (
+    DOUBLE,
+    FAULT_MODES,
+    SHORT_TIBIA,
+    TIBIA_SEGMENT,
+    FaultSpec,
+    NoiseParams,
+    RunConfig,
+)
+from hexfault.vocab import N_JOINTS
 
 PRESETS: tuple[str, ...] = ("paper", "realistic")
 NOMINAL = GaitParams()
@@ -67,20 +82,21 @@ def run_config(
 ) -> RunConfig:
     """The config of run ``index`` of class ``label`` (-1 healthy, 0..17) under ``preset``.
 
-    ``onset_s`` overrides the preset's onset (s); ``fault_modes`` are drawn uniformly.
+    ``onset_s`` overrides the preset's onset (s); the fault mode cycles through
+    ``fault_modes`` with the run (module docstring).
     """
     if preset not in PRESETS:
         raise ConfigError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
+    if not fault_modes:
+        raise ConfigError("need at least one fault mode")
     for mode in fault_modes:
         if mode not in FAULT_MODES:
             raise ConfigError(f"unknown fault mode {mode!r}; choose from {', '.join(FAULT_MODES)}")
     ss = np.random.SeedSequence([int(seed), label + 1, int(index)])
     run_seed = int(ss.generate_state(1)[0])
     rng = np.random.default_rng(ss)
+    mode = fault_modes[(label + 1 + int(index)) % len(fault_modes)]
     if preset == "paper":
-        fault = None
-        if label >= 0:
-            fault = FaultSpec(label, 0.0 if onset_s is None else onset_s, fault_modes[0])
         return RunConfig(
             seed=run_seed,
             noise=NoiseParams(
@@ -89,7 +105,7 @@ def run_config(
                 attitude_rad=math.radians(0.1),
                 rate_radps=0.005,
             ),
-            fault=fault,
+            fault=_fault(label, 0.0 if onset_s is None else onset_s, mode, rng),
         )
     # Draw order is part of the data set's definition: changing it changes every run.
     gait = replace(
@@ -115,8 +131,7 @@ def run_config(
     bump = rng.uniform(0.02, 0.03)
     phase0 = rng.random()
     onset = rng.uniform(0.2, 0.6) * duration_s if onset_s is None else onset_s
-    mode = fault_modes[int(rng.integers(len(fault_modes)))]
-    fault = FaultSpec(label, float(onset), mode) if label >= 0 else None
+    fault = _fault(label, float(onset), mode, rng)
     return RunConfig(
         seed=run_seed,
         gait=gait,
@@ -130,6 +145,23 @@ def run_config(
         noise=noise,
         fault=fault,
     )
+
+
+def _fault(label: int, onset_s: float, mode: str, rng: np.random.Generator) -> FaultSpec | None:
+    """The fault of a run of class ``label`` in ``mode`` (None for a healthy run).
+
+    Only a ``double`` run draws from ``rng`` (after every other draw of the run, so the walk
+    is the same whatever the mode).
+    """
+    if label < 0:
+        return None
+    if mode == DOUBLE:
+        second = int(rng.integers(N_JOINTS - 1))
+        second += second >= label  # uniform over the other 17 joints
+        return FaultSpec(label, onset_s, mode, second_joint=second)
+    if mode == SHORT_TIBIA:
+        return FaultSpec(3 * (label // 3) + TIBIA_SEGMENT, onset_s, mode)
+    return FaultSpec(label, onset_s, mode)
 
 
 def run_specs(

@@ -29,25 +29,42 @@ from hexfault.vocab import HEALTHY, N_JOINTS
 MODEL_PATH = Path(__file__).with_name("hexapod.xml")
 PHYSICS_DT_S = 0.002
 CONTROL_STEPS = 5
-FAULT_MODES: tuple[str, ...] = ("locked", "passive", "weak")
+FAULT_MODES: tuple[str, ...] = ("locked", "passive", "weak", "double", "short-tibia")
+"""Every fault the simulator can inject (see :class:`FaultSpec`)."""
+TRAINED_FAULT_MODE = "locked"
+"""The paper's fault (a paused motor): the one the 19 classes are defined on."""
+UNSEEN_FAULT_MODES: tuple[str, ...] = ("passive", "weak", "double", "short-tibia")
+"""The modes a model trained on ``locked`` faults never saw: for open-set evaluation."""
+DOUBLE = "double"
+SHORT_TIBIA = "short-tibia"
+TIBIA_SEGMENT = 2
 
 
 @dataclass(frozen=True)
 class FaultSpec:
-    """One injected joint fault.
+    """One injected fault.
 
     Attributes:
-        joint: 0..17 (joint ``j`` = leg ``j // 3``, segment ``j % 3``).
+        joint: 0..17 (joint ``j`` = leg ``j // 3``, segment ``j % 3``); for ``short-tibia``
+            the tibia joint of the leg whose tibia is shortened (``j % 3 == 2``).
         onset_s: telemetry time of onset, s (0 = from the start, as in the paper's data).
         mode: ``locked`` (motor paused: the joint holds its angle at onset), ``passive`` (no
-            torque: it swings freely) or ``weak`` (gain scaled by ``strength``).
+            torque: it swings freely), ``weak`` (gain scaled by ``strength``), ``double``
+            (``joint`` and ``second_joint`` both locked at once) or ``short-tibia`` (the leg's
+            tibia link and foot are shortened to ``tibia_scale`` of their length; its motors
+            keep working).
         strength: gain fraction for ``weak`` (0..1).
+        second_joint: the other locked joint of ``double`` (0..17, not ``joint``); None for
+            every other mode.
+        tibia_scale: remaining tibia length for ``short-tibia``, as a fraction (0, 1).
     """
 
     joint: int
     onset_s: float = 0.0
     mode: str = "locked"
     strength: float = 0.25
+    second_joint: int | None = None
+    tibia_scale: float = 0.5
 
     def __post_init__(self) -> None:
         if not 0 <= self.joint < N_JOINTS:
@@ -58,6 +75,37 @@ class FaultSpec:
             raise ConfigError(f"fault onset must be a finite time >= 0 s, got {self.onset_s}")
         if not 0.0 <= self.strength <= 1.0:
             raise ConfigError(f"weak fault strength must be in [0, 1], got {self.strength}")
+        if self.mode == DOUBLE:
+            j2 = self.second_joint
+            if j2 is None or not 0 <= j2 < N_JOINTS or j2 == self.joint:
+                raise ConfigError(
+                    f"a double fault needs a second joint 0..17 other than {self.joint} "
+                    f"(e.g. --fault {self.joint}+{(self.joint + 6) % N_JOINTS}), got {j2}"
+                )
+        elif self.second_joint is not None:
+            raise ConfigError(
+                f"two joints ({self.joint}+{self.second_joint}) is the double mode (both "
+                f"locked), not {self.mode!r}"
+            )
+        if self.mode == SHORT_TIBIA and self.joint % 3 != TIBIA_SEGMENT:
+            tibias = ", ".join(str(3 * leg + TIBIA_SEGMENT) for leg in range(N_JOINTS // 3))
+            raise ConfigError(
+                f"short-tibia shortens a leg's tibia: give that leg's tibia joint ({tibias}), "
+                f"got joint {self.joint} (leg {self.joint // 3}: joint "
+                f"{3 * (self.joint // 3) + TIBIA_SEGMENT})"
+            )
+        if not 0.0 < self.tibia_scale < 1.0:
+            raise ConfigError(f"tibia scale must be in (0, 1), got {self.tibia_scale}")
+
+    @property
+    def joints(self) -> tuple[int, ...]:
+        """The joints the fault is on: one, or two for ``double`` (in the order given)."""
+        return (self.joint,) if self.second_joint is None else (self.joint, self.second_joint)
+
+    @property
+    def legs(self) -> tuple[int, ...]:
+        """The legs the fault is on (``joint // 3``), ascending, without repeats."""
+        return tuple(sorted({j // 3 for j in self.joints}))
 
 
 @dataclass(frozen=True)
@@ -250,18 +298,43 @@ class HexapodSim:
         mujoco.mj_forward(self.model, d)
 
     # -- faults -------------------------------------------------------------------------------
+    def _lock(self, j: int) -> None:
+        """The motor of joint ``j`` pauses: the joint holds the angle it has now (a stiff joint
+        constraint), and the actuator stops producing torque."""
+        m, d = self.model, self.data
+        m.eq_data[j, 0] = d.qpos[self._qadr[j]]
+        m.eq_data[j, 1:5] = 0.0
+        d.eq_active[j] = 1
+        m.actuator_gainprm[j, 0] = 0.0
+        m.actuator_biasprm[j, 1:3] = 0.0
+
+    def _shorten_tibia(self, leg: int, scale: float) -> None:
+        """Shorten leg ``leg``'s tibia link and move its foot up to ``scale`` of the length.
+
+        The tibia body's frame is at the knee with the link along its -z, so scaling the
+        positions of its geoms (the capsule's centre, the foot sphere) and the capsule's
+        half-length by ``scale`` keeps the link attached at the knee. Masses and the
+        broad-phase bounds stay as compiled (the bounds only get looser).
+        """
+        m = self.model
+        body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"tibia{leg}")
+        geoms = np.nonzero(m.geom_bodyid == body)[0]
+        if body < 0 or geoms.size == 0:
+            raise ConfigError(f"model has no tibia{leg} body with geoms to shorten")
+        for g in geoms:
+            m.geom_pos[g] *= scale
+            if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE:
+                m.geom_size[g, 1] *= scale  # half-length of the cylinder part
+
     def _apply_fault(self) -> None:
         f = self.config.fault
         assert f is not None
-        m, d, j = self.model, self.data, f.joint
-        if f.mode == "locked":
-            # The motor pauses: the joint holds the angle it has now (a stiff joint constraint),
-            # and the actuator stops producing torque.
-            m.eq_data[j, 0] = d.qpos[self._qadr[j]]
-            m.eq_data[j, 1:5] = 0.0
-            d.eq_active[j] = 1
-            m.actuator_gainprm[j, 0] = 0.0
-            m.actuator_biasprm[j, 1:3] = 0.0
+        m, j = self.model, f.joint
+        if f.mode in ("locked", DOUBLE):
+            for jj in f.joints:
+                self._lock(jj)
+        elif f.mode == SHORT_TIBIA:
+            self._shorten_tibia(j // 3, f.tibia_scale)
         elif f.mode == "passive":
             m.actuator_gainprm[j, 0] = 0.0
             m.actuator_biasprm[j, 1:3] = 0.0

@@ -44,6 +44,7 @@ from hexfault.errors import ConfigError, HexfaultError, PayloadError
 from hexfault.programs import add_program
 from hexfault.runtime import keys, zconf
 from hexfault.runtime.messages import Decision, Truth
+from hexfault.simulator.cli import FAULT_MODE_CHOICES  # plain strings: imports no MuJoCo
 
 log = logging.getLogger("hexfault.up")
 
@@ -60,7 +61,8 @@ class UpConfig:
         listen: the router's endpoint (loopback by default).
         robots: number of simulated robots (``r1`` ... ``rN``).
         faults: ``J@Ts`` per robot, in robot order (robots without one walk healthy).
-        fault_mode: ``locked`` (default), ``passive`` or ``weak``.
+        fault_mode: ``locked`` (default), ``passive``, ``weak``, ``double`` (given as
+            ``J1+J2@Ts``) or ``short-tibia`` (see ``hexfault sim --help``).
         model: model bundle folder; None: the cached default model (trained on first use).
         record: folder for the MCAP recording; None: no recorder.
         duration_s: stop after this many wall-clock seconds; None: until Ctrl-C.
@@ -477,10 +479,12 @@ def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--robots", type=int, default=1, metavar="N",
                         help="simulated robots r1..rN (default 1)")
     parser.add_argument("--fault", action="append", default=None, metavar="J@Ts",
-                        help="joint J fails at T s; the k-th --fault goes to robot k "
-                        "(repeatable; robots without one walk healthy)")
-    parser.add_argument("--fault-mode", choices=("locked", "passive", "weak"), default="locked",
-                        help="kind of fault (default locked, the paper's)")
+                        help="joint J fails at T s (J1+J2@Ts: two joints locked at once); "
+                        "the k-th --fault goes to robot k (repeatable; robots without one "
+                        "walk healthy)")
+    parser.add_argument("--fault-mode", choices=FAULT_MODE_CHOICES, default="locked",
+                        help="kind of fault, passed to hexfault sim (default locked, the "
+                        "paper's; see hexfault sim --help)")
     parser.add_argument("--model", default=None, metavar="DIR",
                         help="model bundle (default: a model trained once on simulated data "
                         "and cached in $HEXFAULT_CACHE or ~/.cache/hexfault)")

@@ -66,9 +66,13 @@ HEADER: tuple[str, ...] = (LABEL_COLUMN, *PAPER_COLUMNS)
 RUN_COLUMN = "run"
 TIME_COLUMN = "t"
 
-GROUND_TRUTH_COLUMNS: tuple[str, ...] = ("fault_mode", "onset")
-"""Known ground-truth columns (the simulator's fault mode and onset time, s): kept in
-:attr:`Dataset.extra` for evaluation, never used as features."""
+GROUND_TRUTH_COLUMNS: tuple[str, ...] = ("fault_mode", "onset", "fault_joints", "fault_legs")
+"""Known ground-truth columns (the simulator's fault mode, onset time in s, and the joints and
+legs the fault is on, e.g. ``"3+9"`` and ``"1+3"``): kept in :attr:`Dataset.extra` for
+evaluation, never used as features."""
+TEXT_TRUTH_COLUMNS: tuple[str, ...] = ("fault_mode", "fault_joints", "fault_legs")
+"""Ground-truth columns always kept as text, even when every value looks like a number (a
+file of single-joint faults only has ``fault_joints`` such as ``7``)."""
 
 DEFAULT_BOUNDARY_K = 50.0
 _MAX_LISTED = 5
@@ -593,7 +597,9 @@ def _parse(text: str, source: str) -> Dataset:
     for name in header[len(HEADER) :]:
         if name in (RUN_COLUMN, TIME_COLUMN):
             continue
-        arr = _parse_float_column(columns[name], name, lines, require=False)
+        arr = None
+        if name not in TEXT_TRUTH_COLUMNS:
+            arr = _parse_float_column(columns[name], name, lines, require=False)
         extra[name] = arr if arr is not None else np.array(columns[name], dtype=str)
     return Dataset(
         labels=label_f.astype(np.int64),

@@ -148,10 +148,11 @@ def test_fault_flag_is_validated() -> None:
     from hexfault.errors import ConfigError
     from hexfault.simulator.cli import parse_fault
 
-    assert parse_fault("7@5s") == (7, 5.0)
-    assert parse_fault("12@0.5") == (12, 0.5)
-    assert parse_fault("3") == (3, 0.0)
-    for bad in ("18@1s", "x@1", "7@-1s"):
+    assert parse_fault("7@5s") == ((7,), 5.0)
+    assert parse_fault("12@0.5") == ((12,), 0.5)
+    assert parse_fault("3") == ((3,), 0.0)
+    assert parse_fault("3+9@10s") == ((3, 9), 10.0)
+    for bad in ("18@1s", "x@1", "7@-1s", "3+18@1s", "4+4@2s", "1+2+3@1s"):
         with pytest.raises(ConfigError):
             parse_fault(bad)
     FaultSpec(0)

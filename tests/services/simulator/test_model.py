@@ -132,11 +132,11 @@ def test_same_seed_same_csv_byte_for_byte(tmp_path) -> None:
     assert a.read_bytes() != c.read_bytes()
     ds = load_csv(a)
     header = a.read_text().splitlines()[0].split(",")
-    assert header[:14] == [
+    assert header[:16] == [
         "Label", "X", "Y", "Z", "slop(x)", "slop(x/z)", "slop(1/z)", "slop(1/x)", "slop(z/x)",
-        "slop(z)", "run", "t", "fault_mode", "onset",
+        "slop(z)", "run", "t", "fault_mode", "onset", "fault_joints", "fault_legs",
     ]  # fmt: skip
-    assert header[14:] == list(EXTENDED_COLUMNS)
+    assert header[16:] == list(EXTENDED_COLUMNS)
     assert set(np.unique(ds.labels)) <= set(range(-1, 18))
     assert len(np.unique(ds.run)) == 19
 
