@@ -7,7 +7,7 @@ data or of models trained on it can key on it.
 
 from hexfault._exports import lazy
 
-DATA_VERSION = "4"
+DATA_VERSION = "5"  # 5: fault modes cycle over runs; double, short-tibia; fault_joints/legs
 
 __getattr__, __dir__, __all__ = lazy(__name__, {
     "cli": (),
@@ -18,6 +18,7 @@ __getattr__, __dir__, __all__ = lazy(__name__, {
     "main": ("main",),
     "mavlink_out": ("MavlinkSender",),
     "presets": ("run_config", "run_specs"),
-    "sim": ("HexapodSim", "RunConfig", "FaultSpec", "simulate_run"),
+    "sim": ("HexapodSim", "RunConfig", "FaultSpec", "simulate_run", "FAULT_MODES",
+            "UNSEEN_FAULT_MODES"),
 })
 __all__ += ["DATA_VERSION"]

@@ -10,6 +10,7 @@ __getattr__, __dir__, __all__ = lazy(__name__, {
     "baselines": ("MODEL_NAMES", "PhysicsAppender", "make_model", "predict_gated"),
     "dataset": (
         "HEADER", "Dataset", "load_csv", "write_csv", "warn_unused_columns", "feature_matrix",
+        "reorder", "ChainReport",
     ),
     "evaluation": ("PROTOCOLS", "metrics", "split", "run_benchmark"),
     "report": ("write_report", "text_table"),

@@ -423,7 +423,7 @@ def chain_order(ds: Dataset, boundary_k: float = DEFAULT_BOUNDARY_K) -> tuple[np
     return np.array([k for c in chains for k in c], dtype=np.int64), len(chains)
 
 
-def _reorder(ds: Dataset, boundary_k: float = DEFAULT_BOUNDARY_K) -> tuple[Dataset, ChainReport]:
+def reorder(ds: Dataset, boundary_k: float = DEFAULT_BOUNDARY_K) -> tuple[Dataset, ChainReport]:
     """Put shuffled rows back in time order by chaining positions; ``(dataset, report)``.
 
     Since ``slop(x) = dX`` and ``slop(z) = -dZ`` (per sample), row ``k`` ends where row
@@ -477,8 +477,6 @@ def _reorder(ds: Dataset, boundary_k: float = DEFAULT_BOUNDARY_K) -> tuple[Datas
     return out, report
 
 
-reorder = _reorder  # public name; load_csv's ``reorder`` flag shadows it inside load_csv
-
 
 def load_csv(
     path: str | Path,
@@ -526,7 +524,7 @@ def load_csv(
             int(ds.lines[-1]),
         )
     return _postprocess(
-        ds, drop_boundary=drop_boundary, boundary_k=boundary_k, sort=sort, reorder=reorder
+        ds, drop_boundary=drop_boundary, boundary_k=boundary_k, sort=sort, by_chaining=reorder
     )
 
 
@@ -613,14 +611,14 @@ def _parse(text: str, source: str) -> Dataset:
 
 
 def _postprocess(
-    ds: Dataset, *, drop_boundary: bool, boundary_k: float, sort: bool, reorder: bool = False
+    ds: Dataset, *, drop_boundary: bool, boundary_k: float, sort: bool, by_chaining: bool = False
 ) -> Dataset:
     if len(ds) == 0:
         raise DataFormatError(f"{ds.source}: no data rows")
     assert ds.lines is not None
     report = None
-    if reorder:
-        ds, report = _reorder(ds, boundary_k)  # logs its report
+    if by_chaining:
+        ds, report = reorder(ds, boundary_k)  # logs its report
     elif sort:
         if ds.t is not None:
             order = np.lexsort((ds.t, ds.run_ids()))
