@@ -144,8 +144,8 @@ def split(ds: Dataset, protocol: str, seed: int = 0) -> Split:
         if ds.t is None and not ds.in_time_order:
             raise DataFormatError(
                 f"{ds.source}: temporal protocol needs rows in time order or a t column; the "
-                "rows are not in time order and there is no t (try --sort, which recovers the "
-                "order by chaining positions)"
+                "rows are not in time order and there is no t (try --reorder, which recovers "
+                "the order by chaining positions and makes the chains runs)"
             )
         train_mask = np.zeros(n, dtype=bool)
         for r in np.unique(runs):
