@@ -239,6 +239,8 @@ def train_bundle(
         "fit_s": fit_s,
         "n_rows": len(ds),
         "seed": seed,
+        # How --reorder chained the rows (None: file order was used): bundle metrics.reorder.
+        "reorder": None if ds.chain_report is None else ds.chain_report.as_dict(),
     }
     if ds.sha256:
         data_hash, hash_of = ds.sha256, "file bytes"
@@ -259,7 +261,6 @@ def train_bundle(
             "train_data_sha256_of": hash_of,
             "source": ds.source,
             "dropped_boundary_lines": len(ds.dropped_lines),
-            "reorder": None if ds.chain_report is None else ds.chain_report.as_dict(),
             "tsrf_params": {k: v for k, v in clf.get_params().items() if k != "n_jobs"},
         },
     )

@@ -44,7 +44,6 @@ from hexfault.errors import ConfigError, HexfaultError, PayloadError
 from hexfault.programs import add_program
 from hexfault.runtime import keys, zconf
 from hexfault.runtime.messages import Decision, Truth
-from hexfault.simulator.cli import FAULT_MODE_CHOICES  # plain strings: imports no MuJoCo
 
 log = logging.getLogger("hexfault.up")
 
@@ -468,6 +467,8 @@ def main(config: UpConfig) -> int:
 
 def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Flags of ``hexfault up``."""
+    from hexfault.simulator.cli import FAULT_MODE_CHOICES  # plain strings: imports no MuJoCo
+
     parser.description = (
         "Start the whole pipeline on this machine: Zenoh router, N MuJoCo hexapods sending "
         "MAVLink over UDP, a featurizer and stage 1 per robot, a stage-2 worker and (with "
