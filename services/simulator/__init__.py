@@ -7,7 +7,7 @@ data or of models trained on it can key on it.
 
 from hexfault._exports import lazy
 
-DATA_VERSION = "5"  # 5: fault modes cycle over runs; double, short-tibia; fault_joints/legs
+DATA_VERSION = "4"
 
 __getattr__, __dir__, __all__ = lazy(__name__, {
     "cli": (),

@@ -108,8 +108,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "gait, near-perfect sensors, one run per class. --preset realistic: random heading, "
             "gait frequency/stride +-20%, rough terrain in 35% of runs, payload, friction, "
             "sensor noise 5 mm / 0.5 deg, mid-walk onset. Same --seed, same file, byte for "
-            "byte, whatever --jobs is. --fault-modes cycles each class's runs through the given "
-            "modes (each run's mode is in fault_mode, its joints and legs in fault_joints and "
+            "byte, whatever --jobs is. --fault-modes: each run draws one of the given modes "
+            "(each run's mode is in fault_mode, its joints and legs in fault_joints and "
             "fault_legs); --fault-modes unseen --no-healthy writes a set of only the faults a "
             "locked-trained model never saw, for open-set evaluation."
         ),
@@ -136,8 +136,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--fault-modes",
         type=_modes,
         default=("locked",),
-        help="comma list of locked,passive,weak,double,short-tibia, cycled over each class's "
-        "runs (default locked, the paper's); 'unseen' = passive,weak,double,short-tibia. "
+        help="comma list of locked,passive,weak,double,short-tibia, one drawn per run from "
+        "the seed (default locked, the paper's); 'unseen' = passive,weak,double,short-tibia. "
         "double: the class's joint and a second one drawn from the seed, both locked; "
         "short-tibia: the class's leg gets a tibia half as long (Label = that leg's tibia)",
     )

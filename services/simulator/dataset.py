@@ -181,13 +181,14 @@ def simulate_dataset(
 ) -> Dataset:
     """Simulate a whole data set (19 classes x ``runs_per_class`` runs) and return it.
 
-    Same arguments -> the same data, whatever ``jobs`` is. ``fault_modes`` cycle with the run
-    (:mod:`hexfault.simulator.presets`); ``fault_modes=UNSEEN_FAULT_MODES, healthy=False``
-    gives a set of only the modes a ``locked``-trained model never saw (open-set evaluation;
-    ``hexfault simulate --fault-modes unseen --no-healthy``). ``healthy=False`` leaves out
-    the healthy class (18 classes). ``raw_out`` saves the full-rate telemetry of every run to
-    an ``.npz`` (``run<id>_block`` in :data:`hexfault.features.extended.BLOCK_FIELDS` order
-    and ``run<id>_label``). Run ids are the same with or without the healthy runs.
+    Same arguments -> the same data, whatever ``jobs`` is. Each run draws one of
+    ``fault_modes`` (:mod:`hexfault.simulator.presets`);
+    ``fault_modes=UNSEEN_FAULT_MODES, healthy=False`` gives a set of only the modes a
+    ``locked``-trained model never saw (open-set evaluation; ``hexfault simulate
+    --fault-modes unseen --no-healthy``). ``healthy=False`` leaves out the healthy class
+    (18 classes). ``raw_out`` saves the full-rate telemetry of every run to an ``.npz``
+    (``run<id>_block`` in :data:`hexfault.features.extended.BLOCK_FIELDS` order and
+    ``run<id>_label``). Run ids are the same with or without the healthy runs.
     """
     if not (sample_interval_s > 0):
         raise ConfigError(f"sample interval must be > 0 s, got {sample_interval_s}")

@@ -22,11 +22,13 @@ velocity / rate noise        sigma 0.01 m/s, 0.01 rad/s
 fault onset                  U(0.2, 0.6) x run duration (mid-walk)
 ============================ ====================================================
 
-Fault modes: with several ``fault_modes``, run ``index`` of class ``label`` gets
-``fault_modes[(label + 1 + index) % len(fault_modes)]``, so every class cycles through the
-modes and each mode gets (nearly) the same number of runs. A ``double`` run locks the class's
-joint and a second joint drawn uniformly from the other 17; a ``short-tibia`` run shortens the
-tibia of the class's leg (its fault joint, and ``Label``, is that leg's tibia joint).
+Fault modes: with several ``fault_modes``, each ``realistic`` run draws its mode uniformly
+(the draw after the onset's, as it always was, so data sets made before the ``double`` and
+``short-tibia`` modes existed are unchanged); a ``paper`` run (nothing random) takes
+``fault_modes[(label + 1 + index) % len(fault_modes)]``. A ``double`` run locks the class's
+joint and a second joint drawn uniformly from the other 17 (the run's last draw); a
+``short-tibia`` run shortens the tibia of the class's leg (its fault joint, and ``Label``, is
+that leg's tibia joint).
 
 Every axis varies at least as much as the required minimum (none is narrower), plus a random
 start point and start phase. Turning rate and body height stay nominal.
@@ -82,8 +84,8 @@ def run_config(
 ) -> RunConfig:
     """The config of run ``index`` of class ``label`` (-1 healthy, 0..17) under ``preset``.
 
-    ``onset_s`` overrides the preset's onset (s); the fault mode cycles through
-    ``fault_modes`` with the run (module docstring).
+    ``onset_s`` overrides the preset's onset (s); the fault mode is one of ``fault_modes``
+    (module docstring).
     """
     if preset not in PRESETS:
         raise ConfigError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
@@ -95,8 +97,8 @@ def run_config(
     ss = np.random.SeedSequence([int(seed), label + 1, int(index)])
     run_seed = int(ss.generate_state(1)[0])
     rng = np.random.default_rng(ss)
-    mode = fault_modes[(label + 1 + int(index)) % len(fault_modes)]
     if preset == "paper":
+        mode = fault_modes[(label + 1 + int(index)) % len(fault_modes)]
         return RunConfig(
             seed=run_seed,
             noise=NoiseParams(
@@ -131,6 +133,7 @@ def run_config(
     bump = rng.uniform(0.02, 0.03)
     phase0 = rng.random()
     onset = rng.uniform(0.2, 0.6) * duration_s if onset_s is None else onset_s
+    mode = fault_modes[int(rng.integers(len(fault_modes)))]
     fault = _fault(label, float(onset), mode, rng)
     return RunConfig(
         seed=run_seed,

@@ -4,6 +4,7 @@ tibia (``short-tibia``), per-run modes in data sets, and a data set of only unse
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -83,20 +84,23 @@ def test_bad_fault_specs_are_clear_errors() -> None:
     assert FAULT_MODE_CHOICES == FAULT_MODES  # the CLI's copy (no MuJoCo import) agrees
 
 
-def test_modes_cycle_over_runs_and_leave_the_walk_unchanged() -> None:
+def test_modes_drawn_per_run_leave_the_walk_unchanged() -> None:
     specs = run_specs("realistic", 4, 60.0, seed=7, fault_modes=UNSEEN_FAULT_MODES,
                       labels=tuple(range(18)))
-    for label in range(18):
-        mine = [s for s in specs if s.label == label]
-        assert sorted(s.config.fault.mode for s in mine) == sorted(UNSEEN_FAULT_MODES)
-        for s in mine:
-            f = s.config.fault
-            if f.mode == "double":
-                assert f.joint == label and f.second_joint not in (None, label)
-            elif f.mode == "short-tibia":
-                assert f.joint == 3 * (label // 3) + 2 and f.legs == (label // 3,)
-            else:
-                assert f.joints == (label,)
+    modes = [s.config.fault.mode for s in specs]
+    assert all(modes.count(m) >= 8 for m in UNSEEN_FAULT_MODES), modes  # 72 runs, 4 modes
+    for s in specs:
+        f, label = s.config.fault, s.label
+        if f.mode == "double":
+            assert f.joint == label and f.second_joint not in (None, label)
+        elif f.mode == "short-tibia":
+            assert f.joint == 3 * (label // 3) + 2 and f.legs == (label // 3,)
+        else:
+            assert f.joints == (label,)
+    # The paper preset (nothing random) cycles the modes over the classes instead.
+    paper = run_specs("paper", 1, 10.0, seed=0, fault_modes=("passive", "weak"),
+                      labels=tuple(range(18)))
+    assert [s.config.fault.mode for s in paper] == ["weak", "passive"] * 9
     # A run's walk (heading, gait, terrain, onset, noise seed) does not depend on its mode.
     locked = run_specs("realistic", 4, 60.0, seed=7, labels=tuple(range(18)))
     for a, b in zip(specs, locked, strict=True):
@@ -125,7 +129,9 @@ def test_unseen_mode_data_set_is_deterministic_and_records_the_truth(tmp_path: P
     pa = _simulate(a, "--seed", "3")
     assert pa.returncode == 0, pa.stderr
     assert "simulate [" in pa.stderr and "18/18" in pa.stderr  # progress shown
-    assert "18 runs (passive 4, weak 5, double 5, short-tibia 4)" in pa.stdout, pa.stdout
+    counts = re.search(r"18 runs \(passive (\d+), weak (\d+), double (\d+), "
+                       r"short-tibia (\d+)\)", pa.stdout)
+    assert counts and sum(int(c) for c in counts.groups()) == 18, pa.stdout
     pb = _simulate(b, "--seed", "3", "--jobs", "1", "--no-progress")
     assert pb.returncode == 0, pb.stderr
     assert "simulate [" not in pb.stderr
@@ -136,7 +142,8 @@ def test_unseen_mode_data_set_is_deterministic_and_records_the_truth(tmp_path: P
     assert header[12:16] == ["fault_mode", "onset", "fault_joints", "fault_legs"]
     ds = load_csv(a)
     modes = ds.extra["fault_mode"]
-    assert set(modes.tolist()) == set(UNSEEN_FAULT_MODES) and -1 not in ds.run
+    assert set(modes.tolist()) <= set(UNSEEN_FAULT_MODES)  # no healthy (none) runs
+    assert np.unique(ds.run).size == 18
     assert ds.extra["fault_joints"].dtype.kind == "U"  # text even where all look numeric
     for r in np.unique(ds.run):
         rows = ds.run == r
