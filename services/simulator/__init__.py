@@ -18,6 +18,7 @@ __getattr__, __dir__, __all__ = lazy(__name__, {
     "main": ("main",),
     "mavlink_out": ("MavlinkSender",),
     "presets": ("run_config", "run_specs"),
-    "sim": ("HexapodSim", "RunConfig", "FaultSpec", "simulate_run"),
+    "sim": ("HexapodSim", "RunConfig", "FaultSpec", "simulate_run", "FAULT_MODES",
+            "UNSEEN_FAULT_MODES"),
 })
 __all__ += ["DATA_VERSION"]
