@@ -5,8 +5,8 @@
     python subscribe_faults.py --connect tcp/10.0.0.2:7447 --robot r1  # one robot
 
 Each decision on ``hexfault/<robot>/fault`` is one msgpack map (schema
-``hexfault/decision/v1``, also named in the Zenoh encoding
-``application/msgpack;hexfault/decision/v1``) with at least: robot, t (source time, s), seq,
+``hexfault/decision/v2``, also named in the Zenoh encoding
+``application/msgpack;hexfault/decision/v2``) with at least: robot, t (source time, s), seq,
 label (-1 healthy, 0..17 the faulty joint), joint, leg, segment, fault, confidence,
 stage (1 or 2), theta, model, degraded. Copy this file into your own tool.
 """
@@ -31,7 +31,7 @@ def main(connect: list[str], robot: str, count: int, as_json: bool) -> None:
     def on_decision(sample: zenoh.Sample) -> None:
         nonlocal seen
         encoding = str(sample.encoding)
-        if not encoding.endswith(";hexfault/decision/v1"):
+        if not encoding.endswith(";hexfault/decision/v2"):
             return  # another version or not a decision: skip, do not guess
         try:
             d = msgpack.unpackb(sample.payload.to_bytes(), raw=False)

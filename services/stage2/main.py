@@ -5,8 +5,13 @@ It declares ONE queryable on ``hexfault/*/escalation`` (every robot) and a livel
 queryable is declared *complete*, which is what lets Zenoh pick exactly one of several
 workers for each query (an incomplete queryable would be asked alongside every other one).
 
-Every query gets exactly one reply: a :class:`~hexfault.runtime.messages.Stage2Reply`, or an error
-reply (text) for a bad payload, a model mismatch or a failed prediction; those are counted
+Only escalations are answered: a query on an exact robot key ``hexfault/<robot>/escalation``
+that carries a payload. Any other query that reaches the queryable (a broad ``get`` such as
+``hexfault/**`` or ``hexfault/*/escalation``, or a payload-less ``get`` of one robot's key) gets
+no reply at all and is counted as ``ignored_queries`` only, so tools exploring the key space
+neither see error replies from stage 2 nor move its error counters. Every escalation gets
+exactly one reply: a :class:`~hexfault.runtime.messages.Stage2Reply`, or an error reply (text)
+for a bad payload, a model mismatch or a failed prediction; those are counted
 (``dropped_bad_input``, ``model_mismatch``, ``replied_error``). The forest is warmed up before
 the queryable and token are declared, so the first real query is not slowed by compilation.
 """
@@ -80,13 +85,23 @@ class Stage2Worker:
             return f"bad escalation: {exc}".encode(), False
         return reply.to_bytes(), True
 
+    @staticmethod
+    def is_escalation(key: str, payload: object) -> bool:
+        """Whether a query is an escalation: exact ``hexfault/<robot>/escalation``, a payload."""
+        parsed = keys.parse_robot_key(key)
+        return (parsed is not None and parsed[1] == keys.ESCALATION and "*" not in key
+                and payload is not None)
+
     def on_query(self, query: zenoh.Query) -> None:
-        """Zenoh queryable callback: reply exactly once, never raise."""
+        """Zenoh queryable callback: reply exactly once to an escalation, never raise."""
         with self._cv:
             self._inflight += 1
         try:
-            self.runtime.incr("received")
             key = str(query.key_expr)
+            if not self.is_escalation(key, query.payload):
+                self.runtime.incr("ignored_queries")  # not ours to answer: no reply at all
+                return
+            self.runtime.incr("received")
             data, ok = self.answer(key, query.payload)
             if ok:
                 query.reply(query.key_expr, data, encoding=Stage2Reply.encoding(),

@@ -12,9 +12,16 @@ Rules of :meth:`Message.from_bytes` (all violations raise :class:`PayloadError`)
   "unknown schema version";
 - every field must be present, with its type (ints are accepted for floats; bools are not ints);
 - no unknown keys (a new field means a new schema version);
-- floats must be finite except where a field allows NaN (``Telemetry.gait_phase``).
+- floats must be finite;
+- "none" values travel as sentinels, never as null or NaN (:attr:`Message.WIRE_NONE`): every
+  field has exactly one JSON type, which is what Foxglove/Lichtblick's JSON-Schema parser
+  requires (a type list such as ``["integer", "null"]`` makes it drop the topic). In Python
+  the field is still ``None`` (or NaN for ``Telemetry.gait_phase``); the sentinel exists only
+  on the wire, identically in the msgpack map and in its JSON copy.
 
-The JSON Schemas for the same maps live in ``hexfault/schemas/<name>-v1.json``
+Version 2 of telemetry, decision and truth introduced the sentinels; their version-1 maps
+(null/NaN on the wire) are still decoded (:attr:`Message.LEGACY`), so old recordings replay
+and score. The JSON Schemas for the same maps live in ``hexfault/schemas/<name>-<version>.json``
 (:func:`json_schema`); a test checks they agree with these classes.
 """
 
@@ -134,6 +141,9 @@ def _optional(check: Any) -> Any:
 
 
 _isfinite = math.isfinite
+#: The Python value of "none" per field kind (a wire sentinel decodes to it).
+_NONE_OF: dict[str, Any] = {"opt_int": None, "opt_float": None, "opt_str": None,
+                            "float?": math.nan}
 _isinf = math.isinf
 _ONLY_FLOAT = frozenset({float})
 _VALIDATORS: dict[str, Any] = {
@@ -203,6 +213,11 @@ class Message:
 
     SCHEMA: ClassVar[str]
     KINDS: ClassVar[dict[str, str]]
+    #: Field -> its wire value for "none" (Python ``None``, or NaN for a ``float?`` field).
+    WIRE_NONE: ClassVar[dict[str, Any]] = {}
+    #: Older schema names of this payload that :meth:`from_dict` still decodes (null/NaN on
+    #: the wire where the current version has a sentinel).
+    LEGACY: ClassVar[tuple[str, ...]] = ()
 
     def __post_init__(self) -> None:
         schema = self.SCHEMA
@@ -235,6 +250,10 @@ class Message:
         d: dict[str, Any] = {"schema": self.SCHEMA}
         for name in _field_names(type(self)):
             d[name] = getattr(self, name)
+        for name, sentinel in self.WIRE_NONE.items():
+            value = d[name]
+            if value is None or (type(value) is float and value != value):  # None or NaN
+                d[name] = sentinel
         return d
 
     def to_bytes(self) -> bytes:
@@ -247,12 +266,21 @@ class Message:
         if not isinstance(d, dict):
             raise PayloadError(f"{cls.SCHEMA}: payload is not a map (got {type(d).__name__})")
         schema = d.get("schema")
-        if schema != cls.SCHEMA:
+        legacy = schema in cls.LEGACY
+        if schema != cls.SCHEMA and not legacy:
             if isinstance(schema, str) and schema.rsplit("/", 1)[0] == cls.SCHEMA.rsplit("/", 1)[0]:
                 raise PayloadError(f"unknown schema version {schema!r} (expected {cls.SCHEMA!r})")
             raise PayloadError(f"expected schema {cls.SCHEMA!r}, got {schema!r}")
         fields = dict(d)
         del fields["schema"]
+        if cls.WIRE_NONE and not legacy:
+            for name, sentinel in cls.WIRE_NONE.items():
+                value = fields.get(name, sentinel)
+                if value is None or (type(value) is float and value != value):
+                    raise _fail(cls.SCHEMA, name, f"must not be null or NaN ({sentinel!r} "
+                                "stands for none)")
+                if value == sentinel and type(value) is not bool:
+                    fields[name] = _NONE_OF[cls.KINDS[name]]
         # One set comparison in C for the common case; the lists below only name the culprits.
         if fields.keys() != _kind_keys(cls):
             missing = [n for n in cls.KINDS if n not in d]
@@ -271,18 +299,8 @@ class Message:
         return cls.from_dict(unpack(payload))
 
     def to_json_dict(self) -> dict[str, Any]:
-        """The map for JSON: NaN becomes null (JSON has no NaN; Foxglove rejects it)."""
-        return _json_safe(self.to_dict())
-
-
-def _json_safe(value: Any) -> Any:
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_json_safe(v) for v in value]
-    return value
+        """The map for JSON: exactly the msgpack map (no null or NaN is ever in it)."""
+        return self.to_dict()
 
 
 def _to_bytes_like(payload: Any) -> bytes:
@@ -312,10 +330,13 @@ class Telemetry(TelemetrySample, Message):
     this extends) plus ``t_ingest_ns``.
 
     Units: ``t`` s (source clock), positions m (NED), velocities m/s, angles rad, rates rad/s,
-    ``gait_phase`` in [0, 1) or NaN, ``t_ingest_ns`` wall-clock ns when it entered hexfault.
+    ``gait_phase`` in [0, 1) or NaN (-1.0 on the wire), ``t_ingest_ns`` wall-clock ns when it
+    entered hexfault.
     """
 
-    SCHEMA: ClassVar[str] = "hexfault/telemetry/v1"
+    SCHEMA: ClassVar[str] = "hexfault/telemetry/v2"
+    WIRE_NONE: ClassVar[dict[str, Any]] = {"gait_phase": -1.0}
+    LEGACY: ClassVar[tuple[str, ...]] = ("hexfault/telemetry/v1",)
     KINDS: ClassVar[dict[str, str]] = {
         "robot": "str", "t": "float", "seq": "int",
         "x": "float", "y": "float", "z": "float",
@@ -413,12 +434,15 @@ class Decision(Message):
     """The final decision for one feature vector: the product's main output (``.../fault``).
 
     ``label`` -1 (healthy) or the paused joint 0..17; ``joint``/``leg``/``segment`` derive from
-    it (joint j = leg j//3, segment j%3) and are None when healthy. ``t`` s source time;
+    it (joint j = leg j//3, segment j%3) and are None when healthy (on the wire: -1, -1 and
+    ``""``). ``t`` s source time;
     ``t_ingest_ns``/``t_decided_ns`` wall-clock ns. ``degraded`` is true when stage 1 answered
     alone although it wanted stage 2 (``reason`` says why).
     """
 
-    SCHEMA: ClassVar[str] = "hexfault/decision/v1"
+    SCHEMA: ClassVar[str] = "hexfault/decision/v2"
+    WIRE_NONE: ClassVar[dict[str, Any]] = {"joint": -1, "leg": -1, "segment": ""}
+    LEGACY: ClassVar[tuple[str, ...]] = ("hexfault/decision/v1",)
     KINDS: ClassVar[dict[str, str]] = {
         "robot": "str", "t": "float", "seq": "int", "label": "int",
         "joint": "opt_int", "leg": "opt_int", "segment": "opt_str", "fault": "bool",
@@ -498,9 +522,12 @@ def decision_for(
 
 @dataclass(frozen=True, slots=True)
 class Truth(Message):
-    """Simulator ground truth: ``label`` -1..17 now, ``fault_mode`` (``locked``...), ``onset`` s."""
+    """Simulator ground truth: ``label`` -1..17 now, ``fault_mode`` (``locked``...), ``onset`` s
+    (None when healthy: -1.0 on the wire)."""
 
-    SCHEMA: ClassVar[str] = "hexfault/truth/v1"
+    SCHEMA: ClassVar[str] = "hexfault/truth/v2"
+    WIRE_NONE: ClassVar[dict[str, Any]] = {"onset": -1.0}
+    LEGACY: ClassVar[tuple[str, ...]] = ("hexfault/truth/v1",)
     KINDS: ClassVar[dict[str, str]] = {
         "robot": "str", "t": "float", "label": "int", "fault_mode": "str", "onset": "opt_float",
     }
@@ -540,6 +567,10 @@ SCHEMAS: dict[str, type[Message]] = {
     cls.SCHEMA: cls
     for cls in (Telemetry, Features, Escalation, Stage2Reply, Decision, Truth, Health)
 }
+#: Older schema names still decoded (by the class that replaced them): old recordings.
+LEGACY_SCHEMAS: dict[str, type[Message]] = {
+    old: cls for cls in SCHEMAS.values() for old in cls.LEGACY
+}
 
 
 def schema_of_encoding(encoding: Any) -> str | None:
@@ -555,7 +586,7 @@ def decode(payload: Any, schema: str | None = None) -> Message:
     if not isinstance(d, dict):
         raise PayloadError(f"payload is not a map (got {type(d).__name__})")
     name = schema if schema is not None else d.get("schema")
-    cls = SCHEMAS.get(name) if isinstance(name, str) else None
+    cls = (SCHEMAS.get(name) or LEGACY_SCHEMAS.get(name)) if isinstance(name, str) else None
     if cls is None:
         raise PayloadError(f"unknown schema {name!r}")
     return cls.from_dict(d)

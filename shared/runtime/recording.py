@@ -8,7 +8,7 @@ Layout (one file of a recording):
 - one **JSON channel** per raw channel whose payload decodes as a known schema: topic
   ``<key>/json``, message encoding ``json``, for Foxglove (which does not decode msgpack);
   NaN becomes null;
-- schemas: one per payload schema name (``hexfault/decision/v1``...), encoding ``jsonschema``,
+- schemas: one per payload schema name (``hexfault/decision/v2``...), encoding ``jsonschema``,
   data = the packaged JSON Schema; shared by the raw and JSON channels;
 - ``log_time`` = receive time (wall clock, ns); ``publish_time`` = the payload's own wall-clock
   stamp when it has one (``t_decided_ns``, ``t_ingest_ns``, ``t_ns``), else ``log_time``;

@@ -261,6 +261,15 @@ def test_garbage_on_every_input_key(small_model, router_proc, tmp_path):
             for reply in session.get(keys.escalation("r1"), payload=g, timeout=2.0,
                                      target=zenoh.QueryTarget.BEST_MATCHING):
                 errors.append(reply.err is not None)
+        # Queries that are not escalations (broad gets, a get without payload) get no reply
+        # from stage 2 and move none of its error counters (the totals below count only the
+        # bad escalations above).
+        foreign = []
+        for sel, payload in [(keys.ALL, None), (keys.ALL_ESCALATION, None),
+                             (keys.escalation("r1"), None)]:
+            for reply in session.get(sel, payload=payload, timeout=2.0):
+                foreign.append(reply.err is not None or str(reply.ok.key_expr).endswith(
+                    keys.ESCALATION))
         # After all that, a good vector still gets its decision.
         _feed(session, rows, range(100, 110))
         assert _wait_for(lambda: len(col.decisions) >= 10)
@@ -281,6 +290,8 @@ def test_garbage_on_every_input_key(small_model, router_proc, tmp_path):
     assert c1["dropped_mismatch"] == 2
     assert c2["dropped_bad_input"] == len(garbage) and c2["model_mismatch"] == 1
     assert c2["replied_error"] == len(garbage) + 1
+    assert foreign == [] or not any(foreign), "stage 2 answered a query that is no escalation"
+    assert c2["ignored_queries"] == 3
     assert sorted(d.seq for d in col.decisions) == list(range(100, 110))
 
 

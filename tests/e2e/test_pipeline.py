@@ -105,6 +105,35 @@ def test_recording_holds_every_message(recording):
     assert count[keys.fault("r1")] == sum(1 for t, e, _ in msgs if t == keys.fault("r1") + "/json")
 
 
+def test_every_json_channel_parses_in_foxglove(recording):
+    """Foxglove/Lichtblick's JSON-Schema rules accept every JSON channel of a real recording,
+    and each JSON copy is exactly its msgpack original."""
+    import json
+
+    import msgpack
+    from mcap.reader import make_reader
+
+    from hexfault.runtime.jsonschema_rules import foxglove_schema_problems
+
+    for path in mcap_files([recording]):
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+        json_channels = [c for c in summary.channels.values() if c.message_encoding == "json"]
+        assert json_channels
+        for c in json_channels:
+            schema = summary.schemas[c.schema_id]
+            assert schema.encoding == "jsonschema"
+            assert foxglove_schema_problems(schema.data, f"{c.topic} ({schema.name})") == []
+    raw: dict[str, list[bytes]] = {}
+    copies: dict[str, list[bytes]] = {}
+    for t, e, d in _messages(recording):
+        (copies if e == "json" else raw).setdefault(t, []).append(d)
+    assert copies
+    for topic, docs in copies.items():
+        originals = raw[topic.removesuffix("/json")]
+        assert [json.loads(d) for d in docs] == [msgpack.unpackb(d) for d in originals], topic
+
+
 def test_replay_reproduces_decisions(recording, default_model, tmp_path):
     recorded = {}
     for t, e, d in _messages(recording):

@@ -11,6 +11,7 @@ import pytest
 
 from hexfault.errors import ConfigError, PayloadError
 from hexfault.runtime import keys, messages
+from hexfault.runtime.jsonschema_rules import foxglove_schema_problems
 from hexfault.telemetry import TelemetrySample
 
 
@@ -99,7 +100,7 @@ _DROP = object()
         (b"", "not msgpack"),
         (msgpack.packb([1, 2]), "not a map"),
         (msgpack.packb({"a": 1}) + b"\x01", "not msgpack"),  # trailing bytes
-        (_packed_decision(schema="hexfault/decision/v2"), "unknown schema version"),
+        (_packed_decision(schema="hexfault/decision/v9"), "unknown schema version"),
         (_packed_decision(schema="hexfault/health/v1"), "expected schema"),
         (_packed_decision(seq=_DROP), "missing"),
         (_packed_decision(extra=1), "unknown field"),
@@ -132,8 +133,36 @@ def test_nan_rules():
     f["values"] = [1.0, float("nan")]
     with pytest.raises(PayloadError, match="item 1"):
         messages.Features.from_bytes(msgpack.packb(f))
-    # NaN never reaches JSON: it becomes null (JSON has no NaN).
-    assert json.loads(json.dumps(tel.to_json_dict(), allow_nan=False))["gait_phase"] is None
+    # NaN never reaches the wire: an unknown phase travels as -1.0, in msgpack and JSON alike.
+    assert tel.to_dict()["gait_phase"] == -1.0
+    assert json.loads(json.dumps(tel.to_json_dict(), allow_nan=False)) == tel.to_dict()
+    d = tel.to_dict()
+    d["gait_phase"] = float("nan")  # NaN on a v2 wire is a sender's bug
+    with pytest.raises(PayloadError, match="null or NaN"):
+        messages.Telemetry.from_bytes(msgpack.packb(d))
+
+
+def test_none_travels_as_a_sentinel_and_v1_still_decodes():
+    healthy, fault = _examples()[4], _examples()[5]
+    wire = msgpack.unpackb(healthy.to_bytes())
+    assert (wire["joint"], wire["leg"], wire["segment"]) == (-1, -1, "")
+    back = messages.Decision.from_bytes(healthy.to_bytes())
+    assert (back.joint, back.leg, back.segment) == (None, None, None)
+    assert messages.Decision.from_bytes(fault.to_bytes()).joint == 7
+    truth = msgpack.unpackb(_examples()[7].to_bytes())
+    assert truth["onset"] == -1.0
+    assert messages.Truth.from_bytes(_examples()[7].to_bytes()).onset is None
+    bad = dict(wire, joint=None)
+    with pytest.raises(PayloadError, match="null or NaN"):
+        messages.Decision.from_bytes(msgpack.packb(bad))
+    # Version-1 maps (null/NaN on the wire) from old recordings still decode.
+    v1 = dict(wire, schema="hexfault/decision/v1", joint=None, leg=None, segment=None)
+    old = messages.decode(msgpack.packb(v1))
+    assert isinstance(old, messages.Decision) and old.joint is None
+    tv1 = dict(truth, schema="hexfault/truth/v1", onset=None)
+    assert messages.Truth.from_bytes(msgpack.packb(tv1)).onset is None
+    tel = dict(_examples()[0].to_dict(), schema="hexfault/telemetry/v1", gait_phase=float("nan"))
+    assert math.isnan(messages.Telemetry.from_bytes(msgpack.packb(tel)).gait_phase)
 
 
 def test_numpy_values_accepted():
@@ -151,8 +180,8 @@ def test_telemetry_sample_round_trip():
 
 
 _JSON_TYPES = {"str": "string", "int": "integer", "float": "number", "bool": "boolean",
-               "float?": ["number", "null"], "opt_int": ["integer", "null"],
-               "opt_float": ["number", "null"], "opt_str": ["string", "null"],
+               "float?": "number", "opt_int": "integer",
+               "opt_float": "number", "opt_str": "string",
                "floats": "array", "counters": "object"}
 
 
@@ -167,6 +196,7 @@ def test_json_schema_matches_dataclass(name):
     assert set(doc["required"]) == {"schema", *cls.KINDS}
     assert props["schema"]["const"] == name
     assert set(cls.KINDS) == {f.name for f in dataclasses.fields(cls)}
+    assert foxglove_schema_problems(doc, name) == []
     for field_name, kind in cls.KINDS.items():
         assert props[field_name]["type"] == _JSON_TYPES[kind], field_name
     # Every example instance of this schema satisfies the JSON Schema's types and enums.
@@ -241,3 +271,26 @@ def test_scalar_fields_fast_path_keeps_every_rule(field, value, ok):
     else:
         with pytest.raises(PayloadError):
             messages.Telemetry(**kw)
+
+
+@pytest.mark.parametrize(
+    "prop, problem",
+    [
+        ({"const": "x"}, "unsupported type undefined"),
+        ({"type": ["integer", "null"]}, "unsupported type"),
+        ({"type": "null"}, "unsupported type"),
+        ({"type": "object", "additionalProperties": {"type": "integer"}}, "properties map"),
+        ({"type": "array", "items": {"type": ["number", "null"]}}, "array item"),
+        ({"type": "string", "contentEncoding": "hex"}, "contentEncoding"),
+        ({"oneOf": [{"const": "a"}]}, "oneOf"),
+    ],
+)
+def test_foxglove_rules_reject_what_foxglove_rejects(prop, problem):
+    doc = {"type": "object", "properties": {"ok": {"type": "integer"}, "f": prop}}
+    problems = foxglove_schema_problems(doc, "T")
+    assert len(problems) == 1 and problem in problems[0].replace('"', ""), problems
+    assert foxglove_schema_problems({"properties": {}}) != []  # the root must be an object
+    assert foxglove_schema_problems({"type": "object", "properties": {
+        "o": {"type": "object", "properties": {"a": {"type": "array", "items": {
+            "type": "object", "properties": {"b": {"type": "string"}}}}}},
+        "e": {"oneOf": [{"const": 1, "title": "A"}]}}}) == []

@@ -145,7 +145,7 @@ def test_record_exact_bytes_json_copies_garbage_and_sigterm(router, zsession, tm
             if i % 10 == 0:
                 d = _decision("r1", i)
                 put(keys.fault("r1"), d.to_bytes(), d.encoding())
-        garbage = [b"\xc1\xc1", b"", msgpack.packb({"schema": "hexfault/telemetry/v1"}),
+        garbage = [b"\xc1\xc1", b"", msgpack.packb({"schema": "hexfault/telemetry/v2"}),
                    os.urandom(300)]
         for g in garbage:
             put(keys.telemetry("r1"), g, messages.Telemetry.encoding())
@@ -175,8 +175,8 @@ def test_record_exact_bytes_json_copies_garbage_and_sigterm(router, zsession, tm
         msg = messages.SCHEMAS[messages.schema_of_encoding(enc)].from_bytes(raw)
         assert json.loads(data) == msg.to_json_dict()
     schemas = {s.name: s for s in summary.schemas.values()}
-    assert json.loads(schemas["hexfault/decision/v1"].data)["$id"] == "hexfault/decision/v1"
-    assert schemas["hexfault/decision/v1"].encoding == "jsonschema"
+    assert json.loads(schemas["hexfault/decision/v2"].data)["$id"] == "hexfault/decision/v2"
+    assert schemas["hexfault/decision/v2"].encoding == "jsonschema"
 
 
 def _decodes(raw: bytes) -> bool:
