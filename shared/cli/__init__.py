@@ -16,8 +16,10 @@ into ``hexfault <command>: error: ...`` with exit code 2, and Ctrl-C into exit c
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import logging
+import os
 import sys
 from collections.abc import Sequence
 
@@ -109,7 +111,22 @@ def setup_logging(level: str) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run ``hexfault`` with ``argv`` (default ``sys.argv[1:]``); returns the exit code."""
+    """Run ``hexfault`` with ``argv`` (default ``sys.argv[1:]``); returns the exit code.
+
+    A reader that closes the pipe early (``hexfault mcap info f.mcap | head``) ends the command
+    quietly with exit code 0: no ``BrokenPipeError`` traceback.
+    """
+    try:
+        return _main(argv)
+    except BrokenPipeError:
+        # Point stdout at /dev/null so the interpreter's final flush does not raise again.
+        with contextlib.suppress(OSError, ValueError):
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+        return 0
+
+
+def _main(argv: Sequence[str] | None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser(_command_of(argv))
     args = parser.parse_args(argv)
@@ -125,6 +142,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
+    finally:
+        sys.stdout.flush()  # a closed pipe shows here, inside main's BrokenPipeError handler
 
 
 if __name__ == "__main__":

@@ -63,7 +63,9 @@ class UpConfig:
         fault_mode: ``locked`` (default), ``passive`` or ``weak``.
         model: model bundle folder; None: the cached default model (trained on first use).
         record: folder for the MCAP recording; None: no recorder.
-        duration_s: stop after this many wall-clock seconds; None: until Ctrl-C.
+        duration_s: stop this many wall-clock seconds after the first process started
+            (start-up included; the default model, if it must be trained first, is not);
+            the shutdown that follows is reported separately. None: until Ctrl-C.
         speed: simulated seconds per wall second.
         rate_hz: telemetry rate of each simulator, Hz.
         features_rate_hz: feature vectors (hence decisions) per robot per second, Hz.
@@ -380,6 +382,8 @@ def main(config: UpConfig) -> int:
     fast = list(LOW_LATENCY_ARGS) if config.low_latency else []
     order: list[list[str]] = []
     t_start = time.monotonic()
+    t_run: float | None = None
+    t_stop: float | None = None
     codes: dict[str, int] = {}
     try:
         ln.spawn("router", ["-m", "hexfault.router", "--listen", config.listen,
@@ -430,7 +434,7 @@ def main(config: UpConfig) -> int:
             while not stop.is_set():
                 relay.poll()
                 now = time.monotonic()
-                if config.duration_s is not None and now - t_run >= config.duration_s:
+                if config.duration_s is not None and now - t_start >= config.duration_s:
                     break
                 dead = ln.check_alive()
                 if dead:
@@ -443,6 +447,7 @@ def main(config: UpConfig) -> int:
                     sys.stdout.flush()
                     next_view = now + (0.5 if tty else 5.0)
                 stop.wait(0.1)
+            t_stop = time.monotonic()
             # Simulators first; the truth relay keeps going until they are gone.
             codes.update(ln.stop([order[0]]))
             relay.poll()
@@ -455,7 +460,11 @@ def main(config: UpConfig) -> int:
         rest = order[1:] if order else [[c.name for c in reversed(ln.children)]]
         codes.update(ln.stop(rest, finish=True))
     bad = {n: c for n, c in codes.items() if c != 0}
-    log.info("stopped after %.1f s%s", time.monotonic() - t_start,
+    end = time.monotonic()
+    ran = (t_stop if t_stop is not None else end) - t_start
+    log.info("ran %.1f s (pipeline up after %s), stopped in %.1f s%s", ran,
+             f"{t_run - t_start:.1f} s" if t_run is not None else "-",
+             end - (t_stop if t_stop is not None else end),
              "" if not bad else f"; non-zero exits: {bad}")
     if bad:
         print(f"hexfault up: parts exited with errors: {bad} (logs in {log_dir})",
@@ -487,7 +496,9 @@ def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--record", default=None, metavar="DIR",
                         help="record everything to MCAP files in DIR (then: hexfault eval DIR)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
-                        help="stop after S wall-clock seconds (default: until Ctrl-C)")
+                        help="stop S wall-clock seconds after start-up began (start-up "
+                        "included, first-run model training not; the clean shutdown after it "
+                        "takes a few seconds more and is reported). Default: until Ctrl-C")
     parser.add_argument("--speed", type=float, default=1.0, metavar="X",
                         help="simulated seconds per wall second (default 1: real time)")
     parser.add_argument("--rate", type=float, default=50.0, metavar="HZ",

@@ -92,18 +92,28 @@ def install_signal_handlers(stop: threading.Event) -> None:
     signal.signal(signal.SIGTERM, handler)
 
 
+#: How long a service waits for the FIRST sample of an expected input before it warns, s.
+#: Until then the source may simply not have started yet (``hexfault up`` starts the
+#: simulators last, a robot may be powered on after the edge server): that is logged at INFO.
+FIRST_INPUT_GRACE_S = 60.0
+
+
 class _Expectation:
     """One input the service must keep receiving; see :meth:`ServiceRuntime.expect`."""
 
-    def __init__(self, what: str, within_s: float) -> None:
+    def __init__(self, what: str, within_s: float, first_within_s: float) -> None:
         self.what = what
         self.within_s = within_s
-        self.last = time.monotonic()
+        self.first_within_s = first_within_s
+        self.started = self.last = time.monotonic()
         self.silent = False
+        self.ever_seen = False
+        self.warned_first = False
 
     def seen(self) -> None:
         """Record that the expected input arrived now."""
         self.last = time.monotonic()
+        self.ever_seen = True
 
 
 class ServiceRuntime(Closing):
@@ -262,16 +272,21 @@ class ServiceRuntime(Closing):
             raise ValueError(f"unknown health state {state!r}; choose from {HEALTH_STATES}")
         self._state = state
 
-    def expect(self, what: str, within_s: float) -> _Expectation:
+    def expect(self, what: str, within_s: float,
+               first_within_s: float = FIRST_INPUT_GRACE_S) -> _Expectation:
         """Require input ``what`` at least every ``within_s`` s; call :meth:`seen` on arrival.
 
         When it goes silent the watchdog logs one ERROR ``no <what> for <within_s> s`` and
-        the health state becomes ``starved`` until it arrives again. ``what`` is a phrase
-        naming the input and its key, e.g. ``"telemetry on hexfault/r1/telemetry"``.
+        the health state becomes ``starved`` until it arrives again. Before the first sample
+        ever arrived, the source may not have started yet: the state is ``starved`` all the
+        same, but the silence is logged at INFO (``no <what> for <within_s> s yet: waiting
+        for its source``) and only a wait longer than ``first_within_s`` s is a WARNING.
+        ``what`` is a phrase naming the input and its key, e.g.
+        ``"telemetry on hexfault/r1/telemetry"``.
         """
         if within_s <= 0:
             raise ValueError("within_s must be > 0")
-        exp = _Expectation(what, float(within_s))
+        exp = _Expectation(what, float(within_s), max(float(first_within_s), float(within_s)))
         self._expectations[what] = exp
         return exp
 
@@ -279,7 +294,7 @@ class ServiceRuntime(Closing):
         """Record that expected input ``what`` arrived now."""
         exp = self._expectations.get(what)
         if exp is not None:
-            exp.last = time.monotonic()
+            exp.seen()
 
     def check_watchdog(self) -> list[str]:
         """Evaluate every expectation now; return the ``what`` of each silent one."""
@@ -291,7 +306,16 @@ class ServiceRuntime(Closing):
                 silent.append(exp.what)
                 if not exp.silent:
                     exp.silent = True
-                    self.log.error("no %s for %.1f s", exp.what, exp.within_s)
+                    if exp.ever_seen:
+                        self.log.error("no %s for %.1f s", exp.what, exp.within_s)
+                    else:
+                        self.log.info("no %s for %.1f s yet: waiting for its source", exp.what,
+                                      exp.within_s)
+                if (not exp.ever_seen and not exp.warned_first
+                        and now - exp.started > exp.first_within_s):
+                    exp.warned_first = True
+                    self.log.warning("still no %s after %.1f s: is its source running?",
+                                     exp.what, exp.first_within_s)
             elif exp.silent:
                 exp.silent = False
                 self.log.info("%s resumed", exp.what)

@@ -159,3 +159,13 @@ def test_python_dash_m_service_is_the_hexfault_subcommand(service: str) -> None:
     assert out.returncode == 0, out.stderr
     assert out.stdout.startswith(f"usage: hexfault {service}"), out.stdout[:200]
     assert "--log-level" in out.stdout
+
+
+def test_a_closed_pipe_ends_quietly() -> None:
+    """``hexfault ... | head``: the reader is gone before we write; no traceback, exit 0."""
+    proc = subprocess.Popen([sys.executable, "-m", "hexfault", "--help"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()  # the reader exits at once, like `head -0`
+    err = proc.stderr.read().decode()
+    assert proc.wait(60) == 0, err
+    assert "Traceback" not in err and "BrokenPipe" not in err, err

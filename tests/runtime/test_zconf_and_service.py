@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import threading
 import time
 
@@ -80,6 +81,7 @@ def test_open_session_unreachable_is_config_error():
 
 
 def test_runtime_health_liveliness_watchdog(router, zsession, caplog):
+    caplog.set_level(logging.INFO, logger="hexfault.stage1")
     watcher = zsession(router.endpoint)
     health: list[messages.Health] = []
     alive_events: list[tuple[str, str]] = []
@@ -108,11 +110,20 @@ def test_runtime_health_liveliness_watchdog(router, zsession, caplog):
         while time.monotonic() < deadline and not any(h.state == "starved" for h in health):
             time.sleep(0.05)
         assert any(h.state == "starved" for h in health), [h.state for h in health]
-        assert any("no features on hexfault/r1/features for 0.3 s" in r.getMessage()
-                   for r in caplog.records)
+        # Nothing ever arrived yet: the source may not have started, so INFO, not ERROR.
+        waiting = [r for r in caplog.records
+                   if "no features on hexfault/r1/features for 0.3 s" in r.getMessage()]
+        assert waiting and all(r.levelno == logging.INFO for r in waiting)
         exp.seen()
         rt.check_watchdog()
         assert rt.state == "ok"
+        # Silence after input has flowed is an outage: ERROR.
+        time.sleep(0.4)
+        rt.check_watchdog()
+        assert any(r.levelno == logging.ERROR and "no features" in r.getMessage()
+                   for r in caplog.records)
+        exp.seen()
+        rt.check_watchdog()
         last = health[-1]
         assert last.counters["received"] == 4000 or rt.snapshot()["received"] == 4000
     finally:
