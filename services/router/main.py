@@ -1,7 +1,9 @@
 """The hexfault Zenoh router: a Python session in router mode (no separate binary needed).
 
-Robots and edge workers connect to it in client mode. Routers link into a mesh by connecting
-to each other (``--connect tcp/<other-router>:7447``); see ``docs/deploy.md``.
+Robots and edge workers connect to it in client mode. Its health carries no traffic counters
+(Zenoh routes in Rust and tells Python nothing of it): only the CPU gauges when asked for.
+Routers link into a mesh by connecting to each other (``--connect tcp/<other-router>:7447``);
+see ``docs/deploy.md``.
 """
 
 from __future__ import annotations
@@ -29,7 +31,9 @@ def main(config: RouterConfig) -> int:
     with zconf.open_session(zc) as session:
         with ServiceRuntime("router", config.name, session, config.health_period_s,
                             stop=stop, cpu_dma_latency_us=config.cpu_dma_latency_us,
-                            cpu_affinity=config.cpu_affinity) as rt:
+                            cpu_affinity=config.cpu_affinity, counters=()) as rt:
+            # No traffic counters: the routing happens inside Zenoh, which reports nothing to
+            # Python; an empty map says so instead of zeros that look like "nothing routed".
             # "listening" is printed to stderr once the session is open: tests and `hexfault up`
             # wait for the TCP port instead of parsing logs.
             log.info("router %s listening on %s, linked to %s", config.name,

@@ -120,6 +120,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     s.add_argument("--baud", type=int, default=115200, help="baud rate for a serial --mavlink")
     s.add_argument("--tlog", default=None, help="also write the packets to this .tlog")
     s.add_argument("--truth", default=None, help="write ground truth to this .jsonl")
+    s.add_argument(
+        "--truth-zenoh", action="append", default=None, metavar="ENDPOINT",
+        help="also publish ground truth (hexfault/<robot>/truth, schema hexfault/truth/v2) "
+        "through the Zenoh router at ENDPOINT (e.g. tcp/127.0.0.1:7447; repeatable), so a "
+        "pipeline assembled by hand can be recorded and scored with hexfault eval. The truth "
+        "never enters the MAVLink telemetry",
+    )
     s.add_argument("--rate", type=_positive(float), default=50.0, help="telemetry Hz (default 50)")
     s.add_argument("--fault", default=None, help="J@Ts: joint J (0..17) fails at T s (J: from 0)")
     s.add_argument(
@@ -192,7 +199,7 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         speed=args.speed, duration_s=args.duration,
     )
     return SimConfig(live=live, mavlink=args.mavlink, tlog=args.tlog, truth=args.truth,
-                     system_id=args.robot_id, baud=args.baud)
+                     truth_zenoh=args.truth_zenoh, system_id=args.robot_id, baud=args.baud)
 
 
 def _cmd_sim(args: argparse.Namespace) -> int:

@@ -52,6 +52,9 @@ class SimConfig:
             None.
         tlog: also write every packet to this ``.tlog`` (None: no file).
         truth: write ground truth to this ``.jsonl`` (None: nowhere).
+        truth_zenoh: also publish ground truth on ``hexfault/<robot>/truth`` through a Zenoh
+            router at these endpoints (None: not), so a pipeline assembled by hand (MAVProxy
+            in between, say) can be recorded and scored by ``hexfault eval``.
         system_id: MAVLink system id of the robot, 1..255.
         baud: baud rate of a serial ``mavlink``.
     """
@@ -60,6 +63,7 @@ class SimConfig:
     mavlink: str | None = None
     tlog: str | None = None
     truth: str | None = None
+    truth_zenoh: list[str] | None = None
     system_id: int = 1
     baud: int = 115200
 
@@ -70,3 +74,7 @@ class SimConfig:
         if self.live.speed < 0:
             raise ConfigError(f"--speed must be >= 0, got {self.live.speed}")
         self.live.period_ms()
+        if self.truth_zenoh:
+            from hexfault.runtime.keys import validate_robot_id
+
+            validate_robot_id(self.live.robot)

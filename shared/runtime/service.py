@@ -132,6 +132,10 @@ class ServiceRuntime(Closing):
             The gauge ``cpu_latency_held`` (1 or 0) then shows in health whether it took effect.
         cpu_affinity: pin every thread of the process to these CPUs at :meth:`start`
             (:func:`hexfault.runtime.realtime.pin_process`); None leaves them free.
+        counters: the counters that start at 0 and are always published (default
+            :data:`STANDARD_COUNTERS`); ``()`` for a service that counts none of them (the
+            router: Zenoh routes in Rust and Python sees none of it), so its health does not
+            show counters that are always 0.
     """
 
     def __init__(
@@ -144,6 +148,7 @@ class ServiceRuntime(Closing):
         stop: threading.Event | None = None,
         cpu_dma_latency_us: int | None = None,
         cpu_affinity: frozenset[int] | None = None,
+        counters: tuple[str, ...] = STANDARD_COUNTERS,
     ) -> None:
         if health_period_s <= 0:
             raise ValueError("health_period_s must be > 0")
@@ -153,7 +158,7 @@ class ServiceRuntime(Closing):
         self.health_period_s = float(health_period_s)
         self.stop = stop if stop is not None else threading.Event()
         self.log = logging.getLogger(f"hexfault.{service}")
-        self.counters: dict[str, int] = {name: 0 for name in STANDARD_COUNTERS}
+        self.counters: dict[str, int] = {name: 0 for name in counters}
         self.health_key = keys.health(service, instance)
         self.alive_key = keys.alive(service, instance)
         self._lock = threading.Lock()

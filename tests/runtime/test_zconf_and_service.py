@@ -168,3 +168,18 @@ def test_connect_timeout_waits_for_a_late_router():
         assert opened
     finally:
         stop_process(r.proc)
+
+
+def test_router_health_has_no_counters_that_are_always_zero(router, zsession):
+    """The router sees none of the traffic Zenoh routes: its health says so by having no
+    traffic counters (start_router names it "test")."""
+    s = zsession(router.endpoint)
+    got: list[messages.Health] = []
+    sub = s.declare_subscriber(keys.health("router", "test"),
+                               lambda x: got.append(messages.Health.from_bytes(x.payload)))
+    deadline = time.monotonic() + 5
+    while not got and time.monotonic() < deadline:
+        time.sleep(0.05)
+    sub.undeclare()
+    assert got and got[-1].state == "ok"
+    assert not set(got[-1].counters) & {"received", "published", "dropped_bad_input"}

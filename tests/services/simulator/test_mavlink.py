@@ -178,3 +178,28 @@ def test_sigterm_stops_the_sim_cleanly(tmp_path) -> None:
     assert len(samples) > 50
     lines = truth.read_text().splitlines()
     assert all(json.loads(line)["robot"] == "robot1" for line in lines)
+
+
+def test_sim_publishes_truth_to_zenoh_for_hand_made_pipelines(tmp_path, router, zsession) -> None:
+    """``hexfault sim --truth-zenoh EP``: the truth reaches hexfault/<robot>/truth (a recorder
+    and hexfault eval can use it), the MAVLink side is unchanged."""
+    from hexfault.runtime import keys
+    from hexfault.runtime.messages import Truth
+
+    s = zsession(router.endpoint)
+    got: list[Truth] = []
+    sub = s.declare_subscriber(keys.truth("hand1"),
+                               lambda x: got.append(Truth.from_bytes(x.payload)))
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-m", "hexfault", "sim", "--tlog", str(tmp_path / "t.tlog"),
+             "--robot", "hand1", "--duration", "2.5", "--speed", "0", "--fault", "5@1s",
+             "--truth-zenoh", router.endpoint, "--rate", "50"],
+            capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        time.sleep(0.3)
+    finally:
+        sub.undeclare()
+    assert got and got[0].label == -1 and got[0].onset == 1.0
+    assert any(t.label == 5 and t.fault_mode == "locked" for t in got)
+    assert {t.robot for t in got} == {"hand1"}
