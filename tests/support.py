@@ -76,3 +76,17 @@ def start_router(
         stop_process(proc)
         raise
     return Router(proc, port)
+
+
+def decode_protobuf(schema_name: str, schema_data: bytes, data: bytes) -> dict:
+    """Decode one protobuf message with its MCAP/Foxglove schema (a serialized
+    FileDescriptorSet) into a dict, as Foxglove does: proves the bytes match the schema."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, json_format, message_factory
+
+    fds = descriptor_pb2.FileDescriptorSet.FromString(schema_data)
+    pool = descriptor_pool.DescriptorPool()
+    for fd in fds.file:
+        pool.Add(fd)
+    cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name))
+    return json_format.MessageToDict(cls.FromString(data), preserving_proto_field_name=True,
+                                     always_print_fields_with_no_presence=True)
