@@ -37,7 +37,7 @@ def leg_points(leg: int, angles: Sequence[float] = (0.0, 0.0, 0.0)
     yaw = yaw0 + q0
     c, s = math.cos(yaw), math.sin(yaw)
 
-    def out(r: float, z: float) -> tuple[float, float]:
+    def out(r: float) -> tuple[float, float]:
         return x0 + c * r, y0 + s * r
 
     # In the leg's vertical plane: r outwards from the mount, z up.
@@ -47,6 +47,6 @@ def leg_points(leg: int, angles: Sequence[float] = (0.0, 0.0, 0.0)
     r3, z3 = r2 - TIBIA_M * math.sin(q1 + q2), z2 - TIBIA_M * math.cos(q1 + q2)
     pts = [(x0, y0, 0.0)]
     for r, z in ((r1, z1), (r2, z2), (r3, z3)):
-        x, y = out(r, z)
+        x, y = out(r)
         pts.append((x, y, z))
     return pts

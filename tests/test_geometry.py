@@ -45,6 +45,6 @@ def test_leg_points_at_zero_and_bent():
                                   -geometry.TIBIA_M), abs=1e-4)
     # A femur raised by -45 deg lifts the knee; link lengths are kept.
     pts = geometry.leg_points(4, (0.3, -math.pi / 4, 0.2))
-    lengths = [math.dist(a, b) for a, b in zip(pts, pts[1:])]
+    lengths = [math.dist(a, b) for a, b in zip(pts, pts[1:], strict=False)]
     assert lengths == pytest.approx([geometry.COXA_M, geometry.FEMUR_M, geometry.TIBIA_M])
     assert pts[2][2] > 0
