@@ -58,6 +58,10 @@ def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         metavar="LIST", help="comma-separated topics that get a JSON copy "
                         "(default all: %(default)s)")
     parser.add_argument("--no-json", action="store_true", help="record raw bytes only")
+    parser.add_argument("--no-foxglove", action="store_true",
+                        help="do not add the Foxglove views (hexfault/scene: foxglove."
+                        "SceneUpdate of every robot; hexfault/log: foxglove.Log of every "
+                        "fault-state change)")
     parser.add_argument("--queue-size", type=int, default=100_000, metavar="N",
                         help="receive queue bound, samples (overflow is counted and dropped)")
     parser.add_argument("--instance", "--name", dest="name", default="recorder", metavar="NAME",
@@ -81,7 +85,7 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         max_bytes=args.max_bytes, max_seconds=args.max_seconds, chunk_size=args.chunk_size,
         flush_interval_s=args.flush_interval, json_topics=topics, queue_size=args.queue_size,
         name=args.name, expect_within_s=args.expect_within, health_period_s=args.health_period,
-        zenoh=zconf.ZenohOptions.from_args(args),
+        zenoh=zconf.ZenohOptions.from_args(args), foxglove=not args.no_foxglove,
     )
 
 

@@ -30,6 +30,7 @@ class RecorderConfig:
         expect_within_s: log an ERROR when nothing but our own health arrives for this long, s.
         health_period_s: health period, s.
         zenoh: Zenoh connection settings.
+        foxglove: also write the Foxglove views (:mod:`hexfault.runtime.foxglove_view`).
     """
 
     out_dir: Path
@@ -45,6 +46,7 @@ class RecorderConfig:
     expect_within_s: float = 10.0
     health_period_s: float = 1.0
     zenoh: zconf.ZenohOptions = field(default_factory=zconf.ZenohOptions)
+    foxglove: bool = True
 
     def validate(self) -> None:
         """Raise :class:`ConfigError` on an impossible setting."""

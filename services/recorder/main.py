@@ -32,6 +32,7 @@ def main(config: RecorderConfig) -> int:
         config.out_dir, prefix=config.prefix, max_bytes=config.max_bytes,
         max_seconds=config.max_seconds, chunk_size=config.chunk_size,
         flush_interval_s=config.flush_interval_s, json_topics=config.json_topics,
+        foxglove=config.foxglove,
     )
     code = 0
     # Handlers first: a SIGTERM that arrives while the session opens still stops us cleanly.
@@ -80,6 +81,7 @@ def main(config: RecorderConfig) -> int:
                 rt.incr("recorded")
                 rt.set("queue_depth", q.qsize())
                 rt.set("undecodable", rec.stats.undecodable)
+                rt.set("foxglove_messages", rec.stats.foxglove_messages)
                 rt.set("files", len(rec.stats.files))
         except OSError as exc:
             log.error("writing the recording failed: %s", exc)

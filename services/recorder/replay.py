@@ -37,8 +37,9 @@ log = logging.getLogger("hexfault.replay")
 
 
 def _selected(channel_topic: str, meta: dict[str, str], cfg: ReplayConfig) -> bool:
-    if meta.get(recording.META_KIND) == "json" or channel_topic.endswith(recording.JSON_SUFFIX):
-        return False
+    if meta.get(recording.META_KIND) in ("json", "foxglove") or channel_topic.endswith(
+            recording.JSON_SUFFIX):
+        return False  # copies and Foxglove views: not payloads of hexfault
     key = meta.get(recording.META_KEY, channel_topic)
     kind = recording.topic_kind(key)
     if kind not in cfg.topics:

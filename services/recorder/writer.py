@@ -14,7 +14,7 @@ from typing import IO
 from mcap.writer import CompressionType, Writer
 
 from hexfault.errors import PayloadError
-from hexfault.runtime import keys, messages
+from hexfault.runtime import foxglove_view, keys, messages
 from hexfault.runtime.recording import (
     DEFAULT_CHUNK_SIZE,
     JSON_ENCODING,
@@ -33,7 +33,10 @@ log = logging.getLogger("hexfault.recorder")
 
 JSON_TOPICS_DEFAULT: tuple[str, ...] = (
     keys.FAULT, keys.HEALTH_SEGMENT, keys.FEATURES, keys.TRUTH, keys.TELEMETRY,
+    foxglove_view.STATUS_TOPIC,  # a JSON copy once its schema is a known one (issue #10)
 )
+#: ``hexfault_kind`` metadata of the channels of the Foxglove views (not replayed).
+FOXGLOVE_KIND = "foxglove"
 _WALL_FIELDS = ("t_decided_ns", "t_ingest_ns", "t_ns")
 
 
@@ -49,6 +52,7 @@ class WriterStats:
     messages: int = 0
     json_messages: int = 0
     undecodable: int = 0
+    foxglove_messages: int = 0
     files: list[Path] = field(default_factory=list)
 
 
@@ -58,7 +62,9 @@ class RecordingWriter:
     Not thread-safe: one writer thread owns it. Files are named
     ``<prefix>-<UTC start YYYYmmddTHHMMSSZ>-<index:04d>.mcap`` and split when one exceeds
     ``max_bytes`` or ``max_seconds`` (None: no limit). ``close()`` finishes the current file
-    (footer, summary) and is idempotent.
+    (footer, summary) and is idempotent. With ``foxglove``, the Foxglove views of
+    :class:`~hexfault.runtime.foxglove_view.FoxgloveView` (3D scene, fault log) are written
+    beside the samples, protobuf with the schemas foxglove-sdk publishes.
     """
 
     def __init__(
@@ -71,6 +77,7 @@ class RecordingWriter:
         flush_interval_s: float = 1.0,
         json_topics: tuple[str, ...] | None = JSON_TOPICS_DEFAULT,
         compression: CompressionType = CompressionType.ZSTD,
+        foxglove: bool = True,
     ) -> None:
         self.out_dir = Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
@@ -93,6 +100,8 @@ class RecordingWriter:
         self._last_flush = 0.0
         self._unflushed = 0
         self._closed = False
+        self._view = foxglove_view.FoxgloveView() if foxglove else None
+        self._derived: dict[str, int] = {}
 
     # -- files -----------------------------------------------------------------------------
     @property
@@ -109,6 +118,7 @@ class RecordingWriter:
         self._writer.start(profile=PROFILE, library=LIBRARY)
         self._schemas.clear()
         self._channels.clear()
+        self._derived.clear()
         self._seq.clear()
         self._opened_at = time.monotonic()
         self._last_flush = self._opened_at
@@ -191,8 +201,40 @@ class RecordingWriter:
             data = json.dumps(decoded.to_json_dict(), allow_nan=False).encode()
             self._add(json_id, log_time_ns, data, publish_time)
             self.stats.json_messages += 1
+        if self._view is not None:
+            self._write_views(key, schema, decoded, payload, log_time_ns)
         self._unflushed += 1
         self.tick()
+
+    def _write_views(self, key: str, schema: str | None, decoded: messages.Message | None,
+                     payload: bytes, log_time_ns: int) -> None:
+        assert self._view is not None
+        item: messages.Message | dict | None = decoded
+        if foxglove_view.is_status_key(key):
+            # Read generically: the status class (issue #10) is not needed for the map.
+            try:
+                item = decoded.to_dict() if decoded is not None else messages.unpack(payload)
+            except PayloadError:
+                item = None
+        for d in self._view.feed(key, item, log_time_ns):
+            self._add(self._derived_channel(d), log_time_ns, d.data, log_time_ns)
+            self.stats.foxglove_messages += 1
+
+    def _derived_channel(self, d: foxglove_view.Derived) -> int:
+        cid = self._derived.get(d.topic)
+        if cid is None:
+            assert self._writer is not None
+            sid = self._schemas.get(d.schema_name)
+            if sid is None:
+                sid = self._writer.register_schema(name=d.schema_name,
+                                                   encoding=d.schema_encoding,
+                                                   data=d.schema_data)
+                self._schemas[d.schema_name] = sid
+            cid = self._writer.register_channel(
+                topic=d.topic, message_encoding=foxglove_view.PROTOBUF, schema_id=sid,
+                metadata={META_KIND: FOXGLOVE_KIND})
+            self._derived[d.topic] = cid
+        return cid
 
     def _add(self, channel_id: int, log_time: int, data: bytes, publish_time: int) -> None:
         assert self._writer is not None

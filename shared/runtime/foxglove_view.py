@@ -12,8 +12,9 @@ Foxglove WebSocket):
   ``reason``; ``name`` = the status key. The 1 Hz repeats (``change`` false) are not logged.
 - :data:`SCENE_TOPIC` ``hexfault/scene``, schema ``foxglove.SceneUpdate``: one entity per
   robot (id = the robot id, frame ``world``): the body box at the telemetry pose and six legs
-  drawn from :mod:`hexfault.geometry`. The telemetry carries no joint angles, so the legs are
-  drawn in the model's zero pose (coxa and femur outwards, tibia down). The joint named by the
+  drawn from :mod:`hexfault.geometry` (one line list; a sphere marks each highlighted
+  joint). The telemetry carries no joint angles, so the legs are drawn in the model's zero
+  pose (coxa and femur outwards, tibia down). The joint named by the
   robot's latest status (``joint`` and every bit of ``joint_mask``) is drawn in the colour of
   its level; before any status arrived, the joint of the latest fault decision is drawn as
   suspected. Robots are placed :data:`ROBOT_SPACING_M` apart sideways (the simulators all
@@ -200,7 +201,8 @@ def _caption(robot: str, decision: Decision | None, status: dict[str, Any] | Non
 def scene_entity(robot: str, index: int, telemetry: Telemetry | None,
                  decision: Decision | None, status: dict[str, Any] | None,
                  t_ns: int) -> SceneEntity:
-    """One robot's entity: body box, 18 leg segments, 18 joint spheres, a caption."""
+    """One robot's entity: body box, the 18 leg segments (one line list, segment ``j`` is
+    points ``2j`` and ``2j + 1``), a sphere at each highlighted joint, a caption."""
     if telemetry is not None:
         px, py, pz = telemetry.x, -telemetry.y, -telemetry.z
         q = _quaternion_ned_to_world(telemetry.roll, telemetry.pitch, telemetry.yaw)
@@ -212,21 +214,25 @@ def scene_entity(robot: str, index: int, telemetry: Telemetry | None,
     pose = _pose(centre, q)
     hx, hy, hz = geometry.BODY_HALF_SIZE_M
     colors = joint_colors(decision, status)
-    lines, spheres = [], []
+    # One line list for all 18 segments (a colour per point) keeps a scene about 1 KB; only
+    # the highlighted joints get a sphere.
+    points: list[Point3] = []
+    point_colors: list[Color] = []
+    spheres = []
     for leg in range(len(geometry.LEG_MOUNTS)):
         pts = geometry.leg_points(leg)
         for seg in range(3):
             j = 3 * leg + seg
             color = colors.get(j, _GREY)
-            a, b = pts[seg], pts[seg + 1]
-            lines.append(LinePrimitive(
-                type=LinePrimitiveLineType.LineList, pose=pose, thickness=0.012,
-                points=[Point3(x=a[0], y=a[1], z=a[2]), Point3(x=b[0], y=b[1], z=b[2])],
-                color=color))
-            big = 0.035 if j in colors else 0.02
-            spheres.append(SpherePrimitive(
-                pose=_pose(_offset(centre, q, a), q), size=Vector3(x=big, y=big, z=big),
-                color=color))
+            for p in (pts[seg], pts[seg + 1]):
+                points.append(Point3(x=p[0], y=p[1], z=p[2]))
+                point_colors.append(color)
+            if j in colors:
+                spheres.append(SpherePrimitive(
+                    pose=_pose(_offset(centre, q, pts[seg]), q),
+                    size=Vector3(x=0.035, y=0.035, z=0.035), color=color))
+    lines = [LinePrimitive(type=LinePrimitiveLineType.LineList, pose=pose, thickness=0.012,
+                           points=points, colors=point_colors)]
     text = TextPrimitive(pose=_pose(_offset(centre, q, (0.0, 0.0, 0.12)), q), billboard=True,
                          font_size=14.0,
                          scale_invariant=True, color=Color(r=1.0, g=1.0, b=1.0, a=1.0),
@@ -256,11 +262,12 @@ class FoxgloveView:
 
     Args:
         robots: robots to draw, in scene order (None: every robot, in order of appearance).
-        scene_period_s: at most one scene per robot per this many seconds (log time).
+        scene_period_s: at most one scene per robot per this many seconds (log time; a
+            status always redraws at once).
     """
 
     robots: list[str] | None = None
-    scene_period_s: float = 0.1
+    scene_period_s: float = 0.2
     bad_status: int = 0
     _robots: dict[str, _Robot] = field(default_factory=dict)
 

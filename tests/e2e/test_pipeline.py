@@ -120,6 +120,9 @@ def test_every_json_channel_parses_in_foxglove(recording):
             summary = make_reader(f).get_summary()
         json_channels = [c for c in summary.channels.values() if c.message_encoding == "json"]
         assert json_channels
+        # The 3D scene of the robot is there, as a Foxglove well-known schema.
+        scene = [c for c in summary.channels.values() if c.topic == "hexfault/scene"]
+        assert scene and summary.schemas[scene[0].schema_id].name == "foxglove.SceneUpdate"
         for c in json_channels:
             schema = summary.schemas[c.schema_id]
             assert schema.encoding == "jsonschema"

@@ -59,14 +59,18 @@ def _entity(d: fv.Derived) -> dict:
 
 
 def _colored(entity: dict) -> set[int]:
-    """Joints drawn in a colour other than the default grey (spheres in joint order)."""
+    """Joints drawn in a colour other than the default grey (segment j = points 2j, 2j+1)."""
     grey = (0.6, 0.6, 0.65)
-    return {j for j, s in enumerate(entity["spheres"])
-            if tuple(round(s["color"][c], 2) for c in "rgb") != grey}
+    (line,) = entity["lines"]
+    colored = {k // 2 for k, c in enumerate(line["colors"])
+               if tuple(round(c[x], 2) for x in "rgb") != grey}
+    assert len(entity["spheres"]) == len(colored)  # a sphere marks each highlighted joint
+    return colored
 
 
 def test_view_emits_scene_and_log_and_colours_the_named_joint():
     view = fv.FoxgloveView(scene_period_s=0.1)
+    assert fv.FoxgloveView().scene_period_s == 0.2
     tel = messages.Telemetry(robot="r1", t=0.0, seq=0, x=1.0, y=2.0, z=-0.12, vx=0, vy=0, vz=0,
                              roll=0, pitch=0, yaw=0.5, rollspeed=0, pitchspeed=0, yawspeed=0,
                              t_ingest_ns=0)
@@ -75,7 +79,7 @@ def test_view_emits_scene_and_log_and_colours_the_named_joint():
     assert out[0].schema_name == "foxglove.SceneUpdate" and out[0].schema_encoding == "protobuf"
     ent = _entity(out[0])
     assert ent["id"] == "r1" and ent["frame_id"] == "world"
-    assert len(ent["lines"]) == 18 and len(ent["spheres"]) == 18 and len(ent["cubes"]) == 1
+    assert len(ent["lines"][0]["points"]) == 36 and len(ent["cubes"]) == 1
     body = ent["cubes"][0]["pose"]["position"]
     assert (body["x"], body["y"], body["z"]) == pytest.approx((1.0, -2.0, 0.12))  # NED -> world
     assert _colored(ent) == set()

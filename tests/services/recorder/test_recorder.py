@@ -190,7 +190,7 @@ def _decodes(raw: bytes) -> bool:
 def test_split_by_size(router, zsession, tmp_path):
     session = zsession(router.endpoint)
     rec = Recorder(router.endpoint, tmp_path, session, "--max-bytes", "20000",
-                   "--chunk-size", "4096", "--no-json")
+                   "--chunk-size", "4096", "--no-json", "--no-foxglove")
     try:
         sent = []
         for i in range(1500):
@@ -356,3 +356,56 @@ def _telemetry_span_s(path: Path) -> float:
     times = [m.log_time for _s, c, m in recording.iter_file(path)
              if c.topic.endswith("/telemetry")]
     return (max(times) - min(times)) / 1e9
+
+
+def _status_map(robot: str, seq: int, level: str, change: bool) -> bytes:
+    """A status map shaped like issue #10's ``hexfault/status/v1`` (made by hand here)."""
+    return msgpack.packb({
+        "schema": "hexfault/status/v1", "robot": robot, "seq": seq, "t": seq * 1.0,
+        "state": {"OK": "ok", "WARN": "suspect", "ERROR": "fault"}[level], "level": level,
+        "joint": -1 if level == "OK" else 4, "leg": "" if level == "OK" else "L-middle",
+        "segment": "" if level == "OK" else "femur",
+        "joint_mask": 0 if level == "OK" else 1 << 4, "confidence": 0.9,
+        "reason": f"state {level} #{seq}", "change": change})
+
+
+def test_recording_has_the_foxglove_scene_and_fault_log(router, zsession, tmp_path):
+    """Real recorder: telemetry/decisions give a foxglove.SceneUpdate per robot, status
+    changes (only changes) a foxglove.Log; both decode with the schemas in the file."""
+    from support import decode_protobuf
+
+    from hexfault.runtime import foxglove_view
+
+    session = zsession(router.endpoint)
+    rec = Recorder(router.endpoint, tmp_path, session)
+    status_enc = zenoh.Encoding("application/msgpack").with_schema("hexfault/status/v1")
+    try:
+        for i in range(30):
+            _put(session, keys.telemetry("r1"), _telemetry("r1", i))
+            _put(session, keys.fault("r1"), _decision("r1", i))
+            time.sleep(0.02)
+        for seq, (level, change) in enumerate([("WARN", True), ("WARN", False),
+                                               ("ERROR", True), ("OK", True)]):
+            session.put("hexfault/r1/status", _status_map("r1", seq, level, change),
+                        encoding=status_enc, congestion_control=BLOCK)
+        session.put("hexfault/r1/status", b"\xc1", encoding=status_enc)  # counted, no crash
+        rec.wait_recorded(65)
+        rec.proc.send_signal(signal.SIGINT)
+        assert rec.proc.wait(15) == 0
+    finally:
+        rec.close()
+    (path,) = tmp_path.glob("*.mcap")
+    logs, scenes = [], []
+    with open(path, "rb") as f:
+        for schema, channel, msg in make_reader(f).iter_messages():
+            if channel.topic in (foxglove_view.LOG_TOPIC, foxglove_view.SCENE_TOPIC):
+                assert channel.message_encoding == "protobuf" and schema.encoding == "protobuf"
+                d = decode_protobuf(schema.name, schema.data, msg.data)
+                (logs if schema.name == "foxglove.Log" else scenes).append(d)
+    assert [(d["level"], d["message"], d["name"]) for d in logs] == [
+        ("WARNING", "state WARN #0", "hexfault/r1/status"),
+        ("ERROR", "state ERROR #2", "hexfault/r1/status"),
+        ("INFO", "state OK #3", "hexfault/r1/status")]
+    assert len(scenes) >= 4 and {e["id"] for s in scenes for e in s["entities"]} == {"r1"}
+    # The raw status bytes are recorded as they came, like any sample.
+    assert sum(t == "hexfault/r1/status" for t, _e, _d in _raw_messages(path)) == 5
