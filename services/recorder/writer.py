@@ -14,7 +14,7 @@ from typing import IO
 from mcap.writer import CompressionType, Writer
 
 from hexfault.errors import PayloadError
-from hexfault.runtime import foxglove_view, keys, messages
+from hexfault.runtime import foxglove_view, messages, recording
 from hexfault.runtime.recording import (
     DEFAULT_CHUNK_SIZE,
     JSON_ENCODING,
@@ -31,10 +31,7 @@ from hexfault.runtime.recording import (
 
 log = logging.getLogger("hexfault.recorder")
 
-JSON_TOPICS_DEFAULT: tuple[str, ...] = (
-    keys.FAULT, keys.HEALTH_SEGMENT, keys.FEATURES, keys.TRUTH, keys.TELEMETRY,
-    foxglove_view.STATUS_TOPIC,  # a JSON copy once its schema is a known one (issue #10)
-)
+JSON_TOPICS_DEFAULT = recording.JSON_TOPICS_DEFAULT
 #: ``hexfault_kind`` metadata of the channels of the Foxglove views (not replayed).
 FOXGLOVE_KIND = "foxglove"
 _WALL_FIELDS = ("t_decided_ns", "t_ingest_ns", "t_ns")

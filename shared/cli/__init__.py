@@ -41,6 +41,7 @@ COMMANDS: dict[str, str] = {
     "featurizer": "hexfault.featurizer.cli",
     "stage1": "hexfault.stage1.cli",
     "stage2": "hexfault.stage2.cli",
+    "foxglove": "hexfault.foxglove.cli",
     "up": "hexfault.cli.up",
     "eval": "hexfault.cli.logeval",
 }

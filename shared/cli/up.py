@@ -3,7 +3,8 @@
 Started in this order (each waits for the previous to be reachable / alive):
 
 1. the Zenoh router (``python -m hexfault.router``) on ``--listen``;
-2. the recorder (``--record DIR``) on ``hexfault/**``;
+2. the recorder (``--record DIR``) on ``hexfault/**``, and with ``--foxglove [PORT]`` the
+   Foxglove bridge (``hexfault foxglove``, a WebSocket server on 127.0.0.1:PORT);
 3. one stage-2 worker;
 4. per robot ``r<k>``: stage 1 (``--robot r<k>``) and a featurizer reading MAVLink on a free
    loopback UDP port (``--source mavlink:udpin:127.0.0.1:<port>``);
@@ -76,6 +77,7 @@ class UpConfig:
         low_latency: run featurizer, stage 1 and stage 2 as Zenoh peers (direct links on
             loopback, found through the router; the recorder and the view stay clients) and
             hold the CPU wake-up latency at 0 µs (:mod:`hexfault.runtime.realtime`; needs root).
+        foxglove_port: also run the Foxglove bridge on this port of 127.0.0.1 (None: not).
     """
 
     listen: str = DEFAULT_LISTEN
@@ -93,6 +95,7 @@ class UpConfig:
     view: bool = True
     log_dir: str | Path | None = None
     low_latency: bool = False
+    foxglove_port: int | None = None
 
 
 #: Flags ``--low-latency`` gives the featurizer, stage 1 and stage 2 (docs/pipeline.md).
@@ -393,6 +396,10 @@ def main(config: UpConfig) -> int:
         if record is not None:
             ln.spawn("recorder", ["-m", "hexfault.recorder", "--out", str(record), *conn])
             tokens.append(keys.alive("recorder", "recorder"))
+        if config.foxglove_port is not None:
+            ln.spawn("foxglove", ["-m", "hexfault.foxglove", "--port", str(config.foxglove_port),
+                                  *conn])
+            tokens.append(keys.alive("foxglove", "foxglove"))
         ln.spawn("stage2", ["-m", "hexfault.stage2", "--model", str(model), "--instance",
                             "w1", *conn, *fast])
         tokens.append(keys.alive("stage2", "w1"))
@@ -425,9 +432,13 @@ def main(config: UpConfig) -> int:
                 ln.spawn(f"sim-{r}", argv)
             relay = TruthRelay(session, ln.truth_files)
             order = [[f"sim-{r}" for r in ln.robots], [f"featurizer-{r}" for r in ln.robots],
-                     [f"stage1-{r}" for r in ln.robots], ["stage2"], ["recorder"], ["router"]]
+                     [f"stage1-{r}" for r in ln.robots], ["stage2"], ["recorder", "foxglove"],
+                     ["router"]]
             log.info("pipeline up: %d robot(s), router %s, logs in %s", len(ln.robots),
                      config.listen, log_dir)
+            if config.foxglove_port is not None:
+                log.info("live in Foxglove: open ws://127.0.0.1:%d (layout "
+                         "deploy/foxglove/hexfault.json)", config.foxglove_port)
             tty = sys.stdout.isatty()
             t_run = time.monotonic()
             next_view = 0.0
@@ -513,6 +524,11 @@ def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         help="featurizer, stage 1 and stage 2 as Zenoh peers linked directly "
                         "(fewer router hops) holding /dev/cpu_dma_latency at 0 (needs root; "
                         "idle CPUs then poll). See docs/pipeline.md for what it buys")
+    parser.add_argument("--foxglove", nargs="?", type=int, const=8765, default=None,
+                        metavar="PORT",
+                        help="also run the Foxglove bridge (hexfault foxglove) on "
+                        "ws://127.0.0.1:PORT (default port 8765): open it in the Foxglove app "
+                        "or Lichtblick with the layout deploy/foxglove/hexfault.json")
     parser.add_argument("--log-dir", default=None, metavar="DIR",
                         help="children's logs (default DIR/logs of --record, else a temp dir)")
     return parser
@@ -528,7 +544,7 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         duration_s=args.duration, speed=args.speed, rate_hz=args.rate,
         features_rate_hz=args.features_rate, stage2_timeout_s=args.stage2_timeout,
         seed=args.seed, view=not args.no_view, log_dir=args.log_dir,
-        low_latency=args.low_latency,
+        low_latency=args.low_latency, foxglove_port=args.foxglove,
     )
 
 

@@ -53,6 +53,11 @@ META_KIND = "hexfault_kind"  # "raw" or "json"
 PROFILE = ""  # no MCAP well-known profile fits msgpack; readers use the channel metadata
 LIBRARY = "hexfault-recorder"
 DEFAULT_CHUNK_SIZE = 256 * 1024  # bytes; the time-based flush bounds loss at low rates
+#: Topics whose samples get a JSON copy (recorder) or a JSON channel (``hexfault foxglove``).
+JSON_TOPICS_DEFAULT: tuple[str, ...] = (
+    keys.FAULT, keys.HEALTH_SEGMENT, keys.FEATURES, keys.TRUTH, keys.TELEMETRY,
+    "status",  # hexfault/<robot>/status (issue #10): copied once its schema is a known one
+)
 
 
 def topic_kind(key: str) -> str | None:
