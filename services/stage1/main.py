@@ -18,6 +18,10 @@ the end of the query, a local expiry a little after the deadline, or shutdown), 
 accepted feature vector gets exactly one decision. Input that cannot be scored (bad msgpack,
 NaN, a robot id that disagrees with its key, another feature set or width than the model's) is
 counted and logged and gets no decision.
+
+A queryable on ``hexfault/<robot>/fault`` (each robot served; ``hexfault/*/fault`` when it
+serves all) answers a ``get`` with the newest decision of every robot it names, so a late
+joiner or ``hexfault echo --get`` sees the current state at once.
 """
 
 from __future__ import annotations
@@ -347,6 +351,8 @@ def main(config: Stage1Config) -> int:
             model.decide_one(np.zeros(model.n_features))
             publishers: dict[str, zenoh.Publisher] = {}
             pub_lock = threading.Lock()
+            # The newest decision of each robot (its bytes), for late joiners' queries.
+            latest: dict[str, bytes] = {}
 
             def publish(d: Decision) -> None:
                 pub = publishers.get(d.robot)
@@ -359,7 +365,9 @@ def main(config: Stage1Config) -> int:
                                 congestion_control=BLOCK,
                             )
                             publishers[d.robot] = rt.track(pub)
-                pub.put(d.to_bytes())
+                data = d.to_bytes()
+                pub.put(data)
+                latest[d.robot] = data  # one dict store: the queryable below reads it
 
             timeout = config.stage2_timeout_s
 
@@ -394,6 +402,23 @@ def main(config: Stage1Config) -> int:
                 rt.seen(what)
                 gate.on_features(str(sample.key_expr), sample.payload)
 
+            def on_latest_query(query: zenoh.Query) -> None:
+                # get hexfault/<robot>/fault (or any selector overlapping it): the newest
+                # decision of every robot served here that the selector names; none yet: none.
+                try:
+                    for robot, data in list(latest.items()):
+                        key = keys.fault(robot)
+                        if query.key_expr.intersects(zenoh.KeyExpr(key)):
+                            query.reply(key, data, encoding=Decision.encoding())
+                            rt.incr("latest_queries_answered")
+                except Exception as exc:  # noqa: BLE001 - a query must never stop stage 1
+                    log.warning("could not answer a latest-decision query: %s", exc)
+                finally:
+                    query.drop()
+
+            fault_keys = [keys.fault(r) for r in config.robots] or [keys.ALL_FAULT]
+            for k in fault_keys:
+                rt.track(session.declare_queryable(k, on_latest_query))
             freeze_startup_objects()
             subs = [session.declare_subscriber(k, direct(on_sample)) for k in subs_keys]
             rt.start()

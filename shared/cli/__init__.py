@@ -44,6 +44,8 @@ COMMANDS: dict[str, str] = {
     "foxglove": "hexfault.foxglove.cli",
     "up": "hexfault.cli.up",
     "eval": "hexfault.cli.logeval",
+    "echo": "hexfault.cli.tools",
+    "list": "hexfault.cli.tools",
 }
 """Every subcommand of ``hexfault`` and the module whose ``register`` adds it."""
 

@@ -169,6 +169,7 @@ class ServiceRuntime(Closing):
         self._closing = threading.Event()
         self._token: Any = None
         self._publisher: Any = None
+        self._queryable: Any = None
         self._thread: threading.Thread | None = None
         self._bad_input_logged = 0.0
         self.cpu_dma_latency_us = cpu_dma_latency_us
@@ -191,6 +192,9 @@ class ServiceRuntime(Closing):
             self.health_key, encoding=Health.encoding()
         )
         self._token = self.session.liveliness().declare_token(self.alive_key)
+        # get hexfault/health/<service>/<instance> answers with the current health at once,
+        # so tools (hexfault list) need not wait for the next periodic one.
+        self._queryable = self.session.declare_queryable(self.health_key, self._on_health_query)
         self._state = "ok"
         self._thread = threading.Thread(
             target=self._health_loop, name=f"{self.service}-health", daemon=True
@@ -223,6 +227,9 @@ class ServiceRuntime(Closing):
             with contextlib.suppress(Exception):
                 entity.undeclare()
         self._tracked.clear()
+        if self._queryable is not None:
+            with contextlib.suppress(Exception):
+                self._queryable.undeclare()
         if self._publisher is not None:
             self._state = "stopped"
             with contextlib.suppress(Exception):
@@ -333,6 +340,14 @@ class ServiceRuntime(Closing):
             service=self.service, instance=self.instance, t_ns=time.time_ns(),
             state=self.state, counters=self.snapshot(),
         )
+
+    def _on_health_query(self, query: zenoh.Query) -> None:
+        try:
+            query.reply(self.health_key, self.health().to_bytes(), encoding=Health.encoding())
+        except Exception as exc:  # noqa: BLE001 - a query must never stop the service
+            self.log.debug("health query not answered: %s", exc)
+        finally:
+            query.drop()
 
     def publish_health(self) -> None:
         """Publish one health message now."""

@@ -342,3 +342,60 @@ def test_low_latency_mode_peers_with_two_workers(small_model, router_proc, tmp_p
     assert c1.get("stage2_extra_replies", 0) == 0
     held = int(os.access("/dev/cpu_dma_latency", os.W_OK))
     assert c1["cpu_latency_held"] == ca["cpu_latency_held"] == held
+
+
+def test_echo_list_and_latest_decision_queries(small_model, router_proc, tmp_path):
+    """hexfault echo prints live decisions; echo --get reads stage 1's newest decision and
+    every service's health at once; hexfault list shows the services and the live keys."""
+    import json as _json
+
+    model, rows = small_model
+    ep = router_proc.endpoint
+    procs = [
+        _spawn(tmp_path, "stage1", "hexfault.stage1", "--model", str(model), "--connect", ep,
+               "--instance", "s1", "--robot", "r7"),
+        _spawn(tmp_path, "stage2", "hexfault.stage2", "--model", str(model), "--connect", ep,
+               "--instance", "w1"),
+    ]
+    session = _session(ep)
+    try:
+        _wait_tokens(session, {keys.alive("stage1", "s1"), keys.alive("stage2", "w1")})
+        echo = subprocess.Popen(
+            [PYTHON, "-m", "hexfault", "echo", "hexfault/*/fault", "--count", "3",
+             "--connect", ep, "--timeout", "60"],
+            env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        time.sleep(2.0)  # the echo process subscribes
+        feeder = threading.Thread(target=_feed, args=(session, rows, range(0, 40)),
+                                  kwargs={"robot": "r7", "period_s": 0.05})
+        feeder.start()
+        lines, err = echo.communicate(timeout=60)
+        feeder.join()
+        got = subprocess.run(
+            [PYTHON, "-m", "hexfault", "echo", "hexfault/**", "--get", "--json", "--connect",
+             ep, "--timeout", "3"], env=ENV, capture_output=True, text=True, timeout=60)
+        listed = subprocess.run(
+            [PYTHON, "-m", "hexfault", "list", "--json", "--wait", "0.5", "--connect", ep],
+            env=ENV, capture_output=True, text=True, timeout=60)
+    finally:
+        session.close()
+        codes = [stop_process(p) for p in procs]
+    assert echo.returncode == 0, err
+    out = lines.strip().splitlines()
+    assert len(out) == 3 and all(x.startswith("hexfault/r7/fault [hexfault/decision/v2] ")
+                                 for x in out), out
+    assert "robot=r7" in out[0] and "confidence=" in out[0]
+    assert got.returncode == 0, got.stderr
+    replies = [_json.loads(x) for x in got.stdout.splitlines()]
+    by_key = {r["key"]: r for r in replies}
+    # The newest decision of r7 (the last vector fed), answered by stage 1's queryable ...
+    assert by_key["hexfault/r7/fault"]["value"]["seq"] == 39
+    # ... the health of every service, and no error reply from stage 2 for a broad get.
+    assert {"hexfault/health/stage1/s1", "hexfault/health/stage2/w1"} <= set(by_key)
+    assert "error reply" not in got.stderr
+    assert listed.returncode == 0, listed.stderr
+    doc = _json.loads(listed.stdout)
+    names = {(s["service"], s["instance"]) for s in doc["services"]}
+    assert {("stage1", "s1"), ("stage2", "w1"), ("router", "test")} <= names
+    assert all(s["state"] != "?" for s in doc["services"])  # health for every service
+    assert any(k["key"].startswith("hexfault/health/") for k in doc["keys"])
+    assert codes == [0, 0]
