@@ -42,6 +42,10 @@ def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         help="instance name in health/liveliness keys (default foxglove)")
     parser.add_argument("--health-period", type=float, default=1.0, metavar="S",
                         help="health publication period, s (default 1)")
+    parser.add_argument("--layout-out", metavar="FILE", default=None,
+                        help="write the Foxglove/Lichtblick layout for the --robot ids "
+                        "(default r1 r2; the file deploy/foxglove/hexfault.json) to FILE and "
+                        "exit")
     parser.add_argument("--config", metavar="FILE", default=None,
                         help="JSON file of settings named like the flags; flags win")
     zconf.add_zenoh_args(parser)
@@ -55,6 +59,7 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         host=args.host, port=args.port, robots=args.robot, name=args.name,
         scene_period_s=args.scene_period, queue_size=args.queue_size,
         health_period_s=args.health_period, zenoh=zconf.ZenohOptions.from_args(args),
+        layout_out=args.layout_out,
     )
 
 

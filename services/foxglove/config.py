@@ -25,6 +25,7 @@ class FoxgloveConfig:
         queue_size: bound of the receive queue, samples (overflow is counted and dropped).
         health_period_s: health publication period, s.
         zenoh: Zenoh connection settings.
+        layout_out: write the layout for ``robots`` to this file and exit (no bridge).
     """
 
     host: str = "127.0.0.1"
@@ -35,6 +36,7 @@ class FoxgloveConfig:
     queue_size: int = 10_000
     health_period_s: float = 1.0
     zenoh: ZenohOptions = field(default_factory=ZenohOptions)
+    layout_out: str | None = None
 
     def validate(self) -> None:
         """Raise :class:`ConfigError` on an impossible setting."""

@@ -123,6 +123,13 @@ class Bridge:
 def main(config: FoxgloveConfig) -> int:
     """Bridge until SIGINT/SIGTERM; returns 0 on a clean stop."""
     config.validate()
+    if config.layout_out is not None:
+        from hexfault.foxglove.layout import DEFAULT_ROBOTS, write_layout
+
+        path = write_layout(config.layout_out, config.robots or DEFAULT_ROBOTS)
+        log.info("wrote the Foxglove layout for %s to %s",
+                 ", ".join(config.robots or DEFAULT_ROBOTS), path)
+        return 0
     stop = threading.Event()
     install_signal_handlers(stop)
     q: queue.Queue[tuple[str, str, bytes, int]] = queue.Queue(maxsize=config.queue_size)
