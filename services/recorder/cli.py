@@ -38,8 +38,11 @@ def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """The recorder's flags (``python -m hexfault.recorder`` and ``hexfault recorder``)."""
     parser.description = (
         "Record every hexfault message (hexfault/**) into MCAP files: the exact msgpack bytes "
-        "per key, plus JSON copies (topic <key>/json) that Foxglove can display. Chunked, "
-        "zstd-compressed, split by --max-bytes/--max-seconds; SIGINT/SIGTERM finish the file."
+        "per key, plus JSON copies (topic <key>/json, schemas Foxglove and Lichtblick parse) "
+        "and two Foxglove views: hexfault/scene (foxglove.SceneUpdate, the robots in 3D) and "
+        "hexfault/log (foxglove.Log, fault-state changes); open the file with the layout "
+        "deploy/foxglove/hexfault.json. Chunked, zstd-compressed, split by "
+        "--max-bytes/--max-seconds; SIGINT/SIGTERM finish the file."
     )
     parser.add_argument("--out", "-o", metavar="DIR", default=None,
                         help="output directory (default ./recordings)")

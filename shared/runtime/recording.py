@@ -6,8 +6,11 @@ Layout (one file of a recording):
   ``msgpack`` (or the encoding's MIME type for non-msgpack payloads), the EXACT bytes received;
   channel metadata ``zenoh_key`` and ``zenoh_encoding`` so replay restores both;
 - one **JSON channel** per raw channel whose payload decodes as a known schema: topic
-  ``<key>/json``, message encoding ``json``, for Foxglove (which does not decode msgpack);
-  NaN becomes null;
+  ``<key>/json``, message encoding ``json``, for Foxglove (which does not decode msgpack):
+  the exact mirror of the msgpack map (payloads carry no NaN or null);
+- the **Foxglove views** (``hexfault_kind`` ``foxglove``): ``hexfault/scene``
+  (``foxglove.SceneUpdate``) and ``hexfault/log`` (``foxglove.Log``), protobuf with
+  foxglove-sdk's schemas (:mod:`hexfault.runtime.foxglove_view`); not replayed;
 - schemas: one per payload schema name (``hexfault/decision/v2``...), encoding ``jsonschema``,
   data = the packaged JSON Schema; shared by the raw and JSON channels;
 - ``log_time`` = receive time (wall clock, ns); ``publish_time`` = the payload's own wall-clock
@@ -49,7 +52,7 @@ MSGPACK_ENCODING = "msgpack"
 SCHEMA_ENCODING = "jsonschema"
 META_KEY = "zenoh_key"
 META_ENCODING = "zenoh_encoding"
-META_KIND = "hexfault_kind"  # "raw" or "json"
+META_KIND = "hexfault_kind"  # "raw", "json" or "foxglove"
 PROFILE = ""  # no MCAP well-known profile fits msgpack; readers use the channel metadata
 LIBRARY = "hexfault-recorder"
 DEFAULT_CHUNK_SIZE = 256 * 1024  # bytes; the time-based flush bounds loss at low rates
