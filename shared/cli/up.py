@@ -538,6 +538,8 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
     """Build :class:`UpConfig` from the parsed flags."""
     if args.duration is not None and args.duration <= 0:
         raise ConfigError("--duration must be > 0 s")
+    if args.foxglove is not None and not 1 <= args.foxglove <= 65535:
+        raise ConfigError("--foxglove PORT must be 1..65535")
     return UpConfig(
         listen=args.listen, robots=args.robots, faults=list(args.fault or []),
         fault_mode=args.fault_mode, model=args.model, record=args.record,
