@@ -11,7 +11,10 @@ from typing import Any
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Schema
 
+from hexfault.runtime.jsonschema_rules import foxglove_schema_problems
 from hexfault.runtime.recording import (
+    JSON_ENCODING,
+    SCHEMA_ENCODING,
     StreamResult,
     check_mcap,
     iter_file,
@@ -26,6 +29,15 @@ class ChannelInfo:
     message_encoding: str
     schema: str
     messages: int
+    foxglove_problem: str = ""  # why Foxglove/Lichtblick would drop this JSON channel
+
+
+def _foxglove_problem(message_encoding: str, schema: Schema | None) -> str:
+    """The first reason Foxglove's JSON-Schema parser rejects a JSON channel ("" = none)."""
+    if message_encoding != JSON_ENCODING or schema is None or schema.encoding != SCHEMA_ENCODING:
+        return ""
+    problems = foxglove_schema_problems(schema.data, schema.name)
+    return problems[0] if problems else ""
 
 
 @dataclass
@@ -64,7 +76,8 @@ def info(path: str | Path, verify: bool = False) -> FileInfo:
         chans = [
             ChannelInfo(c.topic, c.message_encoding,
                         summary.schemas[c.schema_id].name if c.schema_id in summary.schemas else "",
-                        st.channel_message_counts.get(cid, 0))
+                        st.channel_message_counts.get(cid, 0),
+                        _foxglove_problem(c.message_encoding, summary.schemas.get(c.schema_id)))
             for cid, c in sorted(summary.channels.items())
         ]
         return FileInfo(str(path), True, st.message_count,
@@ -80,7 +93,8 @@ def info(path: str | Path, verify: bool = False) -> FileInfo:
         seen.setdefault(channel.id, (channel, schema))
         start = msg.log_time if start is None else min(start, msg.log_time)
         end = msg.log_time if end is None else max(end, msg.log_time)
-    chans = [ChannelInfo(c.topic, c.message_encoding, s.name if s else "", counts[cid])
+    chans = [ChannelInfo(c.topic, c.message_encoding, s.name if s else "", counts[cid],
+                         _foxglove_problem(c.message_encoding, s))
              for cid, (c, s) in sorted(seen.items())]
     return FileInfo(str(path), result.finished, result.messages, start, end,
                     result.complete_chunks, chans, result.error, result.describe(), True)
@@ -108,4 +122,9 @@ def format_info(fi: FileInfo) -> str:
     width = max([len(c.topic) for c in fi.channels] + [5])
     for c in fi.channels:
         lines.append(f"  {c.topic:<{width}}  {c.messages:>9}  {c.message_encoding:<8} {c.schema}")
+    bad = [c for c in fi.channels if c.foxglove_problem]
+    if bad:
+        lines.append(f"foxglove:  {len(bad)} JSON channel(s) Foxglove/Lichtblick cannot parse "
+                     "(recorded before the v2 schemas?):")
+        lines += [f"  {c.topic}: {c.foxglove_problem}" for c in bad]
     return "\n".join(lines)

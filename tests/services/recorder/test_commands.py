@@ -55,3 +55,30 @@ def test_damage_flags_are_documented_in_help():
     assert p.returncode == 0 and "resynchronises" in p.stdout
     p = _hexfault("eval", "--help")
     assert p.returncode == 0 and "damaged" in p.stdout
+
+
+def test_mcap_info_names_json_channels_foxglove_cannot_parse(tmp_path):
+    """A recording with an old-style schema (a type list, as v1 had) is flagged; ours is not."""
+    import json
+
+    from mcap.writer import Writer
+
+    from hexfault.recorder import info as mcap_info
+
+    path = tmp_path / "old.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        for name, prop in [("good", {"type": "integer"}), ("old", {"type": ["integer", "null"]})]:
+            sid = w.register_schema(name=name, encoding="jsonschema", data=json.dumps(
+                {"type": "object", "properties": {"joint": prop}}).encode())
+            cid = w.register_channel(topic=f"t/{name}/json", message_encoding="json",
+                                     schema_id=sid)
+            w.add_message(cid, log_time=1, data=b'{"joint": 1}', publish_time=1)
+        w.finish()
+    fi = mcap_info.info(path)
+    assert {c.topic: bool(c.foxglove_problem) for c in fi.channels} == {
+        "t/good/json": False, "t/old/json": True}
+    text = mcap_info.format_info(fi)
+    assert "1 JSON channel(s) Foxglove/Lichtblick cannot parse" in text
+    assert "t/old/json: old.joint: unsupported type" in text
