@@ -57,7 +57,7 @@ def layout(robots: tuple[str, ...] | list[str] = DEFAULT_ROBOTS) -> dict[str, An
             {"value": f"{_status(r)}.state", "timestampMethod": "receiveTime",
              "label": f"{r} fault state"},
         )]}
-    plot = {"title": "confidence and stage", "showLegend": True, "isSynced": True,
+    plot = {"showLegend": True, "isSynced": True,
             "xAxisVal": "timestamp", "followingViewWidth": 30, "paths": [
                 p for r in robots for p in (
                     {"value": f"{_fault(r)}.confidence", "enabled": True,
@@ -88,6 +88,13 @@ def layout(robots: tuple[str, ...] | list[str] = DEFAULT_ROBOTS) -> dict[str, An
             },
         },
     }
+    titles = {"3D!hexfault-scene": "3D scene", "StateTransitions!hexfault-state":
+              "fault state per robot", "Plot!hexfault-confidence": "confidence and stage",
+              "RosOut!hexfault-log": "fault log",
+              "RawMessages!hexfault-decision": f"latest decision of {robots[0]}"}
+    for pid, title in titles.items():
+        # Foxglove and Lichtblick each read their own title key.
+        config[pid] = {"foxglovePanelTitle": title, "lichtblickPanelTitle": title, **config[pid]}
     return {"configById": config, "globalVariables": {}, "userNodes": {},
             "playbackConfig": {"speed": 1.0}, "layout": tree}
 

@@ -123,6 +123,11 @@ def test_every_json_channel_parses_in_foxglove(recording):
         # The 3D scene of the robot is there, as a Foxglove well-known schema.
         scene = [c for c in summary.channels.values() if c.topic == "hexfault/scene"]
         assert scene and summary.schemas[scene[0].schema_id].name == "foxglove.SceneUpdate"
+        # The fault log comes from the status topic (issue #10): once a status publisher runs
+        # in `hexfault up`, its first state change must be in the log.
+        if any(c.topic == "hexfault/r1/status" for c in summary.channels.values()):
+            log = [c for c in summary.channels.values() if c.topic == "hexfault/log"]
+            assert log and summary.schemas[log[0].schema_id].name == "foxglove.Log"
         for c in json_channels:
             schema = summary.schemas[c.schema_id]
             assert schema.encoding == "jsonschema"
