@@ -8,6 +8,7 @@ write it. The peer test opens real Zenoh sessions on a free loopback port.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import struct
 import time
@@ -165,7 +166,10 @@ def test_pin_process_moves_every_thread_and_rejects_missing_cpus():
     try:
         assert realtime.pin_process(frozenset({0}))
         for tid in os.listdir("/proc/self/task"):
-            assert os.sched_getaffinity(int(tid)) == {0}
+            # Threads of other libraries in this pytest process (runtime pools) may end
+            # between the listing and the call: skip those, check every living one.
+            with contextlib.suppress(ProcessLookupError):
+                assert os.sched_getaffinity(int(tid)) == {0}
         with pytest.raises(ConfigError, match="no CPU"):
             realtime.pin_process(frozenset({os.cpu_count() + 7}))
         assert not realtime.pin_process(None)
@@ -173,7 +177,8 @@ def test_pin_process_moves_every_thread_and_rejects_missing_cpus():
         done.set()
         t.join()
         for tid in os.listdir("/proc/self/task"):
-            os.sched_setaffinity(int(tid), before)
+            with contextlib.suppress(ProcessLookupError):
+                os.sched_setaffinity(int(tid), before)
 
 
 def test_a_service_pins_itself_and_says_so_in_health(tmp_path):
