@@ -374,7 +374,7 @@ def test_echo_list_and_latest_decision_queries(small_model, router_proc, tmp_pat
             [PYTHON, "-m", "hexfault", "echo", "hexfault/**", "--get", "--json", "--connect",
              ep, "--timeout", "3"], env=ENV, capture_output=True, text=True, timeout=60)
         listed = subprocess.run(
-            [PYTHON, "-m", "hexfault", "list", "--json", "--wait", "0.5", "--connect", ep],
+            [PYTHON, "-m", "hexfault", "list", "--json", "--wait", "1.5", "--connect", ep],
             env=ENV, capture_output=True, text=True, timeout=60)
     finally:
         session.close()
@@ -397,5 +397,5 @@ def test_echo_list_and_latest_decision_queries(small_model, router_proc, tmp_pat
     names = {(s["service"], s["instance"]) for s in doc["services"]}
     assert {("stage1", "s1"), ("stage2", "w1"), ("router", "test")} <= names
     assert all(s["state"] != "?" for s in doc["services"])  # health for every service
-    assert any(k["key"].startswith("hexfault/health/") for k in doc["keys"])
+    assert any(k["key"].startswith("hexfault/health/") for k in doc["keys"])  # 1 Hz health
     assert codes == [0, 0]
