@@ -3,7 +3,8 @@
 Started in this order (each waits for the previous to be reachable / alive):
 
 1. the Zenoh router (``python -m hexfault.router``) on ``--listen``;
-2. the recorder (``--record DIR``) on ``hexfault/**``;
+2. the recorder (``--record DIR``) on ``hexfault/**``, and with ``--foxglove [PORT]`` the
+   Foxglove bridge (``hexfault foxglove``, a WebSocket server on 127.0.0.1:PORT);
 3. one stage-2 worker;
 4. per robot ``r<k>``: stage 1 (``--robot r<k>``) and a featurizer reading MAVLink on a free
    loopback UDP port (``--source mavlink:udpin:127.0.0.1:<port>``);
@@ -64,7 +65,9 @@ class UpConfig:
             ``J1+J2@Ts``) or ``short-tibia`` (see ``hexfault sim --help``).
         model: model bundle folder; None: the cached default model (trained on first use).
         record: folder for the MCAP recording; None: no recorder.
-        duration_s: stop after this many wall-clock seconds; None: until Ctrl-C.
+        duration_s: stop this many wall-clock seconds after the first process started
+            (start-up included; the default model, if it must be trained first, is not);
+            the shutdown that follows is reported separately. None: until Ctrl-C.
         speed: simulated seconds per wall second.
         rate_hz: telemetry rate of each simulator, Hz.
         features_rate_hz: feature vectors (hence decisions) per robot per second, Hz.
@@ -75,6 +78,7 @@ class UpConfig:
         low_latency: run featurizer, stage 1 and stage 2 as Zenoh peers (direct links on
             loopback, found through the router; the recorder and the view stay clients) and
             hold the CPU wake-up latency at 0 µs (:mod:`hexfault.runtime.realtime`; needs root).
+        foxglove_port: also run the Foxglove bridge on this port of 127.0.0.1 (None: not).
     """
 
     listen: str = DEFAULT_LISTEN
@@ -92,6 +96,7 @@ class UpConfig:
     view: bool = True
     log_dir: str | Path | None = None
     low_latency: bool = False
+    foxglove_port: int | None = None
 
 
 #: Flags ``--low-latency`` gives the featurizer, stage 1 and stage 2 (docs/pipeline.md).
@@ -406,6 +411,8 @@ def main(config: UpConfig) -> int:
     fast = list(LOW_LATENCY_ARGS) if config.low_latency else []
     order: list[list[str]] = []
     t_start = time.monotonic()
+    t_run: float | None = None
+    t_stop: float | None = None
     codes: dict[str, int] = {}
     try:
         ln.spawn("router", ["-m", "hexfault.router", "--listen", config.listen,
@@ -415,6 +422,10 @@ def main(config: UpConfig) -> int:
         if record is not None:
             ln.spawn("recorder", ["-m", "hexfault.recorder", "--out", str(record), *conn])
             tokens.append(keys.alive("recorder", "recorder"))
+        if config.foxglove_port is not None:
+            ln.spawn("foxglove", ["-m", "hexfault.foxglove", "--port", str(config.foxglove_port),
+                                  *conn])
+            tokens.append(keys.alive("foxglove", "foxglove"))
         ln.spawn("stage2", ["-m", "hexfault.stage2", "--model", str(model), "--instance",
                             "w1", *conn, *fast])
         tokens.append(keys.alive("stage2", "w1"))
@@ -448,16 +459,20 @@ def main(config: UpConfig) -> int:
                 ln.spawn(f"sim-{r}", argv)
             relay = TruthRelay(session, ln.truth_files)
             order = [[f"sim-{r}" for r in ln.robots], [f"featurizer-{r}" for r in ln.robots],
-                     [f"stage1-{r}" for r in ln.robots], ["stage2"], ["recorder"], ["router"]]
+                     [f"stage1-{r}" for r in ln.robots], ["stage2"], ["recorder", "foxglove"],
+                     ["router"]]
             log.info("pipeline up: %d robot(s), router %s, logs in %s", len(ln.robots),
                      config.listen, log_dir)
+            if config.foxglove_port is not None:
+                log.info("live in Foxglove: open ws://127.0.0.1:%d (layout "
+                         "deploy/foxglove/hexfault.json)", config.foxglove_port)
             tty = sys.stdout.isatty()
             t_run = time.monotonic()
             next_view = 0.0
             while not stop.is_set():
                 relay.poll()
                 now = time.monotonic()
-                if config.duration_s is not None and now - t_run >= config.duration_s:
+                if config.duration_s is not None and now - t_start >= config.duration_s:
                     break
                 dead = ln.check_alive()
                 if dead:
@@ -470,6 +485,7 @@ def main(config: UpConfig) -> int:
                     sys.stdout.flush()
                     next_view = now + (0.5 if tty else 5.0)
                 stop.wait(0.1)
+            t_stop = time.monotonic()
             # Simulators first; the truth relay keeps going until they are gone.
             codes.update(ln.stop([order[0]]))
             relay.poll()
@@ -483,7 +499,11 @@ def main(config: UpConfig) -> int:
         rest = order[1:] if order else [[c.name for c in reversed(ln.children)]]
         codes.update(ln.stop(rest, finish=True))
     bad = {n: c for n, c in codes.items() if c != 0}
-    log.info("stopped after %.1f s%s", time.monotonic() - t_start,
+    end = time.monotonic()
+    ran = (t_stop if t_stop is not None else end) - t_start
+    log.info("ran %.1f s (pipeline up after %s), stopped in %.1f s%s", ran,
+             f"{t_run - t_start:.1f} s" if t_run is not None else "-",
+             end - (t_stop if t_stop is not None else end),
              "" if not bad else f"; non-zero exits: {bad}")
     if bad:
         print(f"hexfault up: parts exited with errors: {bad} (logs in {log_dir})",
@@ -519,7 +539,9 @@ def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--record", default=None, metavar="DIR",
                         help="record everything to MCAP files in DIR (then: hexfault eval DIR)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
-                        help="stop after S wall-clock seconds (default: until Ctrl-C)")
+                        help="stop S wall-clock seconds after start-up began (start-up "
+                        "included, first-run model training not; the clean shutdown after it "
+                        "takes a few seconds more and is reported). Default: until Ctrl-C")
     parser.add_argument("--speed", type=float, default=1.0, metavar="X",
                         help="simulated seconds per wall second (default 1: real time)")
     parser.add_argument("--rate", type=float, default=50.0, metavar="HZ",
@@ -534,6 +556,11 @@ def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         help="featurizer, stage 1 and stage 2 as Zenoh peers linked directly "
                         "(fewer router hops) holding /dev/cpu_dma_latency at 0 (needs root; "
                         "idle CPUs then poll). See docs/pipeline.md for what it buys")
+    parser.add_argument("--foxglove", nargs="?", type=int, const=8765, default=None,
+                        metavar="PORT",
+                        help="also run the Foxglove bridge (hexfault foxglove) on "
+                        "ws://127.0.0.1:PORT (default port 8765): open it in the Foxglove app "
+                        "or Lichtblick with the layout deploy/foxglove/hexfault.json")
     parser.add_argument("--log-dir", default=None, metavar="DIR",
                         help="children's logs (default DIR/logs of --record, else a temp dir)")
     return parser
@@ -543,13 +570,15 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
     """Build :class:`UpConfig` from the parsed flags."""
     if args.duration is not None and args.duration <= 0:
         raise ConfigError("--duration must be > 0 s")
+    if args.foxglove is not None and not 1 <= args.foxglove <= 65535:
+        raise ConfigError("--foxglove PORT must be 1..65535")
     return UpConfig(
         listen=args.listen, robots=args.robots, faults=list(args.fault or []),
         fault_mode=args.fault_mode, model=args.model, record=args.record,
         duration_s=args.duration, speed=args.speed, rate_hz=args.rate,
         features_rate_hz=args.features_rate, stage2_timeout_s=args.stage2_timeout,
         seed=args.seed, view=not args.no_view, log_dir=args.log_dir,
-        low_latency=args.low_latency,
+        low_latency=args.low_latency, foxglove_port=args.foxglove,
     )
 
 

@@ -92,18 +92,28 @@ def install_signal_handlers(stop: threading.Event) -> None:
     signal.signal(signal.SIGTERM, handler)
 
 
+#: How long a service waits for the FIRST sample of an expected input before it warns, s.
+#: Until then the source may simply not have started yet (``hexfault up`` starts the
+#: simulators last, a robot may be powered on after the edge server): that is logged at INFO.
+FIRST_INPUT_GRACE_S = 60.0
+
+
 class _Expectation:
     """One input the service must keep receiving; see :meth:`ServiceRuntime.expect`."""
 
-    def __init__(self, what: str, within_s: float) -> None:
+    def __init__(self, what: str, within_s: float, first_within_s: float) -> None:
         self.what = what
         self.within_s = within_s
-        self.last = time.monotonic()
+        self.first_within_s = first_within_s
+        self.started = self.last = time.monotonic()
         self.silent = False
+        self.ever_seen = False
+        self.warned_first = False
 
     def seen(self) -> None:
         """Record that the expected input arrived now."""
         self.last = time.monotonic()
+        self.ever_seen = True
 
 
 class ServiceRuntime(Closing):
@@ -122,6 +132,10 @@ class ServiceRuntime(Closing):
             The gauge ``cpu_latency_held`` (1 or 0) then shows in health whether it took effect.
         cpu_affinity: pin every thread of the process to these CPUs at :meth:`start`
             (:func:`hexfault.runtime.realtime.pin_process`); None leaves them free.
+        counters: the counters that start at 0 and are always published (default
+            :data:`STANDARD_COUNTERS`); ``()`` for a service that counts none of them (the
+            router: Zenoh routes in Rust and Python sees none of it), so its health does not
+            show counters that are always 0.
     """
 
     def __init__(
@@ -134,6 +148,7 @@ class ServiceRuntime(Closing):
         stop: threading.Event | None = None,
         cpu_dma_latency_us: int | None = None,
         cpu_affinity: frozenset[int] | None = None,
+        counters: tuple[str, ...] = STANDARD_COUNTERS,
     ) -> None:
         if health_period_s <= 0:
             raise ValueError("health_period_s must be > 0")
@@ -143,7 +158,7 @@ class ServiceRuntime(Closing):
         self.health_period_s = float(health_period_s)
         self.stop = stop if stop is not None else threading.Event()
         self.log = logging.getLogger(f"hexfault.{service}")
-        self.counters: dict[str, int] = {name: 0 for name in STANDARD_COUNTERS}
+        self.counters: dict[str, int] = {name: 0 for name in counters}
         self.health_key = keys.health(service, instance)
         self.alive_key = keys.alive(service, instance)
         self._lock = threading.Lock()
@@ -154,6 +169,7 @@ class ServiceRuntime(Closing):
         self._closing = threading.Event()
         self._token: Any = None
         self._publisher: Any = None
+        self._queryable: Any = None
         self._thread: threading.Thread | None = None
         self._bad_input_logged = 0.0
         self.cpu_dma_latency_us = cpu_dma_latency_us
@@ -176,6 +192,9 @@ class ServiceRuntime(Closing):
             self.health_key, encoding=Health.encoding()
         )
         self._token = self.session.liveliness().declare_token(self.alive_key)
+        # get hexfault/health/<service>/<instance> answers with the current health at once,
+        # so tools (hexfault list) need not wait for the next periodic one.
+        self._queryable = self.session.declare_queryable(self.health_key, self._on_health_query)
         self._state = "ok"
         self._thread = threading.Thread(
             target=self._health_loop, name=f"{self.service}-health", daemon=True
@@ -208,6 +227,9 @@ class ServiceRuntime(Closing):
             with contextlib.suppress(Exception):
                 entity.undeclare()
         self._tracked.clear()
+        if self._queryable is not None:
+            with contextlib.suppress(Exception):
+                self._queryable.undeclare()
         if self._publisher is not None:
             self._state = "stopped"
             with contextlib.suppress(Exception):
@@ -262,16 +284,21 @@ class ServiceRuntime(Closing):
             raise ValueError(f"unknown health state {state!r}; choose from {HEALTH_STATES}")
         self._state = state
 
-    def expect(self, what: str, within_s: float) -> _Expectation:
+    def expect(self, what: str, within_s: float,
+               first_within_s: float = FIRST_INPUT_GRACE_S) -> _Expectation:
         """Require input ``what`` at least every ``within_s`` s; call :meth:`seen` on arrival.
 
         When it goes silent the watchdog logs one ERROR ``no <what> for <within_s> s`` and
-        the health state becomes ``starved`` until it arrives again. ``what`` is a phrase
-        naming the input and its key, e.g. ``"telemetry on hexfault/r1/telemetry"``.
+        the health state becomes ``starved`` until it arrives again. Before the first sample
+        ever arrived, the source may not have started yet: the state is ``starved`` all the
+        same, but the silence is logged at INFO (``no <what> for <within_s> s yet: waiting
+        for its source``) and only a wait longer than ``first_within_s`` s is a WARNING.
+        ``what`` is a phrase naming the input and its key, e.g.
+        ``"telemetry on hexfault/r1/telemetry"``.
         """
         if within_s <= 0:
             raise ValueError("within_s must be > 0")
-        exp = _Expectation(what, float(within_s))
+        exp = _Expectation(what, float(within_s), max(float(first_within_s), float(within_s)))
         self._expectations[what] = exp
         return exp
 
@@ -279,7 +306,7 @@ class ServiceRuntime(Closing):
         """Record that expected input ``what`` arrived now."""
         exp = self._expectations.get(what)
         if exp is not None:
-            exp.last = time.monotonic()
+            exp.seen()
 
     def check_watchdog(self) -> list[str]:
         """Evaluate every expectation now; return the ``what`` of each silent one."""
@@ -291,7 +318,16 @@ class ServiceRuntime(Closing):
                 silent.append(exp.what)
                 if not exp.silent:
                     exp.silent = True
-                    self.log.error("no %s for %.1f s", exp.what, exp.within_s)
+                    if exp.ever_seen:
+                        self.log.error("no %s for %.1f s", exp.what, exp.within_s)
+                    else:
+                        self.log.info("no %s for %.1f s yet: waiting for its source", exp.what,
+                                      exp.within_s)
+                if (not exp.ever_seen and not exp.warned_first
+                        and now - exp.started > exp.first_within_s):
+                    exp.warned_first = True
+                    self.log.warning("still no %s after %.1f s: is its source running?",
+                                     exp.what, exp.first_within_s)
             elif exp.silent:
                 exp.silent = False
                 self.log.info("%s resumed", exp.what)
@@ -304,6 +340,14 @@ class ServiceRuntime(Closing):
             service=self.service, instance=self.instance, t_ns=time.time_ns(),
             state=self.state, counters=self.snapshot(),
         )
+
+    def _on_health_query(self, query: zenoh.Query) -> None:
+        try:
+            query.reply(self.health_key, self.health().to_bytes(), encoding=Health.encoding())
+        except Exception as exc:  # noqa: BLE001 - a query must never stop the service
+            self.log.debug("health query not answered: %s", exc)
+        finally:
+            query.drop()
 
     def publish_health(self) -> None:
         """Publish one health message now."""

@@ -29,7 +29,7 @@ ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 # pipeline property. This test is about the pipeline carrying the model's answer.)
 FAULT_JOINT = 3
 ONSET_S = 4.0
-DURATION_S = 14.0
+DURATION_S = 20.0  # wall time of the whole `hexfault up`, start-up included
 
 pytestmark = pytest.mark.slow
 
@@ -103,6 +103,43 @@ def test_recording_holds_every_message(recording):
     assert count[keys.truth("r1")] >= 2
     # Foxglove copies exist next to the exact bytes.
     assert count[keys.fault("r1")] == sum(1 for t, e, _ in msgs if t == keys.fault("r1") + "/json")
+
+
+def test_every_json_channel_parses_in_foxglove(recording):
+    """Foxglove/Lichtblick's JSON-Schema rules accept every JSON channel of a real recording,
+    and each JSON copy is exactly its msgpack original."""
+    import json
+
+    import msgpack
+    from mcap.reader import make_reader
+
+    from hexfault.runtime.jsonschema_rules import foxglove_schema_problems
+
+    for path in mcap_files([recording]):
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+        json_channels = [c for c in summary.channels.values() if c.message_encoding == "json"]
+        assert json_channels
+        # The 3D scene of the robot is there, as a Foxglove well-known schema.
+        scene = [c for c in summary.channels.values() if c.topic == "hexfault/scene"]
+        assert scene and summary.schemas[scene[0].schema_id].name == "foxglove.SceneUpdate"
+        # The fault log comes from the status topic (issue #10): once a status publisher runs
+        # in `hexfault up`, its first state change must be in the log.
+        if any(c.topic == "hexfault/r1/status" for c in summary.channels.values()):
+            log = [c for c in summary.channels.values() if c.topic == "hexfault/log"]
+            assert log and summary.schemas[log[0].schema_id].name == "foxglove.Log"
+        for c in json_channels:
+            schema = summary.schemas[c.schema_id]
+            assert schema.encoding == "jsonschema"
+            assert foxglove_schema_problems(schema.data, f"{c.topic} ({schema.name})") == []
+    raw: dict[str, list[bytes]] = {}
+    copies: dict[str, list[bytes]] = {}
+    for t, e, d in _messages(recording):
+        (copies if e == "json" else raw).setdefault(t, []).append(d)
+    assert copies
+    for topic, docs in copies.items():
+        originals = raw[topic.removesuffix("/json")]
+        assert [json.loads(d) for d in docs] == [msgpack.unpackb(d) for d in originals], topic
 
 
 def test_replay_reproduces_decisions(recording, default_model, tmp_path):

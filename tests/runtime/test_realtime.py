@@ -166,10 +166,10 @@ def test_pin_process_moves_every_thread_and_rejects_missing_cpus():
     try:
         assert realtime.pin_process(frozenset({0}))
         for tid in os.listdir("/proc/self/task"):
-            try:
+            # Threads of other libraries in this pytest process (runtime pools) may end
+            # between the listing and the call: skip those, check every living one.
+            with contextlib.suppress(ProcessLookupError):
                 assert os.sched_getaffinity(int(tid)) == {0}
-            except ProcessLookupError:  # a thread of an earlier test ended meanwhile
-                continue
         with pytest.raises(ConfigError, match="no CPU"):
             realtime.pin_process(frozenset({os.cpu_count() + 7}))
         assert not realtime.pin_process(None)
