@@ -21,7 +21,9 @@ Seeds (fixed here; none of them was used to train or tune anything):
 - evaluation: ``EVAL_FAULT_SEED`` = 9001 (18 joints x 6 locked-joint walks of 60 s, onset
   mid-walk), ``EVAL_HEALTHY_SEED`` = 9002 (600 healthy walks of 60 s = 10 robot-hours; 60 s
   because the rough height field is 24 m across and longer walks leave it),
-  ``EVAL_UNSEEN_SEED`` = 9003 (fault modes never trained on: ``UNSEEN_MODES``).
+  ``EVAL_UNSEEN_SEED`` = 9003 (fault modes never trained on: ``UNSEEN_MODES``, drawn per
+  run; a ``double`` or ``short-tibia`` run counts as "right leg" when the declared joint is on
+  one of the fault's legs).
 
 All on the ``realistic`` preset (random heading, gait +-20 %, rough terrain in 35 % of runs,
 friction, payload, sensor noise).
@@ -45,7 +47,7 @@ TUNE_SEEDS = (7, 8)
 EVAL_FAULT_SEED = 9001
 EVAL_HEALTHY_SEED = 9002
 EVAL_UNSEEN_SEED = 9003
-UNSEEN_MODES: tuple[str, ...] = ("passive", "weak")
+UNSEEN_MODES: tuple[str, ...] = ("passive", "weak", "double", "short-tibia")
 DURATION_S = 60.0
 DECISION_INTERVAL_S = 0.1
 TRAIN_INTERVAL_S = 0.5
@@ -65,20 +67,24 @@ def _streams(specs: list, jobs: int, label: str) -> list[dict[str, Any]]:
         f = spec.config.fault
         out.append({"label": spec.label, "onset": -1.0 if f is None else f.onset_s,
                     "mode": "none" if f is None else f.mode, "t": r.t, "x": r.extended,
-                    "y": r.labels})
+                    "y": r.labels, "joints": () if f is None else f.joints,
+                    "legs": () if f is None else f.legs})
     return out
 
 
-def _classify(kind: str, decl: Any, label: int, onset: float) -> str:
+def _classify(decl: Any, st: dict[str, Any]) -> str:
+    """never / false (before the onset or on a healthy walk) / unknown / right (the joint, or
+    one of a double fault's two) / right-leg / wrong."""
+    label, onset = st["label"], st["onset"]
     if decl is None:
         return "never"
     if label < 0 or decl.t < onset:
         return "false"
     if decl.state == "unknown-fault":
         return "unknown"
-    if decl.joint == label:
+    if decl.joint in (st["joints"] or (label,)):
         return "right"
-    if decl.joint // 3 == label // 3:
+    if decl.joint // 3 in (st["legs"] or (label // 3,)):
         return "right-leg"
     return "wrong"
 
@@ -125,7 +131,7 @@ def evaluate(bundle_path: Path, streams: dict[str, list[dict[str, Any]]],
     for st in streams["fault"]:
         changes, _, p1 = run(st)
         d = first_declaration(changes)
-        c = _classify("fault", d, st["label"], st["onset"])
+        c = _classify(d, st)
         outcomes[c] = outcomes.get(c, 0) + 1
         per_joint.setdefault(st["label"], {}).setdefault(c, 0)
         per_joint[st["label"]][c] += 1
@@ -189,7 +195,7 @@ def evaluate(bundle_path: Path, streams: dict[str, list[dict[str, Any]]],
     by_mode: dict[str, dict[str, int]] = {}
     for st in streams["unseen"]:
         changes, _, _ = run(st)
-        c = _classify("unseen", first_declaration(changes), st["label"], st["onset"])
+        c = _classify(first_declaration(changes), st)
         u[c] = u.get(c, 0) + 1
         by_mode.setdefault(st["mode"], {}).setdefault(c, 0)
         by_mode[st["mode"]][c] += 1
@@ -232,8 +238,10 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs-per-class", type=int, nargs="+", default=[10, 4])
     ap.add_argument("--fault-runs", type=int, default=6, help="eval walks per joint")
-    ap.add_argument("--healthy-runs", type=int, default=600, help="eval healthy walks of 60 s")
-    ap.add_argument("--unseen-runs", type=int, default=2, help="unseen-mode walks per joint")
+    ap.add_argument("--healthy-runs", type=int, default=620,
+                    help="eval healthy walks of 60 s (620: 10 robot-hours of decisions, the "
+                         "first ~2.5 s of each walk filling the feature window)")
+    ap.add_argument("--unseen-runs", type=int, default=4, help="unseen-mode walks per joint")
     ap.add_argument("--trees", type=int, default=100)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--quick", action="store_true", help="small smoke run (not for the README)")

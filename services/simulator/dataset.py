@@ -3,8 +3,8 @@
 Each run is simulated at 50 Hz telemetry; rows are taken every ``sample_interval_s`` (default
 1 s, as in the paper) by :func:`hexfault.features.streaming.offline_rows`, the same code the live
 featurizer runs, for the paper features and the extended ones. A row exists at ``t = k *
-sample_interval_s`` once both are computable (the extended window needs two gait cycles, so the
-first rows of a run start after about 2-3 s). Columns::
+sample_interval_s`` once both are computable (the extended window needs a whole gait cycle,
+so the first rows of a run start after about 1-2 s). Columns::
 
     Label, X..slop(z) (paper), run, t, fault_mode, onset, fault_joints, fault_legs,
     <EXTENDED_COLUMNS>

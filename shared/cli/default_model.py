@@ -57,6 +57,7 @@ def recipe_id(recipe: dict[str, Any] | None = None) -> str:
     # DATA_VERSION changes whenever the simulator would give other data for the same seed, so
     # a model trained on an older simulator is never reused.
     from hexfault.diagnosis import DIAGNOSIS_VERSION
+    from hexfault.features.paper import FEATURE_SCHEMA_VERSION
     from hexfault.features.streaming import columns_of
     from hexfault.simulator import DATA_VERSION
 
@@ -65,7 +66,8 @@ def recipe_id(recipe: dict[str, Any] | None = None) -> str:
     # of it needs a new model too.
     text = json.dumps({"recipe": r, "version": __version__, "simulator_data": DATA_VERSION,
                        "columns": list(columns_of(r["feature_set"])),
-                       "diagnosis": DIAGNOSIS_VERSION}, sort_keys=True)
+                       "diagnosis": DIAGNOSIS_VERSION,
+                       "feature_schema": FEATURE_SCHEMA_VERSION}, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 

@@ -93,8 +93,11 @@ EXTENDED_COLUMNS: tuple[str, ...] = (
 )
 """Column names of the extended feature set, in model-input order."""
 
-DEFAULT_WINDOW_CYCLES = 2
-"""Whole gait cycles per extended window by default."""
+DEFAULT_WINDOW_CYCLES = 1
+"""Whole gait cycles per extended window by default. One cycle (feature schema 2; it was two
+in schema 1): a locked joint fills half of a one-cycle window twice as fast, so the classifier
+names it about 0.3 s sooner after the onset with the same accuracy on new walks
+(benchmarks/results/measurements.md#features-window)."""
 
 
 def warm_up() -> None:

@@ -78,9 +78,10 @@ PHYSICS_COLUMNS: tuple[str, ...] = (
 FEATURE_SETS: tuple[str, ...] = ("paper", "paper+physics", "extended")
 """Names accepted by :func:`feature_columns` and :func:`feature_matrix`."""
 
-FEATURE_SCHEMA_VERSION: int = 1
+FEATURE_SCHEMA_VERSION: int = 2
 """Version of the feature definitions above; bump when a formula or column order changes
-(model bundles record it and refuse a mismatch)."""
+(model bundles record it and refuse a mismatch). 2: the ``extended`` window is one gait cycle
+(was two)."""
 
 PHYSICS_EPS: float = 1e-6
 """The paper's ``eps`` guarding the torque-ratio and curvature denominators."""

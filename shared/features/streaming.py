@@ -56,7 +56,7 @@ from hexfault.features.paper import (
 from hexfault.telemetry import TelemetrySample
 
 DEFAULT_WINDOW_S = 5.0
-"""Longest extended window accepted by default, s (2 cycles of a 0.4 Hz gait)."""
+"""Longest extended window accepted by default, s (one cycle of a 0.2 Hz gait)."""
 DEFAULT_MAX_GAP_S = 0.5
 """A telemetry gap longer than this (s) clears the history."""
 TIME_EPS_S = 1e-6
