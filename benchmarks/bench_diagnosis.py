@@ -51,8 +51,8 @@ UNSEEN_MODES: tuple[str, ...] = ("passive", "weak", "double", "short-tibia")
 DURATION_S = 60.0
 DECISION_INTERVAL_S = 0.1
 TRAIN_INTERVAL_S = 0.5
-FAST_PROFILE: dict[str, float] = {"evidence_weight": 2.0, "recovery_per_s": 0.1}
-"""A faster-declaring alternative to the defaults, measured beside them (the trade-off)."""
+ALT_PROFILE: dict[str, float] = {"evidence_weight": 1.0}
+"""A more cautious alternative to the defaults, measured beside them (the trade-off)."""
 
 
 def _streams(specs: list, jobs: int, label: str) -> list[dict[str, Any]]:
@@ -293,7 +293,7 @@ def main() -> int:
         r = evaluate(path, streams)
         r["train_s"] = fit_s
         r["theta"] = m["theta"]
-        r["fast_profile"] = evaluate(path, streams, FAST_PROFILE)
+        r["cautious_profile"] = evaluate(path, streams, ALT_PROFILE)
         results[str(rpc)] = r
         ep, h, un = r["episodes"], r["healthy"], r["unseen"]
         print(f"  {rpc} runs/class: episodes right {ep['right_share']:.3f}, wrong "
@@ -329,7 +329,7 @@ def main() -> int:
                   "eval_fault": EVAL_FAULT_SEED, "eval_healthy": EVAL_HEALTHY_SEED,
                   "eval_unseen": EVAL_UNSEEN_SEED},
         "unseen_modes": list(UNSEEN_MODES),
-        "fast_profile": FAST_PROFILE,
+        "cautious_profile": ALT_PROFILE,
         "duration_s": DURATION_S,
         "decision_interval_s": DECISION_INTERVAL_S,
         "quick": bool(args.quick),

@@ -76,8 +76,10 @@ class TrackerParams:
     declarations; the reverse for faster ones.
     """
 
-    evidence_weight: float = 1.0
-    """Exponent on each decision's likelihood ratio (0 < w; 1 = independent decisions)."""
+    evidence_weight: float = 2.0
+    """Exponent on each decision's likelihood ratio (0 < w). Above 1 because a forest's vote
+    shares are shrunk towards uniform; 2 was chosen on the tuning seeds (no false declaration
+    in 4.9 h, declared 0.17 s sooner than 1.0: benchmarks/results/measurements.md)."""
     prob_floor: float = 0.02
     """Share of a uniform distribution mixed into P (a forest's hard 0 is not certainty)."""
     fault_rate_per_h: float = 3.6
