@@ -294,5 +294,6 @@ def test_featurizer_reads_a_tlog(default_model, router, tmp_path):
     assert health["h"].state == "stopped"
     assert c["received"] == c["telemetry_published"] == 301  # 6 s at 50 Hz, both ends
     assert c["dropped_bad_input"] == 0
-    # Extended vectors need two gait cycles of history, then come at 10 Hz of source time.
-    assert 20 <= c["published"] <= 50
+    # Extended vectors need one whole gait cycle of history (about 1 s), then come at 10 Hz of
+    # source time: at most 60 in 6 s, at least 30.
+    assert 30 <= c["published"] <= 60

@@ -1,0 +1,59 @@
+"""Print the README's fault-state table from ``benchmarks/results/diagnosis.json``.
+
+Run: ``.venv/bin/python benchmarks/diagnosis_table.py [results.json]`` and paste the output;
+every figure comes from the results file, none is typed by hand.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.1f} %"
+
+
+def _s(x: float | None) -> str:
+    return "-" if x is None else f"{x:.2f} s"
+
+
+def row(name: str, r: dict[str, Any]) -> str:
+    e, h, u, d = r["episodes"], r["healthy"], r["unseen"], r["per_decision"]
+    return (
+        f"| {name} | {_pct(e['right_share'])} | {_pct(e['wrong_joint_share'])} | "
+        f"{_pct(e['unknown_share'])} / {_pct(e['never_share'])} | "
+        f"{_s(e['latency_median_s'])} / {_s(e['latency_p90_s'])} | "
+        f"{h['false_declarations']} in {h['robot_hours']:.1f} h | "
+        f"{h['suspect_episodes_per_hour']:.2f} | {_pct(d['accuracy_fault_walks'])} | "
+        f"{_pct(u['unknown_or_right_leg_share'])} / {_pct(u['confident_wrong_joint_share'])} | "
+        f"{_pct(d.get('stage2_share_new_walks'))} |"
+    )
+
+
+def main() -> int:
+    path = Path(sys.argv[1] if len(sys.argv) > 1 else
+                Path(__file__).with_name("results") / "diagnosis.json")
+    doc = json.loads(path.read_text())
+    print("| model | episodes right | wrong joint | unknown / never | to declare: median / p90 "
+          "| false declarations | suspect episodes per h | per decision (faulty walks) "
+          "| unseen modes: unknown or right leg / wrong joint | stage-2 share |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    names = {"10": "TSRF, 10 runs/class", "4": "TSRF, 4 runs/class",
+             "default": "default model of `hexfault up`"}
+    for key, r in doc["results"].items():
+        print(row(names.get(key, key), r))
+        if "cautious_profile" in r:
+            print(row(f"{names.get(key, key)}, cautious profile", r["cautious_profile"]))
+    m = doc["machine"]
+    print(f"\n{doc['date_utc'][:10]}, {m.get('cpu', m.get('processor', '?'))}, "
+          f"{m.get('cpus', m.get('cpu_count', '?'))} CPUs; seeds {doc['seeds']}; unseen modes "
+          f"{', '.join(doc['unseen_modes'])}; cost per decision: tracker "
+          f"{doc['cost']['tracker_update_us']:.0f} µs + novelty {doc['cost']['novelty_us']:.0f} µs")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
