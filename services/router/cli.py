@@ -36,7 +36,9 @@ def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
         help="another router to link to, e.g. tcp/10.0.1.2:7447 (repeatable)",
     )
     parser.add_argument("--zenoh-config", metavar="FILE", default=None,
-                        help="Zenoh json5 config file; the flags override it")
+                        help="Zenoh json5 config file (deploy/zenoh/edge-router.json5: mutual "
+                        "TLS and access control); the flags override it")
+    zconf.add_tls_args(parser)
     parser.add_argument("--instance", "--name", dest="name", default="edge", metavar="NAME",
                         help="instance name in health/liveliness keys (default edge)")
     parser.add_argument("--health-period", type=float, default=1.0, metavar="S",
@@ -50,7 +52,8 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
     zconf.apply_config_file(args, parser)
     return RouterConfig(
         zenoh=zconf.ZenohOptions(listen=args.listen, connect=args.connect,
-                                 zenoh_config=args.zenoh_config),
+                                 zenoh_config=args.zenoh_config,
+                                 tls=zconf.TlsFiles.from_args(args)),
         name=args.name, health_period_s=args.health_period,
         cpu_dma_latency_us=latency_from_args(args),
         cpu_affinity=affinity_from_args(args),

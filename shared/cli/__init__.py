@@ -41,6 +41,8 @@ COMMANDS: dict[str, str] = {
     "stage2": "hexfault.stage2.cli",
     "up": "hexfault.cli.up",
     "eval": "hexfault.cli.logeval",
+    "certs": "hexfault.cli.certs",
+    "deploy": "hexfault.cli.deploy",
 }
 """Every subcommand of ``hexfault`` and the module whose ``register`` adds it."""
 

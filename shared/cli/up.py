@@ -49,6 +49,7 @@ log = logging.getLogger("hexfault.up")
 
 PYTHON = sys.executable
 DEFAULT_LISTEN = zconf.DEFAULT_ROUTER_LISTEN
+SECURE_LISTEN = f"tls/127.0.0.1:{zconf.DEFAULT_PORT}"
 STARTUP_TIMEOUT_S = 60.0
 
 
@@ -74,6 +75,9 @@ class UpConfig:
         low_latency: run featurizer, stage 1 and stage 2 as Zenoh peers (direct links on
             loopback, found through the router; the recorder and the view stay clients) and
             hold the CPU wake-up latency at 0 µs (:mod:`hexfault.runtime.realtime`; needs root).
+        secure: the secure profile (:mod:`hexfault.cli.secure_up`): mutual TLS on every link,
+            the router's access control default deny, one certificate per part.
+        pki: the PKI directory of ``secure`` (None: ``$HEXFAULT_CACHE/pki``).
     """
 
     listen: str = DEFAULT_LISTEN
@@ -91,6 +95,8 @@ class UpConfig:
     view: bool = True
     log_dir: str | Path | None = None
     low_latency: bool = False
+    secure: bool = False
+    pki: str | Path | None = None
 
 
 #: Flags ``--low-latency`` gives the featurizer, stage 1 and stage 2 (docs/pipeline.md).
@@ -126,7 +132,7 @@ def _connectable(endpoint: str) -> str:
     host, port = _host_port(endpoint)
     if host in ("0.0.0.0", "::", ""):
         host = "127.0.0.1"
-    return f"tcp/{host}:{port}"
+    return f"{endpoint.split('/', 1)[0]}/{host}:{port}"
 
 
 class Launcher:
@@ -228,11 +234,14 @@ class Launcher:
 class TruthRelay:
     """Tails the simulators' truth files and publishes each record on ``hexfault/<r>/truth``."""
 
-    def __init__(self, session: zenoh.Session, files: dict[str, Path]) -> None:
+    def __init__(self, session: zenoh.Session, files: dict[str, Path],
+                 sessions: dict[str, zenoh.Session] | None = None) -> None:
+        # ``sessions``: one per robot in the secure profile (truth is robot data: only the
+        # robot's own certificate may put it).
         self.session = session
         self.files = files
-        self.pubs = {r: session.declare_publisher(keys.truth(r), encoding=Truth.encoding())
-                     for r in files}
+        self.pubs = {r: (sessions or {}).get(r, session).declare_publisher(
+                         keys.truth(r), encoding=Truth.encoding()) for r in files}
         self.latest: dict[str, Truth] = {}
         self.published = 0
         self.bad = 0
@@ -378,33 +387,45 @@ def main(config: UpConfig) -> int:
     ln = Launcher(config, model, log_dir)
     conn = ["--connect", ln.connect, "--connect-timeout", "10"]
     fast = list(LOW_LATENCY_ARGS) if config.low_latency else []
+    sec = _secure_profile(config, ln, log_dir)
+
+    def tls(role: str, name: str) -> list[str]:
+        return sec.argv(role, name) if sec is not None else []
+
+    extra_sessions = contextlib.ExitStack()
     order: list[list[str]] = []
     t_start = time.monotonic()
     codes: dict[str, int] = {}
     try:
         ln.spawn("router", ["-m", "hexfault.router", "--listen", config.listen,
-                            "--name", "up", "--log-level", "WARNING"])
+                            "--name", "up", "--log-level", "WARNING",
+                            *(sec.router_argv() if sec is not None else [])])
         ln.wait_port()
         tokens = [keys.alive("router", "up")]
         if record is not None:
-            ln.spawn("recorder", ["-m", "hexfault.recorder", "--out", str(record), *conn])
+            ln.spawn("recorder", ["-m", "hexfault.recorder", "--out", str(record), *conn,
+                                  *tls("recorder", "recorder")])
             tokens.append(keys.alive("recorder", "recorder"))
         ln.spawn("stage2", ["-m", "hexfault.stage2", "--model", str(model), "--instance",
-                            "w1", *conn, *fast])
+                            "w1", *conn, *fast, *tls("worker", "w1")])
         tokens.append(keys.alive("stage2", "w1"))
         ports: dict[str, int] = {}
         for r in ln.robots:
             ports[r] = _free_udp_port()
             ln.spawn(f"stage1-{r}", ["-m", "hexfault.stage1", "--model", str(model), "--robot",
                                      r, "--stage2-timeout", str(config.stage2_timeout_s),
-                                     *conn, *fast])
+                                     *conn, *fast, *tls("robot", r)])
             ln.spawn(f"featurizer-{r}", [
                 "-m", "hexfault.featurizer", "--model", str(model), "--robot", r,
                 "--source", f"mavlink:udpin:127.0.0.1:{ports[r]}",
-                "--rate", str(config.features_rate_hz), *conn, *fast])
+                "--rate", str(config.features_rate_hz), *conn, *fast, *tls("robot", r)])
             tokens += [keys.alive("stage1", r), keys.alive("featurizer", r)]
-        with zconf.open_session(zconf.make_config(connect=[ln.connect],
-                                                  connect_timeout_s=10)) as session:
+        own = (sec.session_config("operator", "up") if sec is not None
+               else zconf.make_config(connect=[ln.connect], connect_timeout_s=10))
+        with extra_sessions, zconf.open_session(own) as session:
+            robot_sessions = {} if sec is None else {
+                r: extra_sessions.enter_context(zconf.open_session(
+                    sec.session_config("robot", r))) for r in ln.robots}
             view = LiveView(ln.robots)
             sub = session.declare_subscriber(keys.ALL_FAULT, view.on_decision)
             ln.wait_alive(session, tokens, stop)
@@ -419,7 +440,7 @@ def main(config: UpConfig) -> int:
                 if k < len(config.faults):
                     argv += ["--fault", config.faults[k], "--fault-mode", config.fault_mode]
                 ln.spawn(f"sim-{r}", argv)
-            relay = TruthRelay(session, ln.truth_files)
+            relay = TruthRelay(session, ln.truth_files, robot_sessions)
             order = [[f"sim-{r}" for r in ln.robots], [f"featurizer-{r}" for r in ln.robots],
                      [f"stage1-{r}" for r in ln.robots], ["stage2"], ["recorder"], ["router"]]
             log.info("pipeline up: %d robot(s), router %s, logs in %s", len(ln.robots),
@@ -455,6 +476,8 @@ def main(config: UpConfig) -> int:
         rest = order[1:] if order else [[c.name for c in reversed(ln.children)]]
         codes.update(ln.stop(rest, finish=True))
     bad = {n: c for n, c in codes.items() if c != 0}
+    if sec is not None:
+        log.info("secure profile: certificates in %s", sec.pki_dir)
     log.info("stopped after %.1f s%s", time.monotonic() - t_start,
              "" if not bad else f"; non-zero exits: {bad}")
     if bad:
@@ -462,6 +485,31 @@ def main(config: UpConfig) -> int:
               file=sys.stderr)
         return 1
     return 0
+
+
+def _secure_profile(config: UpConfig, ln: Launcher, log_dir: Path):  # noqa: ANN202
+    """The :class:`~hexfault.cli.secure_up.SecureProfile` of a ``--secure`` run, else None."""
+    tls_listen = config.listen.startswith("tls/")
+    if not config.secure:
+        if tls_listen:
+            raise ConfigError(f"--listen {config.listen}: tls/ endpoints need --secure")
+        return None
+    if not tls_listen:
+        raise ConfigError(f"--secure with --listen {config.listen}: the secure profile has "
+                          "only tls/ links (e.g. --listen tls/127.0.0.1:7447)")
+    if config.low_latency:
+        raise ConfigError("--low-latency links services as Zenoh peers, which bypass the "
+                          "router's access control (zenoh issue 2137): not with --secure")
+    from hexfault.cli.secure_up import SecureProfile, default_pki_dir
+
+    sec = SecureProfile(Path(config.pki) if config.pki else default_pki_dir(), config.listen,
+                        ln.connect, ln.robots)
+    sec.prepare(log_dir / "zenoh")
+    viewer = sec.tls("viewer", "viewer")
+    log.info("secure profile: mutual TLS with the CA %s; outside tools connect to %s with "
+             "--tls-ca %s --tls-cert %s --tls-key %s (read-only: hexfault/*/fault, "
+             "hexfault/*/status)", viewer.ca, ln.connect, viewer.ca, viewer.cert, viewer.key)
+    return sec
 
 
 def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -472,8 +520,9 @@ def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
         "--record) the MCAP recorder, each its own process. Shows the decisions per robot "
         "live; Ctrl-C or --duration stops everything cleanly."
     )
-    parser.add_argument("--listen", default=DEFAULT_LISTEN, metavar="ENDPOINT",
-                        help=f"the router's endpoint (default {DEFAULT_LISTEN})")
+    parser.add_argument("--listen", default=None, metavar="ENDPOINT",
+                        help=f"the router's endpoint (default {DEFAULT_LISTEN}, with --secure "
+                        f"{SECURE_LISTEN})")
     parser.add_argument("--robots", type=int, default=1, metavar="N",
                         help="simulated robots r1..rN (default 1)")
     parser.add_argument("--fault", action="append", default=None, metavar="J@Ts",
@@ -504,6 +553,13 @@ def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         "idle CPUs then poll). See docs/pipeline.md for what it buys")
     parser.add_argument("--log-dir", default=None, metavar="DIR",
                         help="children's logs (default DIR/logs of --record, else a temp dir)")
+    parser.add_argument("--secure", action="store_true",
+                        help="secure profile: mutual TLS on every link with a local CA, one "
+                        "certificate per part, the router's access control default deny "
+                        "(docs/deploy.md); prints the read-only viewer certificate's paths")
+    parser.add_argument("--pki", default=None, metavar="DIR",
+                        help="CA and certificates of --secure, created there if missing "
+                        "(default $HEXFAULT_CACHE/pki or ~/.cache/hexfault/pki)")
     return parser
 
 
@@ -511,13 +567,16 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
     """Build :class:`UpConfig` from the parsed flags."""
     if args.duration is not None and args.duration <= 0:
         raise ConfigError("--duration must be > 0 s")
+    if args.pki is not None and not args.secure:
+        raise ConfigError("--pki goes with --secure")
+    listen = args.listen or (SECURE_LISTEN if args.secure else DEFAULT_LISTEN)
     return UpConfig(
-        listen=args.listen, robots=args.robots, faults=list(args.fault or []),
+        listen=listen, robots=args.robots, faults=list(args.fault or []),
         fault_mode=args.fault_mode, model=args.model, record=args.record,
         duration_s=args.duration, speed=args.speed, rate_hz=args.rate,
         features_rate_hz=args.features_rate, stage2_timeout_s=args.stage2_timeout,
         seed=args.seed, view=not args.no_view, log_dir=args.log_dir,
-        low_latency=args.low_latency,
+        low_latency=args.low_latency, secure=args.secure, pki=args.pki,
     )
 
 

@@ -10,6 +10,12 @@ Defaults (chosen for a robot behind an edge router; see ``docs/deploy.md``):
 
 Flags override the file: ``--mode`` replaces the file's mode, ``--connect``/``--listen``
 replace the file's endpoint lists.
+
+TLS: ``--tls-ca``, ``--tls-cert`` and ``--tls-key`` (or the file's ``transport/link/tls``
+block) make the session speak mutual TLS with the fleet's own CA (``hexfault certs``). A
+session whose config holds TLS settings is *secure*: every endpoint must then be ``tls/``,
+and a ``tcp/`` (or any other) endpoint from a flag is refused with a :class:`ConfigError`
+rather than silently replacing the file's ``tls/`` endpoints with a plain link.
 """
 
 from __future__ import annotations
@@ -62,7 +68,23 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
         "--connect-timeout", type=float, metavar="S", default=None,
         help="keep retrying the connection for S seconds at start-up (default: fail at once)",
     )
+    add_tls_args(group)
     return parser
+
+
+def add_tls_args(group: argparse._ActionsContainer) -> None:
+    """Add ``--tls-ca``, ``--tls-cert``, ``--tls-key`` (mutual TLS) to a parser or group."""
+    group.add_argument(
+        "--tls-ca", metavar="FILE", default=None,
+        help="the fleet CA certificate (hexfault certs init): turns on mutual TLS; every "
+        "endpoint must then be tls/HOST:PORT (a tcp/ endpoint is refused, never a silent "
+        "downgrade)",
+    )
+    group.add_argument("--tls-cert", metavar="FILE", default=None,
+                       help="this service's certificate (hexfault certs issue); its Common "
+                       "Name is the subject the router's access control names")
+    group.add_argument("--tls-key", metavar="FILE", default=None,
+                       help="the private key of --tls-cert (mode 0600)")
 
 
 def config_from_args(args: argparse.Namespace, default_mode: str = "client") -> zenoh.Config:
@@ -84,6 +106,7 @@ def make_config(
     file: str | Path | None = None,
     connect_timeout_s: float | None = None,
     default_mode: str = "client",
+    tls: TlsFiles | None = None,
 ) -> zenoh.Config:
     """Build a ``zenoh.Config``.
 
@@ -96,6 +119,11 @@ def make_config(
         file: a Zenoh json5 config file.
         connect_timeout_s: retry connecting for this long at open, s (None: Zenoh's default,
             which fails at once when nothing is reachable).
+        tls: mutual-TLS files (override the file's ``transport/link/tls``); with TLS set
+            (here or in the file) every endpoint must be ``tls/``.
+
+    Raises:
+        ConfigError: bad mode or file, or a non-``tls/`` endpoint in a TLS config.
     """
     if mode is not None and mode not in MODES:
         raise ConfigError(f"invalid Zenoh mode {mode!r}: choose from {', '.join(MODES)}")
@@ -135,7 +163,95 @@ def make_config(
         if connect_timeout_s < 0:
             raise ConfigError("--connect-timeout must be >= 0")
         _insert(config, "connect/timeout_ms", int(connect_timeout_s * 1000))
+    if tls is not None:
+        tls.apply(config, effective)
+    check_secure(config, file)
     return config
+
+
+def is_secure(config: zenoh.Config) -> bool:
+    """True if the config names a root CA or turns on mutual TLS (a TLS profile)."""
+    tls = get_setting(config, "transport/link/tls") or {}
+    return bool(isinstance(tls, dict) and (tls.get("root_ca_certificate")
+                                            or tls.get("enable_mtls")))
+
+
+def check_secure(config: zenoh.Config, file: str | Path | None = None) -> None:
+    """Refuse a TLS profile with a non-TLS endpoint, and a ``tls/`` endpoint with no CA.
+
+    Zenoh would open a plain link next to (or instead of) the TLS ones without a word; a
+    ``--connect tcp/...`` from an environment file replacing a file's ``tls/`` endpoints is
+    the classic way a "secure" deployment runs in clear text.
+    """
+    eps = endpoints_of(config)
+    every = [e for section in ("connect", "listen") for e in eps[section]]
+    if is_secure(config):
+        plain = [e for e in every if not str(e).startswith("tls/")]
+        if plain:
+            where = f" (file {file})" if file else ""
+            raise ConfigError(
+                f"refusing non-TLS endpoint(s) {', '.join(plain)} in a TLS profile{where}: "
+                "use tls/HOST:PORT, or drop the TLS settings to run the insecure lab profile")
+    elif any(str(e).startswith("tls/") for e in every):
+        raise ConfigError(
+            "tls/ endpoint without a CA: give --tls-ca/--tls-cert/--tls-key (hexfault certs) "
+            "or a Zenoh file with transport/link/tls")
+
+
+@dataclass(frozen=True)
+class TlsFiles:
+    """The mutual-TLS files of one session (``hexfault certs`` makes them).
+
+    Attributes:
+        ca: the fleet's root CA certificate (PEM).
+        cert: this session's certificate (PEM); its CN is its access-control subject.
+        key: the certificate's private key (PEM).
+    """
+
+    ca: str | Path
+    cert: str | Path | None = None
+    key: str | Path | None = None
+
+    def apply(self, config: zenoh.Config, mode: str) -> None:
+        """Write the ``transport/link/tls`` block for ``mode`` into ``config``."""
+        if (self.cert is None) != (self.key is None):
+            raise ConfigError("--tls-cert and --tls-key go together")
+        for what, path in (("--tls-ca", self.ca), ("--tls-cert", self.cert),
+                           ("--tls-key", self.key)):
+            if path is not None and not Path(path).is_file():
+                raise ConfigError(f"{what} {path}: file not found")
+        base = "transport/link/tls"
+        _insert(config, f"{base}/root_ca_certificate", str(self.ca))
+        _insert(config, f"{base}/enable_mtls", True)
+        if self.cert is not None:
+            # A router/peer presents the certificate on its listeners and on the links it opens
+            # (router mesh, peer links); a client only on the link it opens.
+            _insert(config, f"{base}/connect_certificate", str(self.cert))
+            _insert(config, f"{base}/connect_private_key", str(self.key))
+            if mode in ("router", "peer"):
+                _insert(config, f"{base}/listen_certificate", str(self.cert))
+                _insert(config, f"{base}/listen_private_key", str(self.key))
+        # Close a link when its peer's certificate expires, instead of keeping it forever.
+        _insert(config, f"{base}/close_link_on_expiration", True)
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> TlsFiles | None:
+        """From ``--tls-ca/--tls-cert/--tls-key``; None when none of them is given."""
+        ca = getattr(args, "tls_ca", None)
+        cert = getattr(args, "tls_cert", None)
+        key = getattr(args, "tls_key", None)
+        if ca is None and cert is None and key is None:
+            return None
+        if ca is None:
+            raise ConfigError("--tls-cert/--tls-key need --tls-ca (the fleet CA)")
+        return cls(ca, cert, key)
+
+    def to_argv(self) -> list[str]:
+        """The same files as command-line flags."""
+        argv = ["--tls-ca", str(self.ca)]
+        if self.cert is not None:
+            argv += ["--tls-cert", str(self.cert), "--tls-key", str(self.key)]
+        return argv
 
 
 def get_setting(config: zenoh.Config, key: str) -> object:
@@ -337,6 +453,7 @@ class ZenohOptions:
         listen: endpoints to listen on (None: the file's, else loopback for routers and peers).
         zenoh_config: a Zenoh json5 file (the other fields override it).
         connect_timeout_s: keep retrying the connection at start-up for this long, s.
+        tls: mutual-TLS files (None: the file's TLS block, if any, else plain links).
     """
 
     mode: str | None = None
@@ -344,13 +461,14 @@ class ZenohOptions:
     listen: list[str] | None = None
     zenoh_config: str | Path | None = None
     connect_timeout_s: float | None = None
+    tls: TlsFiles | None = None
 
     def to_config(self, default_mode: str = "client") -> zenoh.Config:
         """The ``zenoh.Config`` (see :func:`make_config`; multicast scouting off unless the
         file turns it on)."""
         return make_config(
             mode=self.mode, connect=self.connect, listen=self.listen, file=self.zenoh_config,
-            connect_timeout_s=self.connect_timeout_s, default_mode=default_mode,
+            connect_timeout_s=self.connect_timeout_s, default_mode=default_mode, tls=self.tls,
         )
 
     @classmethod
@@ -361,6 +479,7 @@ class ZenohOptions:
             listen=getattr(args, "listen", None),
             zenoh_config=getattr(args, "zenoh_config", None),
             connect_timeout_s=getattr(args, "connect_timeout", None),
+            tls=TlsFiles.from_args(args),
         )
 
     def to_argv(self) -> list[str]:
@@ -376,4 +495,6 @@ class ZenohOptions:
             argv += ["--zenoh-config", str(self.zenoh_config)]
         if self.connect_timeout_s is not None:
             argv += ["--connect-timeout", str(self.connect_timeout_s)]
+        if self.tls is not None:
+            argv += self.tls.to_argv()
         return argv

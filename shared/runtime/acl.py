@@ -1,0 +1,351 @@
+"""The secure deployment profile: Zenoh configs with mutual TLS and a default-deny
+``access_control`` section, generated from a fleet description (``hexfault deploy render``).
+
+A fleet description is a TOML file::
+
+    [router]
+    name = "edge"                              # router identity: CN edge-edge
+    listen = ["tls/0.0.0.0:7447"]              # where the router listens
+    connect = ["tls/edge-router.local:7447"]   # what every client connects to
+    tls_dir = "/etc/hexfault/tls"              # where the certificates are on each machine
+    peers = []                                 # CNs of other routers of a mesh (edge-<name>)
+
+    [fleet]
+    robots = ["r1", "r2"]
+    workers = ["w1", "w2"]
+    recorders = ["recorder"]
+    viewers = ["foxglove"]
+    operators = ["ops"]
+
+Every subject is a certificate Common Name (``<role>-<name>``, :func:`hexfault.runtime.pki.
+common_name`); what each may do (everything else is denied, on every link):
+
+=========  ===============================================================================
+robot rN   put ``hexfault/rN/{telemetry,features,fault,status,truth}`` and its own services'
+           health and liveliness (``hexfault/{health,alive}/{featurizer,stage1}/rN``); read
+           its own telemetry and features; query only ``hexfault/rN/escalation`` (and get
+           the replies); serve the ``hexfault/rN/status/reset`` queryable; watch the stage-2
+           workers' liveliness tokens
+worker wN  declare the ``hexfault/*/escalation`` queryable, receive those queries, reply; its
+           own health and liveliness token (``hexfault/{health,alive}/stage2/wN``)
+recorder   read everything under ``hexfault/**`` (subscribe, liveliness); its own health
+           and liveliness token
+viewer     read ``hexfault/*/fault`` and ``hexfault/*/status``: nothing else, no put
+operator   read fault, status, health and liveliness; query ``hexfault/*/status/reset``
+router     (mesh peers named in ``router.peers``) everything: each router filters its own
+           clients
+=========  ===============================================================================
+
+Zenoh 1.10.2's access control filters per link and message type (``put``, ``delete``,
+``declare_subscriber``, ``query``, ``declare_queryable``, ``reply``, ``liveliness_token``,
+``declare_liveliness_subscriber``, ``liveliness_query``) and direction (``ingress``: from the
+subject into the router; ``egress``: from the router to the subject). A declaration is
+allowed only if its whole key expression lies inside an allowed one: a viewer allowed
+``hexfault/*/fault`` that subscribes to ``hexfault/**`` receives nothing (tested in
+``tests/security``).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from hexfault.errors import ConfigError
+from hexfault.runtime import keys
+from hexfault.runtime.pki import CA_CERT, common_name
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+#: Topics a robot may put, as the issue and docs/deploy.md state them.
+ROBOT_PUT_TOPICS: tuple[str, ...] = (keys.TELEMETRY, keys.FEATURES, keys.FAULT, "status",
+                                     keys.TRUTH)
+#: Services that run on a robot with the robot id as instance name.
+ROBOT_SERVICES: tuple[str, ...] = ("featurizer", "stage1")
+STATUS_RESET = "status/reset"
+ALL_MESSAGES: tuple[str, ...] = (
+    "put", "delete", "declare_subscriber", "query", "declare_queryable", "reply",
+    "liveliness_token", "declare_liveliness_subscriber", "liveliness_query",
+)
+
+
+@dataclass
+class Fleet:
+    """A fleet description (see the module docstring for the TOML form).
+
+    Attributes:
+        router_name: the router's instance name (certificate CN ``edge-<name>``).
+        listen: the router's listen endpoints (``tls/`` only).
+        connect: the endpoints clients connect to (``tls/`` only).
+        tls_dir: where the certificates are on every machine (paths in the rendered files).
+        peers: CNs of other routers allowed to link (mesh).
+        robots, workers, recorders, viewers, operators: names per role.
+    """
+
+    router_name: str = "edge"
+    listen: list[str] = field(default_factory=lambda: ["tls/0.0.0.0:7447"])
+    connect: list[str] = field(default_factory=lambda: ["tls/edge-router.local:7447"])
+    tls_dir: str = "/etc/hexfault/tls"
+    peers: list[str] = field(default_factory=list)
+    robots: list[str] = field(default_factory=list)
+    workers: list[str] = field(default_factory=list)
+    recorders: list[str] = field(default_factory=list)
+    viewers: list[str] = field(default_factory=list)
+    operators: list[str] = field(default_factory=list)
+
+    def validate(self) -> Fleet:
+        """Check names and endpoints; returns self."""
+        for r in self.robots:
+            keys.validate_robot_id(r)
+        for role, names in self.by_role().items():
+            if len(set(names)) != len(names):
+                raise ConfigError(f"fleet: duplicate {role} name in {names}")
+            for n in names:
+                common_name(role, n)
+        common_name("edge", self.router_name)
+        for ep in [*self.listen, *self.connect]:
+            if not ep.startswith("tls/"):
+                raise ConfigError(f"fleet: endpoint {ep!r} is not tls/: the secure profile "
+                                  "has no plain links (deploy/zenoh/insecure-lab/ has)")
+        return self
+
+    def by_role(self) -> dict[str, list[str]]:
+        """``{role: [names]}`` of every client identity."""
+        return {"robot": self.robots, "worker": self.workers, "recorder": self.recorders,
+                "viewer": self.viewers, "operator": self.operators}
+
+
+def load_fleet(path: str | Path) -> Fleet:
+    """Read a fleet TOML file; a clear :class:`ConfigError` for every mistake in it."""
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text())
+    except FileNotFoundError as exc:
+        raise ConfigError(f"fleet file not found: {p}") from exc
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise ConfigError(f"invalid fleet file {p}: {exc}") from exc
+    unknown = set(data) - {"router", "fleet"}
+    if unknown:
+        raise ConfigError(f"fleet file {p}: unknown section(s) {sorted(unknown)}")
+    router = data.get("router", {})
+    fleet = data.get("fleet", {})
+    kwargs: dict[str, object] = {}
+    for key, value in router.items():
+        name = {"name": "router_name"}.get(key, key)
+        if name not in ("router_name", "listen", "connect", "tls_dir", "peers"):
+            raise ConfigError(f"fleet file {p}: unknown setting router.{key}")
+        kwargs[name] = value
+    for key, value in fleet.items():
+        if key not in ("robots", "workers", "recorders", "viewers", "operators"):
+            raise ConfigError(f"fleet file {p}: unknown setting fleet.{key}")
+        if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+            raise ConfigError(f"fleet file {p}: fleet.{key} must be a list of names")
+        kwargs[key] = value
+    for key in ("listen", "connect", "peers"):
+        v = kwargs.get(key)
+        if v is not None and (not isinstance(v, list) or not all(isinstance(e, str) for e in v)):
+            raise ConfigError(f"fleet file {p}: router.{key} must be a list of strings")
+    try:
+        return Fleet(**kwargs).validate()  # type: ignore[arg-type]
+    except ConfigError as exc:
+        raise ConfigError(f"fleet file {p}: {exc}") from exc
+
+
+def _rule(rid: str, flows: list[str], messages: list[str], key_exprs: list[str]) -> dict:
+    return {"id": rid, "permission": "allow", "flows": flows, "messages": messages,
+            "key_exprs": key_exprs}
+
+
+def _publish(rid: str, key_exprs: list[str]) -> list[dict]:
+    """Put on ``key_exprs``. The egress ``declare_subscriber`` is what lets the router tell the
+    publisher that someone subscribes: Zenoh's clients drop publications nobody is known to
+    want, so without it only the first sample of each publisher gets through (observed). It
+    is checked against the *subscriber's* key expression (the recorder's ``hexfault/**``), so
+    it is allowed on all of ``hexfault/**``: a publisher learns which key expressions are
+    subscribed to, never any data."""
+    return [_rule(rid, ["ingress"], ["put"], key_exprs),
+            _rule(f"{rid}-interest", ["egress"], ["declare_subscriber"], [keys.ALL])]
+
+
+def _query(rid: str, key_exprs: list[str]) -> list[dict]:
+    """Query ``key_exprs`` and receive the replies (and learn that a queryable exists)."""
+    return [_rule(rid, ["ingress"], ["query"], key_exprs),
+            _rule(f"{rid}-replies", ["egress"], ["reply", "declare_queryable"], key_exprs)]
+
+
+def _own_service_keys(services: tuple[str, ...] | list[str], instance: str) -> tuple[list[str],
+                                                                                     list[str]]:
+    health = [keys.health(s, instance) for s in services]
+    alive = [keys.alive(s, instance) for s in services]
+    return health, alive
+
+
+def robot_rules(robot: str) -> list[dict]:
+    """The rules of robot ``robot`` (ids prefixed ``robot-<id>-``)."""
+    p = f"robot-{robot}"
+    base = f"{keys.PREFIX}/{robot}"
+    health, alive = _own_service_keys(ROBOT_SERVICES, robot)
+    return [
+        *_publish(f"{p}-put", [f"{base}/{t}" for t in ROBOT_PUT_TOPICS] + health),
+        _rule(f"{p}-token", ["ingress"], ["liveliness_token"], alive),
+        # Its own telemetry (a featurizer fed over Zenoh) and features (stage 1).
+        _rule(f"{p}-read", ["ingress", "egress"], ["declare_subscriber", "put"],
+              [f"{base}/{keys.TELEMETRY}", f"{base}/{keys.FEATURES}"]),
+        # Escalations: the query goes in, only replies to it come out.
+        *_query(f"{p}-query", [f"{base}/{keys.ESCALATION}", f"{base}/{STATUS_RESET}"]),
+        # The robot side serves its own reset/acknowledge queryable (issue #10).
+        _rule(f"{p}-reset-serve", ["ingress"], ["declare_queryable", "reply"],
+              [f"{base}/{STATUS_RESET}"]),
+        _rule(f"{p}-reset-queries", ["egress"], ["query"], [f"{base}/{STATUS_RESET}"]),
+        # Stage 1 escalates only while a stage-2 worker's token exists.
+        _rule(f"{p}-workers", ["ingress"], ["declare_liveliness_subscriber", "liveliness_query"],
+              [keys.ALIVE_STAGE2]),
+        _rule(f"{p}-workers-seen", ["egress"], ["liveliness_token", "liveliness_query"],
+              [keys.ALIVE_STAGE2]),
+    ]
+
+
+def worker_rules(worker: str) -> list[dict]:
+    """The rules of stage-2 worker ``worker``."""
+    p = f"worker-{worker}"
+    return [
+        _rule(f"{p}-serve", ["ingress"], ["declare_queryable", "reply"], [keys.ALL_ESCALATION]),
+        _rule(f"{p}-queries", ["egress"], ["query"], [keys.ALL_ESCALATION]),
+        *_publish(f"{p}-health", [keys.health("stage2", worker)]),
+        _rule(f"{p}-token", ["ingress"], ["liveliness_token"], [keys.alive("stage2", worker)]),
+    ]
+
+
+def recorder_rules(name: str) -> list[dict]:
+    """The rules of recorder ``name``: read everything, publish only its own health."""
+    p = f"recorder-{name}"
+    return [
+        _rule(f"{p}-read", ["ingress", "egress"], ["declare_subscriber", "put"], [keys.ALL]),
+        _rule(f"{p}-alive-read", ["ingress", "egress"],
+              ["declare_liveliness_subscriber", "liveliness_query", "liveliness_token"],
+              [keys.ALL_ALIVE]),
+        *_publish(f"{p}-health", [keys.health("recorder", name)]),
+        _rule(f"{p}-token", ["ingress"], ["liveliness_token"], [keys.alive("recorder", name)]),
+    ]
+
+
+def viewer_rules(name: str) -> list[dict]:
+    """The rules of viewer ``name``: read decisions and fault states, nothing else."""
+    return [_rule(f"viewer-{name}-read", ["ingress", "egress"], ["declare_subscriber", "put"],
+                  [keys.ALL_FAULT, f"{keys.PREFIX}/*/status"])]
+
+
+def operator_rules(name: str) -> list[dict]:
+    """The rules of operator ``name``: read, and reset/acknowledge faults."""
+    p = f"operator-{name}"
+    return [
+        _rule(f"{p}-read", ["ingress", "egress"], ["declare_subscriber", "put"],
+              [keys.ALL_FAULT, f"{keys.PREFIX}/*/status", keys.ALL_HEALTH]),
+        _rule(f"{p}-alive-read", ["ingress", "egress"],
+              ["declare_liveliness_subscriber", "liveliness_query", "liveliness_token"],
+              [keys.ALL_ALIVE]),
+        *_query(f"{p}-reset", [f"{keys.PREFIX}/*/{STATUS_RESET}"]),
+    ]
+
+
+_RULES = {"robot": robot_rules, "worker": worker_rules, "recorder": recorder_rules,
+          "viewer": viewer_rules, "operator": operator_rules}
+
+
+def access_control(fleet: Fleet, revoked: set[str] | frozenset[str] = frozenset()) -> dict:
+    """The router's ``access_control`` section for ``fleet``: default deny, one subject per
+    certificate CN, the rules of its role. CNs in ``revoked`` get no subject (denied)."""
+    rules: list[dict] = []
+    subjects: list[dict] = []
+    policies: list[dict] = []
+    for role, names in fleet.by_role().items():
+        for name in names:
+            cn = common_name(role, name)
+            if cn in revoked:
+                continue
+            rs = _RULES[role](name)
+            rules += rs
+            subjects.append({"id": cn, "cert_common_names": [cn]})
+            policies.append({"rules": [r["id"] for r in rs], "subjects": [cn]})
+    peers = [cn for cn in fleet.peers if cn not in revoked]
+    if peers:
+        rules.append(_rule("router-mesh", ["ingress", "egress"], list(ALL_MESSAGES),
+                           [keys.ALL]))
+        subjects.append({"id": "router-peers", "cert_common_names": peers})
+        policies.append({"rules": ["router-mesh"], "subjects": ["router-peers"]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules,
+            "subjects": subjects, "policies": policies}
+
+
+def _tls_block(tls_dir: str, cn: str, listen: bool) -> dict:
+    block: dict[str, object] = {
+        # Our CA only. (Zenoh adds it to the public WebPKI roots rather than replacing them,
+        # zenoh issues 2711/2764; access control by our CNs is what shuts out certificates
+        # from public CAs, which never carry a CN like "robot-r1".)
+        "root_ca_certificate": f"{tls_dir}/{CA_CERT}",
+        "enable_mtls": True,
+        "connect_certificate": f"{tls_dir}/{cn}.crt",
+        "connect_private_key": f"{tls_dir}/{cn}.key",
+        "close_link_on_expiration": True,
+    }
+    if listen:
+        block["listen_certificate"] = f"{tls_dir}/{cn}.crt"
+        block["listen_private_key"] = f"{tls_dir}/{cn}.key"
+    return block
+
+
+def router_config(fleet: Fleet, revoked: set[str] | frozenset[str] = frozenset()) -> dict:
+    """The edge router's Zenoh config (a dict; JSON is valid json5)."""
+    cn = common_name("edge", fleet.router_name)
+    return {
+        "mode": "router",
+        "listen": {"endpoints": list(fleet.listen)},
+        "connect": {"endpoints": []},
+        # Peers linking directly would bypass the router's access control (zenoh issue
+        # 2137): no multicast, and no gossip telling clients about each other.
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        "timestamping": {"enabled": {"router": True, "peer": False, "client": False}},
+        "transport": {"link": {"tx": {"lease": 3000, "keep_alive": 4},
+                               "tls": _tls_block(fleet.tls_dir, cn, listen=True)}},
+        "access_control": access_control(fleet, revoked),
+    }
+
+
+def client_config(fleet: Fleet, role: str, name: str) -> dict:
+    """The Zenoh config of one client identity (robot services, worker, recorder, ...)."""
+    cn = common_name(role, name)
+    return {
+        "mode": "client",
+        "connect": {"endpoints": list(fleet.connect), "timeout_ms": 30000,
+                    "exit_on_failure": True},
+        "scouting": {"multicast": {"enabled": False}},
+        "transport": {"link": {"tx": {"lease": 3000, "keep_alive": 4},
+                               "tls": _tls_block(fleet.tls_dir, cn, listen=False)}},
+    }
+
+
+def render(fleet: Fleet, out: str | Path,
+           revoked: set[str] | frozenset[str] = frozenset()) -> list[Path]:
+    """Write ``edge-router.json5`` and one ``<cn>.json5`` per client identity into ``out``;
+    returns the paths written."""
+    d = Path(out)
+    d.mkdir(parents=True, exist_ok=True)
+    header = ("// Generated by `hexfault deploy render` from the fleet description; edit the "
+              "fleet file and re-render\n// instead of this file. Secure profile: mutual TLS "
+              "with the fleet CA, access control default deny.\n")
+    written = []
+    path = d / "edge-router.json5"
+    path.write_text(header + json.dumps(router_config(fleet, revoked), indent=2) + "\n")
+    written.append(path)
+    for role, names in fleet.by_role().items():
+        for name in names:
+            cn = common_name(role, name)
+            path = d / f"{cn}.json5"
+            path.write_text(header + json.dumps(client_config(fleet, role, name), indent=2)
+                            + "\n")
+            written.append(path)
+    return written
