@@ -22,10 +22,48 @@ from hexfault.cli import build_parser
 from hexfault.runtime import keys, messages, zconf
 
 DEPLOY = REPO / "deploy"
-ZENOH_FILES = sorted((DEPLOY / "zenoh").glob("*.json5"))
+LAB = DEPLOY / "zenoh" / "insecure-lab"
+ZENOH_FILES = sorted(LAB.glob("*.json5"))
+SECURE_FILES = sorted((DEPLOY / "zenoh").glob("*.json5"))
 UNITS = sorted((DEPLOY / "systemd").glob("*.service"))
 EXPECTED_MODES = {"edge-router": "router", "site-b-router": "router",
                   "robot-client": "client", "stage2-worker": "client"}
+#: What each unit's %i stands for in the test (its Zenoh file is named after it).
+UNIT_INSTANCE = {"hexfault-stage2@.service": "w1"}
+
+
+def test_secure_profile_is_the_default_and_is_the_render_of_the_fleet(tmp_path):
+    """deploy/zenoh/*.json5 is exactly `hexfault deploy render` of deploy/fleet.toml: mutual
+    TLS, tls/ endpoints only, access control on with default deny."""
+    from hexfault.runtime import acl
+
+    written = acl.render(acl.load_fleet(DEPLOY / "fleet.toml"), tmp_path)
+    assert {p.name for p in written} == {f.name for f in SECURE_FILES}
+    for p in written:
+        assert p.read_text() == (DEPLOY / "zenoh" / p.name).read_text(), (
+            f"{p.name} is stale: re-run hexfault deploy render --fleet deploy/fleet.toml "
+            "--out deploy/zenoh")
+    for f in SECURE_FILES:
+        cfg = zconf.make_config(file=f)
+        assert zconf.is_secure(cfg), f
+        assert zconf.get_setting(cfg, "scouting/multicast/enabled") is False, f
+        eps = zconf.endpoints_of(cfg)
+        assert all(e.startswith("tls/") for e in eps["connect"] + eps["listen"]), f
+        assert zconf.get_setting(cfg, "transport/link/tls/enable_mtls") is True, f
+    router = zconf.make_config(file=DEPLOY / "zenoh" / "edge-router.json5")
+    ac = zconf.get_setting(router, "access_control")
+    assert ac["enabled"] is True and ac["default_permission"] == "deny"
+
+
+def test_a_tcp_flag_does_not_downgrade_the_secure_profile():
+    with pytest.raises(zconf.ConfigError, match="refusing non-TLS endpoint"):
+        zconf.make_config(file=DEPLOY / "zenoh" / "robot-r1.json5",
+                          connect=["tcp/10.0.0.2:7447"])
+    with pytest.raises(zconf.ConfigError, match="refusing non-TLS endpoint"):
+        zconf.make_config(file=DEPLOY / "zenoh" / "edge-router.json5", mode="router",
+                          listen=["tcp/0.0.0.0:7447"])
+    with pytest.raises(zconf.ConfigError, match="without a CA"):
+        zconf.make_config(connect=["tls/10.0.0.2:7447"])
 
 
 def test_every_zenoh_file_loads_with_multicast_off():
@@ -69,20 +107,28 @@ def test_systemd_unit_commands_parse(unit):
         for var in re.findall(r"\$\{(\w+)\}", arg):
             assert var in env, f"{unit.name}: ${{{var}}} not in hexfault.env"
             arg = arg.replace(f"${{{var}}}", env[var])
-        resolved.append(arg.replace("%i", "r1"))
+        resolved.append(arg.replace("%i", UNIT_INSTANCE.get(unit.name, "r1")))
+    zfile = None
     for i, arg in enumerate(resolved):
         if arg == "--zenoh-config":
             name = Path(resolved[i + 1]).name
-            assert (DEPLOY / "zenoh" / name).is_file(), f"{unit.name}: {name} not in deploy/zenoh"
+            zfile = DEPLOY / "zenoh" / name
+            assert zfile.is_file(), f"{unit.name}: {name} not in deploy/zenoh"
+            resolved[i + 1] = str(zfile)
     service = resolved[0]
     parser = build_parser(service)  # only the module that owns the subcommand, as at run time
     parser.exit_on_error = False
     args = parser.parse_args(resolved)  # raises SystemExit on an unknown flag
     assert args.command == service
+    # The unit's flags (from hexfault.env) keep the secure profile: no tcp/ downgrade.
+    assert zfile is not None, f"{unit.name}: no --zenoh-config"
+    mode = "router" if service == "router" else None
+    cfg = zconf.ZenohOptions.from_args(args).to_config(default_mode=mode or "client")
+    assert zconf.is_secure(cfg), unit.name
 
 
 def _start_router_with(file: str, port: int, connect: list[str] | None = None) -> Router:
-    cmd = [PYTHON, "-m", "hexfault.router", "--zenoh-config", str(DEPLOY / "zenoh" / file),
+    cmd = [PYTHON, "-m", "hexfault.router", "--zenoh-config", str(LAB / file),
            "--listen", f"tcp/127.0.0.1:{port}", "--log-level", "WARNING",
            "--instance", file.split(".")[0]]
     # Flags replace the file's endpoints: the files name real hosts, the test uses loopback.
@@ -94,7 +140,7 @@ def _start_router_with(file: str, port: int, connect: list[str] | None = None) -
 
 
 def _client(file: str, endpoint: str) -> zenoh.Session:
-    return zconf.open_raw(zconf.make_config(connect=[endpoint], file=DEPLOY / "zenoh" / file))
+    return zconf.open_raw(zconf.make_config(connect=[endpoint], file=LAB / file))
 
 
 def test_two_router_mesh_data_queries_liveliness_cross():
@@ -267,10 +313,10 @@ def test_real_stage1_at_site_a_escalates_to_real_stage2_at_site_b(default_model,
         # As the systemd units run them, with the test's loopback endpoints replacing the
         # files' hosts.
         spawn("stage2", "hexfault.stage2", "--zenoh-config",
-              str(DEPLOY / "zenoh" / "stage2-worker.json5"), "--connect", b.endpoint,
+              str(LAB / "stage2-worker.json5"), "--connect", b.endpoint,
               "--model", str(default_model), "--instance", "siteb", "--log-level", "WARNING")
         spawn("stage1", "hexfault.stage1", "--zenoh-config",
-              str(DEPLOY / "zenoh" / "robot-client.json5"), "--connect", a.endpoint,
+              str(LAB / "robot-client.json5"), "--connect", a.endpoint,
               "--model", str(default_model), "--robot", "r1", "--robot", "probe",
               "--instance", "r1", "--log-level", "WARNING")
         session = _client("robot-client.json5", a.endpoint)  # the robot's side, site A
