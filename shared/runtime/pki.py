@@ -205,7 +205,7 @@ def identity_paths(pki: str | Path, role: str, name: str) -> Identity:
 
 
 def issue(pki: str | Path, role: str, name: str, days: int = DEFAULT_DAYS,
-          hosts: Iterable[str] = DEFAULT_HOSTS) -> Identity:
+          hosts: Iterable[str] = DEFAULT_HOSTS, lifetime: dt.timedelta | None = None) -> Identity:
     """Issue (or re-issue: rotation) the certificate of ``name`` in ``role``.
 
     Args:
@@ -215,6 +215,7 @@ def issue(pki: str | Path, role: str, name: str, days: int = DEFAULT_DAYS,
         days: validity, days (must end before the CA's).
         hosts: DNS names and IP addresses put in the subject alternative names (what a
             client connecting to this identity's listener checks).
+        lifetime: validity as a duration, overriding ``days`` (tests of expiry use seconds).
     """
     x509, hashes, serialization, ec, EKU, NameOID = _crypto()
     d = Path(pki)
@@ -223,7 +224,7 @@ def issue(pki: str | Path, role: str, name: str, days: int = DEFAULT_DAYS,
         raise ConfigError("--days must be > 0")
     ca_cert, ca_key = _load_ca(d)
     now = _now()
-    not_after = now + dt.timedelta(days=days)
+    not_after = now + (lifetime if lifetime is not None else dt.timedelta(days=days))
     if not_after > ca_cert.not_valid_after_utc:
         raise ConfigError(f"--days {days} outlives the CA (expires {ca_cert.not_valid_after_utc})")
     sans: list[object] = []
