@@ -1,0 +1,80 @@
+"""What happens to a session when its certificate expires (docs/deploy.md, "Certificates"):
+with the rendered ``close_link_on_expiration``, the router closes the link at expiry, so the
+robot's samples stop reaching anyone; a freshly issued certificate works again. (With
+``close_link_on_expiration: false``, Zenoh's default, samples kept arriving after expiry:
+checked by flipping it, the test then fails.)"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import os
+import subprocess
+import threading
+import time
+
+import zenoh
+from support import PYTHON, free_port, stop_process, wait_port
+
+from hexfault.runtime import acl, pki, zconf
+
+LIFETIME_S = 4.0
+
+
+def test_an_expired_certificate_loses_its_link(tmp_path):
+    d = tmp_path / "pki"
+    pki.init_ca(d)
+    pki.issue(d, "edge", "edge")
+    pki.issue(d, "recorder", "recorder")
+    port = free_port()
+    ep = f"tls/127.0.0.1:{port}"
+    fleet = acl.Fleet(listen=[ep], connect=[ep], tls_dir=str(d), robots=["r1"],
+                      recorders=["recorder"]).validate()
+    cfg = tmp_path / "edge-router.json5"
+    cfg.write_text(json.dumps(acl.router_config(fleet)))
+    router = subprocess.Popen([PYTHON, "-m", "hexfault.router", "--zenoh-config", str(cfg),
+                               "--log-level", "WARNING"], env={**os.environ})
+
+    def session(role: str, name: str) -> zenoh.Session:
+        i = pki.identity_paths(d, role, name)
+        return zconf.open_raw(zconf.make_config(connect=[ep],
+                                                tls=zconf.TlsFiles(i.ca, i.cert, i.key)))
+
+    got: list[float] = []
+    lock = threading.Lock()
+    try:
+        wait_port(port, proc=router)
+        obs = session("recorder", "recorder")
+        sub = obs.declare_subscriber("hexfault/r1/fault",
+                                     lambda s: (lock.acquire(), got.append(time.monotonic()),
+                                                lock.release()))
+        pki.issue(d, "robot", "r1", lifetime=dt.timedelta(seconds=LIFETIME_S))
+        expires = time.monotonic() + LIFETIME_S
+        robot = session("robot", "r1")
+        pub = robot.declare_publisher("hexfault/r1/fault")
+        while time.monotonic() < expires + 2.0:
+            pub.put(b"x")
+            time.sleep(0.05)
+        with lock:
+            before = [t for t in got if t < expires - 0.5]
+            after = [t for t in got if t > expires + 0.5]
+        assert len(before) > 20, "nothing arrived while the certificate was valid"
+        assert after == [], f"{len(after)} samples arrived after the certificate expired"
+        pub.undeclare()
+        robot.close()
+        # Rotation: a re-issued certificate (same CN) connects and delivers again.
+        pki.issue(d, "robot", "r1")
+        robot = session("robot", "r1")
+        pub = robot.declare_publisher("hexfault/r1/fault")
+        n0 = len(got)
+        deadline = time.monotonic() + 5
+        while len(got) == n0 and time.monotonic() < deadline:
+            pub.put(b"y")
+            time.sleep(0.05)
+        assert len(got) > n0
+        pub.undeclare()
+        robot.close()
+        sub.undeclare()
+        obs.close()
+    finally:
+        stop_process(router)
