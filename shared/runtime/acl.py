@@ -171,6 +171,22 @@ def _publish(rid: str, key_exprs: list[str]) -> list[dict]:
             _rule(f"{rid}-interest", ["egress"], ["declare_subscriber"], [keys.ALL])]
 
 
+def _subscribe(rid: str, key_exprs: list[str]) -> list[dict]:
+    """Subscribe to ``key_exprs``: the declaration goes in, the samples come out. Never one
+    rule with both flows and both messages: that would also allow *putting* on the keys (a
+    read-only viewer could forge decisions; caught by tests/security/test_up_secure.py)."""
+    return [_rule(rid, ["ingress"], ["declare_subscriber"], key_exprs),
+            _rule(f"{rid}-samples", ["egress"], ["put"], key_exprs)]
+
+
+def _watch_liveliness(rid: str, key_exprs: list[str]) -> list[dict]:
+    """Watch liveliness tokens under ``key_exprs`` (declaring none)."""
+    return [_rule(rid, ["ingress"], ["declare_liveliness_subscriber", "liveliness_query"],
+                  key_exprs),
+            _rule(f"{rid}-tokens", ["egress"], ["liveliness_token", "liveliness_query"],
+                  key_exprs)]
+
+
 def _query(rid: str, key_exprs: list[str]) -> list[dict]:
     """Query ``key_exprs`` and receive the replies (and learn that a queryable exists)."""
     return [_rule(rid, ["ingress"], ["query"], key_exprs),
@@ -193,8 +209,7 @@ def robot_rules(robot: str) -> list[dict]:
         *_publish(f"{p}-put", [f"{base}/{t}" for t in ROBOT_PUT_TOPICS] + health),
         _rule(f"{p}-token", ["ingress"], ["liveliness_token"], alive),
         # Its own telemetry (a featurizer fed over Zenoh) and features (stage 1).
-        _rule(f"{p}-read", ["ingress", "egress"], ["declare_subscriber", "put"],
-              [f"{base}/{keys.TELEMETRY}", f"{base}/{keys.FEATURES}"]),
+        *_subscribe(f"{p}-read", [f"{base}/{keys.TELEMETRY}", f"{base}/{keys.FEATURES}"]),
         # Escalations: the query goes in, only replies to it come out.
         *_query(f"{p}-query", [f"{base}/{keys.ESCALATION}", f"{base}/{STATUS_RESET}"]),
         # The robot side serves its own reset/acknowledge queryable (issue #10).
@@ -202,10 +217,7 @@ def robot_rules(robot: str) -> list[dict]:
               [f"{base}/{STATUS_RESET}"]),
         _rule(f"{p}-reset-queries", ["egress"], ["query"], [f"{base}/{STATUS_RESET}"]),
         # Stage 1 escalates only while a stage-2 worker's token exists.
-        _rule(f"{p}-workers", ["ingress"], ["declare_liveliness_subscriber", "liveliness_query"],
-              [keys.ALIVE_STAGE2]),
-        _rule(f"{p}-workers-seen", ["egress"], ["liveliness_token", "liveliness_query"],
-              [keys.ALIVE_STAGE2]),
+        *_watch_liveliness(f"{p}-workers", [keys.ALIVE_STAGE2]),
     ]
 
 
@@ -224,10 +236,8 @@ def recorder_rules(name: str) -> list[dict]:
     """The rules of recorder ``name``: read everything, publish only its own health."""
     p = f"recorder-{name}"
     return [
-        _rule(f"{p}-read", ["ingress", "egress"], ["declare_subscriber", "put"], [keys.ALL]),
-        _rule(f"{p}-alive-read", ["ingress", "egress"],
-              ["declare_liveliness_subscriber", "liveliness_query", "liveliness_token"],
-              [keys.ALL_ALIVE]),
+        *_subscribe(f"{p}-read", [keys.ALL]),
+        *_watch_liveliness(f"{p}-alive-read", [keys.ALL_ALIVE]),
         *_publish(f"{p}-health", [keys.health("recorder", name)]),
         _rule(f"{p}-token", ["ingress"], ["liveliness_token"], [keys.alive("recorder", name)]),
     ]
@@ -235,19 +245,15 @@ def recorder_rules(name: str) -> list[dict]:
 
 def viewer_rules(name: str) -> list[dict]:
     """The rules of viewer ``name``: read decisions and fault states, nothing else."""
-    return [_rule(f"viewer-{name}-read", ["ingress", "egress"], ["declare_subscriber", "put"],
-                  [keys.ALL_FAULT, f"{keys.PREFIX}/*/status"])]
+    return _subscribe(f"viewer-{name}-read", [keys.ALL_FAULT, f"{keys.PREFIX}/*/status"])
 
 
 def operator_rules(name: str) -> list[dict]:
     """The rules of operator ``name``: read, and reset/acknowledge faults."""
     p = f"operator-{name}"
     return [
-        _rule(f"{p}-read", ["ingress", "egress"], ["declare_subscriber", "put"],
-              [keys.ALL_FAULT, f"{keys.PREFIX}/*/status", keys.ALL_HEALTH]),
-        _rule(f"{p}-alive-read", ["ingress", "egress"],
-              ["declare_liveliness_subscriber", "liveliness_query", "liveliness_token"],
-              [keys.ALL_ALIVE]),
+        *_subscribe(f"{p}-read", [keys.ALL_FAULT, f"{keys.PREFIX}/*/status", keys.ALL_HEALTH]),
+        *_watch_liveliness(f"{p}-alive-read", [keys.ALL_ALIVE]),
         *_query(f"{p}-reset", [f"{keys.PREFIX}/*/{STATUS_RESET}"]),
     ]
 

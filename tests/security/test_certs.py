@@ -101,9 +101,14 @@ def test_render_default_deny_one_subject_per_cn_and_revoked_left_out(tmp_path):
     puts = rules["robot-r1-put"]
     assert puts["flows"] == ["ingress"] and puts["messages"] == ["put"]
     assert all(k.startswith("hexfault/r1/") or k.endswith("/r1") for k in puts["key_exprs"])
-    viewer = [r for r in ac["rules"] if r["id"].startswith("viewer-")]
-    assert all("put" not in r["messages"] or r["flows"] == ["ingress", "egress"] for r in viewer)
-    assert not any(r["flows"] == ["ingress"] and "put" in r["messages"] for r in viewer)
+    # Read-only roles may put nothing but their own health (no ingress put elsewhere).
+    for role in ("viewer", "recorder", "operator"):
+        for r in ac["rules"]:
+            if r["id"].startswith(role + "-") and "ingress" in r["flows"]:
+                assert "put" not in r["messages"] or all(
+                    k.startswith("hexfault/health/") for k in r["key_exprs"]), r
+    assert not any("ingress" in r["flows"] and "put" in r["messages"]
+                   for r in ac["rules"] if r["id"].startswith("viewer-"))
     for pol in ac["policies"]:
         assert set(pol["rules"]) <= set(rules) and set(pol["subjects"]) <= set(cns)
     files = acl.render(fleet, tmp_path)
