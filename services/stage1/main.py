@@ -62,6 +62,7 @@ class _Pending:
     s1: Stage1Decision
     sent: float
     done: bool = False
+    degraded: bool = False
 
 
 class _RateLimitedLog:
@@ -72,12 +73,15 @@ class _RateLimitedLog:
         self._last: dict[str, float] = {}
         self._n: dict[str, int] = {}
 
-    def warn(self, kind: str, msg: str, *args: object) -> None:
+    def warn(self, kind: str, msg: str, *args: object, level: int = logging.WARNING) -> None:
         now = time.monotonic()
         self._n[kind] = self._n.get(kind, 0) + 1
         if now - self._last.get(kind, -1e9) >= self.period_s:
             self._last[kind] = now
-            log.warning(msg + " (%d so far)", *args, self._n[kind])
+            log.log(level, msg + " (%d so far)", *args, self._n[kind])
+
+    def error(self, kind: str, msg: str, *args: object) -> None:
+        self.warn(kind, msg, *args, level=logging.ERROR)
 
 
 class Gate:
@@ -103,6 +107,7 @@ class Gate:
         stage2_alive: Callable[[], bool],
         timeout_s: float = DEFAULT_STAGE2_TIMEOUT_S,
         robots: frozenset[str] = frozenset(),
+        vouch: Callable[[str], bool] | None = None,
     ) -> None:
         self.model = model
         self.rt = runtime
@@ -111,6 +116,10 @@ class Gate:
         self.stage2_alive = stage2_alive
         self.timeout_s = float(timeout_s)
         self.robots = robots
+        # vouch(worker): True if that stage-2 worker holds its liveliness token
+        # hexfault/alive/stage2/<worker>, which in the secure profile only the certificate
+        # worker-<worker> may declare (docs/deploy.md). None: every reply's worker is trusted.
+        self.vouch = vouch
         self._lock = threading.Lock()
         self._pending: dict[int, _Pending] = {}
         self._ids = itertools.count()
@@ -190,8 +199,16 @@ class Gate:
             return
         try:
             rep = Stage2Reply.from_bytes(ok)
-            if rep.robot != entry.feats.robot or rep.seq != entry.feats.seq:
-                raise PayloadError(f"reply for {rep.robot}/{rep.seq}")
+        except PayloadError as exc:
+            self._forged(entry, f"undecodable: {exc}")
+            return
+        if rep.robot != entry.feats.robot or rep.seq != entry.feats.seq:
+            self._forged(entry, f"it answers {rep.robot}/{rep.seq}")
+            return
+        if self.vouch is not None and not self.vouch(rep.worker):
+            self._forged(entry, f"worker {rep.worker!r} holds no stage-2 liveliness token")
+            return
+        try:
             if rep.model != self.model.model_id:
                 raise PayloadError(f"reply from model {rep.model}")
         except PayloadError as exc:
@@ -201,6 +218,13 @@ class Gate:
             self._finish(entry, reason="stage2-error")
             return
         self._finish(entry, label=rep.label, confidence=rep.confidence, stage=2)
+
+    def _forged(self, entry: _Pending, why: str) -> None:
+        """A reply no real worker sent for this escalation: counted and ignored (the entry
+        waits for the real answer or its deadline)."""
+        self.rt.incr("stage2_forged_replies")
+        self._warn.error("forged", "ignored a forged stage-2 reply to %s/%d: %s",
+                         entry.feats.robot, entry.feats.seq, why)
 
     def _on_done(self, entry: _Pending) -> None:
         # The query ended with no usable reply: nobody matched (the last worker just left).
@@ -243,12 +267,17 @@ class Gate:
     ) -> bool:
         with self._lock:
             if entry.done:
-                if stage == 2 or reason == "stage2-error":
+                if entry.degraded and stage == 2:
+                    # Out of window: the answer came after the deadline had already given
+                    # the degraded stage-1 answer. Counted, never a second decision.
+                    self.rt.incr("stage2_late_replies")
+                elif stage == 2 or reason == "stage2-error":
                     # A second answer to one escalation: counted, so a test can prove there
                     # are none (each query must reach exactly one worker).
                     self.rt.incr("stage2_extra_replies")
                 return False
             entry.done = True
+            entry.degraded = bool(reason)
             self._pending.pop(entry.id, None)
             depth = len(self._pending)
         self.rt.set("queue_depth", depth)
@@ -327,6 +356,15 @@ class _Stage2Watch:
         with self._lock:
             return bool(self._alive)
 
+    def vouches(self, worker: str) -> bool:
+        """True if ``worker`` holds its token ``hexfault/alive/stage2/<worker>`` now."""
+        try:
+            key = keys.alive("stage2", worker)
+        except Exception:  # noqa: BLE001 - not even a valid name: nobody vouches for it
+            return False
+        with self._lock:
+            return key in self._alive
+
 
 def main(config: Stage1Config) -> int:
     """Run stage 1 until SIGINT/SIGTERM; returns 0 on a clean stop."""
@@ -385,7 +423,7 @@ def main(config: Stage1Config) -> int:
             watch = _Stage2Watch(session, rt)
             rt.track(watch.sub)
             gate = Gate(model, rt, publish, escalate, watch, timeout,
-                        frozenset(config.robots))
+                        frozenset(config.robots), vouch=watch.vouches)
             subs_keys = [keys.features(r) for r in config.robots] or [keys.ALL_FEATURES]
             what = f"feature vectors on {', '.join(subs_keys)}"
             rt.expect(what, config.expect_within_s)

@@ -159,6 +159,11 @@ class ServiceRuntime(Closing):
         self.cpu_dma_latency_us = cpu_dma_latency_us
         self._cpu_hold: CpuLatencyHold | None = None
         self.cpu_affinity = cpu_affinity
+        # Router link watch (clients): Zenoh reports neither a lost link nor a refused TLS
+        # handshake or an expired certificate to the application (zenoh issues 2712, 2720), and
+        # puts meanwhile vanish without an error, so the runtime looks for itself.
+        self._watch_router = False
+        self._link_lost = False
         if start:
             self.start()
 
@@ -176,6 +181,9 @@ class ServiceRuntime(Closing):
             self.health_key, encoding=Health.encoding()
         )
         self._token = self.session.liveliness().declare_token(self.alive_key)
+        self._watch_router = self._router_links() > 0  # a client linked to a router
+        if self._watch_router:
+            self.set("router_links", self._router_links())
         self._state = "ok"
         self._thread = threading.Thread(
             target=self._health_loop, name=f"{self.service}-health", daemon=True
@@ -251,10 +259,39 @@ class ServiceRuntime(Closing):
     # -- state and watchdog --------------------------------------------------------------------
     @property
     def state(self) -> str:
-        """``starved`` while an expected input is silent, else the state set by the service."""
+        """``degraded`` while a client has no router link, ``starved`` while an expected input
+        is silent, else the state set by the service."""
+        if self._link_lost:
+            return "degraded"
         if any(e.silent for e in list(self._expectations.values())):
             return "starved"
         return self._state
+
+    def _router_links(self) -> int:
+        try:
+            return len(list(self.session.info.routers_zid()))
+        except Exception:  # noqa: BLE001 - a closing session, or a stand-in without info
+            return 0
+
+    def check_router_link(self) -> bool:
+        """For a client: True while linked to a router. A lost link is one ERROR (router down,
+        link cut, TLS handshake or access refused, certificate expired), the counter
+        ``router_link_lost`` and state ``degraded`` until it comes back (one INFO)."""
+        if not self._watch_router:
+            return True
+        n = self._router_links()
+        self.set("router_links", n)
+        if n == 0 and not self._link_lost:
+            self._link_lost = True
+            self.incr("router_link_lost")
+            self.log.error(
+                "%s/%s lost its router link (router down, network cut, TLS handshake or "
+                "authentication refused, or certificate expired): what it publishes now is "
+                "lost until the link returns", self.service, self.instance)
+        elif n > 0 and self._link_lost:
+            self._link_lost = False
+            self.log.info("%s/%s router link back", self.service, self.instance)
+        return n > 0
 
     def set_state(self, state: str) -> None:
         """Set the service's own state (``ok``, ``degraded``, ``stopping``...)."""
@@ -316,6 +353,7 @@ class ServiceRuntime(Closing):
         next_health = time.monotonic()
         while not self._closing.is_set():
             self.check_watchdog()
+            self.check_router_link()
             now = time.monotonic()
             if now >= next_health:
                 try:

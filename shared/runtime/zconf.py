@@ -294,9 +294,16 @@ def open_raw(config: zenoh.Config) -> zenoh.Session:
         return zenoh.open(config)
     except Exception as exc:  # zenoh.ZError ("Unable to connect to any of ...")
         eps = endpoints_of(config)
+        hint = ""
+        if is_secure(config):
+            # Zenoh says only "Unable to connect" when the TLS handshake is refused.
+            hint = ("; with TLS this is also what a refused handshake looks like: check that "
+                    "the certificate is signed by the router's CA and not expired (hexfault "
+                    "certs list), that the key matches it, and the endpoint's host is in the "
+                    "router certificate's names")
         raise ConfigError(
             f"cannot open Zenoh session (mode {get_setting(config, 'mode')}, connect "
-            f"{eps['connect']}, listen {eps['listen']}): {exc}"
+            f"{eps['connect']}, listen {eps['listen']}): {exc}{hint}"
         ) from exc
 
 

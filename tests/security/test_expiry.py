@@ -17,6 +17,7 @@ import zenoh
 from support import PYTHON, free_port, stop_process, wait_port
 
 from hexfault.runtime import acl, pki, zconf
+from hexfault.runtime.service import ServiceRuntime
 
 LIFETIME_S = 4.0
 
@@ -51,6 +52,8 @@ def test_an_expired_certificate_loses_its_link(tmp_path):
         pki.issue(d, "robot", "r1", lifetime=dt.timedelta(seconds=LIFETIME_S))
         expires = time.monotonic() + LIFETIME_S
         robot = session("robot", "r1")
+        rt = ServiceRuntime("featurizer", "r1", robot, health_period_s=0.2)
+        assert rt.state == "ok" and rt.snapshot()["router_links"] == 1
         pub = robot.declare_publisher("hexfault/r1/fault")
         while time.monotonic() < expires + 2.0:
             pub.put(b"x")
@@ -60,6 +63,10 @@ def test_an_expired_certificate_loses_its_link(tmp_path):
             after = [t for t in got if t > expires + 0.5]
         assert len(before) > 20, "nothing arrived while the certificate was valid"
         assert after == [], f"{len(after)} samples arrived after the certificate expired"
+        # The service itself knows: an ERROR, a counter and state degraded (not silence).
+        assert rt.snapshot()["router_link_lost"] == 1 and rt.state == "degraded"
+        assert rt.snapshot()["router_links"] == 0
+        rt.close()
         pub.undeclare()
         robot.close()
         # Rotation: a re-issued certificate (same CN) connects and delivers again.

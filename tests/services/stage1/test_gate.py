@@ -36,7 +36,8 @@ def model_dir(tmp_path_factory) -> tuple[Path, np.ndarray]:
 class Rig:
     """A Gate with recording stand-ins for publish / escalate / liveliness."""
 
-    def __init__(self, model_dir: Path, theta: float | None = None, alive: bool = True):
+    def __init__(self, model_dir: Path, theta: float | None = None, alive: bool = True,
+                 workers: set[str] | None = None):
         self.model = load_stage1(model_dir)
         if theta is not None:
             self.model.theta = theta  # force (1.0: always escalate) or forbid escalation
@@ -46,7 +47,8 @@ class Rig:
         self.alive = alive
         self.gate = Gate(self.model, self.rt, self.published.append,
                          lambda esc, on_reply, on_done: self.sent.append((esc, on_reply, on_done)),
-                         lambda: self.alive, timeout_s=0.05)
+                         lambda: self.alive, timeout_s=0.05,
+                         vouch=None if workers is None else workers.__contains__)
 
     def feed(self, row: np.ndarray, seq: int = 0, robot: str = "r1", key: str | None = None,
              feature_set: str = "paper") -> None:
@@ -56,8 +58,9 @@ class Rig:
 
     def reply(self, i: int, label: int = 4, conf: float = 0.9, **kw) -> None:
         esc = self.sent[i][0]
-        rep = Stage2Reply(robot=esc.robot, seq=esc.seq, label=label, confidence=conf,
-                          model=kw.get("model", esc.model), worker="w")
+        rep = Stage2Reply(robot=kw.get("robot", esc.robot), seq=kw.get("seq", esc.seq),
+                          label=label, confidence=conf, model=kw.get("model", esc.model),
+                          worker=kw.get("worker", "w"))
         self.sent[i][1](rep.to_bytes(), None)
 
 
@@ -127,10 +130,29 @@ def test_query_that_reached_nobody_and_local_expiry(model_dir):
     entry_sent = next(iter(rig.gate._pending.values())).sent
     assert rig.gate.expire(entry_sent + 0.05) == 0
     assert rig.gate.expire(entry_sent + 0.05 + EXPIRY_GRACE_S + 0.01) == 1
-    rig.reply(1)  # too late: ignored
+    rig.reply(1)  # too late (out of window): ignored and counted
     assert [(d.seq, d.reason) for d in rig.published] == [(0, "no-stage2-worker"),
                                                           (1, "stage2-timeout")]
     assert rig.rt.counters["expired_locally"] == 1
+    assert rig.rt.counters["stage2_late_replies"] == 1
+    assert rig.rt.counters.get("stage2_extra_replies", 0) == 0
+
+
+def test_forged_replies_are_counted_and_ignored(model_dir):
+    """Only a worker holding its liveliness token is believed, and only for the escalation
+    it was asked; a forged reply does not decide: the real one (or the deadline) does."""
+    path, rows = model_dir
+    rig = Rig(path, theta=1.0, workers={"w1"})
+    rig.feed(rows[0], seq=0)
+    rig.reply(0, label=7, worker="evil")  # no token: not vouched for
+    rig.reply(0, label=7, seq=99)  # answers another escalation
+    rig.reply(0, label=7, robot="r2")
+    rig.sent[0][1](b"\xc1junk", None)
+    assert rig.published == [] and rig.gate.open_escalations() == 1
+    assert rig.rt.counters["stage2_forged_replies"] == 4
+    rig.reply(0, label=4, worker="w1")  # the real worker
+    (d,) = rig.published
+    assert (d.stage, d.label, d.degraded) == (2, 4, False)
 
 
 def test_bad_reply_and_shutdown_drain(model_dir):
