@@ -19,14 +19,24 @@ the very same vectors, hence the same decisions. The vector carries that sample'
 
 Bad telemetry (not msgpack, wrong fields, NaN, a robot id that disagrees with its key, a sample
 not newer than the previous one) is dropped and counted (``dropped_bad_input``), never fatal.
-A sample more than :data:`RESTART_BACKWARDS_S` older than the previous one starts the robot's
-history over (a new run or a looping replay), counted in ``restarts``.
+A *time jump* (a sample more than :data:`RESTART_BACKWARDS_S` older, or more than
+:data:`FORWARD_JUMP_S` newer, than the previous one) is held, not believed: only when
+:data:`JUMP_CONFIRM` consecutive samples agree on the new timeline (a new run, a looping
+replay, a rebooted autopilot) does the robot's history start over, counted in ``restarts``. A
+single spoofed or corrupt timestamp therefore costs nothing but its own sample
+(``dropped_bad_input``, reason ``timestamp jump``), instead of restarting the history.
+
+MAVLink input is hardened in :class:`hexfault.runtime.mavlink.TelemetryReader`: one system
+and component id, MAVLink 2 signing when a key is given, and every rejected packet counted in
+``dropped_bad_input`` and ``dropped_mavlink_<reason>``; a ``udpin:`` source listens on
+loopback unless ``--mavlink-any-host`` says otherwise.
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import threading
 import time
 from dataclasses import dataclass
@@ -53,7 +63,11 @@ log = logging.getLogger("hexfault.featurizer")
 
 SERVICE = "featurizer"
 RESTART_BACKWARDS_S = 1.0
-"""Source time going back more than this (s) restarts the robot's history."""
+"""Source time going back more than this (s) is a time jump (a new run, if confirmed)."""
+FORWARD_JUMP_S = 10.0
+"""Source time going forward more than this (s) is a time jump too."""
+JUMP_CONFIRM = 3
+"""Consecutive samples that must agree on a new timeline before the history starts over."""
 _EMIT_EPS_S = 1e-6
 
 
@@ -81,6 +95,8 @@ class RobotStream:
         self.period_s = 1.0 / rate_hz
         self.lock = threading.Lock()
         self.restarts = 0
+        self.rejected_jumps = 0  # held time-jump samples the old timeline then outvoted
+        self._jump: list[tuple[TelemetrySample, int]] = []
         self._new()
 
     def _new(self) -> None:
@@ -88,31 +104,59 @@ class RobotStream:
         self.next_t: float | None = None
         self.last_t: float | None = None
 
+    def _is_jump(self, t: float) -> bool:
+        return self.last_t is not None and math.isfinite(t) and (
+            t < self.last_t - RESTART_BACKWARDS_S or t > self.last_t + FORWARD_JUMP_S)
+
     def push(self, sample: TelemetrySample, t_ingest_ns: int) -> tuple[Features | None, bool]:
-        """Add one sample; returns ``(vector or None, accepted)``."""
+        """Add one sample; returns ``(vector or None, accepted)``. A time-jump sample is held
+        (``(None, True)``); if the old timeline continues instead, the held samples are
+        counted in :attr:`rejected_jumps`."""
         with self.lock:
-            if self.last_t is not None and sample.t < self.last_t - RESTART_BACKWARDS_S:
-                log.info("robot %s: source time went back %.3f s -> %.3f s: starting over",
-                         self.robot, self.last_t, sample.t)
-                self.restarts += 1
-                self._new()
-            c = self.sf.counters
-            before = c["dropped_bad"] + c["dropped_order"]
-            self.sf.push(sample)
-            if c["dropped_bad"] + c["dropped_order"] != before:
-                return None, False
-            self.last_t = sample.t
-            if self.next_t is not None and sample.t < self.next_t - _EMIT_EPS_S:
-                return None, True
-            fv = self.sf.features_now()
-            if fv is None:
-                return None, True  # not computable yet (history too short): try next sample
-            self.next_t = sample.t + self.period_s
-            return (
-                Features(robot=self.robot, t=fv.t, seq=fv.seq, feature_set=fv.feature_set,
-                         values=fv.values.tolist(), t_ingest_ns=t_ingest_ns),
-                True,
-            )
+            if self._is_jump(sample.t):
+                return self._hold(sample, t_ingest_ns)
+            if self._jump and math.isfinite(sample.t):
+                self.rejected_jumps += len(self._jump)  # the old timeline goes on
+                self._jump = []
+            return self._push(sample, t_ingest_ns)
+
+    def _hold(self, sample: TelemetrySample, t_ingest_ns: int) -> tuple[Features | None, bool]:
+        if self._jump:
+            prev = self._jump[-1][0].t
+            if not prev < sample.t <= prev + RESTART_BACKWARDS_S:
+                self.rejected_jumps += len(self._jump)  # held samples disagree: drop them
+                self._jump = []
+        self._jump.append((sample, t_ingest_ns))
+        if len(self._jump) < JUMP_CONFIRM:
+            return None, True
+        held, self._jump = self._jump, []
+        log.info("robot %s: source time jumped %.3f s -> %.3f s (%d samples agree): "
+                 "starting over", self.robot, self.last_t, held[0][0].t, len(held))
+        self.restarts += 1
+        self._new()
+        out: tuple[Features | None, bool] = (None, True)
+        for s, t_ns in held:
+            out = self._push(s, t_ns)
+        return out
+
+    def _push(self, sample: TelemetrySample, t_ingest_ns: int) -> tuple[Features | None, bool]:
+        c = self.sf.counters
+        before = c["dropped_bad"] + c["dropped_order"]
+        self.sf.push(sample)
+        if c["dropped_bad"] + c["dropped_order"] != before:
+            return None, False
+        self.last_t = sample.t
+        if self.next_t is not None and sample.t < self.next_t - _EMIT_EPS_S:
+            return None, True
+        fv = self.sf.features_now()
+        if fv is None:
+            return None, True  # not computable yet (history too short): try next sample
+        self.next_t = sample.t + self.period_s
+        return (
+            Features(robot=self.robot, t=fv.t, seq=fv.seq, feature_set=fv.feature_set,
+                     values=fv.values.tolist(), t_ingest_ns=t_ingest_ns),
+            True,
+        )
 
 
 class Featurizer:
@@ -169,7 +213,7 @@ class Featurizer:
         if self.per_robot:
             rt.incr(f"{PER_ROBOT_RECEIVED}{sample.robot}")
         stream = self._stream(sample.robot)
-        restarts = stream.restarts
+        restarts, rejected = stream.restarts, stream.rejected_jumps
         try:
             feats, accepted = stream.push(sample, t_ingest_ns)
         except Exception as exc:  # noqa: BLE001 - a feature bug must not stop the robot's stream
@@ -177,6 +221,11 @@ class Featurizer:
             return
         if stream.restarts != restarts:  # rare: only then walk every stream
             rt.set("restarts", sum(s.restarts for s in self._streams.values()))
+        if stream.rejected_jumps != rejected:
+            n = stream.rejected_jumps - rejected
+            rt.incr("dropped_timestamp_jump", n)
+            for _ in range(n):
+                rt.bad_input(where, "timestamp jump not confirmed by the samples after it")
         if not accepted:
             rt.bad_input(where, f"sample seq {sample.seq} t={sample.t} is non-finite or not "
                          "newer than the previous one")

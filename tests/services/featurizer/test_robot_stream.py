@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from hexfault.featurizer.main import RobotStream
+from hexfault.featurizer.main import JUMP_CONFIRM, RobotStream
 from hexfault.runtime.service import ServiceRuntime
 from hexfault.telemetry import TelemetrySample
 
@@ -47,11 +47,33 @@ def test_robot_stream_rejects_bad_samples_and_restarts():
     nan = TelemetrySample("r1", 1.0, 99, float("nan"), 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
     assert rs.push(nan, 1) == (None, False)
     assert rs.push(walk[-1], 1) == (None, False)  # not newer
-    # A new run from t=0 (time went back more than a second) starts over, not dropped.
+    # A new run from t=0 (time went back more than a second) starts over once JUMP_CONFIRM
+    # samples agree on it, and none of them is dropped.
     for s in _walk(20, t0=5.0):
         rs.push(s, 1)
-    f, ok = rs.push(_walk(1)[0], 1)
-    assert ok and f is None and rs.restarts == 1
+    new_run = _walk(JUMP_CONFIRM)
+    for s in new_run[:-1]:
+        assert rs.push(s, 1) == (None, True) and rs.restarts == 0  # held, not believed yet
+    f, ok = rs.push(new_run[-1], 1)
+    assert ok and f is None and rs.restarts == 1 and rs.rejected_jumps == 0
+
+
+def test_a_single_bad_timestamp_does_not_restart_the_history():
+    """Spoofed or corrupt timestamps far ahead or behind cost only their own samples."""
+    rs = RobotStream("r1", "paper", 0.1, rate_hz=10.0)
+    walk = _walk(200)
+    feats = []
+    for i, s in enumerate(walk):
+        f, _ = rs.push(s, 1)
+        feats += [f] if f is not None else []
+        if i % 20 == 10:  # a far-future sample, then one from long ago
+            rs.push(TelemetrySample("r1", s.t + 1e5, 0, *[0.0] * 13), 1)
+        if i % 20 == 15:
+            rs.push(TelemetrySample("r1", s.t - 100.0, 0, *[0.0] * 13), 1)
+    assert rs.restarts == 0 and rs.rejected_jumps == 20
+    clean = RobotStream("r1", "paper", 0.1, rate_hz=10.0)
+    want = [f for f, _ in (clean.push(s, 1) for s in walk) if f is not None]
+    assert [f.values for f in feats] == [f.values for f in want]  # same vectors as unspoofed
 
 
 def test_a_featurizer_for_several_robots_counts_each_robot():
