@@ -48,6 +48,18 @@ def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         help="report 'starved' when no telemetry came for S s (default 5)")
     parser.add_argument("--health-period", type=float, default=1.0, metavar="S",
                         help="health publication period, s (default 1)")
+    m = parser.add_argument_group("MAVLink input (--source mavlink:...)")
+    m.add_argument("--mavlink-system-id", type=int, default=None, metavar="N",
+                   help="accept only this system id (default: the first one heard); other "
+                   "senders' packets are counted in dropped_mavlink_system_id")
+    m.add_argument("--mavlink-component-id", type=int, default=1, metavar="N",
+                   help="accept only this component id (default 1; -1: any)")
+    m.add_argument("--mavlink-signing-key", default=None, metavar="FILE",
+                   help="MAVLink 2 signing key (64 hex digits): unsigned or wrongly signed "
+                   "frames are rejected (dropped_mavlink_signature)")
+    m.add_argument("--mavlink-any-host", action="store_true",
+                   help="allow a udpin: source on a non-loopback address (default: refused; "
+                   "the robot's own autopilot link is loopback or serial)")
     return parser
 
 
@@ -91,6 +103,10 @@ def config_from_args(
         expect_within_s=args.expect_within, health_period_s=args.health_period,
         cpu_dma_latency_us=latency_from_args(args),
         cpu_affinity=affinity_from_args(args),
+        mavlink_system_id=args.mavlink_system_id,
+        mavlink_component_id=(None if args.mavlink_component_id == -1
+                              else args.mavlink_component_id),
+        mavlink_signing_key=args.mavlink_signing_key, mavlink_any_host=args.mavlink_any_host,
     )
 
 

@@ -33,6 +33,10 @@ class FeaturizerConfig:
         cpu_dma_latency_us: CPU wake-up latency limit held while running, µs
             (:mod:`hexfault.runtime.realtime`); None: not held.
         cpu_affinity: CPUs the service's threads run on; None: any.
+        mavlink_system_id: accept MAVLink only from this system id (None: the first heard).
+        mavlink_component_id: accept MAVLink only from this component id (None: any).
+        mavlink_signing_key: a MAVLink 2 signing key file: only frames signed with it count.
+        mavlink_any_host: let a ``udpin:`` source listen on a non-loopback address.
     """
 
     source: str = "zenoh"
@@ -49,3 +53,7 @@ class FeaturizerConfig:
     health_period_s: float = 1.0
     cpu_dma_latency_us: int | None = None
     cpu_affinity: frozenset[int] | None = None
+    mavlink_system_id: int | None = None
+    mavlink_component_id: int | None = 1
+    mavlink_signing_key: str | None = None
+    mavlink_any_host: bool = False

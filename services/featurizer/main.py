@@ -265,8 +265,21 @@ def _mavlink_loop(url: str, robot: str, fz: Featurizer, rt: ServiceRuntime, what
     pub = fz.telemetry_publisher(robot) if fz.config.publish_telemetry else None
     key = keys.telemetry(robot)
     reader = None
+    c = fz.config
+
+    def on_reject(reason: str, detail: str) -> None:
+        rt.incr(f"dropped_mavlink_{reason}")
+        rt.bad_input(f"MAVLink {url}", f"{reason}: {detail}")
+
     try:
-        reader = TelemetryReader(url, robot)
+        key_bytes = None
+        if c.mavlink_signing_key is not None:
+            from hexfault.runtime.mavlink import load_signing_key
+
+            key_bytes = load_signing_key(c.mavlink_signing_key)
+        reader = TelemetryReader(url, robot, system_id=c.mavlink_system_id, one_system=True,
+                                 component_id=c.mavlink_component_id, signing_key=key_bytes,
+                                 on_reject=on_reject)
         fz.reader = reader  # type: ignore[attr-defined]  # main() closes it to unblock us
         for sample in reader:
             if rt.stop.is_set():
@@ -294,6 +307,25 @@ def _mavlink_loop(url: str, robot: str, fz: Featurizer, rt: ServiceRuntime, what
         ended.set()
 
 
+def _check_mavlink_bind(url: str, any_host: bool) -> None:
+    """Refuse a ``udpin:``/``udp:`` listener on a non-loopback address unless ``any_host``:
+    anyone on that network could then speak for the robot."""
+    if not url.startswith(("udpin:", "udp:")) or any_host:
+        return
+    host = url.split(":", 1)[1].rsplit(":", 1)[0].strip("[]")
+    import ipaddress
+
+    try:
+        loopback = host == "localhost" or ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        loopback = False
+    if not loopback:
+        raise ConfigError(f"MAVLink source {url} listens on {host}, not loopback: anyone on "
+                          "that network could speak for the robot; use udpin:127.0.0.1:PORT "
+                          "(or a serial device), or pass --mavlink-any-host (with "
+                          "--mavlink-signing-key)")
+
+
 def main(config: FeaturizerConfig) -> int:
     """Run the featurizer until SIGINT/SIGTERM (or the end of a ``.tlog``); returns 0."""
     columns_of(config.feature_set)  # raises ConfigError on an unknown set
@@ -304,6 +336,11 @@ def main(config: FeaturizerConfig) -> int:
         mavlink_url = config.source[len("mavlink:"):]
         if len(config.robots) != 1 or not mavlink_url:
             raise ConfigError("a MAVLink source needs a URL and exactly one --robot")
+        _check_mavlink_bind(mavlink_url, config.mavlink_any_host)
+        if config.mavlink_signing_key is not None:
+            from hexfault.runtime.mavlink import load_signing_key
+
+            load_signing_key(config.mavlink_signing_key)  # a bad key file fails at start
     elif config.source != "zenoh":
         raise ConfigError(f"unknown source {config.source!r}: use 'zenoh' or 'mavlink:<url>'")
     if not config.rate_hz > 0:

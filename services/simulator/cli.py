@@ -134,6 +134,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     s.add_argument("--duration", type=_positive(float), default=None, help="stop after S s")
     s.add_argument("--robot-id", type=int, default=1, help="MAVLink system id 1..255 (default 1)")
+    s.add_argument("--mavlink-signing-key", default=None, metavar="FILE",
+                   help="sign every MAVLink 2 frame with this key (64 hex digits; the "
+                   "featurizer's --mavlink-signing-key)")
     s.add_argument("--robot", default=None, help="robot name in truth records (robot<id>)")
     s.add_argument("--seed", type=int, default=0, help="seed of the robot's variation and noise")
     s.add_argument(
@@ -192,7 +195,8 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         speed=args.speed, duration_s=args.duration,
     )
     return SimConfig(live=live, mavlink=args.mavlink, tlog=args.tlog, truth=args.truth,
-                     system_id=args.robot_id, baud=args.baud)
+                     system_id=args.robot_id, baud=args.baud,
+                     signing_key=args.mavlink_signing_key)
 
 
 def _cmd_sim(args: argparse.Namespace) -> int:

@@ -54,6 +54,7 @@ class SimConfig:
         truth: write ground truth to this ``.jsonl`` (None: nowhere).
         system_id: MAVLink system id of the robot, 1..255.
         baud: baud rate of a serial ``mavlink``.
+        signing_key: a MAVLink 2 signing key file (64 hex digits); None: unsigned frames.
     """
 
     live: LiveSimConfig = field(default_factory=LiveSimConfig)
@@ -62,6 +63,7 @@ class SimConfig:
     truth: str | None = None
     system_id: int = 1
     baud: int = 115200
+    signing_key: str | None = None
 
     def validate(self) -> None:
         """Raise :class:`ConfigError` before anything is opened."""

@@ -23,8 +23,13 @@ def main(config: SimConfig) -> int:
     install_signal_handlers(stop)
     truth = JsonlTruthWriter(config.truth) if config.truth else None
     try:
+        key = None
+        if config.signing_key is not None:
+            from hexfault.runtime.mavlink import load_signing_key
+
+            key = load_signing_key(config.signing_key)
         with MavlinkSender(config.mavlink, config.system_id, config.tlog,
-                           baud=config.baud) as sender:
+                           baud=config.baud, signing_key=key) as sender:
             what = "none" if fault is None else f"{fault.mode} joint {fault.joint}@{fault.onset_s}s"
             log.info(
                 "robot %s (system %d): %s at %g Hz, speed %g, fault %s",

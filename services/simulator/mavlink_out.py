@@ -67,6 +67,7 @@ class MavlinkSender(Closing):
             (``/dev/ttyUSB0`` with ``baud``), or ``None`` to only write the tlog.
         system_id: MAVLink system id of the robot (1..255).
         tlog: optional ``.tlog`` path written alongside.
+        signing_key: sign every frame with this MAVLink 2 key (32 bytes); None: unsigned.
     """
 
     def __init__(
@@ -75,6 +76,7 @@ class MavlinkSender(Closing):
         system_id: int = 1,
         tlog: str | Path | None = None,
         baud: int = 115200,
+        signing_key: bytes | None = None,
     ) -> None:
         if not 1 <= int(system_id) <= 255:
             raise ConfigError(f"MAVLink system id must be 1..255, got {system_id}")
@@ -94,6 +96,13 @@ class MavlinkSender(Closing):
             except Exception as exc:  # pymavlink raises bare OSErrors/ValueErrors
                 raise ConfigError(f"cannot open MAVLink connection {url!r}: {exc}") from exc
         self._mav = _encoder(self.system_id)
+        if signing_key is not None:
+            sig = self._mav.signing
+            sig.secret_key = bytes(signing_key)
+            sig.sign_outgoing = True
+            sig.link_id = 0
+            # 10 µs units since 2015-01-01, as pymavlink's setup_signing: must only grow.
+            sig.timestamp = int((time.time() - 1420070400) * 100_000)
         self._tlog = TlogWriter(tlog) if tlog is not None else None
         self.packets_sent = 0
         self.send_errors = 0

@@ -68,6 +68,15 @@ class SecureProfile:
         config = acl.router_config(fleet, pki.revoked_names(self.pki_dir))
         self.router_file.write_text(json.dumps(config, indent=2) + "\n")
 
+    def mavlink_key(self, robot: str) -> Path:
+        """The MAVLink 2 signing key file of ``robot`` (created, 0600, if missing)."""
+        from hexfault.runtime.mavlink import write_signing_key
+
+        path = self.pki_dir / f"mavlink-{robot}.key"
+        if not path.is_file():
+            write_signing_key(path)
+        return path
+
     def identities(self) -> list[tuple[str, str]]:
         """Every (role, name) this run uses."""
         return ([("edge", ROUTER_NAME), ("worker", WORKER), ("recorder", RECORDER),

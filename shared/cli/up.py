@@ -392,6 +392,10 @@ def main(config: UpConfig) -> int:
     def tls(role: str, name: str) -> list[str]:
         return sec.argv(role, name) if sec is not None else []
 
+    def mav_key(robot: str) -> list[str]:
+        # The secure profile signs MAVLink 2 between each simulator and its featurizer.
+        return ["--mavlink-signing-key", str(sec.mavlink_key(robot))] if sec is not None else []
+
     extra_sessions = contextlib.ExitStack()
     order: list[list[str]] = []
     t_start = time.monotonic()
@@ -418,7 +422,8 @@ def main(config: UpConfig) -> int:
             ln.spawn(f"featurizer-{r}", [
                 "-m", "hexfault.featurizer", "--model", str(model), "--robot", r,
                 "--source", f"mavlink:udpin:127.0.0.1:{ports[r]}",
-                "--rate", str(config.features_rate_hz), *conn, *fast, *tls("robot", r)])
+                "--rate", str(config.features_rate_hz), *conn, *fast, *tls("robot", r),
+                "--mavlink-system-id", str(ln.robots.index(r) + 1), *mav_key(r)])
             tokens += [keys.alive("stage1", r), keys.alive("featurizer", r)]
         own = (sec.session_config("operator", "up") if sec is not None
                else zconf.make_config(connect=[ln.connect], connect_timeout_s=10))
@@ -436,7 +441,7 @@ def main(config: UpConfig) -> int:
                         "--mavlink", f"udpout:127.0.0.1:{ports[r]}", "--robot", r,
                         "--robot-id", str(k + 1), "--seed", str(config.seed + k + 1),
                         "--rate", str(config.rate_hz), "--speed", str(config.speed),
-                        "--truth", str(truth_path)]
+                        "--truth", str(truth_path), *mav_key(r)]
                 if k < len(config.faults):
                     argv += ["--fault", config.faults[k], "--fault-mode", config.fault_mode]
                 ln.spawn(f"sim-{r}", argv)
