@@ -47,7 +47,7 @@ from hexfault.errors import ConfigError, PayloadError
 from hexfault.features import extended
 from hexfault.features.streaming import StreamingFeaturizer, columns_of
 from hexfault.featurizer.config import FeaturizerConfig
-from hexfault.runtime import keys, zconf
+from hexfault.runtime import keys, limits, zconf
 from hexfault.runtime.messages import Features, Telemetry
 from hexfault.runtime.service import (
     BLOCK,
@@ -245,6 +245,12 @@ class Featurizer:
     def on_zenoh(self, sample: zenoh.Sample) -> None:
         """Subscriber callback for ``hexfault/<robot>/telemetry``."""
         key = str(sample.key_expr)
+        if limits.too_big(key, len(sample.payload)):
+            self.rt.incr("received")
+            self.rt.incr("dropped_oversize")
+            self.rt.bad_input(key, f"{len(sample.payload)} bytes, over the "
+                              f"{limits.max_payload_bytes(key)}-byte limit")
+            return
         try:
             msg = Telemetry.from_bytes(sample.payload)
             parsed = keys.parse_robot_key(key)

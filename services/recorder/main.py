@@ -18,7 +18,7 @@ import zenoh
 
 from hexfault.recorder import writer
 from hexfault.recorder.config import RecorderConfig
-from hexfault.runtime import zconf
+from hexfault.runtime import limits, zconf
 from hexfault.runtime.service import ServiceRuntime, install_signal_handlers
 
 log = logging.getLogger("hexfault.recorder")
@@ -53,6 +53,10 @@ def main(config: RecorderConfig) -> int:
             rt.incr("received")
             if key != own_health:
                 rt.seen(what)
+            if limits.too_big(key, len(sample.payload)):
+                # Refused before copying: a flood of big blobs must not fill the queue/memory.
+                rt.incr("rejected_oversize")
+                return
             try:
                 q.put_nowait((key, str(sample.encoding), sample.payload.to_bytes(), now))
             except queue.Full:
@@ -76,10 +80,13 @@ def main(config: RecorderConfig) -> int:
                     if undeclared:
                         break
                     continue
-                rec.write(*item)
-                rt.incr("recorded")
+                if rec.write(*item):
+                    rt.incr("recorded")
                 rt.set("queue_depth", q.qsize())
                 rt.set("undecodable", rec.stats.undecodable)
+                for reason, n in rec.stats.rejected.items():
+                    if reason != "oversize":  # counted in on_sample, before the queue
+                        rt.set(f"rejected_{reason}", n)
                 rt.set("files", len(rec.stats.files))
         except OSError as exc:
             log.error("writing the recording failed: %s", exc)

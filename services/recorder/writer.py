@@ -13,8 +13,7 @@ from typing import IO
 
 from mcap.writer import CompressionType, Writer
 
-from hexfault.errors import PayloadError
-from hexfault.runtime import keys, messages
+from hexfault.runtime import keys, limits, messages
 from hexfault.runtime.recording import (
     DEFAULT_CHUNK_SIZE,
     JSON_ENCODING,
@@ -50,6 +49,8 @@ class WriterStats:
     json_messages: int = 0
     undecodable: int = 0
     files: list[Path] = field(default_factory=list)
+    #: Payloads not recorded, by reason (:data:`hexfault.runtime.limits.REJECT_REASONS`).
+    rejected: Counter[str] = field(default_factory=Counter)
 
 
 class RecordingWriter:
@@ -163,21 +164,25 @@ class RecordingWriter:
             self._channels[(key, encoding)] = ids
         return ids
 
-    def write(self, key: str, encoding: str, payload: bytes, log_time_ns: int) -> None:
-        """Record one received sample (``encoding`` is ``str(sample.encoding)``)."""
+    def write(self, key: str, encoding: str, payload: bytes, log_time_ns: int) -> bool:
+        """Record one received sample (``encoding`` is ``str(sample.encoding)``); False if it
+        was not one of ours (counted in ``stats.rejected``)."""
         if self._closed:
             raise RuntimeError("RecordingWriter is closed")
+        # Only our payloads are recorded: the right message class for the key, within its
+        # size limit. Anything else is counted by reason and left out.
+        decoded, reason = limits.check_payload(key, encoding, payload)
+        if reason is not None:
+            self.stats.rejected[reason] += 1
+            if reason == "undecodable":
+                self.stats.undecodable += 1
+            self.tick()
+            return False
         if self._writer is None or self._due_for_split():
             self._open_next()
         assert self._writer is not None
-        schema = messages.schema_of_encoding(encoding)
+        schema = decoded.SCHEMA if decoded is not None else messages.schema_of_encoding(encoding)
         raw_id, json_id = self._channel_ids(key, encoding, schema)
-        decoded: messages.Message | None = None
-        if schema in messages.SCHEMAS:
-            try:
-                decoded = messages.SCHEMAS[schema].from_bytes(payload)
-            except PayloadError:
-                self.stats.undecodable += 1
         publish_time = log_time_ns
         if decoded is not None:
             for name in _WALL_FIELDS:
@@ -193,6 +198,7 @@ class RecordingWriter:
             self.stats.json_messages += 1
         self._unflushed += 1
         self.tick()
+        return True
 
     def _add(self, channel_id: int, log_time: int, data: bytes, publish_time: int) -> None:
         assert self._writer is not None

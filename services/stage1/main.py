@@ -34,7 +34,7 @@ import zenoh
 
 from hexfault.errors import ConfigError, PayloadError
 from hexfault.inference.bundle import Stage1Decision, Stage1Model, load_stage1
-from hexfault.runtime import keys, zconf
+from hexfault.runtime import keys, limits, zconf
 from hexfault.runtime.messages import Decision, Escalation, Features, Stage2Reply, decision_for
 from hexfault.runtime.service import (
     BLOCK,
@@ -430,7 +430,14 @@ def main(config: Stage1Config) -> int:
 
             def on_sample(sample: zenoh.Sample) -> None:
                 rt.seen(what)
-                gate.on_features(str(sample.key_expr), sample.payload)
+                key = str(sample.key_expr)
+                if limits.too_big(key, len(sample.payload)):
+                    rt.incr("received")
+                    rt.incr("dropped_oversize")
+                    rt.bad_input(key, f"{len(sample.payload)} bytes, over the "
+                                 f"{limits.max_payload_bytes(key)}-byte limit")
+                    return
+                gate.on_features(key, sample.payload)
 
             freeze_startup_objects()
             subs = [session.declare_subscriber(k, direct(on_sample)) for k in subs_keys]

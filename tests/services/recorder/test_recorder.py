@@ -145,14 +145,29 @@ def test_record_exact_bytes_json_copies_garbage_and_sigterm(router, zsession, tm
             if i % 10 == 0:
                 d = _decision("r1", i)
                 put(keys.fault("r1"), d.to_bytes(), d.encoding())
+        good = list(sent)
+        # Not ours: recorded nowhere, counted by reason (the recorder records our schemas only).
         garbage = [b"\xc1\xc1", b"", msgpack.packb({"schema": "hexfault/telemetry/v1"}),
                    os.urandom(300)]
         for g in garbage:
             put(keys.telemetry("r1"), g, messages.Telemetry.encoding())
         put(keys.truth("r1"), b"not even msgpack", zenoh.Encoding("text/plain"))
-        rec.wait_recorded(len(sent))
+        # A decision of r2 on r1's key, a blob far over the size limit, a foreign key.
+        put(keys.fault("r1"), _decision("r2", 1).to_bytes(), messages.Decision.encoding())
+        put(keys.fault("r1"), os.urandom(200_000), messages.Decision.encoding())
+        put("hexfault/r1/whatever", b"x", zenoh.Encoding("text/plain"))
+        put("hexfault/r1/fault", _decision("r1", 999).to_bytes(), messages.Decision.encoding())
+        good.append(sent[-1])
+        rec.wait_recorded(len(good))
         assert rec.proc.poll() is None, "recorder died on garbage"
-        assert rec.counter("undecodable") == len(garbage)
+        deadline = time.monotonic() + 5
+        while rec.counter("rejected_undecodable") < len(garbage) + 2 and \
+                time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert rec.counter("undecodable") == rec.counter("rejected_undecodable") == \
+            len(garbage) + 2
+        assert rec.counter("rejected_oversize") == 1
+        assert rec.counter("rejected_unknown_key") == 1
         assert rec.counter("dropped_queue_full") == 0
         rec.proc.send_signal(signal.SIGTERM)
         assert rec.proc.wait(15) == 0
@@ -161,7 +176,8 @@ def test_record_exact_bytes_json_copies_garbage_and_sigterm(router, zsession, tm
     files = sorted(tmp_path.glob("*.mcap"))
     assert len(files) == 1
     recorded = _published_only(_raw_messages(files[0]))  # the seeking reader needs the footer
-    assert recorded == sent  # same keys, encodings, exact bytes, same order
+    assert recorded == good  # same keys, encodings, exact bytes, same order; nothing else
+    sent = good
     # JSON copies: one per decodable payload on a JSON topic, equal to the decoded message.
     with open(files[0], "rb") as f:
         reader = make_reader(f)
