@@ -86,6 +86,13 @@ class RobotScore:
     false_alarm_episodes: int = 0
     false_alarms_per_hour: float = float("nan")
     onsets: list[dict[str, Any]] = field(default_factory=list)
+    #: Coverage: stretches of source time with no decision longer than the gap threshold
+    #: (``max(DEFAULT_MAX_GAP_S, 10 x the median interval)``), their total and longest, s;
+    #: and feature sequence numbers never decided (``seq`` runs, a restart starts a new run).
+    coverage_gaps: int = 0
+    gap_s: float = 0.0
+    longest_gap_s: float = 0.0
+    missing_seq: int = 0
 
 
 @dataclass
@@ -107,6 +114,11 @@ class EvalReport:
     undetected_faults: int
     bad_payloads: int
     truth_records: int
+    #: Payloads on our topics that are not what the topic carries, per topic
+    #: (``r1/fault``, ``health``...), counted on every topic of the recording.
+    bad_payloads_by_topic: dict[str, int] = field(default_factory=dict)
+    #: What the recorder(s) refused to record, by reason (from their last health).
+    recorder_rejected: dict[str, int] = field(default_factory=dict)
     unreadable: recording.ReadTotals = field(default_factory=recording.ReadTotals)
 
     def to_json(self) -> dict[str, Any]:
@@ -169,11 +181,52 @@ def _topic_kind(topic: str) -> tuple[str, str] | None:
     return None
 
 
+def _check_topic(topic: str, data: bytes, bad: dict[str, int],
+                 recorders: dict[str, dict[str, int]]) -> None:
+    """Count a payload that is not what its topic carries (every topic, not only fault and
+    truth); keep the last counters of every recorder's health."""
+    from hexfault.runtime import limits
+
+    name = limits.topic_of(topic)
+    if name not in limits.TOPIC_CLASSES:
+        return
+    msg, reason = limits.check_payload(topic, "", data)
+    if reason is not None:
+        label = "health" if name == "health" else "/".join(topic.split("/")[1:])
+        bad[label] = bad.get(label, 0) + 1
+        return
+    if name == "health" and getattr(msg, "service", None) == "recorder":
+        recorders[topic] = dict(msg.counters)  # type: ignore[union-attr]
+
+
+def coverage(decisions: Sequence[DecisionRow]) -> tuple[int, float, float, int]:
+    """``(gaps, gap_s, longest_gap_s, missing_seq)`` of one robot's decisions (sorted by t)."""
+    ts = [d.t for d in decisions]
+    dts = [b - a for a, b in zip(ts, ts[1:], strict=False) if b > a]
+    gaps: list[float] = []
+    if dts:
+        limit = max(DEFAULT_MAX_GAP_S, 10 * statistics.median(dts))
+        gaps = [dt for dt in dts if dt > limit]
+    # A decision's seq is its vector's sample number: vectors come every ~stride samples.
+    missing = 0
+    seqs = sorted({d.seq for d in decisions})
+    steps = [b - a for a, b in zip(seqs, seqs[1:], strict=False) if b > a]
+    if steps:
+        stride = statistics.median(steps)
+        for step in steps:
+            if 1.5 * stride < step < 10_000:  # a larger jump is another run, not a loss
+                missing += round(step / stride) - 1
+    return len(gaps), float(sum(gaps)), float(max(gaps, default=0.0)), missing
+
+
 def load_records(
     paths: Iterable[Path], stats: recording.ReadTotals | None = None,
+    bad_by_topic: dict[str, int] | None = None,
+    recorders: dict[str, dict[str, int]] | None = None,
 ) -> tuple[dict[str, list[DecisionRow]], dict[str, list[TruthRow]], int]:
     """Decisions and truth per robot from the msgpack channels, plus the bad-payload count;
-    what could not be read is added to ``stats``."""
+    what could not be read is added to ``stats``; bad payloads of every topic are counted
+    into ``bad_by_topic`` and the recorders' last health counters kept in ``recorders``."""
     from hexfault.runtime.messages import Decision, Truth
 
     decisions: dict[str, list[DecisionRow]] = {}
@@ -181,6 +234,8 @@ def load_records(
     bad = 0
     for path in paths:
         for topic, encoding, data in iter_raw(path, stats):
+            if encoding != "json" and bad_by_topic is not None:
+                _check_topic(topic, data, bad_by_topic, recorders if recorders is not None else {})
             kind = _topic_kind(topic)
             # The recorder also writes a JSON copy of some channels for Foxglove: score only the
             # exact msgpack bytes so nothing is counted twice.
@@ -283,7 +338,15 @@ def evaluate(
     """Score every robot found in the recording(s) at ``paths`` (files or directories)."""
     files = mcap_files(paths)
     stats = recording.ReadTotals()
-    decisions, truths, bad = load_records(files, stats)
+    by_topic: dict[str, int] = {}
+    recorders: dict[str, dict[str, int]] = {}
+    decisions, truths, bad = load_records(files, stats, by_topic, recorders)
+    bad_by_topic = dict(sorted(by_topic.items()))
+    rejected: dict[str, int] = {}
+    for counters in recorders.values():
+        for k, v in counters.items():
+            if k.startswith("rejected_") and v:
+                rejected[k[len("rejected_"):]] = rejected.get(k[len("rejected_"):], 0) + v
     if not decisions:
         lost = stats.describe()
         raise DataFormatError(
@@ -294,7 +357,10 @@ def evaluate(
     for robot in sorted(decisions):
         if robot not in truths:
             log.warning("robot %s: decisions but no ground truth (hexfault/%s/truth)", robot, robot)
-        robots.append(score_robot(robot, decisions[robot], truths.get(robot, []), max_gap_s))
+        score = score_robot(robot, decisions[robot], truths.get(robot, []), max_gap_s)
+        (score.coverage_gaps, score.gap_s, score.longest_gap_s,
+         score.missing_seq) = coverage(decisions[robot])
+        robots.append(score)
     matched = sum(r.matched for r in robots)
     ttd = [o["time_to_detect_s"] for r in robots for o in r.onsets]
     detected = [x for x in ttd if x is not None]
@@ -320,8 +386,10 @@ def evaluate(
         time_to_detect_s=detected,
         median_time_to_detect_s=statistics.median(detected) if detected else float("nan"),
         undetected_faults=len(ttd) - len(detected),
-        bad_payloads=bad,
+        bad_payloads=max(bad, sum(bad_by_topic.values())),
         truth_records=sum(len(v) for v in truths.values()),
+        bad_payloads_by_topic=bad_by_topic,
+        recorder_rejected=rejected,
         unreadable=stats,
     )
 
@@ -355,6 +423,17 @@ def format_report(rep: EvalReport) -> str:
         f"median time to detect {_fmt(rep.median_time_to_detect_s, '.2f')} s, "
         f"{rep.undetected_faults} fault(s) never named, {rep.bad_payloads} bad payload(s)"
     )
+    for r in rep.robots:
+        if r.coverage_gaps or r.missing_seq:
+            lines.append(f"coverage {r.robot}: {r.coverage_gaps} gap(s) without decisions, "
+                         f"{r.gap_s:.1f} s in all, longest {r.longest_gap_s:.1f} s; "
+                         f"{r.missing_seq} feature vector(s) never decided")
+    if rep.bad_payloads_by_topic:
+        lines.append("bad payloads by topic: " + ", ".join(
+            f"{t} {n}" for t, n in rep.bad_payloads_by_topic.items()))
+    if rep.recorder_rejected:
+        lines.append("not recorded (refused by the recorder): " + ", ".join(
+            f"{n} {reason}" for reason, n in sorted(rep.recorder_rejected.items())))
     unfinished = rep.unreadable.describe_unfinished()
     if unfinished:
         lines.append(f"note: {unfinished}")

@@ -69,3 +69,47 @@ def test_evaluate_reads_a_real_mcap(tmp_path):
     assert rep.false_alarm_episodes == 0
     js = rep.to_json()
     assert js["robots"][0]["onsets"][0]["joint"] == 11
+
+
+def test_evaluate_reports_coverage_gaps_and_bad_payloads_on_every_topic(tmp_path):
+    """70 junk payloads on r1/fault, junk on r1/telemetry and a health, a 5 s hole in r1's
+    decisions with 50 vectors never decided, and a recorder's refusals: all reported."""
+    from mcap.writer import Writer
+
+    from hexfault.cli.logeval import format_report
+    from hexfault.runtime.messages import Health
+
+    path = tmp_path / "run.mcap"
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start()
+        ch = {k: w.register_channel(topic=k, message_encoding="msgpack", schema_id=0)
+              for k in ("hexfault/r1/fault", "hexfault/r1/telemetry",
+                        "hexfault/health/recorder/rec", "hexfault/health/stage1/r1")}
+
+        def add(key: str, data: bytes, t: float) -> None:
+            w.add_message(ch[key], log_time=int(t * 1e9), data=data, publish_time=int(t * 1e9))
+
+        for k in list(range(0, 50)) + list(range(100, 150)):  # decisions 5.0 .. 9.9 s missing
+            d = decision_for(-1, robot="r1", t=0.1 * k, seq=5 * k, confidence=0.9, stage=1,
+                             theta=0.5, model="m", t_ingest_ns=0)
+            add("hexfault/r1/fault", d.to_bytes(), 0.1 * k)
+        for i in range(70):
+            add("hexfault/r1/fault", b"\xc1junk" * (i % 3), 20.0)
+        add("hexfault/r1/telemetry", b"not telemetry", 20.0)
+        add("hexfault/health/stage1/r1", b"\x00", 20.0)
+        h = Health(service="recorder", instance="rec", t_ns=1, state="ok",
+                   counters={"rejected_oversize": 4, "rejected_unknown_key": 2})
+        add("hexfault/health/recorder/rec", h.to_bytes(), 21.0)
+        w.finish()
+    rep = evaluate([path])
+    (r1,) = rep.robots
+    assert r1.decisions == 100
+    assert r1.coverage_gaps == 1 and r1.longest_gap_s == pytest.approx(5.1)
+    assert r1.missing_seq == 50
+    assert rep.bad_payloads_by_topic == {"r1/fault": 70, "r1/telemetry": 1, "health": 1}
+    assert rep.bad_payloads == 72
+    assert rep.recorder_rejected == {"oversize": 4, "unknown_key": 2}
+    text = format_report(rep)
+    assert "coverage r1: 1 gap(s)" in text and "50 feature vector(s) never decided" in text
+    assert "r1/fault 70" in text and "4 oversize" in text
