@@ -49,6 +49,11 @@ log = logging.getLogger("hexfault.up")
 
 PYTHON = sys.executable
 DEFAULT_LISTEN = zconf.DEFAULT_ROUTER_LISTEN
+#: A child that exits on its own is restarted (as systemd's Restart=on-failure would) at most
+#: this many times per run, RESTART_DELAY_S apart; the simulators are not (their end is the
+#: robot's walk ending), nor is a child that keeps failing.
+MAX_RESTARTS = 5
+RESTART_DELAY_S = 1.0
 SECURE_LISTEN = f"tls/127.0.0.1:{zconf.DEFAULT_PORT}"
 STARTUP_TIMEOUT_S = 60.0
 
@@ -110,6 +115,7 @@ class _Child:
     proc: subprocess.Popen
     log_path: Path
     log_file: IO[bytes]
+    exited_at: float | None = None  # monotonic s, when supervise() first saw it gone
 
 
 def _free_udp_port() -> int:
@@ -143,6 +149,7 @@ class Launcher:
         self.model = model
         self.log_dir = log_dir
         self.children: list[_Child] = []
+        self.restarts: dict[str, int] = {}
         self.connect = _connectable(config.listen)
         self.robots = [f"r{k}" for k in range(1, config.robots + 1)]
         self.truth_files: dict[str, Path] = {}
@@ -163,6 +170,48 @@ class Launcher:
     def check_alive(self) -> list[str]:
         """Names of children that exited on their own."""
         return [c.name for c in self.children if c.proc.poll() is not None]
+
+    def supervise(self) -> list[str]:
+        """Restart children that exited on their own (not the simulators; at most
+        :data:`MAX_RESTARTS` each); return the names of those that could not be restarted."""
+        lost = []
+        for c in list(self.children):
+            code = c.proc.poll()
+            if code is None:
+                continue
+            n = self.restarts.get(c.name, 0)
+            if c.name.startswith("sim-") or n >= MAX_RESTARTS:
+                lost.append(c.name)
+                continue
+            if c.exited_at is None:
+                c.exited_at = time.monotonic()
+            if time.monotonic() - c.exited_at < RESTART_DELAY_S:
+                continue
+            self.restarts[c.name] = n + 1
+            log.warning("%s exited with code %s; restarting it (%d/%d), the rest keep running "
+                        "(log %s)", c.name, code, n + 1, MAX_RESTARTS, c.log_path)
+            with contextlib.suppress(Exception):
+                c.log_file.close()
+            self.children.remove(c)
+            self.spawn(c.name, c.argv)
+        return lost
+
+    def verify_router(self, name: str, config: zenoh.Config, timeout_s: float = 10.0) -> None:
+        """Check that the router on :attr:`connect` is the one this run started: its
+        liveliness token ``hexfault/alive/router/<name>`` (``name`` unique to this run) must
+        show up there. A TCP port that merely accepts connections may be another pipeline's."""
+        key = keys.alive("router", name)
+        deadline = time.monotonic() + timeout_s
+        with zconf.open_session(config) as session:
+            while time.monotonic() < deadline:
+                self._fail_if_dead("starting the router (is the port taken?)")
+                if any(r.ok is not None for r in session.liveliness().get(key, timeout=1.0)):
+                    return
+                time.sleep(0.2)
+        raise HexfaultError(
+            f"the router answering on {self.connect} is not the one this run started (its "
+            f"token {key} never appeared): another pipeline holds the port? pick another "
+            "--listen")
 
     def _fail_if_dead(self, what: str) -> None:
         dead = self.check_alive()
@@ -401,11 +450,14 @@ def main(config: UpConfig) -> int:
     t_start = time.monotonic()
     codes: dict[str, int] = {}
     try:
+        router_name = f"up-{os.getpid()}"  # unique to this run: see verify_router
         ln.spawn("router", ["-m", "hexfault.router", "--listen", config.listen,
-                            "--name", "up", "--log-level", "WARNING",
+                            "--name", router_name, "--log-level", "WARNING",
                             *(sec.router_argv() if sec is not None else [])])
         ln.wait_port()
-        tokens = [keys.alive("router", "up")]
+        ln.verify_router(router_name, sec.session_config("operator", "up") if sec is not None
+                         else zconf.make_config(connect=[ln.connect], connect_timeout_s=10))
+        tokens = [keys.alive("router", router_name)]
         if record is not None:
             ln.spawn("recorder", ["-m", "hexfault.recorder", "--out", str(record), *conn,
                                   *tls("recorder", "recorder")])
@@ -458,7 +510,7 @@ def main(config: UpConfig) -> int:
                 now = time.monotonic()
                 if config.duration_s is not None and now - t_run >= config.duration_s:
                     break
-                dead = ln.check_alive()
+                dead = ln.supervise()
                 if dead:
                     log.error("%s exited on its own; stopping (see %s)", ", ".join(dead),
                               log_dir)
