@@ -66,6 +66,9 @@ def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         help="health publication period, s (default 1)")
     parser.add_argument("--expect-within", type=float, default=10.0, metavar="S",
                         help="log an ERROR if nothing arrives for S s (default 10)")
+    parser.add_argument("--no-recover", action="store_true",
+                        help="take decisions as they come, without recovering those a "
+                        "partition made us miss from stage 1's cache (default: recover)")
     parser.add_argument("--config", metavar="FILE", default=None,
                         help="JSON file of settings named like the flags; flags win")
     zconf.add_zenoh_args(parser)
@@ -81,7 +84,7 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         max_bytes=args.max_bytes, max_seconds=args.max_seconds, chunk_size=args.chunk_size,
         flush_interval_s=args.flush_interval, json_topics=topics, queue_size=args.queue_size,
         name=args.name, expect_within_s=args.expect_within, health_period_s=args.health_period,
-        zenoh=zconf.ZenohOptions.from_args(args),
+        zenoh=zconf.ZenohOptions.from_args(args), recover=not args.no_recover,
     )
 
 

@@ -30,6 +30,10 @@ class RecorderConfig:
         expect_within_s: log an ERROR when nothing but our own health arrives for this long, s.
         health_period_s: health period, s.
         zenoh: Zenoh connection settings.
+        recover: with ``key`` ``hexfault/**``, receive decisions (``hexfault/*/fault``) through
+            a recovering subscriber (:mod:`hexfault.runtime.recovery`): what a partition made
+            it miss is fetched from stage 1's cache when the link heals.
+        recover_history: decisions per robot fetched when a publisher is (re)discovered.
     """
 
     out_dir: Path
@@ -45,6 +49,8 @@ class RecorderConfig:
     expect_within_s: float = 10.0
     health_period_s: float = 1.0
     zenoh: zconf.ZenohOptions = field(default_factory=zconf.ZenohOptions)
+    recover: bool = True
+    recover_history: int = 600
 
     def validate(self) -> None:
         """Raise :class:`ConfigError` on an impossible setting."""

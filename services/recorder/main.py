@@ -9,6 +9,8 @@ subscribing, drain the queue, finish the file (footer), exit 0.
 
 from __future__ import annotations
 
+import collections
+import contextlib
 import logging
 import queue
 import threading
@@ -16,12 +18,18 @@ import time
 
 import zenoh
 
+from hexfault.errors import PayloadError
 from hexfault.recorder import writer
 from hexfault.recorder.config import RecorderConfig
-from hexfault.runtime import limits, zconf
+from hexfault.runtime import keys, limits, recovery, zconf
+from hexfault.runtime.messages import Decision
 from hexfault.runtime.service import ServiceRuntime, install_signal_handlers
 
 log = logging.getLogger("hexfault.recorder")
+
+RECOVERED_AGE_S = 1.0
+"""A decision received more than this long after its telemetry's ingest was recovered
+(or held up): counted in ``recovered_decisions``."""
 
 
 def main(config: RecorderConfig) -> int:
@@ -46,10 +54,44 @@ def main(config: RecorderConfig) -> int:
         what = f"messages on {config.key}"
         rt.expect(what, config.expect_within_s)
 
-        def on_sample(sample: zenoh.Sample) -> None:
+        recover = config.recover and config.key == keys.ALL
+        seen: dict[str, collections.OrderedDict[tuple[int, float], None]] = {}
+        seen_lock = threading.Lock()
+
+        def on_decision(sample: zenoh.Sample) -> None:
+            # The recovering subscriber: live decisions and the ones recovered after a
+            # partition. Each (seq, t) of a robot is recorded once.
+            try:
+                d = Decision.from_bytes(sample.payload)
+            except PayloadError:
+                on_sample(sample, from_recovery=True)  # counted as not ours by the writer
+                return
+            with seen_lock:
+                ids = seen.setdefault(d.robot, collections.OrderedDict())
+                ident = (d.seq, d.t)
+                if ident in ids:
+                    rt.incr("duplicate_decisions")
+                    return
+                ids[ident] = None
+                if len(ids) > 20_000:
+                    ids.popitem(last=False)
+                # The advanced subscriber delivers in order, holding live samples back until
+                # a gap is filled, so a recovered decision is told by its age: more than
+                # RECOVERED_AGE_S after its telemetry entered hexfault (normally ~ms).
+                if time.time_ns() - d.t_ingest_ns > RECOVERED_AGE_S * 1e9:
+                    rt.incr("recovered_decisions")
+            on_sample(sample, from_recovery=True)
+
+        def on_miss(n: int) -> None:
+            rt.incr("lost_decisions", n)
+            log.error("%d decision(s) lost for good: a partition outlasted stage 1's cache", n)
+
+        def on_sample(sample: zenoh.Sample, from_recovery: bool = False) -> None:
             # Runs on a Zenoh thread: copy out and return at once.
             now = time.time_ns()
             key = str(sample.key_expr)
+            if recover and not from_recovery and limits.topic_of(key) == keys.FAULT:
+                return  # the recovering subscriber records decisions
             rt.incr("received")
             if key != own_health:
                 rt.seen(what)
@@ -64,13 +106,26 @@ def main(config: RecorderConfig) -> int:
 
         sub: zenoh.Subscriber | None = None
         undeclared = False
+        adv: tuple[object, object] | None = None
+
+        def undeclare_adv() -> None:
+            for ent in reversed(adv or ()):
+                with contextlib.suppress(Exception):
+                    ent.undeclare()  # type: ignore[attr-defined]
+
         try:
+            if recover:
+                for name in ("recovered_decisions", "lost_decisions", "duplicate_decisions"):
+                    rt.set(name, 0)
+                adv = recovery.recovering_subscriber(session, keys.ALL_FAULT, on_decision,
+                                                     on_miss, config.recover_history)
             sub = session.declare_subscriber(config.key, on_sample)
             rt.start()
             log.info("recording %s into %s", config.key, config.out_dir)
             while True:
                 if rt.stop.is_set() and not undeclared:
                     sub.undeclare()  # no new samples; then drain what is queued
+                    undeclare_adv()
                     undeclared = True
                     rt.set_state("stopping")
                 try:
@@ -97,6 +152,7 @@ def main(config: RecorderConfig) -> int:
         finally:
             if sub is not None and not undeclared:
                 sub.undeclare()
+                undeclare_adv()
             rec.close()
             rt.set("files", len(rec.stats.files))
             rt.close()

@@ -11,6 +11,7 @@ from hexfault.errors import ConfigError
 from hexfault.programs import add_program
 from hexfault.runtime import keys, zconf
 from hexfault.runtime.realtime import affinity_from_args, latency_from_args
+from hexfault.runtime.recovery import DEFAULT_DECISION_CACHE
 from hexfault.stage1.config import DEFAULT_STAGE2_TIMEOUT_S, Stage1Config
 from hexfault.stage1.main import SERVICE, main
 
@@ -39,12 +40,18 @@ def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         help="health publication period, s (default 1)")
     parser.add_argument("--drain-timeout", type=float, default=1.0, metavar="S",
                         help="on SIGINT/SIGTERM wait this long for open escalations (default 1)")
+    parser.add_argument("--decision-cache", type=int, default=DEFAULT_DECISION_CACHE,
+                        metavar="N", help="decisions kept per robot so a recorder recovers "
+                        "those a partition made it miss (default "
+                        f"{DEFAULT_DECISION_CACHE}: 60 s at 10 Hz; 0: no cache)")
     return parser
 
 
 def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Stage1Config:
     """Merge ``--config`` into the flags and build a :class:`Stage1Config`."""
     zconf.apply_config_file(args, parser)
+    if args.decision_cache < 0:
+        raise ConfigError("--decision-cache must be >= 0")
     if not args.model:
         raise ConfigError("--model DIR is required (a bundle written by `hexfault train`)")
     robots = args.robot or []
@@ -60,7 +67,7 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         zenoh=zconf.ZenohOptions.from_args(args), stage2_timeout_s=args.stage2_timeout,
         expect_within_s=args.expect_within, health_period_s=args.health_period,
         drain_timeout_s=args.drain_timeout, cpu_dma_latency_us=latency_from_args(args),
-        cpu_affinity=affinity_from_args(args),
+        cpu_affinity=affinity_from_args(args), decision_cache=args.decision_cache,
     )
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from hexfault.runtime.recovery import DEFAULT_DECISION_CACHE
 from hexfault.runtime.zconf import ZenohOptions
 
 DEFAULT_STAGE2_TIMEOUT_S = 0.05
@@ -29,6 +30,8 @@ class Stage1Config:
         cpu_dma_latency_us: CPU wake-up latency limit held while running, µs
             (:mod:`hexfault.runtime.realtime`); None: not held.
         cpu_affinity: CPUs the service's threads run on; None: any.
+        decision_cache: decisions kept per robot for recorders to recover after a
+            partition (:mod:`hexfault.runtime.recovery`); 0: plain publisher, no recovery.
     """
 
     model: str | Path
@@ -41,3 +44,4 @@ class Stage1Config:
     drain_timeout_s: float = 1.0
     cpu_dma_latency_us: int | None = None
     cpu_affinity: frozenset[int] | None = None
+    decision_cache: int = DEFAULT_DECISION_CACHE

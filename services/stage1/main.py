@@ -34,7 +34,7 @@ import zenoh
 
 from hexfault.errors import ConfigError, PayloadError
 from hexfault.inference.bundle import Stage1Decision, Stage1Model, load_stage1
-from hexfault.runtime import keys, limits, zconf
+from hexfault.runtime import keys, limits, recovery, zconf
 from hexfault.runtime.messages import Decision, Escalation, Features, Stage2Reply, decision_for
 from hexfault.runtime.service import (
     BLOCK,
@@ -392,9 +392,10 @@ def main(config: Stage1Config) -> int:
                     with pub_lock:
                         pub = publishers.get(d.robot)
                         if pub is None:
-                            pub = session.declare_publisher(
-                                keys.fault(d.robot), encoding=Decision.encoding(),
-                                congestion_control=BLOCK,
+                            # Cached: a recorder recovers what a partition made it miss.
+                            pub = recovery.cached_publisher(
+                                session, keys.fault(d.robot), config.decision_cache,
+                                Decision.encoding(), BLOCK,
                             )
                             publishers[d.robot] = rt.track(pub)
                 pub.put(d.to_bytes())

@@ -55,6 +55,7 @@ from pathlib import Path
 from hexfault.errors import ConfigError
 from hexfault.runtime import keys
 from hexfault.runtime.pki import CA_CERT, common_name
+from hexfault.runtime.recovery import ADV
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -218,6 +219,37 @@ def robot_rules(robot: str) -> list[dict]:
         _rule(f"{p}-reset-queries", ["egress"], ["query"], [f"{base}/{STATUS_RESET}"]),
         # Stage 1 escalates only while a stage-2 worker's token exists.
         *_watch_liveliness(f"{p}-workers", [keys.ALIVE_STAGE2]),
+        *_adv_publisher(p, [f"{base}/{keys.FAULT}", f"{base}/status"]),
+    ]
+
+
+def _adv_publisher(p: str, published: list[str]) -> list[dict]:
+    """What a ``zenoh.ext`` advanced publisher of ``published`` needs (decisions with a
+    cache, :mod:`hexfault.runtime.recovery`): its token, heartbeats and cache queryable on
+    ``<key>/@adv/**``, and to hear of advanced subscribers."""
+    adv = [f"{k}/{ADV}/**" for k in published]
+    subs = [f"{keys.PREFIX}/*/{k.rsplit('/', 1)[1]}/{ADV}/sub/**" for k in published]
+    return [
+        _rule(f"{p}-adv-pub", ["ingress"], ["put", "liveliness_token", "declare_queryable",
+                                            "reply"], adv),
+        # The cache answers a recovery query with the cached samples, on their own keys.
+        _rule(f"{p}-adv-cache", ["ingress"], ["reply"], list(published)),
+        _rule(f"{p}-adv-queries", ["egress"], ["query", "declare_subscriber"],
+              adv + [f"{keys.PREFIX}/*/{k.rsplit('/', 1)[1]}/{ADV}/**" for k in published]),
+        *_watch_liveliness(f"{p}-adv-subs", subs),
+    ]
+
+
+def _adv_subscriber(p: str, topics: list[str]) -> list[dict]:
+    """What a recovering subscriber of ``hexfault/*/<topic>`` needs: heartbeats, queries to
+    the publishers' caches and their replies, publisher tokens, its own token."""
+    adv = [f"{keys.PREFIX}/*/{t}/{ADV}/**" for t in topics]
+    return [
+        *_subscribe(f"{p}-adv-heartbeats", adv),
+        _rule(f"{p}-adv-recover", ["ingress"], ["query", "liveliness_token"], adv),
+        _rule(f"{p}-adv-replies", ["egress"], ["reply", "declare_queryable"],
+              adv + [f"{keys.PREFIX}/*/{t}" for t in topics]),
+        *_watch_liveliness(f"{p}-adv-pubs", adv),
     ]
 
 
@@ -238,6 +270,7 @@ def recorder_rules(name: str) -> list[dict]:
     return [
         *_subscribe(f"{p}-read", [keys.ALL]),
         *_watch_liveliness(f"{p}-alive-read", [keys.ALL_ALIVE]),
+        *_adv_subscriber(p, [keys.FAULT, "status"]),
         *_publish(f"{p}-health", [keys.health("recorder", name)]),
         _rule(f"{p}-token", ["ingress"], ["liveliness_token"], [keys.alive("recorder", name)]),
     ]

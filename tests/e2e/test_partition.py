@@ -1,0 +1,120 @@
+"""No decision lost across a partition: a robot-side publisher of decisions (stage 1's own
+publisher, :func:`hexfault.runtime.recovery.cached_publisher`, in its own process) keeps
+deciding while the edge router is SIGKILLed and, 2 s later, restarted on the same port; the
+recorder process recovers every decision it missed from the publisher's cache once the link
+heals, each exactly once, and counts them. Run in the lab profile and in the secure profile
+(mutual TLS, the rendered access control, which must let the recovery through)."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+from support import PYTHON, free_port, stop_process, wait_port
+
+from hexfault.cli.logeval import iter_raw, mcap_files
+from hexfault.runtime import acl, keys, messages, pki
+
+pytestmark = pytest.mark.slow
+
+PUBLISHER = textwrap.dedent("""
+    import sys, time, json
+    from hexfault.runtime import keys, messages, recovery, zconf
+    from hexfault.runtime.service import BLOCK
+    args = json.loads(sys.argv[1])
+    tls = zconf.TlsFiles(*args["tls"]) if args["tls"] else None
+    cfg = zconf.make_config(connect=[args["ep"]], connect_timeout_s=10, tls=tls)
+    with zconf.open_session(cfg) as s:
+        pub = recovery.cached_publisher(s, keys.fault("r1"), 600,
+                                        messages.Decision.encoding(), BLOCK)
+        time.sleep(1.0)
+        n, t0 = 0, time.monotonic()
+        while time.monotonic() - t0 < args["seconds"]:
+            d = messages.decision_for(-1, robot="r1", t=n * 0.1, seq=n, confidence=0.9,
+                                      stage=1, theta=0.5, model="m", t_ingest_ns=time.time_ns())
+            pub.put(d.to_bytes())
+            n += 1
+            time.sleep(0.1)
+        time.sleep(3.0)  # keep the cache up while the recorder catches up
+        pub.undeclare()
+    print(n)
+""")
+
+
+def _router(argv: list[str], port: int, log) -> subprocess.Popen:
+    p = subprocess.Popen([PYTHON, "-m", "hexfault.router", *argv, "--log-level", "WARNING"],
+                         stdout=log, stderr=log)
+    wait_port(port, proc=p)
+    return p
+
+
+@pytest.mark.parametrize("secure", [False, True], ids=["lab", "secure"])
+def test_decisions_made_during_a_router_outage_reach_the_recording(tmp_path, secure):
+    port = free_port()
+    proto = "tls" if secure else "tcp"
+    ep = f"{proto}/127.0.0.1:{port}"
+    router_argv = ["--listen", ep]
+    tls_of: dict[str, list[str]] = {"robot": [], "recorder": []}
+    if secure:
+        d = tmp_path / "pki"
+        pki.init_ca(d)
+        for role, name in [("edge", "edge"), ("robot", "r1"), ("recorder", "recorder")]:
+            pki.issue(d, role, name)
+        fleet = acl.Fleet(listen=[ep], connect=[ep], tls_dir=str(d), robots=["r1"],
+                          recorders=["recorder"]).validate()
+        cfg = tmp_path / "edge-router.json5"
+        cfg.write_text(json.dumps(acl.router_config(fleet)))
+        router_argv = ["--zenoh-config", str(cfg)]
+        for role, name in [("robot", "r1"), ("recorder", "recorder")]:
+            i = pki.identity_paths(d, role, name)
+            tls_of[role] = [str(i.ca), str(i.cert), str(i.key)]
+    log = open(tmp_path / "router.log", "ab")  # noqa: SIM115 - closed below
+    router = _router(router_argv, port, log)
+    rec_dir = tmp_path / "rec"
+    rec_argv = [PYTHON, "-m", "hexfault.recorder", "--connect", ep, "--out", str(rec_dir),
+                "--flush-interval", "0.2", "--connect-timeout", "10", "--log-level", "WARNING"]
+    if secure:
+        rec_argv += ["--tls-ca", tls_of["recorder"][0], "--tls-cert", tls_of["recorder"][1],
+                     "--tls-key", tls_of["recorder"][2]]
+    recorder = subprocess.Popen(rec_argv, stderr=log)
+    publisher = None
+    try:
+        time.sleep(2.0)
+        publisher = subprocess.Popen(
+            [PYTHON, "-c", PUBLISHER, json.dumps({"ep": ep, "seconds": 9.0,
+                                                  "tls": tls_of["robot"]})],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        time.sleep(4.0)
+        router.send_signal(signal.SIGKILL)  # the link fails for everyone
+        router.wait(5)
+        time.sleep(2.0)
+        router = _router(router_argv, port, log)  # back on the same port
+        out, err = publisher.communicate(timeout=60)
+        assert publisher.returncode == 0, err[-2000:]
+        published = int(out.strip().splitlines()[-1])
+        time.sleep(1.0)
+        recorder.send_signal(signal.SIGTERM)
+        assert recorder.wait(20) == 0
+    finally:
+        for p in (publisher, recorder, router):
+            if p is not None and p.poll() is None:
+                stop_process(p)
+        log.close()
+    msgs = [m for f in mcap_files([rec_dir]) for m in iter_raw(f)]
+    seqs = [messages.Decision.from_bytes(d).seq for t, e, d in msgs
+            if t == keys.fault("r1") and e == "msgpack"]
+    health = [messages.Health.from_bytes(d).counters for t, e, d in msgs
+              if t == keys.health("recorder", "recorder") and e == "msgpack"]
+    rc = health[-1]
+    missing = sorted(set(range(published)) - set(seqs))
+    assert len(seqs) == len(set(seqs)), "a decision was recorded twice"
+    assert missing == [], f"{len(missing)} of {published} decisions lost: {missing[:10]}, {rc}"
+    # ~20 decisions were made while the router was down: they came back by recovery.
+    assert rc["recovered_decisions"] >= 10 and rc["lost_decisions"] == 0, rc
+    print(f"\n{'secure' if secure else 'lab'}: published {published}, recorded {len(seqs)}, "
+          f"recovered {rc['recovered_decisions']}, lost {rc['lost_decisions']}", file=sys.stderr)
