@@ -8,6 +8,7 @@ write it. The peer test opens real Zenoh sessions on a free loopback port.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import struct
 import time
@@ -173,7 +174,9 @@ def test_pin_process_moves_every_thread_and_rejects_missing_cpus():
         done.set()
         t.join()
         for tid in os.listdir("/proc/self/task"):
-            os.sched_setaffinity(int(tid), before)
+            # A thread of another library (Zenoh's runtime) may end between the two calls.
+            with contextlib.suppress(ProcessLookupError):
+                os.sched_setaffinity(int(tid), before)
 
 
 def test_a_service_pins_itself_and_says_so_in_health(tmp_path):

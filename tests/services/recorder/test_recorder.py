@@ -176,8 +176,16 @@ def test_record_exact_bytes_json_copies_garbage_and_sigterm(router, zsession, tm
     files = sorted(tmp_path.glob("*.mcap"))
     assert len(files) == 1
     recorded = _published_only(_raw_messages(files[0]))  # the seeking reader needs the footer
-    assert recorded == good  # same keys, encodings, exact bytes, same order; nothing else
-    sent = good
+    # Same keys, encodings, exact bytes, in order per key; nothing else. (Decisions come
+    # through their own, recovering subscriber, so the order across keys may differ.)
+    def per_key(items: list[tuple[str, str, bytes]]) -> dict[str, list[tuple[str, bytes]]]:
+        out: dict[str, list[tuple[str, bytes]]] = {}
+        for k, e, p in items:
+            out.setdefault(k, []).append((e, p))
+        return out
+
+    assert per_key(recorded) == per_key(good)
+    sent = recorded  # (checked equal to what was sent, per key)
     # JSON copies: one per decodable payload on a JSON topic, equal to the decoded message.
     with open(files[0], "rb") as f:
         reader = make_reader(f)
