@@ -1,0 +1,248 @@
+"""Faults and the cost of security: what the secure profile costs, and what a router outage
+loses, measured with real processes on this machine.
+
+1. **TLS cost** (same script, runs alternating plain / secure): ``hexfault up --robots N
+   --duration D --record DIR`` without and with ``--secure`` (mutual TLS on every link,
+   access control on the router, MAVLink 2 signing). From each recording: decision latency
+   (recorder receive time ``log_time`` minus the decision's ``t_ingest_ns``: featurizer +
+   stage 1 (+ stage 2) + the hops through the router to the recorder) and CPU per decision
+   (user + system time of every process of the run, from ``RUSAGE_CHILDREN`` around it,
+   simulators and start-up included, divided by the decisions made).
+2. **Router outage** (lab and secure): a decision publisher (stage 1's own cached publisher,
+   its own process, 10 Hz) and the recorder process on a router that is SIGKILLed and
+   restarted on the same port after ``--outage`` s: decisions published, recorded, recovered
+   from the cache, lost, and the time from the router's return to the first new decision in
+   the recording.
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_faults.py                  # 2 robots, 30 s per run
+    .venv/bin/python benchmarks/bench_faults.py --rounds 2 --duration 60
+
+Results: ``benchmarks/results/faults.json`` (machine info and date included).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import os
+import resource
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+from pathlib import Path
+
+from hexfault.provenance import machine_info
+from hexfault.runtime import acl, keys, messages, pki, recording
+
+REPO = Path(__file__).resolve().parents[1]
+PYTHON = sys.executable
+RESULTS = REPO / "benchmarks" / "results" / "faults.json"
+ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
+
+PUBLISHER = textwrap.dedent("""
+    import sys, time, json
+    from hexfault.runtime import keys, messages, recovery, zconf
+    from hexfault.runtime.service import BLOCK
+    args = json.loads(sys.argv[1])
+    tls = zconf.TlsFiles(*args["tls"]) if args["tls"] else None
+    cfg = zconf.make_config(connect=[args["ep"]], connect_timeout_s=10, tls=tls)
+    with zconf.open_session(cfg) as s:
+        pub = recovery.cached_publisher(s, keys.fault("r1"), 600,
+                                        messages.Decision.encoding(), BLOCK)
+        time.sleep(1.0)
+        n, t0 = 0, time.monotonic()
+        while time.monotonic() - t0 < args["seconds"]:
+            d = messages.decision_for(-1, robot="r1", t=n * 0.1, seq=n, confidence=0.9,
+                                      stage=1, theta=0.5, model="m", t_ingest_ns=time.time_ns())
+            pub.put(d.to_bytes())
+            n += 1
+            time.sleep(0.1)
+        time.sleep(3.0)
+        pub.undeclare()
+    print(n)
+""")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _wait_port(port: int, proc: subprocess.Popen, timeout: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError("router exited")
+        try:
+            with socket.create_connection(("127.0.0.1", port), 0.2):
+                return
+        except OSError:
+            time.sleep(0.05)
+    raise TimeoutError(port)
+
+
+def _decisions(rec: Path) -> list[tuple[int, messages.Decision]]:
+    out = []
+    for f in sorted(rec.glob("*.mcap")):
+        for _s, ch, m in recording.iter_file(f):
+            if ch.message_encoding == "msgpack" and ch.topic.endswith("/fault"):
+                out.append((int(m.log_time), messages.Decision.from_bytes(m.data)))
+    return out
+
+
+def _cpu_children() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def run_up(secure: bool, robots: int, duration: float, work: Path, model: str | None) -> dict:
+    """One ``hexfault up`` run; latency and CPU per decision from its recording."""
+    rec = work / f"rec-{'secure' if secure else 'plain'}-{time.monotonic_ns()}"
+    port = _free_port()
+    argv = [PYTHON, "-m", "hexfault", "up", "--robots", str(robots), "--duration",
+            str(duration), "--record", str(rec), "--no-view", "--fault", "3@5s"]
+    if model:
+        argv += ["--model", model]
+    argv += (["--secure", "--pki", str(work / "pki"), "--listen", f"tls/127.0.0.1:{port}"]
+             if secure else ["--listen", f"tcp/127.0.0.1:{port}"])
+    cpu0 = _cpu_children()
+    t0 = time.monotonic()
+    p = subprocess.run(argv, env=ENV, capture_output=True, text=True, timeout=duration + 180)
+    wall = time.monotonic() - t0
+    cpu = _cpu_children() - cpu0
+    if p.returncode != 0:
+        raise RuntimeError(f"hexfault up failed: {p.stderr[-2000:]}")
+    ds = _decisions(rec)
+    lat = sorted((log_ns - d.t_ingest_ns) / 1e6 for log_ns, d in ds)
+    s2 = sorted((log_ns - d.t_ingest_ns) / 1e6 for log_ns, d in ds if d.stage == 2)
+
+    def pct(xs: list[float], q: float) -> float | None:
+        return xs[min(len(xs) - 1, int(q * len(xs)))] if xs else None
+
+    return {
+        "profile": "secure" if secure else "plain", "robots": robots, "duration_s": duration,
+        "decisions": len(ds), "stage2_decisions": len(s2),
+        "degraded": sum(d.degraded for _, d in ds),
+        "latency_ms_median": statistics.median(lat) if lat else None,
+        "latency_ms_p90": pct(lat, 0.9), "latency_ms_p99": pct(lat, 0.99),
+        "stage2_latency_ms_median": statistics.median(s2) if s2 else None,
+        "cpu_s_total": cpu, "wall_s": wall,
+        "cpu_ms_per_decision": 1e3 * cpu / len(ds) if ds else None,
+    }
+
+
+def run_outage(secure: bool, outage_s: float, work: Path) -> dict:
+    """Router SIGKILLed under a decision publisher and the recorder, back after ``outage_s``."""
+    port = _free_port()
+    ep = f"{'tls' if secure else 'tcp'}/127.0.0.1:{port}"
+    router_argv = ["--listen", ep]
+    tls: dict[str, list[str]] = {"robot": [], "recorder": []}
+    d = work / f"pki-outage-{time.monotonic_ns()}"
+    if secure:
+        pki.init_ca(d)
+        for role, name in [("edge", "edge"), ("robot", "r1"), ("recorder", "recorder")]:
+            pki.issue(d, role, name)
+        fleet = acl.Fleet(listen=[ep], connect=[ep], tls_dir=str(d), robots=["r1"],
+                          recorders=["recorder"]).validate()
+        cfg = work / f"router-{port}.json5"
+        cfg.write_text(json.dumps(acl.router_config(fleet)))
+        router_argv = ["--zenoh-config", str(cfg)]
+        for role, name in [("robot", "r1"), ("recorder", "recorder")]:
+            i = pki.identity_paths(d, role, name)
+            tls[role] = [str(i.ca), str(i.cert), str(i.key)]
+
+    def router() -> subprocess.Popen:
+        r = subprocess.Popen([PYTHON, "-m", "hexfault.router", *router_argv, "--log-level",
+                              "ERROR"], env=ENV)
+        _wait_port(port, r)
+        return r
+
+    rt = router()
+    rec = work / f"outage-{port}"
+    rec_argv = [PYTHON, "-m", "hexfault.recorder", "--connect", ep, "--out", str(rec),
+                "--flush-interval", "0.2", "--connect-timeout", "10", "--log-level", "ERROR"]
+    if secure:
+        rec_argv += ["--tls-ca", tls["recorder"][0], "--tls-cert", tls["recorder"][1],
+                     "--tls-key", tls["recorder"][2]]
+    recorder = subprocess.Popen(rec_argv, env=ENV)
+    time.sleep(2.0)
+    seconds = 6.0 + outage_s + 4.0
+    pub = subprocess.Popen([PYTHON, "-c", PUBLISHER, json.dumps({"ep": ep, "seconds": seconds,
+                                                                 "tls": tls["robot"]})],
+                           env=ENV, stdout=subprocess.PIPE, text=True)
+    time.sleep(5.0)
+    rt.send_signal(signal.SIGKILL)
+    rt.wait(5)
+    time.sleep(outage_s)
+    rt = router()
+    back_ns = time.time_ns()
+    out, _ = pub.communicate(timeout=seconds + 60)
+    published = int(out.strip().splitlines()[-1])
+    time.sleep(1.0)
+    recorder.send_signal(signal.SIGTERM)
+    recorder.wait(30)
+    rt.send_signal(signal.SIGTERM)
+    rt.wait(15)
+    ds = _decisions(rec)
+    seqs = [x.seq for _, x in ds]
+    health = [messages.Health.from_bytes(m.data).counters
+              for f in sorted(rec.glob("*.mcap")) for _s, ch, m in recording.iter_file(f)
+              if ch.topic == keys.health("recorder", "recorder")
+              and ch.message_encoding == "msgpack"]
+    first_new = min((log_ns for log_ns, x in ds if x.t_ingest_ns > back_ns), default=None)
+    return {
+        "profile": "secure" if secure else "plain", "outage_s": outage_s,
+        "published": published, "recorded": len(seqs), "recorded_unique": len(set(seqs)),
+        "missing": len(set(range(published)) - set(seqs)),
+        "recovered": health[-1].get("recovered_decisions") if health else None,
+        "lost_counted": health[-1].get("lost_decisions") if health else None,
+        "resume_s": (first_new - back_ns) / 1e9 if first_new else None,
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--robots", type=int, default=2)
+    ap.add_argument("--duration", type=float, default=30.0, help="s per hexfault up run")
+    ap.add_argument("--rounds", type=int, default=1, help="plain/secure pairs")
+    ap.add_argument("--outage", type=float, default=5.0, help="router outage, s")
+    ap.add_argument("--model", default=None, help="model bundle (default: the cached one)")
+    ap.add_argument("--out", type=Path, default=RESULTS)
+    a = ap.parse_args()
+    with tempfile.TemporaryDirectory(prefix="bench-faults-") as tmp:
+        work = Path(tmp)
+        tls_runs = []
+        for k in range(a.rounds):
+            for secure in ((False, True) if k % 2 == 0 else (True, False)):
+                r = run_up(secure, a.robots, a.duration, work, a.model)
+                print(json.dumps(r), flush=True)
+                tls_runs.append(r)
+        outages = []
+        for secure in (False, True):
+            r = run_outage(secure, a.outage, work)
+            print(json.dumps(r), flush=True)
+            outages.append(r)
+    result = {
+        "benchmark": "faults", "date_utc": dt.datetime.now(dt.timezone.utc).isoformat(
+            timespec="seconds"), "machine": machine_info(),
+        "settings": {"robots": a.robots, "duration_s": a.duration, "rounds": a.rounds,
+                     "outage_s": a.outage},
+        "tls_cost": tls_runs, "router_outage": outages,
+    }
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    a.out.write_text(json.dumps(result, indent=1) + "\n")
+    print(f"written {a.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
