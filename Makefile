@@ -41,6 +41,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_hops.py
 	PYTHON=$(BIN)/python benchmarks/pipeline_matrix.sh
 	$(BIN)/python benchmarks/bench_extended.py
+	$(BIN)/python benchmarks/bench_faults.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info
