@@ -32,6 +32,8 @@ class Stage1Config:
         cpu_affinity: CPUs the service's threads run on; None: any.
         decision_cache: decisions kept per robot for recorders to recover after a
             partition (:mod:`hexfault.runtime.recovery`); 0: plain publisher, no recovery.
+        diagnosis: fault-state parameters that override the bundle's
+            (:class:`hexfault.diagnosis.TrackerParams` names, e.g. ``auto_clear_s``).
     """
 
     model: str | Path
@@ -45,3 +47,4 @@ class Stage1Config:
     cpu_dma_latency_us: int | None = None
     cpu_affinity: frozenset[int] | None = None
     decision_cache: int = DEFAULT_DECISION_CACHE
+    diagnosis: dict[str, float] = field(default_factory=dict)

@@ -43,6 +43,7 @@ COMMANDS: dict[str, str] = {
     "eval": "hexfault.cli.logeval",
     "certs": "hexfault.cli.certs",
     "deploy": "hexfault.cli.deploy",
+    "explain": "hexfault.cli.explain",
 }
 """Every subcommand of ``hexfault`` and the module whose ``register`` adds it."""
 

@@ -43,7 +43,7 @@ import zenoh
 from hexfault.errors import ConfigError, HexfaultError, PayloadError
 from hexfault.programs import add_program
 from hexfault.runtime import keys, zconf
-from hexfault.runtime.messages import Decision, Truth
+from hexfault.runtime.messages import Decision, Status, Truth
 
 log = logging.getLogger("hexfault.up")
 
@@ -66,7 +66,8 @@ class UpConfig:
         listen: the router's endpoint (loopback by default).
         robots: number of simulated robots (``r1`` ... ``rN``).
         faults: ``J@Ts`` per robot, in robot order (robots without one walk healthy).
-        fault_mode: ``locked`` (default), ``passive`` or ``weak``.
+        fault_mode: ``locked`` (default), ``passive``, ``weak``, ``double`` (given as
+            ``J1+J2@Ts``) or ``short-tibia`` (see ``hexfault sim --help``).
         model: model bundle folder; None: the cached default model (trained on first use).
         record: folder for the MCAP recording; None: no recorder.
         duration_s: stop after this many wall-clock seconds; None: until Ctrl-C.
@@ -345,7 +346,31 @@ class LiveView:
         self.degraded = dict.fromkeys(robots, 0)
         self.faulty = dict.fromkeys(robots, 0)
         self.latency_ms: dict[str, deque[float]] = {r: deque(maxlen=200) for r in robots}
+        self.status: dict[str, Status] = {}
         self.bad = 0
+
+    def on_status(self, sample: zenoh.Sample) -> None:
+        """Subscriber callback: remember a robot's fault state."""
+        try:
+            st = Status.from_bytes(sample.payload)
+        except PayloadError:
+            self.bad += 1
+            return
+        with self.lock:
+            self.status[st.robot] = st
+
+    @staticmethod
+    def state_text(st: Status | None) -> str:
+        """``fault J3 L2-coxa``, ``suspect (J3?)``, ``ok``..., or ``-`` before the first."""
+        if st is None:
+            return "-"
+        if st.state == "fault":
+            return f"FAULT J{st.joint} {st.leg}-{st.segment}"
+        if st.state == "unknown-fault":
+            return "UNKNOWN FAULT"
+        if st.state == "suspect":
+            return f"suspect (J{st.joint}?)"
+        return st.state
 
     def on_decision(self, sample: zenoh.Sample) -> None:
         """Subscriber callback: remember one decision."""
@@ -375,8 +400,8 @@ class LiveView:
 
         lines = [f"hexfault up: {len(self.robots)} robot(s), {elapsed_s:6.1f} s  "
                  "(Ctrl-C stops everything)",
-                 f"{'robot':<6} {'t [s]':>7}  {'decision':<26} {'conf':>5} {'st':>2}  "
-                 f"{'truth':<26} {'n':>6} {'st2':>5} {'degr':>5} {'lat ms':>7}"]
+                 f"{'robot':<6} {'t [s]':>7}  {'state':<20} {'decision':<26} {'conf':>5} "
+                 f"{'st':>2}  {'truth':<26} {'n':>6} {'st2':>5} {'degr':>5} {'lat ms':>7}"]
         with self.lock:
             for r in self.robots:
                 d = self.last.get(r)
@@ -385,8 +410,9 @@ class LiveView:
                 med = f"{statistics.median(lat):7.2f}" if lat else "      -"
                 dec = name(d.label) + (" DEGRADED" if d is not None and d.degraded else "") \
                     if d is not None else "waiting..."
+                state = self.state_text(self.status.get(r))
                 lines.append(
-                    f"{r:<6} {d.t if d else float('nan'):7.1f}  {dec:<26} "
+                    f"{r:<6} {d.t if d else float('nan'):7.1f}  {state:<20} {dec:<26} "
                     f"{d.confidence if d else float('nan'):5.2f} {d.stage if d else '-':>2}  "
                     f"{name(tr.label) if tr else '?':<26} {self.count.get(r, 0):>6} "
                     f"{self.stage2.get(r, 0):>5} {self.degraded.get(r, 0):>5} {med}"
@@ -485,6 +511,7 @@ def main(config: UpConfig) -> int:
                     sec.session_config("robot", r))) for r in ln.robots}
             view = LiveView(ln.robots)
             sub = session.declare_subscriber(keys.ALL_FAULT, view.on_decision)
+            status_sub = session.declare_subscriber(keys.ALL_STATUS, view.on_status)
             ln.wait_alive(session, tokens, stop)
             for k, r in enumerate(ln.robots):
                 truth_path = log_dir / f"truth-{r}.jsonl"
@@ -527,6 +554,7 @@ def main(config: UpConfig) -> int:
             time.sleep(0.3)  # let the last samples through featurizer and stage 1
             relay.close()
             sub.undeclare()
+            status_sub.undeclare()
             if config.view:
                 print(view.render(relay.latest, time.monotonic() - t_run))
     finally:
@@ -571,6 +599,8 @@ def _secure_profile(config: UpConfig, ln: Launcher, log_dir: Path):  # noqa: ANN
 
 def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Flags of ``hexfault up``."""
+    from hexfault.simulator.cli import FAULT_MODE_CHOICES  # plain strings: imports no MuJoCo
+
     parser.description = (
         "Start the whole pipeline on this machine: Zenoh router, N MuJoCo hexapods sending "
         "MAVLink over UDP, a featurizer and stage 1 per robot, a stage-2 worker and (with "
@@ -583,10 +613,12 @@ def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--robots", type=int, default=1, metavar="N",
                         help="simulated robots r1..rN (default 1)")
     parser.add_argument("--fault", action="append", default=None, metavar="J@Ts",
-                        help="joint J fails at T s; the k-th --fault goes to robot k "
-                        "(repeatable; robots without one walk healthy)")
-    parser.add_argument("--fault-mode", choices=("locked", "passive", "weak"), default="locked",
-                        help="kind of fault (default locked, the paper's)")
+                        help="joint J fails at T s (J1+J2@Ts: two joints locked at once); "
+                        "the k-th --fault goes to robot k (repeatable; robots without one "
+                        "walk healthy)")
+    parser.add_argument("--fault-mode", choices=FAULT_MODE_CHOICES, default="locked",
+                        help="kind of fault, passed to hexfault sim (default locked, the "
+                        "paper's; see hexfault sim --help)")
     parser.add_argument("--model", default=None, metavar="DIR",
                         help="model bundle (default: a model trained once on simulated data "
                         "and cached in $HEXFAULT_CACHE or ~/.cache/hexfault)")

@@ -32,6 +32,7 @@ TOPIC_CLASSES: dict[str, type[messages.Message]] = {
     keys.FEATURES: messages.Features,
     keys.FAULT: messages.Decision,
     keys.TRUTH: messages.Truth,
+    STATUS: messages.Status,
     keys.HEALTH_SEGMENT: messages.Health,
 }
 

@@ -166,7 +166,10 @@ def test_pin_process_moves_every_thread_and_rejects_missing_cpus():
     try:
         assert realtime.pin_process(frozenset({0}))
         for tid in os.listdir("/proc/self/task"):
-            assert os.sched_getaffinity(int(tid)) == {0}
+            try:
+                assert os.sched_getaffinity(int(tid)) == {0}
+            except ProcessLookupError:  # a thread of an earlier test ended meanwhile
+                continue
         with pytest.raises(ConfigError, match="no CPU"):
             realtime.pin_process(frozenset({os.cpu_count() + 7}))
         assert not realtime.pin_process(None)
@@ -174,7 +177,6 @@ def test_pin_process_moves_every_thread_and_rejects_missing_cpus():
         done.set()
         t.join()
         for tid in os.listdir("/proc/self/task"):
-            # A thread of another library (Zenoh's runtime) may end between the two calls.
             with contextlib.suppress(ProcessLookupError):
                 os.sched_setaffinity(int(tid), before)
 
