@@ -42,6 +42,7 @@ bench: $(STAMP)
 	PYTHON=$(BIN)/python benchmarks/pipeline_matrix.sh
 	$(BIN)/python benchmarks/bench_extended.py
 	$(BIN)/python benchmarks/bench_faults.py
+	$(BIN)/python benchmarks/bench_foxglove.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

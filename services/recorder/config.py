@@ -34,6 +34,7 @@ class RecorderConfig:
             a recovering subscriber (:mod:`hexfault.runtime.recovery`): what a partition made
             it miss is fetched from stage 1's cache when the link heals.
         recover_history: decisions per robot fetched when a publisher is (re)discovered.
+        foxglove: also write the Foxglove views (:mod:`hexfault.runtime.foxglove_view`).
     """
 
     out_dir: Path
@@ -51,6 +52,7 @@ class RecorderConfig:
     zenoh: zconf.ZenohOptions = field(default_factory=zconf.ZenohOptions)
     recover: bool = True
     recover_history: int = 600
+    foxglove: bool = True
 
     def validate(self) -> None:
         """Raise :class:`ConfigError` on an impossible setting."""

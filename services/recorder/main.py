@@ -40,6 +40,7 @@ def main(config: RecorderConfig) -> int:
         config.out_dir, prefix=config.prefix, max_bytes=config.max_bytes,
         max_seconds=config.max_seconds, chunk_size=config.chunk_size,
         flush_interval_s=config.flush_interval_s, json_topics=config.json_topics,
+        foxglove=config.foxglove,
     )
     code = 0
     # Handlers first: a SIGTERM that arrives while the session opens still stops us cleanly.
@@ -142,6 +143,7 @@ def main(config: RecorderConfig) -> int:
                 for reason, n in rec.stats.rejected.items():
                     if reason != "oversize":  # counted in on_sample, before the queue
                         rt.set(f"rejected_{reason}", n)
+                rt.set("foxglove_messages", rec.stats.foxglove_messages)
                 rt.set("files", len(rec.stats.files))
         except OSError as exc:
             log.error("writing the recording failed: %s", exc)

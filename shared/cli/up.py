@@ -3,7 +3,8 @@
 Started in this order (each waits for the previous to be reachable / alive):
 
 1. the Zenoh router (``python -m hexfault.router``) on ``--listen``;
-2. the recorder (``--record DIR``) on ``hexfault/**``;
+2. the recorder (``--record DIR``) on ``hexfault/**``, and with ``--foxglove [PORT]`` the
+   Foxglove bridge (``hexfault foxglove``, a WebSocket server on 127.0.0.1:PORT);
 3. one stage-2 worker;
 4. per robot ``r<k>``: stage 1 (``--robot r<k>``) and a featurizer reading MAVLink on a free
    loopback UDP port (``--source mavlink:udpin:127.0.0.1:<port>``);
@@ -70,7 +71,9 @@ class UpConfig:
             ``J1+J2@Ts``) or ``short-tibia`` (see ``hexfault sim --help``).
         model: model bundle folder; None: the cached default model (trained on first use).
         record: folder for the MCAP recording; None: no recorder.
-        duration_s: stop after this many wall-clock seconds; None: until Ctrl-C.
+        duration_s: stop this many wall-clock seconds after the first process started
+            (start-up included; the default model, if it must be trained first, is not);
+            the shutdown that follows is reported separately. None: until Ctrl-C.
         speed: simulated seconds per wall second.
         rate_hz: telemetry rate of each simulator, Hz.
         features_rate_hz: feature vectors (hence decisions) per robot per second, Hz.
@@ -84,6 +87,7 @@ class UpConfig:
         secure: the secure profile (:mod:`hexfault.cli.secure_up`): mutual TLS on every link,
             the router's access control default deny, one certificate per part.
         pki: the PKI directory of ``secure`` (None: ``$HEXFAULT_CACHE/pki``).
+        foxglove_port: also run the Foxglove bridge on this port of 127.0.0.1 (None: not).
     """
 
     listen: str = DEFAULT_LISTEN
@@ -103,6 +107,7 @@ class UpConfig:
     low_latency: bool = False
     secure: bool = False
     pki: str | Path | None = None
+    foxglove_port: int | None = None
 
 
 #: Flags ``--low-latency`` gives the featurizer, stage 1 and stage 2 (docs/pipeline.md).
@@ -474,6 +479,8 @@ def main(config: UpConfig) -> int:
     extra_sessions = contextlib.ExitStack()
     order: list[list[str]] = []
     t_start = time.monotonic()
+    t_run: float | None = None
+    t_stop: float | None = None
     codes: dict[str, int] = {}
     try:
         router_name = f"up-{os.getpid()}"  # unique to this run: see verify_router
@@ -488,6 +495,10 @@ def main(config: UpConfig) -> int:
             ln.spawn("recorder", ["-m", "hexfault.recorder", "--out", str(record), *conn,
                                   *tls("recorder", "recorder")])
             tokens.append(keys.alive("recorder", "recorder"))
+        if config.foxglove_port is not None:
+            ln.spawn("foxglove", ["-m", "hexfault.foxglove", "--port", str(config.foxglove_port),
+                                  *conn])
+            tokens.append(keys.alive("foxglove", "foxglove"))
         ln.spawn("stage2", ["-m", "hexfault.stage2", "--model", str(model), "--instance",
                             "w1", *conn, *fast, *tls("worker", "w1")])
         tokens.append(keys.alive("stage2", "w1"))
@@ -526,16 +537,20 @@ def main(config: UpConfig) -> int:
                 ln.spawn(f"sim-{r}", argv)
             relay = TruthRelay(session, ln.truth_files, robot_sessions)
             order = [[f"sim-{r}" for r in ln.robots], [f"featurizer-{r}" for r in ln.robots],
-                     [f"stage1-{r}" for r in ln.robots], ["stage2"], ["recorder"], ["router"]]
+                     [f"stage1-{r}" for r in ln.robots], ["stage2"], ["recorder", "foxglove"],
+                     ["router"]]
             log.info("pipeline up: %d robot(s), router %s, logs in %s", len(ln.robots),
                      config.listen, log_dir)
+            if config.foxglove_port is not None:
+                log.info("live in Foxglove: open ws://127.0.0.1:%d (layout "
+                         "deploy/foxglove/hexfault.json)", config.foxglove_port)
             tty = sys.stdout.isatty()
             t_run = time.monotonic()
             next_view = 0.0
             while not stop.is_set():
                 relay.poll()
                 now = time.monotonic()
-                if config.duration_s is not None and now - t_run >= config.duration_s:
+                if config.duration_s is not None and now - t_start >= config.duration_s:
                     break
                 dead = ln.supervise()
                 if dead:
@@ -548,6 +563,7 @@ def main(config: UpConfig) -> int:
                     sys.stdout.flush()
                     next_view = now + (0.5 if tty else 5.0)
                 stop.wait(0.1)
+            t_stop = time.monotonic()
             # Simulators first; the truth relay keeps going until they are gone.
             codes.update(ln.stop([order[0]]))
             relay.poll()
@@ -563,7 +579,11 @@ def main(config: UpConfig) -> int:
     bad = {n: c for n, c in codes.items() if c != 0}
     if sec is not None:
         log.info("secure profile: certificates in %s", sec.pki_dir)
-    log.info("stopped after %.1f s%s", time.monotonic() - t_start,
+    end = time.monotonic()
+    ran = (t_stop if t_stop is not None else end) - t_start
+    log.info("ran %.1f s (pipeline up after %s), stopped in %.1f s%s", ran,
+             f"{t_run - t_start:.1f} s" if t_run is not None else "-",
+             end - (t_stop if t_stop is not None else end),
              "" if not bad else f"; non-zero exits: {bad}")
     if bad:
         print(f"hexfault up: parts exited with errors: {bad} (logs in {log_dir})",
@@ -625,7 +645,9 @@ def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--record", default=None, metavar="DIR",
                         help="record everything to MCAP files in DIR (then: hexfault eval DIR)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
-                        help="stop after S wall-clock seconds (default: until Ctrl-C)")
+                        help="stop S wall-clock seconds after start-up began (start-up "
+                        "included, first-run model training not; the clean shutdown after it "
+                        "takes a few seconds more and is reported). Default: until Ctrl-C")
     parser.add_argument("--speed", type=float, default=1.0, metavar="X",
                         help="simulated seconds per wall second (default 1: real time)")
     parser.add_argument("--rate", type=float, default=50.0, metavar="HZ",
@@ -640,6 +662,11 @@ def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         help="featurizer, stage 1 and stage 2 as Zenoh peers linked directly "
                         "(fewer router hops) holding /dev/cpu_dma_latency at 0 (needs root; "
                         "idle CPUs then poll). See docs/pipeline.md for what it buys")
+    parser.add_argument("--foxglove", nargs="?", type=int, const=8765, default=None,
+                        metavar="PORT",
+                        help="also run the Foxglove bridge (hexfault foxglove) on "
+                        "ws://127.0.0.1:PORT (default port 8765): open it in the Foxglove app "
+                        "or Lichtblick with the layout deploy/foxglove/hexfault.json")
     parser.add_argument("--log-dir", default=None, metavar="DIR",
                         help="children's logs (default DIR/logs of --record, else a temp dir)")
     parser.add_argument("--secure", action="store_true",
@@ -659,6 +686,8 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
     if args.pki is not None and not args.secure:
         raise ConfigError("--pki goes with --secure")
     listen = args.listen or (SECURE_LISTEN if args.secure else DEFAULT_LISTEN)
+    if args.foxglove is not None and not 1 <= args.foxglove <= 65535:
+        raise ConfigError("--foxglove PORT must be 1..65535")
     return UpConfig(
         listen=listen, robots=args.robots, faults=list(args.fault or []),
         fault_mode=args.fault_mode, model=args.model, record=args.record,
@@ -666,6 +695,7 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         features_rate_hz=args.features_rate, stage2_timeout_s=args.stage2_timeout,
         seed=args.seed, view=not args.no_view, log_dir=args.log_dir,
         low_latency=args.low_latency, secure=args.secure, pki=args.pki,
+        foxglove_port=args.foxglove,
     )
 
 

@@ -68,6 +68,7 @@ ROBOT_PUT_TOPICS: tuple[str, ...] = (keys.TELEMETRY, keys.FEATURES, keys.FAULT, 
 #: Services that run on a robot with the robot id as instance name.
 ROBOT_SERVICES: tuple[str, ...] = ("featurizer", "stage1")
 STATUS_RESET = "status/reset"
+STATUS_ACK = "status/ack"
 ALL_MESSAGES: tuple[str, ...] = (
     "put", "delete", "declare_subscriber", "query", "declare_queryable", "reply",
     "liveliness_token", "declare_liveliness_subscriber", "liveliness_query",
@@ -188,6 +189,13 @@ def _watch_liveliness(rid: str, key_exprs: list[str]) -> list[dict]:
                   key_exprs)]
 
 
+def _serve(rid: str, key_exprs: list[str]) -> list[dict]:
+    """Serve a queryable on ``key_exprs``: latest-value answers (a decision, a fault state, a
+    health), reset/ack requests; the queries come out to the subject, its replies go in."""
+    return [_rule(rid, ["ingress"], ["declare_queryable", "reply"], key_exprs),
+            _rule(f"{rid}-queries", ["egress"], ["query"], key_exprs)]
+
+
 def _query(rid: str, key_exprs: list[str]) -> list[dict]:
     """Query ``key_exprs`` and receive the replies (and learn that a queryable exists)."""
     return [_rule(rid, ["ingress"], ["query"], key_exprs),
@@ -213,10 +221,10 @@ def robot_rules(robot: str) -> list[dict]:
         *_subscribe(f"{p}-read", [f"{base}/{keys.TELEMETRY}", f"{base}/{keys.FEATURES}"]),
         # Escalations: the query goes in, only replies to it come out.
         *_query(f"{p}-query", [f"{base}/{keys.ESCALATION}", f"{base}/{STATUS_RESET}"]),
-        # The robot side serves its own reset/acknowledge queryable (issue #10).
-        _rule(f"{p}-reset-serve", ["ingress"], ["declare_queryable", "reply"],
-              [f"{base}/{STATUS_RESET}"]),
-        _rule(f"{p}-reset-queries", ["egress"], ["query"], [f"{base}/{STATUS_RESET}"]),
+        # The robot side serves its fault state, reset and acknowledge queries (issue #10),
+        # its latest decision and its services' health (answered on query).
+        *_serve(f"{p}-serve", [f"{base}/{keys.FAULT}", f"{base}/status", f"{base}/{STATUS_RESET}",
+                               f"{base}/{STATUS_ACK}"] + health),
         # Stage 1 escalates only while a stage-2 worker's token exists.
         *_watch_liveliness(f"{p}-workers", [keys.ALIVE_STAGE2]),
         *_adv_publisher(p, [f"{base}/{keys.FAULT}", f"{base}/status"]),
@@ -261,6 +269,7 @@ def worker_rules(worker: str) -> list[dict]:
         _rule(f"{p}-queries", ["egress"], ["query"], [keys.ALL_ESCALATION]),
         *_publish(f"{p}-health", [keys.health("stage2", worker)]),
         _rule(f"{p}-token", ["ingress"], ["liveliness_token"], [keys.alive("stage2", worker)]),
+        *_serve(f"{p}-health-queries", [keys.health("stage2", worker)]),
     ]
 
 
@@ -273,12 +282,15 @@ def recorder_rules(name: str) -> list[dict]:
         *_adv_subscriber(p, [keys.FAULT, "status"]),
         *_publish(f"{p}-health", [keys.health("recorder", name)]),
         _rule(f"{p}-token", ["ingress"], ["liveliness_token"], [keys.alive("recorder", name)]),
+        *_serve(f"{p}-health-queries", [keys.health("recorder", name)]),
     ]
 
 
 def viewer_rules(name: str) -> list[dict]:
     """The rules of viewer ``name``: read decisions and fault states, nothing else."""
-    return _subscribe(f"viewer-{name}-read", [keys.ALL_FAULT, f"{keys.PREFIX}/*/status"])
+    read = [keys.ALL_FAULT, f"{keys.PREFIX}/*/status"]
+    # Subscribe, and ask for the latest decision / fault state (a query is a read here).
+    return [*_subscribe(f"viewer-{name}-read", read), *_query(f"viewer-{name}-latest", read)]
 
 
 def operator_rules(name: str) -> list[dict]:
@@ -287,7 +299,8 @@ def operator_rules(name: str) -> list[dict]:
     return [
         *_subscribe(f"{p}-read", [keys.ALL_FAULT, f"{keys.PREFIX}/*/status", keys.ALL_HEALTH]),
         *_watch_liveliness(f"{p}-alive-read", [keys.ALL_ALIVE]),
-        *_query(f"{p}-reset", [f"{keys.PREFIX}/*/{STATUS_RESET}"]),
+        *_query(f"{p}-reset", [f"{keys.PREFIX}/*/{STATUS_RESET}", f"{keys.PREFIX}/*/{STATUS_ACK}",
+                               keys.ALL_FAULT, f"{keys.PREFIX}/*/status", keys.ALL_HEALTH]),
     ]
 
 

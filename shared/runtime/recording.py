@@ -6,9 +6,12 @@ Layout (one file of a recording):
   ``msgpack`` (or the encoding's MIME type for non-msgpack payloads), the EXACT bytes received;
   channel metadata ``zenoh_key`` and ``zenoh_encoding`` so replay restores both;
 - one **JSON channel** per raw channel whose payload decodes as a known schema: topic
-  ``<key>/json``, message encoding ``json``, for Foxglove (which does not decode msgpack);
-  NaN becomes null;
-- schemas: one per payload schema name (``hexfault/decision/v1``...), encoding ``jsonschema``,
+  ``<key>/json``, message encoding ``json``, for Foxglove (which does not decode msgpack):
+  the exact mirror of the msgpack map (payloads carry no NaN or null);
+- the **Foxglove views** (``hexfault_kind`` ``foxglove``): ``hexfault/scene``
+  (``foxglove.SceneUpdate``) and ``hexfault/log`` (``foxglove.Log``), protobuf with
+  foxglove-sdk's schemas (:mod:`hexfault.runtime.foxglove_view`); not replayed;
+- schemas: one per payload schema name (``hexfault/decision/v2``...), encoding ``jsonschema``,
   data = the packaged JSON Schema; shared by the raw and JSON channels;
 - ``log_time`` = receive time (wall clock, ns); ``publish_time`` = the payload's own wall-clock
   stamp when it has one (``t_decided_ns``, ``t_ingest_ns``, ``t_ns``), else ``log_time``;
@@ -49,10 +52,15 @@ MSGPACK_ENCODING = "msgpack"
 SCHEMA_ENCODING = "jsonschema"
 META_KEY = "zenoh_key"
 META_ENCODING = "zenoh_encoding"
-META_KIND = "hexfault_kind"  # "raw" or "json"
+META_KIND = "hexfault_kind"  # "raw", "json" or "foxglove"
 PROFILE = ""  # no MCAP well-known profile fits msgpack; readers use the channel metadata
 LIBRARY = "hexfault-recorder"
 DEFAULT_CHUNK_SIZE = 256 * 1024  # bytes; the time-based flush bounds loss at low rates
+#: Topics whose samples get a JSON copy (recorder) or a JSON channel (``hexfault foxglove``).
+JSON_TOPICS_DEFAULT: tuple[str, ...] = (
+    keys.FAULT, keys.HEALTH_SEGMENT, keys.FEATURES, keys.TRUTH, keys.TELEMETRY,
+    "status",  # hexfault/<robot>/status (issue #10): copied once its schema is a known one
+)
 
 
 def topic_kind(key: str) -> str | None:
