@@ -437,4 +437,5 @@ def test_recording_has_the_foxglove_scene_and_fault_log(router, zsession, tmp_pa
         ("INFO", "state OK #3", "hexfault/r1/status")]
     assert len(scenes) >= 4 and {e["id"] for s in scenes for e in s["entities"]} == {"r1"}
     # The raw status bytes are recorded as they came, like any sample.
-    assert sum(t == "hexfault/r1/status" for t, _e, _d in _raw_messages(path)) == 5
+    # The four states are recorded; the junk one is counted (rejected_undecodable), not kept.
+    assert sum(t == "hexfault/r1/status" for t, _e, _d in _raw_messages(path)) == 4
