@@ -41,7 +41,10 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_hops.py
 	PYTHON=$(BIN)/python benchmarks/pipeline_matrix.sh
 	$(BIN)/python benchmarks/bench_extended.py
+	$(BIN)/python benchmarks/bench_faults.py
 	$(BIN)/python benchmarks/bench_foxglove.py
+	$(BIN)/python benchmarks/bench_diagnosis.py
+	$(BIN)/python benchmarks/bench_reorder.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -57,6 +57,7 @@ class SimConfig:
             in between, say) can be recorded and scored by ``hexfault eval``.
         system_id: MAVLink system id of the robot, 1..255.
         baud: baud rate of a serial ``mavlink``.
+        signing_key: a MAVLink 2 signing key file (64 hex digits); None: unsigned frames.
     """
 
     live: LiveSimConfig = field(default_factory=LiveSimConfig)
@@ -66,6 +67,7 @@ class SimConfig:
     truth_zenoh: list[str] | None = None
     system_id: int = 1
     baud: int = 115200
+    signing_key: str | None = None
 
     def validate(self) -> None:
         """Raise :class:`ConfigError` before anything is opened."""

@@ -44,6 +44,8 @@ COMMANDS: dict[str, str] = {
     "foxglove": "hexfault.foxglove.cli",
     "up": "hexfault.cli.up",
     "eval": "hexfault.cli.logeval",
+    "certs": "hexfault.cli.certs",
+    "deploy": "hexfault.cli.deploy",
     "echo": "hexfault.cli.tools",
     "list": "hexfault.cli.tools",
     "explain": "hexfault.cli.explain",
