@@ -383,6 +383,26 @@ class _Stage2Watch:
             return key in self._alive
 
 
+def _per_robot(
+    rt: ServiceRuntime, make: Callable[[str], zenoh.Publisher]
+) -> Callable[[str], zenoh.Publisher]:
+    """``robot -> publisher``, each declared (by ``make``) and tracked on first use; the lock
+    is taken only then, so the hot path is one dict lookup."""
+    pubs: dict[str, zenoh.Publisher] = {}
+    lock = threading.Lock()
+
+    def get(robot: str) -> zenoh.Publisher:
+        pub = pubs.get(robot)
+        if pub is None:
+            with lock:
+                pub = pubs.get(robot)
+                if pub is None:
+                    pub = pubs[robot] = rt.track(make(robot))
+        return pub
+
+    return get
+
+
 def _robot_of(key: str, suffix: str) -> str | None:
     """The robot id of an exact ``hexfault/<robot>/status[/suffix]`` key, else None."""
     parts = key.split("/")
@@ -464,25 +484,15 @@ def main(config: Stage1Config) -> int:
             rt.install_signal_handlers()
             # Warm the (possibly compiled) forest up before any feature vector arrives.
             model.decide_one(np.zeros(model.n_features))
-            publishers: dict[str, zenoh.Publisher] = {}
-            pub_lock = threading.Lock()
             # The newest decision of each robot (its bytes), for late joiners' queries.
             latest: dict[str, bytes] = {}
+            # Cached: a recorder recovers what a partition made it miss.
+            decision_pub = _per_robot(rt, lambda r: recovery.cached_publisher(
+                session, keys.fault(r), config.decision_cache, Decision.encoding(), BLOCK))
 
             def publish(d: Decision) -> None:
-                pub = publishers.get(d.robot)
-                if pub is None:
-                    with pub_lock:
-                        pub = publishers.get(d.robot)
-                        if pub is None:
-                            # Cached: a recorder recovers what a partition made it miss.
-                            pub = recovery.cached_publisher(
-                                session, keys.fault(d.robot), config.decision_cache,
-                                Decision.encoding(), BLOCK,
-                            )
-                            publishers[d.robot] = rt.track(pub)
                 data = d.to_bytes()
-                pub.put(data)
+                decision_pub(d.robot).put(data)
                 latest[d.robot] = data  # one dict store: the queryable below reads it
 
             timeout = config.stage2_timeout_s
@@ -506,20 +516,11 @@ def main(config: Stage1Config) -> int:
                     congestion_control=BLOCK,
                 )
 
-            status_pubs: dict[str, zenoh.Publisher] = {}
+            status_pub = _per_robot(rt, lambda r: session.declare_publisher(
+                keys.status(r), encoding=Status.encoding(), congestion_control=BLOCK))
 
             def publish_status(st: Status) -> None:
-                pub = status_pubs.get(st.robot)
-                if pub is None:
-                    with pub_lock:
-                        pub = status_pubs.get(st.robot)
-                        if pub is None:
-                            pub = session.declare_publisher(
-                                keys.status(st.robot), encoding=Status.encoding(),
-                                congestion_control=BLOCK,
-                            )
-                            status_pubs[st.robot] = rt.track(pub)
-                pub.put(st.to_bytes())
+                status_pub(st.robot).put(st.to_bytes())
 
             keeper = StatusKeeper(model, params, diag, publish_status, rt)
             for r in config.robots:
