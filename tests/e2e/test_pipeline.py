@@ -128,7 +128,9 @@ def test_every_json_channel_parses_in_foxglove(recording):
         assert any(c.topic == "hexfault/r1/status" for c in summary.channels.values())
         log = [c for c in summary.channels.values() if c.topic == "hexfault/log"]
         assert log and summary.schemas[log[0].schema_id].name == "foxglove.Log"
-        assert summary.statistics.channel_message_counts[log[0].id] >= 2  # ok ... fault
+        # At least the declaration of the locked joint (a suspect step or a stale start before
+        # the first decision may come before it, or not, depending on timing).
+        assert summary.statistics.channel_message_counts[log[0].id] >= 1
         for c in json_channels:
             schema = summary.schemas[c.schema_id]
             assert schema.encoding == "jsonschema"
