@@ -569,7 +569,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-HELP = "score recorded decisions against simulator ground truth"
+HELP = "score recorded decisions and fault states against simulator ground truth"
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -579,7 +579,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Score the decisions in an MCAP recording against the simulator's ground "
         "truth: accuracy, sensitivity/specificity of fault detection, time from fault onset "
         "to the first decision naming the right joint, and false alarms per hour of healthy "
-        "walking.",
+        "walking; and, from the recorded fault states (hexfault/<robot>/status), each fault "
+        "episode's first declaration (right / wrong joint, unknown, never), the time to it, and "
+        "false declarations per hour of healthy time.",
     )
     add_arguments(p)
     p.set_defaults(func=run)
