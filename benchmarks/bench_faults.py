@@ -35,7 +35,6 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import textwrap
 import time
 from pathlib import Path
 
@@ -47,28 +46,9 @@ PYTHON = sys.executable
 RESULTS = REPO / "benchmarks" / "results" / "faults.json"
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 
-PUBLISHER = textwrap.dedent("""
-    import sys, time, json
-    from hexfault.runtime import keys, messages, recovery, zconf
-    from hexfault.runtime.service import BLOCK
-    args = json.loads(sys.argv[1])
-    tls = zconf.TlsFiles(*args["tls"]) if args["tls"] else None
-    cfg = zconf.make_config(connect=[args["ep"]], connect_timeout_s=10, tls=tls)
-    with zconf.open_session(cfg) as s:
-        pub = recovery.cached_publisher(s, keys.fault("r1"), 600,
-                                        messages.Decision.encoding(), BLOCK)
-        time.sleep(1.0)
-        n, t0 = 0, time.monotonic()
-        while time.monotonic() - t0 < args["seconds"]:
-            d = messages.decision_for(-1, robot="r1", t=n * 0.1, seq=n, confidence=0.9,
-                                      stage=1, theta=0.5, model="m", t_ingest_ns=time.time_ns())
-            pub.put(d.to_bytes())
-            n += 1
-            time.sleep(0.1)
-        time.sleep(3.0)
-        pub.undeclare()
-    print(n)
-""")
+# The same robot-side publisher as the partition tests (stage 1's publication path).
+sys.path.insert(0, str(REPO / "tests"))
+from support import CACHED_DECISION_PUBLISHER as PUBLISHER  # noqa: E402
 
 
 def _free_port() -> int:

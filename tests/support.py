@@ -9,6 +9,7 @@ import os
 import socket
 import subprocess
 import sys
+import textwrap
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -90,3 +91,32 @@ def decode_protobuf(schema_name: str, schema_data: bytes, data: bytes) -> dict:
     cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name))
     return json_format.MessageToDict(cls.FromString(data), preserving_proto_field_name=True,
                                      always_print_fields_with_no_presence=True)
+
+
+# A robot-side publisher of decisions through stage 1's own publication path
+# (:func:`hexfault.runtime.recovery.cached_publisher`, a 600-decision cache), as a program for
+# ``python -c``: argv[1] is JSON ``{"ep": endpoint, "seconds": s, "tls": [ca, cert, key] or
+# null}``; it publishes one decision every 0.1 s for that long and prints how many. Used by
+# the partition tests and benchmarks/bench_faults.py.
+CACHED_DECISION_PUBLISHER = textwrap.dedent("""
+    import sys, time, json
+    from hexfault.runtime import keys, messages, recovery, zconf
+    from hexfault.runtime.service import BLOCK
+    args = json.loads(sys.argv[1])
+    tls = zconf.TlsFiles(*args["tls"]) if args["tls"] else None
+    cfg = zconf.make_config(connect=[args["ep"]], connect_timeout_s=10, tls=tls)
+    with zconf.open_session(cfg) as s:
+        pub = recovery.cached_publisher(s, keys.fault("r1"), 600,
+                                        messages.Decision.encoding(), BLOCK)
+        time.sleep(1.0)
+        n, t0 = 0, time.monotonic()
+        while time.monotonic() - t0 < args["seconds"]:
+            d = messages.decision_for(-1, robot="r1", t=n * 0.1, seq=n, confidence=0.9,
+                                      stage=1, theta=0.5, model="m", t_ingest_ns=time.time_ns())
+            pub.put(d.to_bytes())
+            n += 1
+            time.sleep(0.1)
+        time.sleep(3.0)  # keep the cache up while the recorder catches up
+        pub.undeclare()
+    print(n)
+""")

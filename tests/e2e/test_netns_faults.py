@@ -15,6 +15,7 @@ import sys
 import time
 
 import pytest
+from support import CACHED_DECISION_PUBLISHER as PUBLISHER
 from support import PYTHON, free_port, stop_process, wait_port
 
 from hexfault.cli.logeval import iter_raw, mcap_files
@@ -23,9 +24,6 @@ from hexfault.runtime import keys, messages
 pytestmark = pytest.mark.slow
 LINK_DOWN_S = 30.0
 
-# Same publisher as tests/e2e/test_partition.py (stage 1's own publication path).
-sys.path.insert(0, os.path.dirname(__file__))
-from test_partition import PUBLISHER  # noqa: E402
 
 
 def _ip(*args: str) -> None:

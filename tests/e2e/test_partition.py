@@ -11,10 +11,10 @@ import json
 import signal
 import subprocess
 import sys
-import textwrap
 import time
 
 import pytest
+from support import CACHED_DECISION_PUBLISHER as PUBLISHER
 from support import PYTHON, free_port, stop_process, wait_port
 
 from hexfault.cli.logeval import iter_raw, mcap_files
@@ -22,28 +22,6 @@ from hexfault.runtime import acl, keys, messages, pki
 
 pytestmark = pytest.mark.slow
 
-PUBLISHER = textwrap.dedent("""
-    import sys, time, json
-    from hexfault.runtime import keys, messages, recovery, zconf
-    from hexfault.runtime.service import BLOCK
-    args = json.loads(sys.argv[1])
-    tls = zconf.TlsFiles(*args["tls"]) if args["tls"] else None
-    cfg = zconf.make_config(connect=[args["ep"]], connect_timeout_s=10, tls=tls)
-    with zconf.open_session(cfg) as s:
-        pub = recovery.cached_publisher(s, keys.fault("r1"), 600,
-                                        messages.Decision.encoding(), BLOCK)
-        time.sleep(1.0)
-        n, t0 = 0, time.monotonic()
-        while time.monotonic() - t0 < args["seconds"]:
-            d = messages.decision_for(-1, robot="r1", t=n * 0.1, seq=n, confidence=0.9,
-                                      stage=1, theta=0.5, model="m", t_ingest_ns=time.time_ns())
-            pub.put(d.to_bytes())
-            n += 1
-            time.sleep(0.1)
-        time.sleep(3.0)  # keep the cache up while the recorder catches up
-        pub.undeclare()
-    print(n)
-""")
 
 
 def _router(argv: list[str], port: int, log) -> subprocess.Popen:
