@@ -51,8 +51,6 @@ def tracker_params(model: Stage1Model, diag: DiagnosisModel | None,
     base.update(overrides)
     try:
         return TrackerParams.from_dict(base)
-    except ConfigError:
-        raise
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"bad diagnosis parameter: {exc}") from None
 

@@ -14,8 +14,9 @@ training features and stored as plain JSON in the bundle manifest
   the nearest of the 19 class means. :meth:`DiagnosisModel.novelty` divides it by the 99.9th
   percentile of the same distance on *held-out* healthy runs (runs the projection never saw),
   so 1.0 is "as unusual as the rarest healthy window in a thousand";
-- **the class prior** of the training rows (the forest's implicit prior), which the tracker
-  divides out of the probabilities.
+- **the class prior** of the training rows (the forest's implicit prior), stored for reference:
+  the tracker does not divide it out (that tripled the false declarations on the tuning
+  seeds, see ``docs/diagnosis.md``).
 
 Plus the tracker's parameters (:class:`~hexfault.diagnosis.tracker.TrackerParams`), so the
 bundle says how its state machine was tuned.

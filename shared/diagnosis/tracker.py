@@ -12,7 +12,7 @@ filter at every decision:
   towards a neighbour joint can still be corrected). The persistence prior is what makes one
   odd decision cheap and ten consistent ones decisive;
 - **evidence**: the classifier's probabilities turned into scaled likelihoods
-  ``(eps/19 + (1-eps) P_c) / prior_c``, raised to the power ``evidence_weight`` (consecutive
+  ``(eps/19 + (1-eps) P_c) / (1/19)``, raised to the power ``evidence_weight`` (consecutive
   feature windows overlap, so each decision is worth less than an independent sample). ``U``
   has the flat likelihood ``unknown_likelihood`` for every decision, so it wins only when the
   classifier spreads its belief over several classes, or when the **novelty score** (the
@@ -208,8 +208,6 @@ class FaultTracker:
     Args:
         classes: the columns of the probability vectors (the bundle's ``classes``: -1..17).
         params: the filter's parameters.
-        prior: class frequencies of the training data (the forest's implicit prior), same
-            order as ``classes``; default uniform.
         explain: optional callable ``(x_mean_raw) -> (names, z, phase, leg)`` giving the
             features behind a declaration (see :class:`~hexfault.diagnosis.reference.
             HealthyReference`).
@@ -219,17 +217,12 @@ class FaultTracker:
         self,
         classes: np.ndarray | list[int],
         params: TrackerParams | None = None,
-        prior: np.ndarray | None = None,
         explain: object | None = None,
     ) -> None:
         cl = [int(c) for c in classes]
         if cl != list(range(HEALTHY, N_JOINTS)):
             raise ConfigError(f"the fault tracker needs the 19 classes -1..17 in order, got {cl}")
         self.params = params or TrackerParams()
-        pr = np.full(len(cl), 1.0 / len(cl)) if prior is None else np.asarray(prior, float)
-        if pr.shape != (len(cl),) or not np.all(pr > 0):
-            raise ConfigError("prior must hold one positive frequency per class")
-        self._log_prior = np.log(pr / pr.sum())
         self._explain = explain
         self._dt_cache: dict[float, np.ndarray] = {}
         self._recent: deque[tuple[float, np.ndarray]] = deque(maxlen=20)
@@ -247,6 +240,7 @@ class FaultTracker:
         self._healthy_since: float | None = None
         self._faulty_since: float | None = None
         self._early_since: float | None = None
+        self._last_seen_t = -1.0
         self.decisions = 0
 
     # -- the filter --------------------------------------------------------------------------
@@ -298,7 +292,8 @@ class FaultTracker:
         n = N_JOINTS + 1
         w = p.evidence_weight
         e = np.empty(_N_STATES)
-        e[:n] = w * (np.log(p.prob_floor / n + (1.0 - p.prob_floor) * proba) - self._log_prior)
+        # Likelihood ratios against a uniform classifier (1/19 per class).
+        e[:n] = w * (np.log(p.prob_floor / n + (1.0 - p.prob_floor) * proba) + math.log(n))
         e[_U] = w * (math.log(p.unknown_likelihood) + math.log(n))
         if novelty > 1.0:
             e[:n] -= p.novelty_weight * (novelty - 1.0)
@@ -311,7 +306,7 @@ class FaultTracker:
         self.decisions += 1
         if x_raw is not None:
             self._recent.append((t, np.asarray(x_raw, dtype=np.float64)))
-        self._last_seen_t = t
+        self._last_seen_t = float(t)
         was_stale = self._stale
         self._stale = False
         return self._step(t) or was_stale
@@ -463,9 +458,7 @@ class FaultTracker:
             mask = 0
         if self._state == FAULT:
             conf = float(b[1 + self._latched_joint])
-        elif self._state == UNKNOWN_FAULT:
-            conf = float(1.0 - b[0])
-        elif self._state == SUSPECT:
+        elif self._state in (UNKNOWN_FAULT, SUSPECT):
             conf = float(1.0 - b[0])
         else:
             conf = float(b[0])
@@ -475,7 +468,7 @@ class FaultTracker:
                       f"{self._state}")
         return Snapshot(
             state=state, level=LEVELS[state], joint=joint, leg=leg, segment=segment,
-            joint_mask=mask, t=float(getattr(self, "_last_seen_t", -1.0)),
+            joint_mask=mask, t=self._last_seen_t,
             onset_t=float(self._onset_t), declared_t=float(self._declared_t),
             confidence=min(max(conf, 0.0), 1.0), p_healthy=float(b[0]),
             latched=self._latched, acknowledged=self._acknowledged, reason=reason,
