@@ -454,8 +454,8 @@ class FaultTracker:
         if state == SUSPECT:
             joint = int(np.argmax(b[1:_U]))  # the leading suspect, not declared
         leg, segment, mask = joint_fields(joint)
-        if self._state == UNKNOWN_FAULT:
-            mask = 0
+        if self._state != FAULT:
+            mask = 0  # the mask holds declared joints only, not a suspect
         if self._state == FAULT:
             conf = float(b[1 + self._latched_joint])
         elif self._state in (UNKNOWN_FAULT, SUSPECT):

@@ -66,6 +66,17 @@ def test_one_odd_decision_is_not_a_fault_but_persistence_is():
     assert snap.evidence.top_joints[0] == 5 and snap.evidence.leg == "L2"
 
 
+def test_a_suspect_names_its_joint_but_sets_no_mask_bit():
+    tr = FaultTracker(CLASSES)
+    for k in range(200):
+        tr.update(k * DT, proba(-1) if k < 50 else proba(5, 0.7))
+        s = tr.snapshot()
+        if s.state == SUSPECT:
+            assert s.joint == 5 and s.joint_mask == 0
+            return
+    raise AssertionError("never suspect")
+
+
 def test_declared_fault_latches_until_reset():
     tr = FaultTracker(CLASSES)
     feed(tr, [proba(7, 0.8)] * 40)
