@@ -107,8 +107,9 @@ class Gate:
             err_text | None)`` per reply and ``on_done()`` when the query ends; must not block.
         stage2_alive: True while at least one stage-2 worker's liveliness token exists.
         robots: accepted robot ids (empty: any).
-        observe: called with every scored feature vector and its stage-1 result after the
-            decision was published or escalated (the fault state); must not raise.
+        observe: called with every scored feature vector, its stage-1 result and its raw
+            features as the float64 array stage 1 scored, after the decision was published or
+            escalated (the fault state); must not raise.
     """
 
     def __init__(
@@ -122,7 +123,7 @@ class Gate:
         timeout_s: float = DEFAULT_STAGE2_TIMEOUT_S,
         robots: frozenset[str] = frozenset(),
         vouch: Callable[[str], bool] | None = None,
-        observe: Callable[[Features, Stage1Decision], None] | None = None,
+        observe: Callable[[Features, Stage1Decision, np.ndarray], None] | None = None,
     ) -> None:
         self.model = model
         self.observe = observe
@@ -170,8 +171,9 @@ class Gate:
                 m.model_id, m.feature_set, m.n_features,
             )
             return
+        x = np.asarray(feats.values, dtype=np.float64)
         try:
-            s1 = m.decide_one(np.asarray(feats.values, dtype=np.float64))
+            s1 = m.decide_one(x)
         except ValueError as exc:  # non-finite after scaling: count, never crash
             rt.bad_input(key, exc)
             return
@@ -182,7 +184,7 @@ class Gate:
         else:
             self._send(feats, s1)
         if self.observe is not None:
-            self.observe(feats, s1)
+            self.observe(feats, s1, x)
 
     def _send(self, feats: Features, s1: Stage1Decision) -> None:
         entry = _Pending(next(self._ids), feats, s1, time.monotonic())
@@ -528,8 +530,8 @@ def main(config: Stage1Config) -> int:
             for q in _status_queryables(session, keeper, config.robots):
                 rt.track(q)
 
-            def observe(feats: Features, s1: Stage1Decision) -> None:
-                keeper.on_decision(feats.robot, feats.t, s1.p1, np.asarray(feats.values))
+            def observe(feats: Features, s1: Stage1Decision, x: np.ndarray) -> None:
+                keeper.on_decision(feats.robot, feats.t, s1.p1, x)
 
             watch = _Stage2Watch(session, rt)
             rt.track(watch.sub)

@@ -37,8 +37,7 @@ def _rig(model_dir, **overrides):
     out: list[Status] = []
     keeper = StatusKeeper(model, tracker_params(model, diag, overrides), diag, out.append, rt)
     gate = Gate(model, rt, lambda d: None, lambda *a: None, lambda: False, timeout_s=0.05,
-                observe=lambda f, s1: keeper.on_decision(f.robot, f.t, s1.p1,
-                                                         np.asarray(f.values)))
+                observe=lambda f, s1, x: keeper.on_decision(f.robot, f.t, s1.p1, x))
     return model, keeper, gate, rt, out
 
 
