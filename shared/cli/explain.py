@@ -30,13 +30,7 @@ def explain_run(model_dir: str | Path, data: str | Path, run: str,
                 overrides: dict[str, float] | None = None) -> dict[str, Any]:
     """Replay run ``run`` of ``data`` through the model's fault-state layer; the result map
     (times ``t`` s, probabilities, state changes, evidence) used by the text and the PNG."""
-    from hexfault.diagnosis import (
-        FAULT,
-        UNKNOWN_FAULT,
-        DiagnosisModel,
-        FaultTracker,
-        TrackerParams,
-    )
+    from hexfault.diagnosis import FAULT, UNKNOWN_FAULT, DiagnosisModel, TrackerParams, replay
     from hexfault.inference.bundle import load_stage1
     from hexfault.method.dataset import feature_matrix, load_csv
 
@@ -68,20 +62,17 @@ def explain_run(model_dir: str | Path, data: str | Path, run: str,
         onset = o if np.isfinite(o) else None
     p1 = model.proba(model.scale(x))
     nov = dm.novelty_batch(x)
-    tracker = FaultTracker(model.classes, tp, explain=dm.explain)
     changes = []
-    for k in range(len(t)):
-        if tracker.update(float(t[k]), p1[k], float(nov[k]), x[k]):
-            s = tracker.snapshot()
-            entry: dict[str, Any] = {"t": float(t[k]), "state": s.state, "joint": s.joint,
-                                     "leg": s.leg, "segment": s.segment,
-                                     "confidence": s.confidence, "reason": s.reason}
-            if s.state in (FAULT, UNKNOWN_FAULT):
-                ev = s.evidence
-                entry.update(onset_t=s.onset_t, declared_t=s.declared_t,
-                             top_joints=ev.top_joints, top_p=ev.top_p, evidence_leg=ev.leg,
-                             features=ev.features, z=ev.z, phase=ev.phase)
-            changes.append(entry)
+    for s in replay(t, p1, model.classes, tp, dm, x, novelty=nov)[0]:
+        entry: dict[str, Any] = {"t": s.t, "state": s.state, "joint": s.joint, "leg": s.leg,
+                                 "segment": s.segment, "confidence": s.confidence,
+                                 "reason": s.reason}
+        if s.state in (FAULT, UNKNOWN_FAULT):
+            ev = s.evidence
+            entry.update(onset_t=s.onset_t, declared_t=s.declared_t,
+                         top_joints=ev.top_joints, top_p=ev.top_p, evidence_leg=ev.leg,
+                         features=ev.features, z=ev.z, phase=ev.phase)
+        changes.append(entry)
     true_label = int(labels.max()) if labels.size else -1
     return {"run": str(run), "t": t, "p1": p1, "novelty": nov, "x": x, "changes": changes,
             "true_label": true_label, "onset": onset, "classes": model.classes,

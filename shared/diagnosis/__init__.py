@@ -15,5 +15,5 @@ __getattr__, __dir__, __all__ = lazy(__name__, {
         "transition_matrix",
     ),
     "model": ("DIAGNOSIS_VERSION", "NOVELTY_QUANTILE", "DiagnosisModel", "fit_diagnosis"),
-    "offline": ("Declaration", "replay", "first_declaration"),
+    "offline": ("replay", "first_declaration"),
 })

@@ -7,23 +7,16 @@ the code that is deployed, not a vectorised copy of it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from hexfault.diagnosis.model import DiagnosisModel
-from hexfault.diagnosis.tracker import FAULT, UNKNOWN_FAULT, FaultTracker, TrackerParams
-
-
-@dataclass(frozen=True)
-class Declaration:
-    """One state change of a replay: robot time ``t`` s, the new state and its joint."""
-
-    t: float
-    state: str
-    joint: int
-    confidence: float
-    reason: str
+from hexfault.diagnosis.tracker import (
+    FAULT,
+    UNKNOWN_FAULT,
+    FaultTracker,
+    Snapshot,
+    TrackerParams,
+)
 
 
 def replay(
@@ -34,23 +27,23 @@ def replay(
     model: DiagnosisModel | None = None,
     x_raw: np.ndarray | None = None,
     novelty: np.ndarray | None = None,
-) -> tuple[list[Declaration], FaultTracker]:
-    """Every state change over one stream (decisions at times ``t`` s with probabilities
-    ``proba``); the novelty comes from ``novelty`` or, if None, from ``model`` and ``x_raw``."""
+) -> tuple[list[Snapshot], FaultTracker]:
+    """The tracker's snapshot at every state change over one stream (decisions at times ``t`` s
+    with probabilities ``proba``; a snapshot's ``t`` is the decision's); the novelty comes from
+    ``novelty`` or, if None, from ``model`` and ``x_raw``."""
     tracker = FaultTracker(classes, params, explain=None if model is None else model.explain)
     if novelty is None:
         novelty = (model.novelty_batch(x_raw) if model is not None and x_raw is not None
                    else np.zeros(len(t)))
-    out: list[Declaration] = []
+    out: list[Snapshot] = []
     for k in range(len(t)):
         x = None if x_raw is None else x_raw[k]
         if tracker.update(float(t[k]), proba[k], float(novelty[k]), x):
-            s = tracker.snapshot()
-            out.append(Declaration(float(t[k]), s.state, s.joint, s.confidence, s.reason))
+            out.append(tracker.snapshot())
     return out, tracker
 
 
-def first_declaration(changes: list[Declaration]) -> Declaration | None:
+def first_declaration(changes: list[Snapshot]) -> Snapshot | None:
     """The first latched declaration (``fault`` or ``unknown-fault``), or None."""
     for c in changes:
         if c.state in (FAULT, UNKNOWN_FAULT):
