@@ -105,8 +105,8 @@ def evaluate(bundle_path: Path, streams: dict[str, list[dict[str, Any]]],
 
     bundle = load_bundle(bundle_path)
     s1 = bundle.stage1
-    dm = DiagnosisModel.from_dict(bundle.manifest["extra"]["diagnosis"],
-                                  columns=bundle.feature_columns)
+    dm = DiagnosisModel.of_manifest(bundle.manifest)
+    assert dm is not None, f"{bundle_path} has no diagnosis model"
     pd = dict(dm.params)
     pd.update(params_override or {})
     params = TrackerParams.from_dict(pd)
@@ -216,7 +216,8 @@ def tracker_cost(bundle_path: Path, n: int = 20000) -> dict[str, float]:
     from hexfault.inference.bundle import load_bundle
 
     b = load_bundle(bundle_path)
-    dm = DiagnosisModel.from_dict(b.manifest["extra"]["diagnosis"], columns=b.feature_columns)
+    dm = DiagnosisModel.of_manifest(b.manifest)
+    assert dm is not None, f"{bundle_path} has no diagnosis model"
     rng = np.random.default_rng(0)
     p = rng.dirichlet(np.ones(19), size=256)
     x = dm.healthy_mean + rng.normal(size=(256, len(dm.columns))) * dm.healthy_std

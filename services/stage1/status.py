@@ -37,11 +37,7 @@ REPEAT_PERIOD_S = 1.0
 
 def diagnosis_of(model: Stage1Model) -> DiagnosisModel | None:
     """The bundle's diagnosis model (``extra.diagnosis``), or None for a bundle without one."""
-    extra = model.manifest.get("extra") or {}
-    d = extra.get("diagnosis") if isinstance(extra, dict) else None
-    if d is None:
-        return None
-    return DiagnosisModel.from_dict(d, columns=model.feature_columns)
+    return DiagnosisModel.of_manifest(model.manifest)
 
 
 def tracker_params(model: Stage1Model, diag: DiagnosisModel | None,

@@ -35,11 +35,10 @@ def explain_run(model_dir: str | Path, data: str | Path, run: str,
     from hexfault.method.dataset import feature_matrix, load_csv
 
     model = load_stage1(model_dir)
-    extra = model.manifest.get("extra") or {}
-    if "diagnosis" not in extra:
+    dm = DiagnosisModel.of_manifest(model.manifest)
+    if dm is None:
         raise ConfigError(f"{model_dir}: this bundle has no diagnosis model (train it again "
                           "with this hexfault)")
-    dm = DiagnosisModel.from_dict(extra["diagnosis"], columns=model.feature_columns)
     params = dict(dm.params)
     params.update(overrides or {})
     tp = TrackerParams.from_dict(params)

@@ -151,6 +151,16 @@ class DiagnosisModel:
         }
 
     @classmethod
+    def of_manifest(cls, manifest: dict[str, Any]) -> DiagnosisModel | None:
+        """The model stored in a bundle manifest (``extra.diagnosis``, checked against the
+        manifest's ``feature_columns``), or None for a bundle without one."""
+        extra = manifest.get("extra") or {}
+        d = extra.get("diagnosis") if isinstance(extra, dict) else None
+        if d is None:
+            return None
+        return cls.from_dict(d, columns=[str(c) for c in manifest.get("feature_columns", [])])
+
+    @classmethod
     def from_dict(cls, d: Any, columns: list[str] | None = None) -> DiagnosisModel:
         """Rebuild from :meth:`to_dict`'s map; :class:`BundleError` on anything malformed."""
         if not isinstance(d, dict):

@@ -28,8 +28,8 @@ def test_unseen_double_fault_is_not_named_as_another_legs_joint():
 
     bundle = load_bundle(ensure_default_model(progress=False))
     s1 = bundle.stage1
-    dm = DiagnosisModel.from_dict(bundle.manifest["extra"]["diagnosis"],
-                                  columns=bundle.feature_columns)
+    dm = DiagnosisModel.of_manifest(bundle.manifest)
+    assert dm is not None
     params = TrackerParams.from_dict(dm.params)
     specs = run_specs("realistic", 2, 40.0, SEED, ("passive", "double"),
                       labels=tuple(range(0, 18, 3)))
