@@ -301,6 +301,25 @@ def _summary_records(mm: Any, start: int, end: int) -> Iterator[Schema | Channel
         pos = b + length
 
 
+def _take(
+    r: object, schemas: dict[int, Schema], channels: dict[int, Channel], result: StreamResult
+) -> tuple[Schema | None, Channel, McapMessage] | None:
+    """Register a schema or channel record; for a message, ``(schema, channel, message)``, or
+    None (and counted) when its channel was never seen."""
+    if isinstance(r, Schema):
+        schemas[r.id] = r
+    elif isinstance(r, Channel):
+        channels[r.id] = r
+    elif isinstance(r, McapMessage):
+        channel = channels.get(r.channel_id)
+        if channel is None:
+            result.orphaned_messages += 1
+            return None
+        result.messages += 1
+        return schemas.get(channel.schema_id), channel, r
+    return None
+
+
 def iter_file(
     path: str | Path, result: StreamResult | None = None
 ) -> Iterator[tuple[Schema | None, Channel, McapMessage]]:
@@ -363,17 +382,9 @@ def iter_file(
                         continue
                     result.complete_chunks += 1
                     for r in inner:
-                        if isinstance(r, Schema):
-                            schemas[r.id] = r
-                        elif isinstance(r, Channel):
-                            channels[r.id] = r
-                        elif isinstance(r, McapMessage):
-                            channel = channels.get(r.channel_id)
-                            if channel is None:
-                                result.orphaned_messages += 1
-                                continue
-                            result.messages += 1
-                            yield schemas.get(channel.schema_id), channel, r
+                        item = _take(r, schemas, channels, result)
+                        if item is not None:
+                            yield item
                     pos = body + length
                     continue
             if (op == Opcode.CHUNK or op not in _TOP_LEVEL or length > data_end - body
@@ -419,17 +430,9 @@ def iter_file(
                             body + length)
                     result.skipped_bytes += 9 + length
                 else:
-                    if isinstance(r, Schema):
-                        schemas[r.id] = r
-                    elif isinstance(r, Channel):
-                        channels[r.id] = r
-                    elif isinstance(r, McapMessage):
-                        channel = channels.get(r.channel_id)
-                        if channel is None:
-                            result.orphaned_messages += 1
-                        else:
-                            result.messages += 1
-                            yield schemas.get(channel.schema_id), channel, r
+                    item = _take(r, schemas, channels, result)
+                    if item is not None:
+                        yield item
             pos = body + length
         result.bytes_read = min(pos, size)
         if not result.finished and not result.truncated:
