@@ -194,10 +194,18 @@ def test_record_exact_bytes_json_copies_garbage_and_sigterm(router, zsession, tm
                      if c.message_encoding == "json" and "/health/" not in c.topic]
     decodable = [s for s in sent if messages.schema_of_encoding(s[1]) and _decodes(s[2])]
     assert len(json_msgs) == len(decodable)
-    for (topic, data), (key, enc, raw) in zip(json_msgs, decodable, strict=True):
-        assert topic == key + "/json"
-        msg = messages.SCHEMAS[messages.schema_of_encoding(enc)].from_bytes(raw)
-        assert json.loads(data) == msg.to_json_dict()
+    # In order per key, like the raw bytes above (the order across keys may differ).
+    json_by_topic: dict[str, list[bytes]] = {}
+    for topic, data in json_msgs:
+        json_by_topic.setdefault(topic, []).append(data)
+    sent_by_topic: dict[str, list[tuple[str, bytes]]] = {}
+    for key, enc, raw in decodable:
+        sent_by_topic.setdefault(key + "/json", []).append((enc, raw))
+    assert json_by_topic.keys() == sent_by_topic.keys()
+    for topic, datas in json_by_topic.items():
+        for data, (enc, raw) in zip(datas, sent_by_topic[topic], strict=True):
+            msg = messages.SCHEMAS[messages.schema_of_encoding(enc)].from_bytes(raw)
+            assert json.loads(data) == msg.to_json_dict()
     schemas = {s.name: s for s in summary.schemas.values()}
     assert json.loads(schemas["hexfault/decision/v2"].data)["$id"] == "hexfault/decision/v2"
     assert schemas["hexfault/decision/v2"].encoding == "jsonschema"
