@@ -366,7 +366,8 @@ class LiveView:
 
     @staticmethod
     def state_text(st: Status | None) -> str:
-        """``fault J3 L2-coxa``, ``suspect (J3?)``, ``ok``..., or ``-`` before the first."""
+        """``FAULT J3 L2-coxa``, ``UNKNOWN FAULT``, ``suspect (J3?)``, ``ok``..., or ``-`` before
+        the first status."""
         if st is None:
             return "-"
         if st.state == "fault":
