@@ -37,6 +37,8 @@ import json
 import sys
 import tempfile
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -89,35 +91,75 @@ def _classify(decl: Any, st: dict[str, Any]) -> str:
     return "wrong"
 
 
-def evaluate(bundle_path: Path, streams: dict[str, list[dict[str, Any]]],
-             params_override: dict[str, float] | None = None) -> dict[str, Any]:
-    """Every metric of one bundle on the evaluation streams."""
-    from hexfault.diagnosis import (
-        FAULT,
-        SUSPECT,
-        UNKNOWN_FAULT,
-        DiagnosisModel,
-        TrackerParams,
-        first_declaration,
-        replay,
-    )
+@dataclass
+class Scorer:
+    """What the fault state is measured on: a stage-1 model's P1 and its per-decision answers.
+
+    ``p1(x_raw)`` gives the ``(n, 19)`` stage-1 probabilities (columns in ``classes`` order),
+    ``predict(x_raw)`` the decision stage 1 (+ stage 2) would publish; ``theta`` is the
+    stage-1 gate (None for a one-stage model: no stage-2 share).
+    """
+
+    name: str
+    classes: np.ndarray
+    p1: Callable[[np.ndarray], np.ndarray]
+    predict: Callable[[np.ndarray], np.ndarray]
+    theta: float | None
+    beta: float | None
+    dm: Any  # hexfault.diagnosis.DiagnosisModel
+
+
+def bundle_scorer(bundle_path: Path) -> Scorer:
+    """The deployed path: the bundle's compact stage-1 forest, theta and gated decision."""
+    from hexfault.diagnosis import DiagnosisModel
     from hexfault.inference.bundle import load_bundle
 
     bundle = load_bundle(bundle_path)
     s1 = bundle.stage1
     dm = DiagnosisModel.of_manifest(bundle.manifest)
     assert dm is not None, f"{bundle_path} has no diagnosis model"
+    return Scorer("TSRF", np.asarray(bundle.classes), lambda x: s1.proba(s1.scale(x)),
+                  lambda x: bundle.predict(x)[0], float(s1.theta), bundle.beta, dm)
+
+
+def pipeline_scorer(name: str, pipeline: Any, dm: Any) -> Scorer:
+    """A fitted one-stage :func:`hexfault.method.baselines.make_model` pipeline (SGRF, LR, ...)
+    with the diagnosis model of the same training rows (offline only: bundles hold forests)."""
+    classes = np.asarray(pipeline.classes_)
+
+    def p1(x: np.ndarray) -> np.ndarray:
+        return pipeline.predict_proba(x)
+
+    return Scorer(name, classes, p1, lambda x: classes[np.argmax(p1(x), axis=1)], None, None,
+                  dm)
+
+
+def evaluate(scorer: Scorer | Path, streams: dict[str, list[dict[str, Any]]],
+             params_override: dict[str, float] | None = None) -> dict[str, Any]:
+    """Every metric of one model (a bundle path or a :class:`Scorer`) on the streams."""
+    from hexfault.diagnosis import (
+        FAULT,
+        SUSPECT,
+        UNKNOWN_FAULT,
+        TrackerParams,
+        first_declaration,
+        replay,
+    )
+
+    sc = bundle_scorer(scorer) if isinstance(scorer, Path) else scorer
+    dm = sc.dm
     pd = dict(dm.params)
     pd.update(params_override or {})
     params = TrackerParams.from_dict(pd)
-    out: dict[str, Any] = {"params": params.to_dict()}
+    out: dict[str, Any] = {"params": params.to_dict(), "model": sc.name}
     escalated = rows = 0
 
     def run(stream: dict[str, Any]) -> tuple[Any, Any, np.ndarray]:
-        p1 = s1.proba(s1.scale(stream["x"]))
-        changes, tracker = replay(stream["t"], p1, bundle.classes, params, dm, stream["x"])
+        p1 = sc.p1(stream["x"])
+        changes, tracker = replay(stream["t"], p1, sc.classes, params, dm, stream["x"])
         nonlocal escalated, rows
-        escalated += int(np.sum(p1.max(axis=1) <= s1.theta))
+        if sc.theta is not None:
+            escalated += int(np.sum(p1.max(axis=1) <= sc.theta))
         rows += int(p1.shape[0])
         return changes, tracker, p1
 
@@ -138,10 +180,10 @@ def evaluate(bundle_path: Path, streams: dict[str, list[dict[str, Any]]],
         if c == "right":
             latency.append(d.t - st["onset"])
             joint_lat.setdefault(st["label"], []).append(d.t - st["onset"])
-        raw = bundle.classes[np.argmax(p1, axis=1)]
+        raw = sc.classes[np.argmax(p1, axis=1)]
         ok = np.flatnonzero((raw == st["label"]) & (st["t"] >= st["onset"]))
         first_raw.append(float(st["t"][ok[0]] - st["onset"]) if ok.size else float("inf"))
-        pred, _, _ = bundle.predict(st["x"])
+        pred = sc.predict(st["x"])
         correct += int(np.sum(pred == st["y"]))
         total += int(pred.size)
     n = len(streams["fault"])
@@ -173,7 +215,7 @@ def evaluate(bundle_path: Path, streams: dict[str, list[dict[str, Any]]],
         hours += (st["t"][-1] - st["t"][0]) / 3600.0 if st["t"].size else 0.0
         false_decl += sum(c.state in (FAULT, UNKNOWN_FAULT) for c in changes)
         suspect_eps += sum(c.state == SUSPECT for c in changes)
-        pred, _, _ = bundle.predict(st["x"])
+        pred = sc.predict(st["x"])
         h_correct += int(np.sum(pred == st["y"]))
         h_total += int(pred.size)
     out["healthy"] = {
@@ -184,8 +226,8 @@ def evaluate(bundle_path: Path, streams: dict[str, list[dict[str, Any]]],
         "raw_fault_decisions_per_hour": (h_total - h_correct) / hours if hours else None,
     }
     out["per_decision"] = {
-        "stage2_share_new_walks": escalated / max(rows, 1),
-        "beta": bundle.beta,
+        "stage2_share_new_walks": None if sc.theta is None else escalated / max(rows, 1),
+        "beta": sc.beta,
         "accuracy_all_streams": (correct + h_correct) / max(total + h_total, 1),
         "accuracy_fault_walks": correct / max(total, 1),
         "healthy_decisions_named_a_fault": (h_total - h_correct) / max(h_total, 1),
@@ -248,6 +290,9 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="small smoke run (not for the README)")
     ap.add_argument("--out", default=str(Path(__file__).with_name("results") / "diagnosis.json"))
     ap.add_argument("--keep", default=None, help="keep the trained bundles here")
+    ap.add_argument("--models", default="TSRF,SGRF,LR",
+                    help="stage-1 models compared at the state level (TSRF always, through "
+                         "its bundle; the others as scikit-learn pipelines on the same rows)")
     ap.add_argument("--no-default-model", action="store_true",
                     help="skip training and measuring the default model of hexfault up")
     args = ap.parse_args()
@@ -256,10 +301,16 @@ def main() -> int:
         args.runs_per_class = [4]
 
     from hexfault.cli.method import train_bundle
+    from hexfault.method.baselines import MODEL_NAMES, make_model
+    from hexfault.method.dataset import feature_matrix
     from hexfault.provenance import machine_info
     from hexfault.simulator.dataset import rows_to_dataset, simulate_runs
     from hexfault.simulator.presets import run_specs
 
+    others = [m for m in args.models.split(",") if m and m != "TSRF"]
+    for m in others:
+        if m not in MODEL_NAMES:
+            ap.error(f"unknown model {m!r}; choose from {', '.join(MODEL_NAMES)}")
     t_start = time.perf_counter()
     joints = tuple(range(18))
     print("evaluation streams (seeds never used in training or tuning):", flush=True)
@@ -306,6 +357,23 @@ def main() -> int:
               flush=True)
         if cost is None:
             cost = tracker_cost(path)
+        if others:
+            x = feature_matrix(ds, "extended")
+            dm = bundle_scorer(path).dm  # the same training rows' healthy reference / novelty
+            r["other_models"] = {}
+            for name in others:
+                t0 = time.perf_counter()
+                kw: dict[str, Any] = {"n_estimators": args.trees, "n_jobs": args.jobs} \
+                    if name in ("SGRF", "PFRF") else {}
+                pipe = make_model(name, random_state=0, **kw).fit(x, ds.labels)
+                o = evaluate(pipeline_scorer(name, pipe, dm), streams)
+                o["train_s"] = time.perf_counter() - t0
+                r["other_models"][name] = o
+                print(f"  {name}, {rpc} runs/class: episodes right "
+                      f"{o['episodes']['right_share']:.3f}, wrong "
+                      f"{o['episodes']['wrong_joint_share']:.3f}, latency median "
+                      f"{o['episodes']['latency_median_s']} s; false declarations "
+                      f"{o['healthy']['false_declarations']}", flush=True)
     if not args.no_default_model:
         from hexfault.cli.default_model import RECIPE, train_default_model
 

@@ -187,14 +187,17 @@ def train_bundle(
     max_rounds: int | None = None,
     sample_interval_s: float | None = None,
     n_jobs: int | None = None,
-    group_validation: bool = False,
+    group_validation: bool | None = None,
 ) -> dict[str, Any]:
     """Fit TSRF on all of ``ds`` and save a bundle at ``out``; return the training metrics.
 
-    The metrics are the training-set metrics plus TSRF's internal validation split (a
-    stratified 20 % that stage 1 never fitted on and that chose theta and the feedback round).
-    ``group_validation`` makes that split (and the out-of-fold folds) hold out whole runs, so
-    theta is calibrated on runs the forest has not seen (needs a run column).
+    The metrics are the training-set metrics plus TSRF's internal validation split (20 % that
+    stage 1 never fitted on and that chose theta and the feedback round). That split (and the
+    out-of-fold folds) holds out whole runs whenever ``ds`` has a run column
+    (``group_validation=None``, the default), so theta is calibrated on runs the forest has
+    not seen and the stage-2 share on new walks is near ``beta``; TSRF falls back to a
+    stratified row split when there are too few runs per class. ``True`` requires a run
+    column, ``False`` always splits rows (the paper's choice: rows of the training runs).
     """
     from hexfault.inference.bundle import save_bundle
 
@@ -212,9 +215,9 @@ def train_bundle(
     model = make_model("TSRF", random_state=seed, **params)
     t0 = time.perf_counter()
     fit_params: dict[str, Any] = {}
-    if group_validation:
-        if ds.run is None:
-            raise DataFormatError(f"{ds.source}: --group-validation needs a run column")
+    if group_validation and ds.run is None:
+        raise DataFormatError(f"{ds.source}: --group-validation needs a run column")
+    if group_validation is not False and ds.run is not None:
         fit_params["clf__groups"] = ds.run
     try:
         model.fit(x, ds.labels, **fit_params)
@@ -513,11 +516,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--n-jobs", type=int, default=None,
         help="parallel jobs for the forests (default: 1; -1 = every core)",
     )
-    p.add_argument(
+    val = p.add_mutually_exclusive_group()
+    val.add_argument(
         "--group-validation",
-        action="store_true",
-        help="calibrate theta and stage 2 on whole held-out runs (needs a run column): the "
-        "stage-2 share on new runs then matches beta; costs accuracy when runs are few",
+        dest="group_validation", action="store_const", const=True, default=None,
+        help="require whole-run validation (an error without a run column). Default: whole "
+        "held-out runs calibrate theta and stage 2 whenever the data has a run column (the "
+        "stage-2 share on new walks is then near beta), else stratified rows",
+    )
+    val.add_argument(
+        "--row-validation",
+        dest="group_validation", action="store_const", const=False,
+        help="calibrate theta on a stratified 20 %% of the rows of the training runs (the "
+        "paper's split; the stage-2 share on new walks is then well above beta)",
     )
     p.set_defaults(func=_cmd_train)
 

@@ -179,9 +179,13 @@ def test_help_explains_commands() -> None:
     assert "SYNTHETIC" in parts["demo"]
 
 
-def test_train_with_group_validation_records_it(runs_csv: Path, tmp_path: Path) -> None:
-    model = tmp_path / "gmodel"
-    _hexfault("train", "--data", str(runs_csv), "--out", str(model), "--n-estimators", "3",
-              "--group-validation")
-    manifest = json.loads((model / "manifest.json").read_text())
-    assert manifest["metrics"]["validation_split"] == "whole groups"
+def test_train_validates_on_whole_runs_by_default(runs_csv: Path, tmp_path: Path) -> None:
+    # A data set with a run column calibrates theta on held-out runs unless told otherwise;
+    # --row-validation restores the paper's row expected, --group-validation insists on runs.
+    for flags, expected in (((), "whole groups"), (("--group-validation",), "whole groups"),
+                         (("--row-validation",), "stratified rows")):
+        model = tmp_path / f"model{len(flags)}{expected[0]}"
+        _hexfault("train", "--data", str(runs_csv), "--out", str(model), "--n-estimators", "3",
+                  *flags)
+        manifest = json.loads((model / "manifest.json").read_text())
+        assert manifest["metrics"]["validation_split"] == expected, flags
