@@ -181,9 +181,9 @@ def test_help_explains_commands() -> None:
 
 def test_train_validates_on_whole_runs_by_default(runs_csv: Path, tmp_path: Path) -> None:
     # A data set with a run column calibrates theta on held-out runs unless told otherwise;
-    # --row-validation restores the paper's row expected, --group-validation insists on runs.
+    # --row-validation restores the paper's row split, --group-validation insists on runs.
     for flags, expected in (((), "whole groups"), (("--group-validation",), "whole groups"),
-                         (("--row-validation",), "stratified rows")):
+                            (("--row-validation",), "stratified rows")):
         model = tmp_path / f"model{len(flags)}{expected[0]}"
         _hexfault("train", "--data", str(runs_csv), "--out", str(model), "--n-estimators", "3",
                   *flags)
