@@ -32,6 +32,7 @@ friction, payload, sensor noise).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime as dt
 import json
 import sys
@@ -252,6 +253,19 @@ def evaluate(scorer: Scorer | Path, streams: dict[str, list[dict[str, Any]]],
     return out
 
 
+def stage2_share(bundle_path: Path, streams: dict[str, list[dict[str, Any]]]) -> float:
+    """Share of all evaluation decisions whose stage-1 confidence is at or below theta."""
+    sc = bundle_scorer(bundle_path)
+    assert sc.theta is not None
+    low = n = 0
+    for group in streams.values():
+        for st in group:
+            conf = sc.p1(st["x"]).max(axis=1)
+            low += int(np.sum(conf <= sc.theta))
+            n += int(conf.size)
+    return low / max(n, 1)
+
+
 def tracker_cost(bundle_path: Path, n: int = 20000) -> dict[str, float]:
     """Cost of one tracker update and one novelty score per decision, µs (median of 5)."""
     from hexfault.diagnosis import DiagnosisModel, FaultTracker, TrackerParams
@@ -293,12 +307,19 @@ def main() -> int:
     ap.add_argument("--models", default="TSRF,SGRF,LR",
                     help="stage-1 models compared at the state level (TSRF always, through "
                          "its bundle; the others as scikit-learn pipelines on the same rows)")
+    ap.add_argument("--extra-healthy", type=int, default=30,
+                    help="also train TSRF on the largest runs-per-class set plus this many "
+                         "more healthy runs of 60 s (0: skip)")
+    ap.add_argument("--row-split-check", action="store_true",
+                    help="also train the largest set with theta calibrated on rows (the old "
+                         "default) and measure its stage-2 share on the new walks")
     ap.add_argument("--no-default-model", action="store_true",
                     help="skip training and measuring the default model of hexfault up")
     args = ap.parse_args()
     if args.quick:
         args.fault_runs, args.healthy_runs, args.unseen_runs = 1, 10, 1
         args.runs_per_class = [4]
+        args.extra_healthy = min(args.extra_healthy, 2)
 
     from hexfault.cli.method import train_bundle
     from hexfault.method.baselines import MODEL_NAMES, make_model
@@ -374,6 +395,44 @@ def main() -> int:
                       f"{o['episodes']['wrong_joint_share']:.3f}, latency median "
                       f"{o['episodes']['latency_median_s']} s; false declarations "
                       f"{o['healthy']['false_declarations']}", flush=True)
+    if args.row_split_check:
+        # The stage-2 share on new walks with theta calibrated the old way (a stratified 20 %
+        # of the rows of the training runs), beside the whole-run default above.
+        subset = [r for s, r in zip(specs, train_runs, strict=True) if s.index < max_rpc]
+        ds = rows_to_dataset(subset, source=f"simulator realistic seed={TRAIN_SEED}")
+        path = workdir / f"tsrf-{max_rpc}-rows"
+        m = train_bundle(ds, path, feature_set="extended", seed=0, n_estimators=args.trees,
+                         sample_interval_s=TRAIN_INTERVAL_S, n_jobs=args.jobs,
+                         group_validation=False)
+        results[str(max_rpc)]["row_split_theta"] = {
+            "theta": m["theta"], "stage2_share_new_walks": stage2_share(path, streams)}
+        print(f"  row-split theta {m['theta']:.3f}: stage-2 share on new walks "
+              f"{results[str(max_rpc)]['row_split_theta']['stage2_share_new_walks']:.3f}",
+              flush=True)
+    if args.extra_healthy:
+        # Healthy walking is cheap to record: the same fault runs plus more healthy runs (the
+        # next indices of the same seeded healthy walks, with fresh run ids).
+        hspecs = [s for s in run_specs("realistic", max_rpc + args.extra_healthy, DURATION_S,
+                                       TRAIN_SEED, labels=(-1,)) if s.index >= max_rpc]
+        first = max(s.run_id for s in specs) + 1
+        hspecs = [dataclasses.replace(s, run_id=first + k) for k, s in enumerate(hspecs)]
+        extra_runs = simulate_runs(hspecs, TRAIN_INTERVAL_S, jobs=args.jobs, progress=True)
+        subset = [r for s, r in zip(specs, train_runs, strict=True) if s.index < max_rpc]
+        key = f"{max_rpc}+{args.extra_healthy}h"
+        ds = rows_to_dataset(subset + extra_runs, source=f"simulator realistic "
+                             f"seed={TRAIN_SEED} rpc={max_rpc} + {args.extra_healthy} healthy")
+        path = workdir / f"tsrf-{key}"
+        t0 = time.perf_counter()
+        m = train_bundle(ds, path, feature_set="extended", seed=0, n_estimators=args.trees,
+                         sample_interval_s=TRAIN_INTERVAL_S, n_jobs=args.jobs)
+        r = evaluate(path, streams)
+        r["train_s"] = time.perf_counter() - t0
+        r["theta"] = m["theta"]
+        results[key] = r
+        print(f"  {key}: episodes right {r['episodes']['right_share']:.3f}, never "
+              f"{r['episodes']['never_share']:.3f}; false declarations "
+              f"{r['healthy']['false_declarations']} in {r['healthy']['robot_hours']:.1f} h",
+              flush=True)
     if not args.no_default_model:
         from hexfault.cli.default_model import RECIPE, train_default_model
 

@@ -47,6 +47,9 @@ def main() -> int:
         print(row(names.get(key, key), r))
         if "cautious_profile" in r:
             print(row(f"{names.get(key, key)}, cautious profile", r["cautious_profile"]))
+        for model, o in r.get("other_models", {}).items():
+            # One-stage models measured offline (a bundle holds TSRF): no stage-2 share.
+            print(row(f"{model}, {key} runs/class (offline)", o))
     m = doc["machine"]
     print(f"\n{doc['date_utc'][:10]}, {m.get('cpu', m.get('processor', '?'))}, "
           f"{m.get('cpus', m.get('cpu_count', '?'))} CPUs; seeds {doc['seeds']}; unseen modes "

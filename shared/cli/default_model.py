@@ -18,6 +18,7 @@ better model for ``--model``.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import fcntl
 import hashlib
 import json
@@ -35,15 +36,21 @@ log = logging.getLogger("hexfault.cli.default_model")
 
 RECIPE: dict[str, Any] = {
     "preset": "realistic",
-    "runs_per_class": 6,
-    "duration_s": 60.0,
+    "runs_per_class": 12,
+    "duration_s": 30.0,
+    "healthy_runs": 36,
     "sample_interval_s": 0.5,
     "seed": 0,
     "fault_modes": ["locked"],
     "feature_set": "extended",
     "n_estimators": 60,
 }
-"""What the default model is trained on and with (seeded: same recipe -> same model)."""
+"""What the default model is trained on and with (seeded: same recipe -> same model).
+
+12 runs per class of 30 s instead of 6 of 60 s (the same simulated time: more walks, each
+shorter, generalise better to new walks), and 24 more healthy walks of 30 s (healthy walking
+is the cheap data; it halves the raw false fault decisions). Measured on the tuning seeds:
+benchmarks/results/measurements.md#default-model-recipe."""
 
 
 def cache_root() -> Path:
@@ -106,20 +113,36 @@ def _usable(path: Path) -> bool:
     return True
 
 
+def simulate_recipe(r: dict[str, Any], progress: bool = True, jobs: int = 2) -> Any:
+    """The recipe's training data set: 19 classes x ``runs_per_class`` runs, plus healthy runs
+    up to ``healthy_runs`` in all (the next indices of the same seeded healthy walks, with run
+    ids after every class's: a user has far more healthy walking than fault runs)."""
+    from hexfault.simulator.dataset import rows_to_dataset, simulate_runs
+    from hexfault.simulator.presets import run_specs
+
+    rpc, dur, seed = int(r["runs_per_class"]), float(r["duration_s"]), int(r["seed"])
+    specs = run_specs(r["preset"], rpc, dur, seed, tuple(r["fault_modes"]))
+    n_healthy = int(r.get("healthy_runs", rpc))
+    if n_healthy > rpc:
+        extra = [s for s in run_specs(r["preset"], n_healthy, dur, seed, tuple(r["fault_modes"]),
+                                      labels=(-1,)) if s.index >= rpc]
+        first = max(s.run_id for s in specs) + 1
+        specs += [dataclasses.replace(s, run_id=first + k) for k, s in enumerate(extra)]
+    jobs = max(1, min(jobs, os.cpu_count() or 1, len(specs)))
+    results = simulate_runs(specs, float(r["sample_interval_s"]), jobs=jobs, progress=progress)
+    return rows_to_dataset(results, source=f"simulator {r['preset']} seed={seed} "
+                                          f"rpc={rpc} healthy={max(n_healthy, rpc)}")
+
+
 def train_default_model(
     out: Path, recipe: dict[str, Any] | None = None, progress: bool = True, jobs: int = 2
 ) -> dict[str, Any]:
     """Simulate the recipe's data set and train/save the bundle at ``out``; return metrics."""
     from hexfault.cli.method import train_bundle
-    from hexfault.simulator.dataset import simulate_dataset
 
     r = dict(recipe or RECIPE)
     t0 = time.monotonic()
-    ds = simulate_dataset(
-        preset=r["preset"], runs_per_class=int(r["runs_per_class"]),
-        duration_s=float(r["duration_s"]), sample_interval_s=float(r["sample_interval_s"]),
-        seed=int(r["seed"]), fault_modes=tuple(r["fault_modes"]), jobs=jobs, progress=progress,
-    )
+    ds = simulate_recipe(r, progress=progress, jobs=jobs)
     t_sim = time.monotonic() - t0
     log.info("simulated %d rows in %.1f s; training TSRF (%d trees, %s features)", len(ds),
              t_sim, r["n_estimators"], r["feature_set"])
@@ -143,6 +166,6 @@ def ensure_default_model(
     with _locked(cache_root() / ".default-model.lock"):
         if _usable(path):  # another process trained it while we waited for the lock
             return path
-        log.info("no cached default model: training one at %s (about a minute, once)", path)
+        log.info("no cached default model: training one at %s (2-3 minutes on 2 cores, once)", path)
         train_default_model(path, recipe, progress=progress, jobs=jobs)
     return path

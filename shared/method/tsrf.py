@@ -146,6 +146,12 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
         max_depth: tree depth limit (None = fully grown).
         random_state: seed for every random choice (same seed -> identical model).
         n_jobs: parallel jobs for the forests (None = 1).
+        refit_stage1: after theta, stage 2 and the round are chosen, refit the stage-1 forest
+            on *all* rows (validation split included) with the same seed. Stage 1 then loses
+            no training runs to the validation split; theta stays the one calibrated on the
+            held-out split (a forest fitted on more runs is at least as sure on new runs, so
+            the stage-2 share stays at or below ``beta``). ``history_`` and
+            ``stage2_share_val_`` describe the stage 1 that was validated.
 
     Attributes:
         classes_: sorted class labels.
@@ -173,6 +179,7 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
         max_depth: int | None = None,
         random_state: int | None = 0,
         n_jobs: int | None = None,
+        refit_stage1: bool = False,
     ) -> None:
         self.n_estimators = n_estimators
         self.beta = beta
@@ -184,6 +191,7 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
         self.max_depth = max_depth
         self.random_state = random_state
         self.n_jobs = n_jobs
+        self.refit_stage1 = refit_stage1
 
     # -- construction helpers -------------------------------------------------------------
     def _forest(self, seed: int) -> RandomForestClassifier:
@@ -303,6 +311,8 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
             sample_idx = self._resample(eps, y_tr, round_rng)
         assert best is not None
         self.stage2_ = best
+        if self.refit_stage1:
+            self.stage1_ = self._forest(int(seeds[1])).fit(X, y)
         return self
 
     def _out_of_fold_p1(

@@ -1,0 +1,20 @@
+"""The default model's training set: fault runs plus extra healthy walks with their own runs."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def test_recipe_adds_healthy_runs_with_fresh_run_ids() -> None:
+    from hexfault.cli.default_model import simulate_recipe
+
+    recipe = {"preset": "realistic", "runs_per_class": 1, "duration_s": 4.0, "healthy_runs": 3,
+              "sample_interval_s": 0.5, "seed": 0, "fault_modes": ["locked"]}
+    ds = simulate_recipe(recipe, progress=False, jobs=1)
+    runs = np.unique(ds.run)
+    assert runs.size == 19 + 2  # one run per class, two more healthy walks
+    healthy_runs = {int(r) for r in runs if np.all(ds.labels[ds.run == r] == -1)}
+    # Each fault run is healthy before its onset; a 4 s run may not reach it, so count the
+    # runs whose class is known from the spec instead: the extra ones come after every class.
+    assert {19, 20} <= healthy_runs
+    assert "healthy=3" in ds.source
