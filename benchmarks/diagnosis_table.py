@@ -44,12 +44,21 @@ def main() -> int:
     names = {"10": "TSRF, 10 runs/class", "4": "TSRF, 4 runs/class",
              "default": "default model of `hexfault up`"}
     for key, r in doc["results"].items():
+        if "+" in key and key.endswith("h"):  # e.g. "10+30h": extra healthy training runs
+            rpc, extra = key[:-1].split("+")
+            names[key] = f"TSRF, {rpc} runs/class + {extra} more healthy runs"
         print(row(names.get(key, key), r))
         if "cautious_profile" in r:
             print(row(f"{names.get(key, key)}, cautious profile", r["cautious_profile"]))
         for model, o in r.get("other_models", {}).items():
             # One-stage models measured offline (a bundle holds TSRF): no stage-2 share.
             print(row(f"{model}, {key} runs/class (offline)", o))
+    for key, r in doc["results"].items():
+        if "row_split_theta" in r:
+            rs = r["row_split_theta"]
+            print(f"\nTheta calibrated on rows of the training runs instead ({key} runs/class, "
+                  f"theta {rs['theta']:.3f}): stage-2 share on the new walks "
+                  f"{_pct(rs['stage2_share_new_walks'])}.")
     m = doc["machine"]
     print(f"\n{doc['date_utc'][:10]}, {m.get('cpu', m.get('processor', '?'))}, "
           f"{m.get('cpus', m.get('cpu_count', '?'))} CPUs; seeds {doc['seeds']}; unseen modes "
