@@ -154,14 +154,18 @@ def evaluate(scorer: Scorer | Path, streams: dict[str, list[dict[str, Any]]],
     params = TrackerParams.from_dict(pd)
     out: dict[str, Any] = {"params": params.to_dict(), "model": sc.name}
     escalated = rows = 0
+    esc_by: dict[str, list[int]] = {"fault": [0, 0], "healthy": [0, 0], "unseen": [0, 0]}
 
-    def run(stream: dict[str, Any]) -> tuple[Any, Any, np.ndarray]:
+    def run(stream: dict[str, Any], kind: str) -> tuple[Any, Any, np.ndarray]:
         p1 = sc.p1(stream["x"])
         changes, tracker = replay(stream["t"], p1, sc.classes, params, dm, stream["x"])
         nonlocal escalated, rows
         if sc.theta is not None:
-            escalated += int(np.sum(p1.max(axis=1) <= sc.theta))
+            low = int(np.sum(p1.max(axis=1) <= sc.theta))
+            escalated += low
+            esc_by[kind][0] += low
         rows += int(p1.shape[0])
+        esc_by[kind][1] += int(p1.shape[0])
         return changes, tracker, p1
 
     # -- faulty episodes
@@ -172,7 +176,7 @@ def evaluate(scorer: Scorer | Path, streams: dict[str, list[dict[str, Any]]],
     joint_lat: dict[int, list[float]] = {}
     correct = total = 0
     for st in streams["fault"]:
-        changes, _, p1 = run(st)
+        changes, _, p1 = run(st, "fault")
         d = first_declaration(changes)
         c = _classify(d, st)
         outcomes[c] = outcomes.get(c, 0) + 1
@@ -212,7 +216,7 @@ def evaluate(scorer: Scorer | Path, streams: dict[str, list[dict[str, Any]]],
     hours = 0.0
     h_correct = h_total = 0
     for st in streams["healthy"]:
-        changes, _, _ = run(st)
+        changes, _, _ = run(st, "healthy")
         hours += (st["t"][-1] - st["t"][0]) / 3600.0 if st["t"].size else 0.0
         false_decl += sum(c.state in (FAULT, UNKNOWN_FAULT) for c in changes)
         suspect_eps += sum(c.state == SUSPECT for c in changes)
@@ -228,6 +232,9 @@ def evaluate(scorer: Scorer | Path, streams: dict[str, list[dict[str, Any]]],
     }
     out["per_decision"] = {
         "stage2_share_new_walks": None if sc.theta is None else escalated / max(rows, 1),
+        # The share depends on the mix: healthy walking is mostly confident, faults are not.
+        "stage2_share_by_walks": None if sc.theta is None else {
+            k: v[0] / max(v[1], 1) for k, v in esc_by.items()},
         "beta": sc.beta,
         "accuracy_all_streams": (correct + h_correct) / max(total + h_total, 1),
         "accuracy_fault_walks": correct / max(total, 1),
@@ -237,7 +244,7 @@ def evaluate(scorer: Scorer | Path, streams: dict[str, list[dict[str, Any]]],
     u: dict[str, int] = {}
     by_mode: dict[str, dict[str, int]] = {}
     for st in streams["unseen"]:
-        changes, _, _ = run(st)
+        changes, _, _ = run(st, "unseen")
         c = _classify(first_declaration(changes), st)
         u[c] = u.get(c, 0) + 1
         by_mode.setdefault(st["mode"], {}).setdefault(c, 0)

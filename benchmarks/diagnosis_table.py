@@ -29,8 +29,16 @@ def row(name: str, r: dict[str, Any]) -> str:
         f"{h['false_declarations']} in {h['robot_hours']:.1f} h | "
         f"{h['suspect_episodes_per_hour']:.2f} | {_pct(d['accuracy_fault_walks'])} | "
         f"{_pct(u['unknown_or_right_leg_share'])} / {_pct(u['confident_wrong_joint_share'])} | "
-        f"{_pct(d.get('stage2_share_new_walks'))} |"
+        f"{_share(d)} |"
     )
+
+
+def _share(d: dict[str, Any]) -> str:
+    by = d.get("stage2_share_by_walks")
+    if not by:
+        return _pct(d.get("stage2_share_new_walks"))
+    return (f"{_pct(d['stage2_share_new_walks'])} (faulty {_pct(by['fault'])}, healthy "
+            f"{_pct(by['healthy'])})")
 
 
 def main() -> int:
@@ -39,7 +47,7 @@ def main() -> int:
     doc = json.loads(path.read_text())
     print("| model | episodes right | wrong joint | unknown / never | to declare: median / p90 "
           "| false declarations | suspect episodes per h | per decision (faulty walks) "
-          "| unseen modes: unknown or right leg / wrong joint | stage-2 share |")
+          "| unseen modes: unknown or right leg / wrong joint | stage-2 share (all walks) |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     names = {"10": "TSRF, 10 runs/class", "4": "TSRF, 4 runs/class",
              "default": "default model of `hexfault up`"}

@@ -2,7 +2,7 @@
 
 With no ``--model``, ``hexfault up`` needs a bundle that matches the simulator it starts. This
 module simulates a small ``realistic`` data set with the MuJoCo hexapod (19 classes, locked
-faults with mid-walk onset), trains TSRF on the ``extended`` features and saves the bundle
+faults with mid-walk onset, extra healthy walks), trains TSRF on the ``extended`` features and saves the bundle
 under the cache folder: ``$HEXFAULT_CACHE`` if set, else ``~/.cache/hexfault``. The folder
 name carries a hash of the recipe, the package version and the simulator's
 ``DATA_VERSION``, so a change of any of them trains a fresh model; a file lock keeps two
