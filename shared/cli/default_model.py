@@ -2,13 +2,13 @@
 
 With no ``--model``, ``hexfault up`` needs a bundle that matches the simulator it starts. This
 module simulates a small ``realistic`` data set with the MuJoCo hexapod (19 classes, locked
-faults with mid-walk onset, extra healthy walks), trains TSRF on the ``extended`` features and saves the bundle
-under the cache folder: ``$HEXFAULT_CACHE`` if set, else ``~/.cache/hexfault``. The folder
-name carries a hash of the recipe, the package version and the simulator's
-``DATA_VERSION``, so a change of any of them trains a fresh model; a file lock keeps two
-processes from training the same one at once. A progress bar shows the simulation; the job
-runs once per recipe, later starts load the cached bundle (time of the job measured:
-benchmarks/results/measurements.md#cli-default-model).
+faults with mid-walk onset, extra healthy walks), trains TSRF on the ``extended`` features
+and saves the bundle under the cache folder: ``$HEXFAULT_CACHE`` if set, else
+``~/.cache/hexfault``. The folder name carries a hash of the recipe, the package version and
+the simulator's ``DATA_VERSION``, so a change of any of them trains a fresh model; a file
+lock keeps two processes from training the same one at once. A progress bar shows the
+simulation; the job runs once per recipe, later starts load the cached bundle (time of the
+job measured: benchmarks/results/measurements.md#cli-default-model).
 
 The recipe is deliberately small (the point is a working live demo, not the best accuracy):
 see :data:`RECIPE`. ``hexfault train`` on a bigger ``hexfault simulate`` data set gives a

@@ -219,6 +219,10 @@ def train_bundle(
         raise DataFormatError(f"{ds.source}: --group-validation needs a run column")
     if group_validation is not False and ds.run is not None:
         fit_params["clf__groups"] = ds.run
+        # Held-out runs calibrate theta; the shipped stage 1 then learns from every run (with
+        # 4 runs per class the held-out one cost 2 of 54 right declarations on the tuning
+        # seeds: benchmarks/results/measurements.md#theta-on-held-out-runs).
+        model.set_params(clf__refit_stage1=True)
     try:
         model.fit(x, ds.labels, **fit_params)
     except ValueError as exc:

@@ -151,7 +151,9 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
             no training runs to the validation split; theta stays the one calibrated on the
             held-out split (a forest fitted on more runs is at least as sure on new runs, so
             the stage-2 share stays at or below ``beta``). ``history_`` and
-            ``stage2_share_val_`` describe the stage 1 that was validated.
+            ``stage2_share_val_`` describe the stage 1 that was validated. Only when the
+            split held out whole groups: after a row split the validation rows' time
+            neighbours are in training anyway, and a refit would make theta stale for nothing.
 
     Attributes:
         classes_: sorted class labels.
@@ -311,7 +313,7 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
             sample_idx = self._resample(eps, y_tr, round_rng)
         assert best is not None
         self.stage2_ = best
-        if self.refit_stage1:
+        if self.refit_stage1 and self.validation_split_ == "whole groups":
             self.stage1_ = self._forest(int(seeds[1])).fit(X, y)
         return self
 

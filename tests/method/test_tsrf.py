@@ -194,8 +194,10 @@ def test_bundle_round_trip_gives_identical_predictions_and_tamper_is_refused(
     assert bundle.feature_set == "paper" and bundle.classes.tolist() == list(range(-1, 18))
     assert bundle.sample_interval_s == 0.05
     assert bundle.manifest["train_data_sha256"] == ds.sha256
-    # Refit the same model in memory: same seed and data -> the same forests.
-    pipe = make_model("TSRF", random_state=1, n_estimators=12).fit(ds.paper, ds.labels)
+    # Refit the same model in memory: same seed and data -> the same forests (train_bundle
+    # validates on whole runs and refits stage 1 on all of them).
+    pipe = make_model("TSRF", random_state=1, n_estimators=12, refit_stage1=True).fit(
+        ds.paper, ds.labels, clf__groups=ds.run)
     x = feature_matrix(generate(1, 3.0, 0.05, seed=99), "paper")
     assert bundle.theta == pipe.steps[-1][1].theta_
     for got, want in zip(bundle.predict(x), predict_gated(pipe, x), strict=True):
@@ -254,3 +256,19 @@ def test_fit_with_groups_uses_them_and_keeps_the_contract(data) -> None:
     assert plain.fit(ds.paper, ds.labels).steps[-1][1].validation_split_ == "stratified rows"
     with pytest.raises(ValueError):
         make_model("TSRF", n_estimators=2).fit(ds.paper, ds.labels, clf__groups=ds.run[:5])
+
+
+def test_refit_stage1_fits_stage1_on_every_row_and_keeps_theta() -> None:
+    # The validation runs calibrate theta and pick stage 2's round; with refit_stage1 the
+    # stage-1 forest that ships is then fitted on all rows (a bootstrap of n rows has total
+    # weight n at every tree's root), theta and stage 2 unchanged.
+    ds = generate(runs_per_class=3, duration_s=2.0, sample_interval_s=0.05, seed=12)
+    fits = {}
+    for refit in (False, True):
+        pipe = make_model("TSRF", random_state=0, n_estimators=4, max_rounds=1,
+                          refit_stage1=refit)
+        fits[refit] = pipe.fit(ds.paper, ds.labels, clf__groups=ds.run).steps[-1][1]
+    root = {k: c.stage1_.estimators_[0].tree_.weighted_n_node_samples[0] for k, c in fits.items()}
+    assert root[True] == len(ds) > root[False]
+    assert fits[True].theta_ == fits[False].theta_
+    assert fits[True].best_round_ == fits[False].best_round_
