@@ -314,6 +314,8 @@ def main() -> int:
     ap.add_argument("--models", default="TSRF,SGRF,LR",
                     help="stage-1 models compared at the state level (TSRF always, through "
                          "its bundle; the others as scikit-learn pipelines on the same rows)")
+    ap.add_argument("--compare-at", type=int, nargs="+", default=[10],
+                    help="runs-per-class sets on which the other --models are measured")
     ap.add_argument("--extra-healthy", type=int, default=30,
                     help="also train TSRF on the largest runs-per-class set plus this many "
                          "more healthy runs of 60 s (0: skip)")
@@ -327,6 +329,7 @@ def main() -> int:
         args.fault_runs, args.healthy_runs, args.unseen_runs = 1, 10, 1
         args.runs_per_class = [4]
         args.extra_healthy = min(args.extra_healthy, 2)
+        args.compare_at = [4]
 
     from hexfault.cli.method import train_bundle
     from hexfault.method.baselines import MODEL_NAMES, make_model
@@ -385,7 +388,7 @@ def main() -> int:
               flush=True)
         if cost is None:
             cost = tracker_cost(path)
-        if others:
+        if others and rpc in args.compare_at:
             x = feature_matrix(ds, "extended")
             dm = bundle_scorer(path).dm  # the same training rows' healthy reference / novelty
             r["other_models"] = {}
