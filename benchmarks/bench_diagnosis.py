@@ -154,6 +154,8 @@ def evaluate(scorer: Scorer | Path, streams: dict[str, list[dict[str, Any]]],
     params = TrackerParams.from_dict(pd)
     out: dict[str, Any] = {"params": params.to_dict(), "model": sc.name}
     escalated = rows = 0
+    # Per kind of walk, [escalated, decisions]; the shares are taken after the healthy walks,
+    # like the overall share (the unseen-mode walks are not in either).
     esc_by: dict[str, list[int]] = {"fault": [0, 0], "healthy": [0, 0], "unseen": [0, 0]}
 
     def run(stream: dict[str, Any], kind: str) -> tuple[Any, Any, np.ndarray]:
@@ -234,7 +236,7 @@ def evaluate(scorer: Scorer | Path, streams: dict[str, list[dict[str, Any]]],
         "stage2_share_new_walks": None if sc.theta is None else escalated / max(rows, 1),
         # The share depends on the mix: healthy walking is mostly confident, faults are not.
         "stage2_share_by_walks": None if sc.theta is None else {
-            k: v[0] / max(v[1], 1) for k, v in esc_by.items()},
+            k: esc_by[k][0] / max(esc_by[k][1], 1) for k in ("fault", "healthy")},
         "beta": sc.beta,
         "accuracy_all_streams": (correct + h_correct) / max(total + h_total, 1),
         "accuracy_fault_walks": correct / max(total, 1),
