@@ -42,6 +42,24 @@ MODES: tuple[str, ...] = ("client", "peer", "router")
 
 _zenoh_log_initialised = False
 
+#: Every hexfault router overwrites the congestion control of the publications it forwards
+#: to DROP (Zenoh's ``qos/network`` overwrite, egress flow: applied per destination link,
+#: after routing). Congestion control is a property of the message, not of the destination:
+#: a BLOCK put that meets one consumer's full queue makes the router wait
+#: (``transport/link/tx/queue/congestion_control/block/wait_before_close``, 5 s) on the
+#: receive task of the publisher's link, so one subscriber that stops reading froze every
+#: robot's decisions for 10 s (benchmarks/bench_isolation.py). With DROP on egress the
+#: router waits at most ``drop/wait_before_drop`` (1 ms) for that one consumer, then drops
+#: for it alone (and at once while its queue stays full). Publishers keep BLOCK on their own
+#: hop to the router, so nothing is dropped before routing. What a stalled consumer misses is
+#: counted by sequence gaps (stage 1 ``missed_features``, the recorder) or recovered from
+#: stage 1's decision cache (:mod:`hexfault.runtime.recovery`). Queries and replies keep
+#: their own congestion control (Zenoh cannot overwrite replies).
+ROUTER_EGRESS_QOS: tuple[dict[str, object], ...] = (
+    {"id": "hexfault-egress-drop", "messages": ["put", "delete"], "flows": ["egress"],
+     "overwrite": {"congestion_control": "drop"}},
+)
+
 
 def add_zenoh_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Add ``--connect``, ``--listen``, ``--mode``, ``--zenoh-config`` to ``parser``."""
@@ -159,6 +177,9 @@ def make_config(
         default = DEFAULT_ROUTER_LISTEN if effective == "router" else DEFAULT_PEER_LISTEN
         _insert(config, "listen/endpoints", [default])
 
+    if effective == "router":
+        apply_router_defaults(config)
+
     if connect_timeout_s is not None:
         if connect_timeout_s < 0:
             raise ConfigError("--connect-timeout must be >= 0")
@@ -167,6 +188,33 @@ def make_config(
         tls.apply(config, effective)
     check_secure(config, file)
     return config
+
+
+#: The largest message a hexfault router accepts from any link, bytes (Zenoh's
+#: ``transport/link/rx/max_message_size``, default 1 GiB): a message bigger than one batch
+#: (64 KiB) arrives in fragments, and one whose fragments add up to more than this is
+#: dropped by the router before routing, so it reaches no subscriber and the router never
+#: buffers more than this for it. 256 KiB is four times the largest payload any hexfault key
+#: accepts (:mod:`hexfault.runtime.limits`, 64 KiB); messages up to a batch are not
+#: fragmented and are checked by the receivers' own limits instead.
+ROUTER_MAX_MESSAGE_BYTES = 262144
+
+
+def router_defaults() -> dict[str, object]:
+    """hexfault's router settings (Zenoh config key -> value): :data:`ROUTER_EGRESS_QOS` and
+    :data:`ROUTER_MAX_MESSAGE_BYTES`."""
+    return {"qos/network": [dict(r) for r in ROUTER_EGRESS_QOS],
+            "transport/link/rx/max_message_size": ROUTER_MAX_MESSAGE_BYTES,
+            "transport/shared_memory/enabled": False}
+
+
+def apply_router_defaults(config: zenoh.Config) -> None:
+    """Put :func:`router_defaults` into a router's config, each unless the file sets it
+    (to anything but Zenoh's own default)."""
+    zenoh_default = zenoh.Config()
+    for key, value in router_defaults().items():
+        if get_setting(config, key) == get_setting(zenoh_default, key):
+            _insert(config, key, value)
 
 
 def is_secure(config: zenoh.Config) -> bool:
