@@ -53,50 +53,10 @@ PYTHON = sys.executable
 RESULTS = REPO / "benchmarks" / "results" / "isolation.json"
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 
-# A consumer that subscribes and reads (counts) until it is stopped by a signal; SIGSTOP makes
-# it a subscriber that stops reading.
-STALLED = """
-import json, sys, time, zenoh
-from hexfault.runtime import zconf
-n = [0]
-tls = json.loads(sys.argv[3])
-tls = zconf.TlsFiles(*tls) if tls else None
-with zconf.open_session(zconf.make_config(connect=[sys.argv[1]], tls=tls)) as s:
-    sub = s.declare_subscriber(sys.argv[2], lambda _s: n.__setitem__(0, n[0] + 1))
-    try:
-        while True:
-            time.sleep(0.2)
-    except KeyboardInterrupt:
-        pass
-    sub.undeclare()
-print(n[0], flush=True)
-"""
-
-
-# Background traffic on a key only the stalled consumer (hexfault/**) wants, with congestion
-# control DROP: it fills the stalled consumer's socket buffers and router queue sooner (a
-# fleet of many robots does the same), and never blocks anything itself.
-LOAD = """
-import json, sys, time, zenoh
-from hexfault.runtime import zconf
-ep, kbps, tls = sys.argv[1], float(sys.argv[2]), json.loads(sys.argv[3])
-tls = zconf.TlsFiles(*tls) if tls else None
-blob = bytes(1024)
-with zconf.open_session(zconf.make_config(connect=[ep], tls=tls)) as s:
-    pub = s.declare_publisher("hexfault/load/blob",
-                              congestion_control=zenoh.CongestionControl.DROP)
-    t0, n = time.monotonic(), 0
-    try:
-        while True:
-            n += 1
-            pub.put(blob)
-            delay = t0 + n / kbps - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-    except KeyboardInterrupt:
-        pass
-    pub.undeclare()
-"""
+# The stalled consumer and the background load: the same programs as the isolation test.
+sys.path.insert(0, str(REPO / "tests"))
+from support import LOAD_PUBLISHER as LOAD  # noqa: E402
+from support import STALLED_CONSUMER as STALLED  # noqa: E402
 
 
 def _free_port() -> int:

@@ -120,3 +120,53 @@ CACHED_DECISION_PUBLISHER = textwrap.dedent("""
         pub.undeclare()
     print(n)
 """)
+
+
+# A consumer for ``python -c``: argv[1] endpoint, argv[2] key expression, argv[3] JSON
+# ``[ca, cert, key]`` or null. It subscribes and counts until SIGINT, then prints the count;
+# SIGSTOP makes it a subscriber that stops reading. Used by tests/e2e/test_isolation.py and
+# benchmarks/bench_isolation.py.
+STALLED_CONSUMER = textwrap.dedent("""
+    import json, sys, time
+    from hexfault.runtime import zconf
+    n = [0]
+    tls = json.loads(sys.argv[3])
+    tls = zconf.TlsFiles(*tls) if tls else None
+    with zconf.open_session(zconf.make_config(connect=[sys.argv[1]], tls=tls)) as s:
+        sub = s.declare_subscriber(sys.argv[2], lambda _s: n.__setitem__(0, n[0] + 1))
+        try:
+            while True:
+                time.sleep(0.2)
+        except KeyboardInterrupt:
+            pass
+        sub.undeclare()
+    print(n[0], flush=True)
+""")
+
+# Background traffic for ``python -c``: argv[1] endpoint, argv[2] KiB/s, argv[3] JSON TLS
+# files or null, argv[4] blob size in KiB. Puts blobs on ``hexfault/load/blob`` (a key only a
+# ``hexfault/**`` consumer wants) with congestion control DROP until SIGINT: it fills a
+# stalled consumer's socket buffers and router queue within a second or so (as a large fleet
+# would) and never blocks anything itself.
+LOAD_PUBLISHER = textwrap.dedent("""
+    import json, sys, time, zenoh
+    from hexfault.runtime import zconf
+    ep, kbps, tls = sys.argv[1], float(sys.argv[2]), json.loads(sys.argv[3])
+    size_kib = int(sys.argv[4]) if len(sys.argv) > 4 else 1
+    tls = zconf.TlsFiles(*tls) if tls else None
+    blob = bytes(1024 * size_kib)
+    with zconf.open_session(zconf.make_config(connect=[ep], tls=tls)) as s:
+        pub = s.declare_publisher("hexfault/load/blob",
+                                  congestion_control=zenoh.CongestionControl.DROP)
+        t0, n = time.monotonic(), 0
+        try:
+            while True:
+                n += 1
+                pub.put(blob)
+                delay = t0 + n * size_kib / kbps - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+        except KeyboardInterrupt:
+            pass
+        pub.undeclare()
+""")

@@ -143,6 +143,8 @@ class Gate:
         self._warn = _RateLimitedLog()
         # Serving several robots, count per robot too ("received:r1", "published:r1").
         self.per_robot = len(robots) != 1
+        self._gaps = recovery.StreamGaps()
+        runtime.set("missed_features", 0)
 
     # -- input ---------------------------------------------------------------------------
     def on_features(self, key: str, payload: object) -> None:
@@ -162,6 +164,11 @@ class Gate:
             return
         if self.per_robot:
             rt.incr(f"{PER_ROBOT_RECEIVED}{feats.robot}")
+        missing = self._gaps.observe(feats.robot, feats.t)
+        if missing:
+            # Vectors the featurizer's regular stream lacks here: dropped on the way (the
+            # router drops for a consumer that stopped reading) or never made.
+            rt.incr("missed_features", missing)
         m = self.model
         if feats.feature_set != m.feature_set or len(feats.values) != m.n_features:
             rt.incr("dropped_mismatch")

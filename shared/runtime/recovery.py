@@ -21,6 +21,8 @@ chunk that ``**`` does not match); the secure profile's access control names tho
 
 from __future__ import annotations
 
+import collections
+import statistics
 from collections.abc import Callable
 
 import zenoh
@@ -62,3 +64,45 @@ def recovering_subscriber(session: zenoh.Session, key: str,
     )
     listener = sub.sample_miss_listener(lambda miss: on_miss(int(miss.nb)))
     return sub, listener
+
+
+#: Inter-sample intervals :class:`StreamGaps` keeps per stream to estimate the period.
+GAP_WINDOW = 32
+
+
+class StreamGaps:
+    """Counts samples missing from regular streams (one per robot), by the samples' own time.
+
+    A hexfault router drops, for one consumer alone, what that consumer's queue cannot take
+    (:data:`hexfault.runtime.zconf.ROUTER_EGRESS_QOS`); the consumer sees that as a hole in
+    a stream that is otherwise regular (feature vectors every 1/``--features-rate`` s of
+    sample time). :meth:`observe` returns how many samples the hole held: the time since the
+    previous sample divided by the stream's period (the median of the last
+    :data:`GAP_WINDOW` intervals), rounded, minus one. A time that does not advance (a
+    restarted source, a replay) starts the stream again and counts nothing. A hole also
+    counts what was never made (a telemetry outage at the featurizer): the counter says
+    "missing", the featurizer's own counters say why.
+    """
+
+    def __init__(self) -> None:
+        self._last: dict[str, float] = {}
+        self._dts: dict[str, collections.deque[float]] = {}
+
+    def observe(self, stream: str, t: float) -> int:
+        """Record sample time ``t`` (s) of ``stream``; the number of samples missing before it."""
+        last = self._last.get(stream)
+        self._last[stream] = t
+        if last is None:
+            return 0
+        dt = t - last
+        if not dt > 0:  # also NaN
+            self._dts.pop(stream, None)
+            return 0
+        dts = self._dts.setdefault(stream, collections.deque(maxlen=GAP_WINDOW))
+        missing = 0
+        if len(dts) >= 4:
+            period = statistics.median(dts)
+            missing = max(0, round(dt / period) - 1)
+        if missing == 0:
+            dts.append(dt)  # a hole is not a period
+        return missing
