@@ -12,8 +12,12 @@ no reply at all and is counted as ``ignored_queries`` only, so tools exploring t
 neither see error replies from stage 2 nor move its error counters. Every escalation gets
 exactly one reply: a :class:`~hexfault.runtime.messages.Stage2Reply`, or an error reply (text)
 for a bad payload, a model mismatch or a failed prediction; those are counted
-(``dropped_bad_input``, ``model_mismatch``, ``replied_error``). The forest is warmed up before
-the queryable and token are declared, so the first real query is not slowed by compilation.
+(``dropped_bad_input``, ``model_mismatch``, ``replied_error``). A payload over the
+escalation limit of :mod:`hexfault.runtime.limits` (64 KiB) is refused before it is decoded
+(``dropped_oversize``), and one whose feature or probability count is not the model's
+(``dropped_bad_shape``) before the forest sees it; both are also ``dropped_bad_input``. The
+forest is warmed up before the queryable and token are declared, so the first real query is
+not slowed by compilation.
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ import zenoh
 
 from hexfault.errors import PayloadError
 from hexfault.inference.bundle import Stage2Model, load_stage2
-from hexfault.runtime import keys, zconf
+from hexfault.runtime import keys, limits, zconf
 from hexfault.runtime.messages import Escalation, Stage2Reply
 from hexfault.runtime.service import BLOCK, ServiceRuntime, direct, freeze_startup_objects
 from hexfault.stage2.config import Stage2Config
@@ -60,6 +64,12 @@ class Stage2Worker:
         try:
             if payload is None:
                 raise PayloadError("escalation query carries no payload")
+            size = len(payload)  # type: ignore[arg-type]
+            if limits.too_big(key, size):
+                # Refused before decoding: a flood of big queries costs a counter, not memory.
+                rt.incr("dropped_oversize")
+                raise PayloadError(f"{size} bytes, over the {limits.max_payload_bytes(key)}"
+                                   "-byte limit")
             esc = Escalation.from_bytes(payload)
             parsed = keys.parse_robot_key(key)
             if parsed is None or parsed != (esc.robot, keys.ESCALATION):
@@ -73,6 +83,14 @@ class Stage2Worker:
                         esc.seq, esc.model, self.model.model_id)
             return (f"model mismatch: escalation for {esc.model}, worker {self.worker} has "
                     f"{self.model.model_id}").encode(), False
+        m = self.model
+        if len(esc.xs) != m.n_features or len(esc.p1) != m.n_classes:
+            rt.incr("dropped_bad_shape")
+            rt.bad_input(key, f"escalation {esc.robot}/{esc.seq} has {len(esc.xs)} features and "
+                         f"{len(esc.p1)} probabilities, model {m.model_id} wants "
+                         f"{m.n_features} and {m.n_classes}")
+            return (f"bad escalation: {len(esc.xs)} features and {len(esc.p1)} probabilities, "
+                    f"want {m.n_features} and {m.n_classes}").encode(), False
         try:
             label, conf = self.model.decide_one(
                 np.asarray(esc.xs, dtype=np.float64), np.asarray(esc.p1, dtype=np.float64)

@@ -21,6 +21,7 @@ import pytest
 import zenoh
 from support import PYTHON, Router, start_router, stop_process
 
+from hexfault.inference.bundle import load_stage2
 from hexfault.runtime import keys, zconf
 from hexfault.runtime.messages import Decision, Escalation, Features, Health, Telemetry
 
@@ -256,8 +257,17 @@ def test_garbage_on_every_input_key(small_model, router_proc, tmp_path):
                         gait_phase=float("nan"), t_ingest_ns=0)
         session.put(keys.telemetry("r1"), tel.to_bytes())
         errors = []
+        # The real model's id, so only the size or the shape is wrong: an escalation of 180
+        # KB (under the router's 256 KiB, over the 64 KiB escalation limit) and one with two
+        # features.
+        model_id = load_stage2(model).model_id
+        oversize = Escalation(robot="r1", t=0.0, seq=0, model=model_id, xs=[0.5] * 20_000,
+                              p1=[1.0], t_ingest_ns=0).to_bytes()
+        assert 65536 < len(oversize) < 262144
+        bad_shape = Escalation(robot="r1", t=0.0, seq=0, model=model_id, xs=[0.0, 1.0],
+                               p1=[1.0], t_ingest_ns=0).to_bytes()
         for g in [*garbage, Escalation(robot="r1", t=0.0, seq=0, model="nope", xs=[0.0],
-                                       p1=[1.0], t_ingest_ns=0).to_bytes()]:
+                                       p1=[1.0], t_ingest_ns=0).to_bytes(), oversize, bad_shape]:
             for reply in session.get(keys.escalation("r1"), payload=g, timeout=2.0,
                                      target=zenoh.QueryTarget.BEST_MATCHING):
                 errors.append(reply.err is not None)
@@ -284,12 +294,13 @@ def test_garbage_on_every_input_key(small_model, router_proc, tmp_path):
         codes = {n: stop_process(p) for n, p in procs.items()}
     assert all(alive.values()), alive
     assert codes == {"featurizer": 0, "stage1": 0, "stage2": 0}
-    assert errors == [True] * (len(garbage) + 1), "every bad escalation gets an error reply"
+    assert errors == [True] * (len(garbage) + 3), "every bad escalation gets an error reply"
     assert cf["dropped_bad_input"] == len(garbage) + 1
     assert c1["dropped_bad_input"] == len(garbage) + 1  # + the robot/key disagreement
     assert c1["dropped_mismatch"] == 2
-    assert c2["dropped_bad_input"] == len(garbage) and c2["model_mismatch"] == 1
-    assert c2["replied_error"] == len(garbage) + 1
+    assert c2["dropped_bad_input"] == len(garbage) + 2 and c2["model_mismatch"] == 1
+    assert c2["dropped_oversize"] == 1 and c2["dropped_bad_shape"] == 1
+    assert c2["replied_error"] == len(garbage) + 3
     assert foreign == [] or not any(foreign), "stage 2 answered a query that is no escalation"
     assert c2["ignored_queries"] == 3
     assert sorted(d.seq for d in col.decisions) == list(range(100, 110))
