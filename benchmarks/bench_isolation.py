@@ -168,9 +168,10 @@ def _wait_file(path: Path, timeout: float) -> None:
     time.sleep(0.5)
 
 
-def _burst(session: zenoh.Session, mb: int, key_fn: Callable[[int], str]) -> None:
-    blob = os.urandom(1 << 20)
-    for n in range(mb):
+def _burst(session: zenoh.Session, mb: int, blob_kib: int, key_fn: Callable[[int], str]
+           ) -> None:
+    blob = os.urandom(blob_kib * 1024)
+    for n in range(max(1, mb * 1024 // blob_kib)):
         session.put(key_fn(n), blob, congestion_control=zenoh.CongestionControl.BLOCK)
 
 
@@ -239,26 +240,29 @@ def run(args: argparse.Namespace) -> dict:
             result["stalled_consumer_still_linked"] = stalled.returncode == 0
             if args.burst_rounds:
                 result["memory"] = _memory(s, pids, rss0, args)
-            time.sleep(1.5)  # one more health period
+            if load is not None:
+                load.send_signal(signal.SIGINT)
+                load.wait(10)
+            # Stop the pipeline while the probe listens: the services' last health (state
+            # "stopped") holds their final counters, so published and received match in time.
+            up.send_signal(signal.SIGINT)
+            up.wait(90)
             with probe.lock:
                 health = dict(probe.health)
             probe.close()
         result["counters"] = _counters(health, robots)
     finally:
-        if load is not None:
-            load.send_signal(signal.SIGINT)
-            try:
-                load.wait(10)
-            except subprocess.TimeoutExpired:
-                load.kill()
+        if load is not None and load.poll() is None:
+            load.kill()
         if stalled is not None and stalled.poll() is None:
             stalled.send_signal(signal.SIGCONT)
             stalled.kill()
-        up.send_signal(signal.SIGINT)
-        try:
-            up.wait(60)
-        except subprocess.TimeoutExpired:
-            os.killpg(up.pid, signal.SIGKILL)
+        if up.poll() is None:
+            up.send_signal(signal.SIGINT)
+            try:
+                up.wait(60)
+            except subprocess.TimeoutExpired:
+                os.killpg(up.pid, signal.SIGKILL)
     result["up_exit"] = up.returncode
     return result
 
@@ -271,7 +275,8 @@ def _counters(health: dict[str, dict[str, int]], robots: list[str]) -> dict:
         out[r] = {"features_published": f.get("published"), "stage1_received": s1.get("received"),
                   "decisions_published": s1.get("published"),
                   "featurizer": {k: v for k, v in f.items() if k.startswith("dropped")},
-                  "stage1": {k: v for k, v in s1.items() if k.startswith("dropped")}}
+                  "stage1": {k: v for k, v in s1.items()
+                             if k.startswith("dropped") or k == "missed_features"}}
         if f.get("published") is not None and s1.get("received") is not None:
             out[r]["features_lost"] = f["published"] - s1["received"]
     rec = next((v for k, v in health.items() if k.startswith("recorder/")), {})
@@ -287,16 +292,76 @@ def _memory(session: zenoh.Session, pids: dict[str, int], rss0: dict,
     watch = {r: p for r, p in pids.items() if r in ("router", "recorder", "stage1-r1")}
     rounds = []
     for i in range(args.burst_rounds):
-        _burst(session, args.burst_mb, lambda n, i=i: f"junk/{i}/{n}")
-        _burst(session, args.burst_mb // 2, lambda n: keys.features("r1"))
-        _burst(session, args.burst_mb // 2, lambda n: keys.telemetry("r2"))
+        _burst(session, args.burst_mb, args.blob_kib, lambda n, i=i: f"junk/{i}/{n}")
+        _burst(session, args.burst_mb // 2, args.blob_kib, lambda n: keys.features("r1"))
+        _burst(session, args.burst_mb // 2, args.blob_kib, lambda n: keys.telemetry("r2"))
         time.sleep(1.0)
         rounds.append({r: _rss_mib(p) for r, p in watch.items()})
     time.sleep(args.settle)
     after = {r: _rss_mib(p) for r, p in watch.items()}
-    return {"burst_mb_per_round": 2 * args.burst_mb, "rounds": args.burst_rounds,
+    return {"burst_mb_per_round": 2 * args.burst_mb, "blob_kib": args.blob_kib,
+            "rounds": args.burst_rounds,
             "rss_mib_before": {r: rss0.get(r) for r in watch}, "rss_mib_after_each_round": rounds,
             "rss_mib_after_settle": after, "settle_s": args.settle}
+
+
+# A router as hexfault ran it before this benchmark's fixes, and as a bare zenohd does: Zenoh's
+# defaults (shared memory on, 1 GiB messages, no egress rule), multicast scouting off.
+BARE_ROUTER = """
+import sys, time, zenoh
+c = zenoh.Config()
+c.insert_json5("mode", '"router"')
+c.insert_json5("listen/endpoints", '["' + sys.argv[1] + '"]')
+c.insert_json5("scouting/multicast/enabled", "false")
+s = zenoh.open(c)
+try:
+    while True:
+        time.sleep(1)
+except KeyboardInterrupt:
+    pass
+s.close()
+"""
+
+
+def router_memory(args: argparse.Namespace) -> dict:
+    """RSS of a router alone (no pipeline) under garbage rounds: bare Zenoh vs ``hexfault
+    router``; a subscriber of everything (``**``, like a recorder) in this process."""
+    out: dict = {}
+    for variant in ("zenoh-defaults", "hexfault-router"):
+        port = _free_port()
+        ep = f"tcp/127.0.0.1:{port}"
+        argv = ([PYTHON, "-c", BARE_ROUTER, ep] if variant == "zenoh-defaults" else
+                [PYTHON, "-m", "hexfault.router", "--listen", ep, "--log-level", "ERROR"])
+        proc = subprocess.Popen(argv, env=ENV)
+        got = [0, 0]
+        try:
+            cfg = zconf.make_config(connect=[ep], connect_timeout_s=20)
+            with zconf.open_session(cfg) as sub_s, zconf.open_session(cfg) as pub_s:
+                def on(s: zenoh.Sample, got: list[int] = got) -> None:
+                    got[0] += 1
+                    got[1] = max(got[1], len(s.payload))
+                sub = sub_s.declare_subscriber("**", on)
+                time.sleep(1.0)
+                rss = [_rss_mib(proc.pid)]
+                for i in range(args.burst_rounds):
+                    _burst(pub_s, args.burst_mb, args.blob_kib, lambda n, i=i: f"junk/{i}/{n}")
+                    _burst(pub_s, args.burst_mb, args.blob_kib, lambda n: keys.features("r1"))
+                    time.sleep(1.0)
+                    rss.append(_rss_mib(proc.pid))
+                time.sleep(args.settle)
+                rss.append(_rss_mib(proc.pid))
+                sub.undeclare()
+        finally:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+        out[variant] = {"rss_mib_before": rss[0], "rss_mib_after_each_round": rss[1:-1],
+                        "rss_mib_after_settle": rss[-1], "samples_delivered": got[0],
+                        "largest_delivered_bytes": got[1]}
+    return {"burst_mb_per_round": 2 * args.burst_mb, "blob_kib": args.blob_kib,
+            "rounds": args.burst_rounds, "settle_s": args.settle, **out}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -311,14 +376,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--burst-rounds", type=int, default=4, help="garbage rounds (0: none)")
     p.add_argument("--burst-mb", type=int, default=10, help="MiB per round on junk keys "
                    "(and as much again on our keys)")
+    p.add_argument("--blob-kib", type=int, default=1024,
+                   help="size of each garbage blob, KiB (default 1024: over the router's "
+                   "256 KiB limit; 200 reaches the services)")
     p.add_argument("--settle", type=float, default=10.0, help="wait after the bursts, s")
     p.add_argument("--secure", action="store_true",
                    help="hexfault up --secure (mutual TLS, access control)")
     p.add_argument("--model", default=None, help="model bundle (default: hexfault up's)")
     p.add_argument("--label", default="default", help="name of this entry in the results")
     p.add_argument("--no-write", action="store_true", help="print only")
+    p.add_argument("--router-only", action="store_true",
+                   help="only the router memory comparison (no pipeline, no stall)")
     args = p.parse_args(argv)
-    res = run(args)
+    res = {"router_memory": router_memory(args)} if args.router_only else run(args)
     res["date"] = dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
     res["machine"] = machine_info()
     res["load_average"] = os.getloadavg()
