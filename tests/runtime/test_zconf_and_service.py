@@ -183,3 +183,45 @@ def test_router_health_has_no_counters_that_are_always_zero(router, zsession):
     sub.undeclare()
     assert got and got[-1].state == "ok"
     assert not set(got[-1].counters) & {"received", "published", "dropped_bad_input"}
+
+
+def test_router_defaults_apply_to_routers_only_and_yield_to_the_file(tmp_path):
+    """Routers get the egress DROP rule, the size limit and shared memory off; a file's own
+    value wins; clients get none of it."""
+    from hexfault.runtime import zconf
+
+    r = zconf.make_config(mode="router")
+    assert zconf.get_setting(r, "qos/network")[0]["overwrite"]["congestion_control"] == "drop"
+    assert zconf.get_setting(r, "qos/network")[0]["flows"] == ["egress"]
+    assert (zconf.get_setting(r, "transport/link/rx/max_message_size")
+            == zconf.ROUTER_MAX_MESSAGE_BYTES)
+    assert zconf.get_setting(r, "transport/shared_memory/enabled") is False
+    c = zconf.make_config(mode="client")
+    assert zconf.get_setting(c, "qos/network") == []
+    assert zconf.get_setting(c, "transport/link/rx/max_message_size") == 1 << 30
+    f = tmp_path / "r.json5"
+    f.write_text('{"mode": "router", "transport": {"link": {"rx": {"max_message_size": 100000}}}}')
+    own = zconf.make_config(file=f)
+    assert zconf.get_setting(own, "transport/link/rx/max_message_size") == 100000
+    assert zconf.get_setting(own, "qos/network")  # the rest still applies
+
+
+def test_stream_gaps_count_holes_not_jitter_or_restarts():
+    import random
+
+    from hexfault.runtime.recovery import StreamGaps
+
+    rng = random.Random(3)
+    g = StreamGaps()
+    missing = 0
+    for i in range(200):
+        # Vectors are due every 0.1 s of sample time and come with the first telemetry sample
+        # after that (50 Hz: up to 0.02 s late); the lateness does not add up.
+        t = 0.1 * i + rng.uniform(0.0, 0.02)
+        if 50 <= i < 57 or i == 120:
+            continue  # 8 vectors never arrive
+        missing += g.observe("r1", t)
+    assert missing == 8
+    assert g.observe("r1", 1.0) == 0  # time went back: a restarted source, nothing counted
+    assert g.observe("r1", 1.1) == 0
+    assert g.observe("r2", 5.0) == 0  # another robot is its own stream
