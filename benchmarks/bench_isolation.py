@@ -6,12 +6,14 @@ MAVLink, featurizers, stage 1 per robot, a stage-2 worker, the recorder), plus
 1. **Stalled consumer**: a separate process subscribes to ``--stall-key`` (default
    ``hexfault/**``, what any lab client may do; ``hexfault/*/fault`` is what a read-only
    viewer may subscribe to in the secure profile) through the same router and is SIGSTOPped
-   for ``--stall`` s, then continued. A probe session (this process) receives every
-   decision: per robot, the decision rate (decisions/s) and latency (receive time minus the
-   decision's ``t_ingest_ns``, ms) before, during and after the stall, and the longest gap
-   between two decisions. From the services' health at the end: feature vectors the
-   featurizers published vs. stage 1 received (lost between them), decisions published vs.
-   recorded, and the recorder's ``recovered_decisions`` / ``lost_decisions``.
+   for ``--stall`` s, then continued (``--stall-recorder``: the pipeline's own recorder is
+   the one stopped). A probe session (this process) receives every decision: per robot, the
+   decision rate (decisions/s) and latency (receive time minus the decision's
+   ``t_ingest_ns``, ms) before, during and after the stall, and the longest gap between two
+   decisions. From the services' last health: feature vectors the featurizers published vs.
+   stage 1 received, decisions published, stage 1's ``missed_features``, the recorder's
+   ``recovered_decisions`` / ``lost_decisions`` / ``missed_telemetry`` /
+   ``missed_features``; from the recording, the decisions it holds per robot.
 2. **Garbage bursts** (``--burst-rounds``): each round puts ``--burst-mb`` MB of 1 MiB
    blobs on arbitrary keys (``junk/<n>``) and on our keys (``hexfault/r1/features``,
    ``hexfault/r2/telemetry``); RSS (``VmRSS`` from ``/proc``, MiB) of the router, stage 1 and
@@ -46,7 +48,7 @@ from pathlib import Path
 import zenoh
 
 from hexfault.provenance import machine_info
-from hexfault.runtime import keys, messages, pki, zconf
+from hexfault.runtime import keys, messages, pki, recording, zconf
 
 REPO = Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
@@ -198,7 +200,9 @@ def run(args: argparse.Namespace) -> dict:
         argv += ["--model", args.model]
     up = subprocess.Popen(argv, env=ENV, stdout=subprocess.DEVNULL,
                           stderr=open(work / "up.err", "w"), start_new_session=True)
-    result: dict = {"profile": "secure" if args.secure else "lab", "stall_key": args.stall_key,
+    result: dict = {"profile": "secure" if args.secure else "lab",
+                    "stalled": "recorder" if args.stall_recorder else "consumer",
+                    "stall_key": args.stall_key,
                     "stall_s": args.stall, "load_kib_per_s": args.load_kbps}
     stalled = load = None
     try:
@@ -217,11 +221,13 @@ def run(args: argparse.Namespace) -> dict:
                                          json.dumps(stall_tls)], env=ENV)
             time.sleep(args.before)
             rss0 = {r: _rss_mib(p) for r, p in pids.items()}
+            # The consumer that stops reading: our separate subscriber, or up's own recorder.
+            target = pids["recorder"] if args.stall_recorder else stalled.pid
             t_stop = time.time_ns()
-            stalled.send_signal(signal.SIGSTOP)
+            os.kill(target, signal.SIGSTOP)
             time.sleep(args.stall)
             t_cont = time.time_ns()
-            stalled.send_signal(signal.SIGCONT)
+            os.kill(target, signal.SIGCONT)
             time.sleep(args.after)
             t_end = time.time_ns()
             t_begin = t_stop - int(args.before * 1e9)
@@ -264,6 +270,16 @@ def run(args: argparse.Namespace) -> dict:
             except subprocess.TimeoutExpired:
                 os.killpg(up.pid, signal.SIGKILL)
     result["up_exit"] = up.returncode
+    recorded: dict[str, set[tuple[int, float]]] = {r: set() for r in robots}
+    n_fault = 0
+    for f in sorted((work / "rec").glob("*.mcap")):
+        for _s, ch, m in recording.iter_file(f):
+            if ch.message_encoding == "msgpack" and ch.topic.endswith("/" + keys.FAULT):
+                d = messages.Decision.from_bytes(m.data)
+                recorded.setdefault(d.robot, set()).add((d.seq, d.t))
+                n_fault += 1
+    result["recording"] = {"decisions": {r: len(v) for r, v in recorded.items()},
+                           "decision_messages": n_fault}
     return result
 
 
@@ -282,6 +298,7 @@ def _counters(health: dict[str, dict[str, int]], robots: list[str]) -> dict:
     rec = next((v for k, v in health.items() if k.startswith("recorder/")), {})
     out["recorder"] = {k: v for k, v in rec.items()
                        if k in ("recorded", "recovered_decisions", "lost_decisions",
+                                "missed_telemetry", "missed_features", "router_link_lost",
                                 "duplicate_decisions", "rejected_oversize",
                                 "rejected_unknown_key", "rejected_undecodable")}
     return out
@@ -369,6 +386,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--stall", type=float, default=20.0, help="stall length, s (default 20)")
     p.add_argument("--before", type=float, default=5.0, help="measured before the stall, s")
     p.add_argument("--after", type=float, default=8.0, help="measured after the stall, s")
+    p.add_argument("--stall-recorder", action="store_true",
+                   help="SIGSTOP hexfault up's own recorder instead of a separate consumer")
     p.add_argument("--stall-key", default=keys.ALL,
                    help="what the stalled consumer subscribes to (default hexfault/**)")
     p.add_argument("--load-kbps", type=float, default=0.0,

@@ -143,6 +143,8 @@ def main(config: RecorderConfig) -> int:
                 for reason, n in rec.stats.rejected.items():
                     if reason != "oversize":  # counted in on_sample, before the queue
                         rt.set(f"rejected_{reason}", n)
+                for topic in (keys.TELEMETRY, keys.FEATURES):
+                    rt.set(f"missed_{topic}", rec.stats.missed[topic])
                 rt.set("foxglove_messages", rec.stats.foxglove_messages)
                 rt.set("files", len(rec.stats.files))
         except OSError as exc:

@@ -14,7 +14,7 @@ from typing import IO
 from mcap.writer import CompressionType, Writer
 
 from hexfault.errors import PayloadError
-from hexfault.runtime import foxglove_view, limits, messages, recording
+from hexfault.runtime import foxglove_view, keys, limits, messages, recording, recovery
 from hexfault.runtime.recording import (
     DEFAULT_CHUNK_SIZE,
     JSON_ENCODING,
@@ -53,6 +53,10 @@ class WriterStats:
     files: list[Path] = field(default_factory=list)
     #: Payloads not recorded, by reason (:data:`hexfault.runtime.limits.REJECT_REASONS`).
     rejected: Counter[str] = field(default_factory=Counter)
+    #: Samples missing from each robot's regular telemetry and feature streams, by topic
+    #: (holes in their sample time: :class:`hexfault.runtime.recovery.StreamGaps`). A router
+    #: drops what a recorder that stopped reading cannot take; this says how much.
+    missed: Counter[str] = field(default_factory=Counter)
 
 
 class RecordingWriter:
@@ -88,6 +92,7 @@ class RecordingWriter:
         self.json_topics = frozenset(json_topics or ())
         self.compression = compression
         self.stats = WriterStats()
+        self._gaps = recovery.StreamGaps()
         self._stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
         self._index = 0
         self._file: IO[bytes] | None = None
@@ -198,6 +203,11 @@ class RecordingWriter:
                 if isinstance(value, int) and value > 0:
                     publish_time = value
                     break
+        if isinstance(decoded, (messages.Telemetry, messages.Features)):
+            topic = keys.TELEMETRY if isinstance(decoded, messages.Telemetry) else keys.FEATURES
+            missing = self._gaps.observe(f"{decoded.robot}/{topic}", decoded.t)
+            if missing:
+                self.stats.missed[topic] += missing
         self._add(raw_id, log_time_ns, payload, publish_time)
         self.stats.messages += 1
         if json_id is not None and decoded is not None:
