@@ -44,6 +44,11 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_faults.py
 	$(BIN)/python benchmarks/bench_foxglove.py
 	$(BIN)/python benchmarks/bench_diagnosis.py
+	$(BIN)/python benchmarks/bench_isolation.py --load-kbps 500 --blob-kib 200 --label lab-stall-hexfault-all
+	$(BIN)/python benchmarks/bench_isolation.py --stall-recorder --load-kbps 500 --burst-rounds 0 --label lab-stall-recorder
+	$(BIN)/python benchmarks/bench_isolation.py --secure --stall-key 'hexfault/*/fault' --burst-rounds 0 --label secure-stall-viewer
+	for kib in 200 1024; do $(BIN)/python benchmarks/bench_isolation.py --router-only --blob-kib $$kib --label router-memory-$${kib}KiB-blobs || exit 1; done
+	$(BIN)/python benchmarks/bench_isolation.py --router-only --blob-kib 10240 --burst-mb 20 --label router-memory-10240KiB-blobs
 	$(BIN)/python benchmarks/bench_reorder.py
 
 clean:

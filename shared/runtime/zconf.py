@@ -52,9 +52,10 @@ _zenoh_log_initialised = False
 #: router waits at most ``drop/wait_before_drop`` (1 ms) for that one consumer, then drops
 #: for it alone (and at once while its queue stays full). Publishers keep BLOCK on their own
 #: hop to the router, so nothing is dropped before routing. What a stalled consumer misses is
-#: counted by sequence gaps (stage 1 ``missed_features``, the recorder) or recovered from
-#: stage 1's decision cache (:mod:`hexfault.runtime.recovery`). Queries and replies keep
-#: their own congestion control (Zenoh cannot overwrite replies).
+#: counted as holes in its streams (stage 1 ``missed_features``, the recorder's
+#: ``missed_telemetry``/``missed_features``: :class:`hexfault.runtime.recovery.StreamGaps`)
+#: or recovered from stage 1's decision cache (:mod:`hexfault.runtime.recovery`). Queries
+#: and replies keep their own congestion control (Zenoh cannot overwrite replies).
 ROUTER_EGRESS_QOS: tuple[dict[str, object], ...] = (
     {"id": "hexfault-egress-drop", "messages": ["put", "delete"], "flows": ["egress"],
      "overwrite": {"congestion_control": "drop"}},
@@ -201,8 +202,15 @@ ROUTER_MAX_MESSAGE_BYTES = 262144
 
 
 def router_defaults() -> dict[str, object]:
-    """hexfault's router settings (Zenoh config key -> value): :data:`ROUTER_EGRESS_QOS` and
-    :data:`ROUTER_MAX_MESSAGE_BYTES`."""
+    """hexfault's router settings (Zenoh config key -> value): :data:`ROUTER_EGRESS_QOS`,
+    :data:`ROUTER_MAX_MESSAGE_BYTES` and shared memory off.
+
+    Shared memory (on in Zenoh by default) would let a client on the router's host put any
+    payload of 3 KiB or more into shared memory and send only a reference, which the size
+    limit never sees (observed: the first 1 MB put was dropped, every later one delivered),
+    and it held a router's RSS 45-55 MiB above its level after one burst of garbage
+    (benchmarks/bench_isolation.py --router-only). hexfault's payloads are under 3 KiB.
+    """
     return {"qos/network": [dict(r) for r in ROUTER_EGRESS_QOS],
             "transport/link/rx/max_message_size": ROUTER_MAX_MESSAGE_BYTES,
             "transport/shared_memory/enabled": False}
