@@ -220,7 +220,6 @@ def run(args: argparse.Namespace) -> dict:
                 load = subprocess.Popen([PYTHON, "-c", LOAD, ep, str(args.load_kbps),
                                          json.dumps(stall_tls)], env=ENV)
             time.sleep(args.before)
-            rss0 = {r: _rss_mib(p) for r, p in pids.items()}
             # The consumer that stops reading: our separate subscriber, or up's own recorder.
             target = pids["recorder"] if args.stall_recorder else stalled.pid
             t_stop = time.time_ns()
@@ -244,11 +243,13 @@ def run(args: argparse.Namespace) -> dict:
             except (subprocess.TimeoutExpired, ValueError, IndexError):
                 result["stalled_consumer_samples_read"] = None
             result["stalled_consumer_still_linked"] = stalled.returncode == 0
-            if args.burst_rounds:
-                result["memory"] = _memory(s, pids, rss0, args)
-            if load is not None:
+            if load is not None:  # the memory rounds measure the garbage alone
                 load.send_signal(signal.SIGINT)
                 load.wait(10)
+            if args.burst_rounds:
+                time.sleep(2.0)
+                rss0 = {r: _rss_mib(p) for r, p in pids.items()}
+                result["memory"] = _memory(s, pids, rss0, args)
             # Stop the pipeline while the probe listens: the services' last health (state
             # "stopped") holds their final counters, so published and received match in time.
             up.send_signal(signal.SIGINT)
