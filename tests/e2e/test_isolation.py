@@ -61,6 +61,8 @@ def test_stalled_consumer_is_isolated_and_oversize_is_refused(tmp_path: Path) ->
     stack = []
     arrivals: dict[str, list[float]] = {name: [] for name in routers}
     sizes: list[int] = []
+    loads: dict[str, int] = {name: 0 for name in routers}
+    probes: dict[str, zenoh.Publisher] = {}
     lock = threading.Lock()
     try:
         sessions = {}
@@ -79,12 +81,24 @@ def test_stalled_consumer_is_isolated_and_oversize_is_refused(tmp_path: Path) ->
                     if name == "shipped":
                         sizes.append(len(sample.payload))
 
+            def on_load(_s: zenoh.Sample, name: str = name) -> None:
+                loads[name] += 1
+
             stack.insert(0, sub_s.declare_subscriber(keys.features("r1"), on))
+            stack.insert(0, sub_s.declare_subscriber("hexfault/load/blob", on_load))
             pub = pub_s.declare_publisher(keys.features("r1"),
                                           congestion_control=BLOCK)
-            stack.insert(0, pub)
+            # Only the consumer to be stopped subscribes to this key: it matches once that
+            # consumer's subscription is declared.
+            probe = pub_s.declare_publisher("hexfault/probe/x")
+            stack[:0] = [pub, probe]
             sessions[name] = (stalled, pub)
-        time.sleep(2.0)  # every process up and declared
+            probes[name] = probe
+        deadline = time.monotonic() + 30.0
+        while not (all(p.matching_status.matching for p in probes.values())
+                   and all(n > 0 for n in loads.values())):
+            assert time.monotonic() < deadline, "consumers or load did not start"
+            time.sleep(0.1)
         for stalled, _pub in sessions.values():
             stalled.send_signal(signal.SIGSTOP)
         t_stop = time.monotonic()
