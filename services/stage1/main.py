@@ -169,6 +169,8 @@ class Gate:
             # Vectors the featurizer's regular stream lacks here: dropped on the way (the
             # router drops for a consumer that stopped reading) or never made.
             rt.incr("missed_features", missing)
+            self._warn.warn("missed", "%d feature vector(s) of %s missing before t=%.2f s "
+                            "(dropped on the way, or never made)", missing, feats.robot, feats.t)
         m = self.model
         if feats.feature_set != m.feature_set or len(feats.values) != m.n_features:
             rt.incr("dropped_mismatch")
