@@ -35,7 +35,6 @@ import datetime as dt
 import json
 import os
 import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -59,12 +58,7 @@ ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 sys.path.insert(0, str(REPO / "tests"))
 from support import LOAD_PUBLISHER as LOAD  # noqa: E402
 from support import STALLED_CONSUMER as STALLED  # noqa: E402
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+from support import free_port  # noqa: E402
 
 
 def _children(pid: int) -> dict[str, int]:
@@ -179,7 +173,7 @@ def _burst(session: zenoh.Session, mb: int, blob_kib: int, key_fn: Callable[[int
 
 def run(args: argparse.Namespace) -> dict:
     work = Path(tempfile.mkdtemp(prefix="bench-isolation-"))
-    port = _free_port()
+    port = free_port()
     ep = f"{'tls' if args.secure else 'tcp'}/127.0.0.1:{port}"
     robots = ["r1", "r2"]
     argv = [PYTHON, "-m", "hexfault", "up", "--robots", "2", "--duration", "600",
@@ -346,7 +340,7 @@ def router_memory(args: argparse.Namespace) -> dict:
     router``; a subscriber of everything (``**``, like a recorder) in this process."""
     out: dict = {}
     for variant in ("zenoh-defaults", "hexfault-router"):
-        port = _free_port()
+        port = free_port()
         ep = f"tcp/127.0.0.1:{port}"
         argv = ([PYTHON, "-c", BARE_ROUTER, ep] if variant == "zenoh-defaults" else
                 [PYTHON, "-m", "hexfault.router", "--listen", ep, "--log-level", "ERROR"])
