@@ -10,6 +10,9 @@ A fleet description is a TOML file::
     tls_dir = "/etc/hexfault/tls"              # where the certificates are on each machine
     peers = []                                 # CNs of other routers of a mesh (edge-<name>)
 
+    [robot_router]                             # optional: a router on every robot
+    listen = ["tls/127.0.0.1:7447"]            # loopback only: the robot's own services
+
     [fleet]
     robots = ["r1", "r2"]
     workers = ["w1", "w2"]
@@ -35,6 +38,14 @@ operator   read fault, status, health and liveliness; query ``hexfault/*/status/
 router     (mesh peers named in ``router.peers``) everything: each router filters its own
            clients
 =========  ===============================================================================
+
+With a ``[robot_router]`` section every robot also gets ``robot-router-<id>.json5``: a router
+on the robot that listens on loopback only, links to the edge router with the robot's own
+certificate (no access control of its own: see :func:`robot_router_config`). The robot's
+services (``robot-<id>.json5``) connect to it, so
+featurizer and stage 1 keep talking while the robot is cut off from the edge; the edge
+router applies the robot's rules to the link, so a robot router can do no more than the
+robot's services could.
 
 Zenoh 1.10.2's access control filters per link and message type (``put``, ``delete``,
 ``declare_subscriber``, ``query``, ``declare_queryable``, ``reply``, ``liveliness_token``,
@@ -65,8 +76,11 @@ else:  # pragma: no cover - Python 3.10
 #: Topics a robot may put, as the issue and docs/deploy.md state them.
 ROBOT_PUT_TOPICS: tuple[str, ...] = (keys.TELEMETRY, keys.FEATURES, keys.FAULT, "status",
                                      keys.TRUTH)
-#: Services that run on a robot with the robot id as instance name.
-ROBOT_SERVICES: tuple[str, ...] = ("featurizer", "stage1")
+#: Services that run on a robot with the robot id as instance name (``router``: the robot
+#: router of a fleet with ``[robot_router]``, whose health and token cross the edge link).
+ROBOT_SERVICES: tuple[str, ...] = ("featurizer", "stage1", "router")
+#: Hosts a robot router may listen on: loopback only (its clients are the robot's own).
+LOOPBACK_HOSTS: tuple[str, ...] = ("127.0.0.1", "localhost", "[::1]")
 STATUS_RESET = "status/reset"
 STATUS_ACK = "status/ack"
 ALL_MESSAGES: tuple[str, ...] = (
@@ -86,6 +100,9 @@ class Fleet:
         tls_dir: where the certificates are on every machine (paths in the rendered files).
         peers: CNs of other routers allowed to link (mesh).
         robots, workers, recorders, viewers, operators: names per role.
+        robot_router_listen: where each robot's own router listens (loopback ``tls/``
+            endpoints); empty: no robot routers, the robots' services are clients of the edge
+            router (a robot cut off from the edge then stops deciding).
     """
 
     router_name: str = "edge"
@@ -98,6 +115,7 @@ class Fleet:
     recorders: list[str] = field(default_factory=list)
     viewers: list[str] = field(default_factory=list)
     operators: list[str] = field(default_factory=list)
+    robot_router_listen: list[str] = field(default_factory=list)
 
     def validate(self) -> Fleet:
         """Check names and endpoints; returns self."""
@@ -113,7 +131,24 @@ class Fleet:
             if not ep.startswith("tls/"):
                 raise ConfigError(f"fleet: endpoint {ep!r} is not tls/: the secure profile "
                                   "has no plain links (deploy/zenoh/insecure-lab/ has)")
+        for ep in self.robot_router_listen:
+            host = ep[len("tls/"):].rsplit(":", 1)[0] if ep.startswith("tls/") else ""
+            if host not in LOOPBACK_HOSTS:
+                raise ConfigError(
+                    f"fleet: robot_router.listen {ep!r} must be tls/ on loopback "
+                    f"({', '.join(LOOPBACK_HOSTS)}): the robot router serves the robot's own "
+                    "services; the robot reaches the edge through router.connect")
+        clash = [r for r in self.robots if r.startswith("router-")]
+        if self.robot_router_listen and clash:
+            # robot-router-<id>.json5 would be robot "router-<id>"'s client file.
+            raise ConfigError(f"fleet: robot id(s) {clash} clash with the robot routers' "
+                              "files robot-router-<id>.json5: rename them")
         return self
+
+    @property
+    def robot_connect(self) -> list[str]:
+        """What a robot's services connect to: its own router, else the edge router."""
+        return list(self.robot_router_listen) or list(self.connect)
 
     def by_role(self) -> dict[str, list[str]]:
         """``{role: [names]}`` of every client identity."""
@@ -130,7 +165,7 @@ def load_fleet(path: str | Path) -> Fleet:
         raise ConfigError(f"fleet file not found: {p}") from exc
     except (OSError, tomllib.TOMLDecodeError) as exc:
         raise ConfigError(f"invalid fleet file {p}: {exc}") from exc
-    unknown = set(data) - {"router", "fleet"}
+    unknown = set(data) - {"router", "fleet", "robot_router"}
     if unknown:
         raise ConfigError(f"fleet file {p}: unknown section(s) {sorted(unknown)}")
     router = data.get("router", {})
@@ -147,10 +182,15 @@ def load_fleet(path: str | Path) -> Fleet:
         if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
             raise ConfigError(f"fleet file {p}: fleet.{key} must be a list of names")
         kwargs[key] = value
-    for key in ("listen", "connect", "peers"):
+    for key, value in data.get("robot_router", {}).items():
+        if key != "listen":
+            raise ConfigError(f"fleet file {p}: unknown setting robot_router.{key}")
+        kwargs["robot_router_listen"] = value
+    for key in ("listen", "connect", "peers", "robot_router_listen"):
         v = kwargs.get(key)
         if v is not None and (not isinstance(v, list) or not all(isinstance(e, str) for e in v)):
-            raise ConfigError(f"fleet file {p}: router.{key} must be a list of strings")
+            where = "robot_router.listen" if key == "robot_router_listen" else f"router.{key}"
+            raise ConfigError(f"fleet file {p}: {where} must be a list of strings")
     try:
         return Fleet(**kwargs).validate()  # type: ignore[arg-type]
     except ConfigError as exc:
@@ -221,6 +261,12 @@ def robot_rules(robot: str) -> list[dict]:
         *_subscribe(f"{p}-read", [f"{base}/{keys.TELEMETRY}", f"{base}/{keys.FEATURES}"]),
         # Escalations: the query goes in, only replies to it come out.
         *_query(f"{p}-query", [f"{base}/{keys.ESCALATION}", f"{base}/{STATUS_RESET}"]),
+        # A robot router routes a query only to queryables it has heard of: the workers
+        # declare hexfault/*/escalation, which is not inside hexfault/rN/escalation, so the
+        # declaration itself must be let out (observed: no reply at all without it). It
+        # tells the robot that a worker exists (as its token does), never any data.
+        _rule(f"{p}-workers-queryable", ["egress"], ["declare_queryable"],
+              [keys.ALL_ESCALATION]),
         # The robot side serves its fault state, reset and acknowledge queries (issue #10),
         # its latest decision and its services' health (answered on query).
         *_serve(f"{p}-serve", [f"{base}/{keys.FAULT}", f"{base}/status", f"{base}/{STATUS_RESET}",
@@ -367,13 +413,45 @@ def router_config(fleet: Fleet, revoked: set[str] | frozenset[str] = frozenset()
     }
 
 
+def robot_router_config(fleet: Fleet, robot: str) -> dict:
+    """The Zenoh config of robot ``robot``'s own router (``hexfault router`` on the robot):
+    listens on loopback (``robot_router.listen``) for the robot's services, links to the edge
+    router (``router.connect``) with the robot's certificate, so the edge router applies the
+    robot's rules to everything that crosses. Featurizer and stage 1 keep reaching each
+    other while the robot is cut off from the edge; the router keeps retrying the edge.
+
+    It has no ``access_control`` of its own: with one (default deny; the robot's rules for
+    its CN, everything for the edge router's CN), zenoh 1.10.2 let decisions through until
+    the edge router restarted and then nothing more (29 of 100 recorded, even with every
+    message allowed to the robot's CN; the same with ``default_permission: allow`` or no
+    access control: 100 of 100). What guards it instead: it listens on loopback only, takes
+    only certificates of the fleet CA (mutual TLS), the robot holds only its own
+    certificate, and every sample that leaves the robot passes the edge router's rules for
+    that certificate."""
+    if not fleet.robot_router_listen:
+        raise ConfigError("fleet has no [robot_router] section: no robot routers to render")
+    cn = common_name("robot", robot)
+    return {
+        "mode": "router",
+        "listen": {"endpoints": list(fleet.robot_router_listen)},
+        # Retry the edge for ever, at start and after a partition: the robot runs without it.
+        "connect": {"endpoints": list(fleet.connect), "timeout_ms": -1,
+                    "exit_on_failure": False},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        "timestamping": {"enabled": {"router": True, "peer": False, "client": False}},
+        "transport": {"link": {"tx": {"lease": 3000, "keep_alive": 4},
+                               "tls": _tls_block(fleet.tls_dir, cn, listen=True)}},
+    }
+
+
 def client_config(fleet: Fleet, role: str, name: str) -> dict:
-    """The Zenoh config of one client identity (robot services, worker, recorder, ...)."""
+    """The Zenoh config of one client identity (robot services, worker, recorder, ...).
+    A robot's services connect to the robot's own router when the fleet has robot routers."""
     cn = common_name(role, name)
     return {
         "mode": "client",
-        "connect": {"endpoints": list(fleet.connect), "timeout_ms": 30000,
-                    "exit_on_failure": True},
+        "connect": {"endpoints": fleet.robot_connect if role == "robot" else list(fleet.connect),
+                    "timeout_ms": 30000, "exit_on_failure": True},
         "scouting": {"multicast": {"enabled": False}},
         "transport": {"link": {"tx": {"lease": 3000, "keep_alive": 4},
                                "tls": _tls_block(fleet.tls_dir, cn, listen=False)}},
@@ -382,8 +460,9 @@ def client_config(fleet: Fleet, role: str, name: str) -> dict:
 
 def render(fleet: Fleet, out: str | Path,
            revoked: set[str] | frozenset[str] = frozenset()) -> list[Path]:
-    """Write ``edge-router.json5`` and one ``<cn>.json5`` per client identity into ``out``;
-    returns the paths written."""
+    """Write ``edge-router.json5``, one ``<cn>.json5`` per client identity and, with robot
+    routers, one ``robot-router-<id>.json5`` per robot into ``out``; returns the paths
+    written."""
     d = Path(out)
     d.mkdir(parents=True, exist_ok=True)
     header = ("// Generated by `hexfault deploy render` from the fleet description; edit the "
@@ -399,5 +478,10 @@ def render(fleet: Fleet, out: str | Path,
             path = d / f"{cn}.json5"
             path.write_text(header + json.dumps(client_config(fleet, role, name), indent=2)
                             + "\n")
+            written.append(path)
+    if fleet.robot_router_listen:
+        for robot in fleet.robots:
+            path = d / f"robot-router-{robot}.json5"
+            path.write_text(header + json.dumps(robot_router_config(fleet, robot), indent=2) + "\n")
             written.append(path)
     return written

@@ -1,110 +1,113 @@
-"""A robot cut off from the edge for 30 s, in network namespaces: the robot-side decision
-publisher (stage 1's cached publisher, its own process) runs in its own namespace joined to
-the edge's by a veth pair the test creates; the edge router and the recorder run in this
-one. The link goes down for 30 s and comes back: every decision made meanwhile reaches the
-edge recording after the link heals, exactly once, within the cache's bound (600 decisions).
-Skipped (with the reason) when not root or without ``ip netns``."""
+"""A robot cut off from the edge for 30 s, in network namespaces, in the shipped layout: the
+robot runs its own router (``robot-router-r1.json5``), featurizer, stage 1 and a simulator in
+its own network namespace, joined to the edge's (this one: edge router, stage-2 worker,
+recorder) by a veth pair the test creates; every file is ``hexfault deploy render`` of a fleet
+with a ``[robot_router]`` section (mutual TLS and access control on every link).
+
+The veth link goes down for 30 s and comes back. Proved at once (one run, to keep the suite
+short): while cut off, the robot keeps making feature vectors, decisions and fault states
+(counted by a watcher on the robot router); its escalations degrade (``degraded: true``)
+instead of waiting; after the link heals, the edge recording has every decision the robot
+made, each exactly once, within the cache's bound (600 decisions), and the recorder counts
+the recovered ones; and what the robot router forwards is still only robot r1's (its forged
+decisions for r2 and queries of r2's escalations do not cross). Skipped (with the reason) when not root or without ``ip netns``.
+"""
 
 from __future__ import annotations
 
-import json
-import os
-import shutil
-import subprocess
-import sys
 import time
+from collections import Counter
+from pathlib import Path
 
+import numpy as np
 import pytest
-from support import CACHED_DECISION_PUBLISHER as PUBLISHER
-from support import PYTHON, free_port, stop_process, wait_port
-
-from hexfault.cli.logeval import iter_raw, mcap_files
-from hexfault.runtime import keys, messages
+from netns_layout import Layout, RobotNetns, log_tail, netns_unavailable
 
 pytestmark = pytest.mark.slow
 LINK_DOWN_S = 30.0
 
 
+@pytest.fixture(scope="module")
+def small_model(tmp_path_factory) -> Path:
+    """A 6-tree bundle on synthetic paper features (beta 0.5: stage 2 is asked often)."""
+    from hexfault.cli.method import train_bundle
+    from hexfault.method.synthetic import generate
 
-def _ip(*args: str) -> None:
-    subprocess.run(["ip", *args], check=True, capture_output=True, timeout=10)
+    ds = generate(runs_per_class=2, duration_s=6.0, sample_interval_s=0.05, seed=3)
+    out = tmp_path_factory.mktemp("model") / "bundle"
+    train_bundle(ds, out, n_estimators=6, beta=0.5, seed=0)
+    return out
 
 
 @pytest.fixture
-def robot_netns():
-    if os.geteuid() != 0 or shutil.which("ip") is None:
-        pytest.skip("needs root and ip netns to put the robot in its own network namespace")
-    pid = os.getpid()
-    ns, veth, peer = f"hxrob{pid}", f"hxr{pid % 100000}", f"hxs{pid % 100000}"
-    net = f"10.{150 + pid % 50}.{(pid // 50) % 250}"
+def robot_ns():
+    why = netns_unavailable()
+    if why:
+        pytest.skip(why)
     try:
-        _ip("netns", "add", ns)
-        _ip("link", "add", veth, "type", "veth", "peer", "name", peer)
-        _ip("link", "set", peer, "netns", ns)
-        _ip("addr", "add", f"{net}.1/30", "dev", veth)
-        _ip("link", "set", veth, "up")
-        _ip("netns", "exec", ns, "ip", "addr", "add", f"{net}.2/30", "dev", peer)
-        _ip("netns", "exec", ns, "ip", "link", "set", peer, "up")
-        _ip("netns", "exec", ns, "ip", "link", "set", "lo", "up")
-    except (subprocess.CalledProcessError, OSError) as exc:
-        subprocess.run(["ip", "link", "del", veth], capture_output=True)
-        subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+        with RobotNetns() as ns:
+            yield ns
+    except OSError as exc:  # pragma: no cover - no netns support in this kernel
         pytest.skip(f"cannot create the robot's network namespace: {exc}")
-    try:
-        yield ns, veth, f"{net}.1"
-    finally:
-        subprocess.run(["ip", "link", "del", veth], capture_output=True)
-        subprocess.run(["ip", "netns", "del", ns], capture_output=True)
 
 
-def test_link_down_30s_then_up_loses_no_decision(tmp_path, robot_netns):
-    ns, veth, edge_ip = robot_netns
-    port = free_port()
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    log = open(tmp_path / "edge.log", "ab")  # noqa: SIM115 - closed below
-    router = subprocess.Popen([PYTHON, "-m", "hexfault.router", "--listen",
-                               f"tcp/127.0.0.1:{port}", "--listen", f"tcp/{edge_ip}:{port}",
-                               "--log-level", "WARNING"], env=env, stdout=log, stderr=log)
-    rec_dir = tmp_path / "rec"
-    recorder = publisher = None
+def test_robot_router_keeps_deciding_through_a_30s_link_down(tmp_path, robot_ns, small_model):
+    lay = Layout(robot_ns, tmp_path, small_model, watch_s=300.0)
+    lay.render()
     try:
-        wait_port(port, proc=router)
-        recorder = subprocess.Popen(
-            [PYTHON, "-m", "hexfault.recorder", "--connect", f"tcp/127.0.0.1:{port}", "--out",
-             str(rec_dir), "--flush-interval", "0.2", "--log-level", "WARNING"],
-            env=env, stdout=log, stderr=log)
-        time.sleep(2.0)
-        seconds = 4.0 + LINK_DOWN_S + 10.0
-        publisher = subprocess.Popen(
-            ["ip", "netns", "exec", ns, PYTHON, "-c", PUBLISHER,
-             json.dumps({"ep": f"tcp/{edge_ip}:{port}", "seconds": seconds, "tls": []})],
-            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        time.sleep(5.0)
-        _ip("link", "set", veth, "down")
-        time.sleep(LINK_DOWN_S)
-        _ip("link", "set", veth, "up")
-        up_ns = time.time_ns()
-        out, err = publisher.communicate(timeout=seconds + 60)
-        assert publisher.returncode == 0, err[-2000:]
-        published = int(out.strip().splitlines()[-1])
+        lay.start_edge()
+        lay.start_robot()
+        lay.start_sim(300.0)
+        lay.wait_decisions()
         time.sleep(1.0)
-        recorder.send_signal(2)
-        assert recorder.wait(20) == 0
+        down_ns = time.time_ns()
+        robot_ns.link(up=False)
+        time.sleep(LINK_DOWN_S)
+        robot_ns.link(up=True)
+        up_ns = time.time_ns()
+        time.sleep(6.0)
+        lay.stop("sim")
+        time.sleep(3.0)  # the recorder fetches what it missed from stage 1's cache
+        seen = lay.watched()
+        codes = lay.stop_all()
     finally:
-        for p in (publisher, recorder, router):
-            if p is not None and p.poll() is None:
-                stop_process(p)
-        log.close()
-    msgs = [m for f in mcap_files([rec_dir]) for m in iter_raw(f)]
-    ds = [messages.Decision.from_bytes(d) for t, e, d in msgs
-          if t == keys.fault("r1") and e == "msgpack"]
-    seqs = [d.seq for d in ds]
-    rc = [messages.Health.from_bytes(d).counters for t, e, d in msgs
-          if t == keys.health("recorder", "recorder") and e == "msgpack"][-1]
-    missing = sorted(set(range(published)) - set(seqs))
-    assert len(seqs) == len(set(seqs)), "a decision was recorded twice"
-    assert missing == [], f"{len(missing)} of {published} lost: {missing[:10]}, {rc}"
-    assert rc["recovered_decisions"] >= 250 and rc["lost_decisions"] == 0, rc
-    print(f"\nlink down {LINK_DOWN_S:.0f} s: published {published}, recorded {len(seqs)}, "
-          f"recovered {rc['recovered_decisions']}, lost {rc['lost_decisions']}, link up at "
-          f"{up_ns}", file=sys.stderr)
+        lay.stop_all()
+    logs = log_tail(tmp_path)
+    assert all(c == 0 for c in codes.values()), f"{codes}\n{logs}"
+
+    # On the robot, while cut off: features, decisions and fault states kept coming.
+    def during(ts: list[int]) -> int:
+        return sum(down_ns + 4e9 < t < up_ns for t in ts)
+
+    dts = [d[0] for d in seen["decisions"]]
+    down_s = (up_ns - down_ns) / 1e9 - 4.0
+    assert during(seen["features"]) >= 5 * down_s, logs  # 10 Hz, with room for a busy machine
+    assert during(dts) >= 5 * down_s, logs
+    assert during(seen["status"]) >= 1, logs
+    degraded = [d for d in seen["decisions"] if down_ns + 4e9 < d[0] < up_ns and d[4]]
+    assert degraded, "no escalation degraded while cut off (was stage 2 reachable?)"
+    assert any(d[3] == 2 for d in seen["decisions"] if d[0] > up_ns + 4e9), (
+        "stage 2 did not answer again after the link healed")
+
+    # At the edge: every decision the robot made, exactly once.
+    rec = lay.decisions()
+    made = {(d[1], d[2]) for d in seen["decisions"]}
+    recorded = Counter((d.seq, d.t) for _, d in rec)
+    dup = [k for k, n in recorded.items() if n > 1]
+    missing = sorted(made - set(recorded))
+    rc = lay.recorder_counters()
+    assert not dup, f"recorded twice: {dup[:10]}"
+    assert missing == [], f"{len(missing)} of {len(made)} decisions lost: {missing[:10]}, {rc}"
+    assert rc.get("recovered_decisions", 0) >= 0.8 * during(dts), rc
+    assert rc.get("lost_decisions", 0) == 0, rc
+    # The edge router applies robot r1's rules to the robot router's link.
+    assert lay.decisions("r2") == [] and seen["r2_replies"] == 0
+    first_new = min(t for t, d in rec if d.t_ingest_ns > up_ns)
+    print(f"\nrobot router, link down {LINK_DOWN_S:.0f} s: robot made "
+          f"{len(seen['features'])} vectors, {len(made)} decisions "
+          f"({during(dts)} while cut off, {len(degraded)} degraded), "
+          f"{during(seen['status'])} fault states while cut off; edge recorded "
+          f"{len(recorded)}, recovered {rc.get('recovered_decisions')}, lost "
+          f"{rc.get('lost_decisions')}; first new decision at the edge "
+          f"{(first_new - up_ns) / 1e9:.1f} s after the link came back; "
+          f"{np.mean([d[4] for d in seen['decisions']]):.2f} degraded overall")

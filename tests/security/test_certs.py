@@ -114,7 +114,15 @@ def test_render_default_deny_one_subject_per_cn_and_revoked_left_out(tmp_path):
     files = acl.render(fleet, tmp_path)
     router = json.loads((tmp_path / "edge-router.json5").read_text().split("\n", 2)[2])
     assert router["scouting"]["gossip"]["enabled"] is False
-    assert len(files) == 1 + sum(len(v) for v in fleet.by_role().values())
+    assert len(files) == 1 + sum(len(v) for v in fleet.by_role().values()) + len(fleet.robots)
+    # The shipped fleet has robot routers: the robot's services connect to it on loopback,
+    # it links to the edge router with the robot's certificate.
+    robot = json.loads((tmp_path / "robot-r1.json5").read_text().split("\n", 2)[2])
+    rr = json.loads((tmp_path / "robot-router-r1.json5").read_text().split("\n", 2)[2])
+    assert robot["connect"]["endpoints"] == rr["listen"]["endpoints"] == ["tls/127.0.0.1:7447"]
+    assert rr["mode"] == "router" and rr["connect"]["endpoints"] == fleet.connect
+    assert rr["transport"]["link"]["tls"]["connect_certificate"].endswith("/robot-r1.crt")
+    assert rr["scouting"]["gossip"]["enabled"] is False
 
 
 @pytest.mark.parametrize("text, match", [
@@ -123,6 +131,11 @@ def test_render_default_deny_one_subject_per_cn_and_revoked_left_out(tmp_path):
     ("[fleet]\nrobot = ['r1']\n", "unknown setting fleet.robot"),
     ("[fleet]\nrobots = 'r1'\n", "list of names"),
     ("[fleet\n", "invalid fleet file"),
+    ("[robot_router]\nlisten = ['tls/0.0.0.0:7447']\n", "must be tls/ on loopback"),
+    ("[robot_router]\nlisten = ['tcp/127.0.0.1:7447']\n", "must be tls/ on loopback"),
+    ("[robot_router]\nconnect = ['tls/127.0.0.1:7447']\n", "unknown setting robot_router"),
+    ("[robot_router]\nlisten = ['tls/127.0.0.1:7447']\n[fleet]\nrobots = ['router-a']\n",
+     "clash"),
 ])
 def test_fleet_file_mistakes_are_named(tmp_path, text, match):
     f = tmp_path / "fleet.toml"
