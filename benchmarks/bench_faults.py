@@ -13,11 +13,26 @@ loses, measured with real processes on this machine.
    restarted on the same port after ``--outage`` s: decisions published, recorded, recovered
    from the cache, lost, and the time from the router's return to the first new decision in
    the recording.
+3. **Faults in network namespaces** (the shipped layout with a router on the robot,
+   :mod:`netns_layout`: robot router, simulator, featurizer, stage 1 and a watcher in the
+   robot's namespace; edge router, stage-2 worker and recorder in this one; files rendered by
+   ``hexfault deploy render``, mutual TLS and access control; the default model; joint 3
+   locked 5 s into the walk, so that some samples are escalated): the veth
+   link down for ``--link-down`` s; the stage-2 worker SIGSTOPped for ``--stop`` s then
+   continued; the recorder SIGKILLed and restarted after ``--recorder-down`` s; the
+   featurizer stopped (SIGTERM) and restarted at once. Per fault: feature vectors and
+   decisions the robot made (seen by the watcher), decisions in the edge recording (unique,
+   missing, recorded twice), degraded decisions, the recorder's recovered/lost counters, the
+   time to resume (what "resumed" means per fault is in :func:`run_netns`), and whether every
+   process was still running without a manual restart. Needs root (``ip netns``).
 
 Usage::
 
     .venv/bin/python benchmarks/bench_faults.py                  # 2 robots, 30 s per run
     .venv/bin/python benchmarks/bench_faults.py --rounds 2 --duration 60
+    .venv/bin/python benchmarks/bench_faults.py --parts netns     # only the netns faults
+                                                                  # (other parts: kept from
+                                                                  # the previous results file)
 
 Results: ``benchmarks/results/faults.json`` (machine info and date included).
 """
@@ -48,7 +63,11 @@ ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 
 # The same robot-side publisher as the partition tests (stage 1's publication path).
 sys.path.insert(0, str(REPO / "tests"))
+from netns_layout import Layout, RobotNetns, netns_unavailable  # noqa: E402
 from support import CACHED_DECISION_PUBLISHER as PUBLISHER  # noqa: E402
+
+NETNS_FAULTS: tuple[str, ...] = ("link_down", "stage2_sigstop", "recorder_sigkill",
+                                 "featurizer_restart")
 
 
 def _free_port() -> int:
@@ -189,35 +208,151 @@ def run_outage(secure: bool, outage_s: float, work: Path) -> dict:
     }
 
 
+def run_netns(fault: str, model: Path, work: Path, link_down_s: float, stop_s: float,
+              recorder_down_s: float) -> dict:
+    """One fault in the netns layout. Time to resume, from the end of the fault:
+
+    - ``link_down``: link up -> the first decision made after it in the edge recording;
+    - ``stage2_sigstop``: SIGCONT -> the first stage-2 answer (not degraded) on the robot;
+    - ``recorder_sigkill``: restart -> the first decision the new recorder wrote;
+    - ``featurizer_restart``: SIGTERM -> the first decision on the robot after the restart.
+    """
+    d = work / f"netns-{fault}"
+    d.mkdir(parents=True)
+    with RobotNetns() as ns:
+        lay = Layout(ns, d, model, watch_s=600.0)
+        lay.render()
+        try:
+            lay.start_edge()
+            lay.start_robot()
+            lay.start_sim(600.0, fault="3@5s")  # a locked joint: some escalations
+            lay.wait_decisions()
+            time.sleep(3.0)
+            t0 = time.time_ns()
+            if fault == "link_down":
+                ns.link(up=False)
+                time.sleep(link_down_s)
+                ns.link(up=True)
+            elif fault == "stage2_sigstop":
+                lay.signal("stage2", signal.SIGSTOP)
+                time.sleep(stop_s)
+                lay.signal("stage2", signal.SIGCONT)
+            elif fault == "recorder_sigkill":
+                lay.signal("recorder", signal.SIGKILL)
+                lay.procs["recorder"].wait(10)
+                time.sleep(recorder_down_s)
+                lay.restart("recorder")
+            elif fault == "featurizer_restart":
+                lay.stop("featurizer")
+                lay.restart("featurizer")
+            else:
+                raise ValueError(fault)
+            t1 = time.time_ns()
+            time.sleep(10.0)
+            # Every part must still be running on its own (no manual restart).
+            exited = sorted(n for n, p in lay.procs.items() if p.poll() is not None)
+            lay.stop("sim")
+            time.sleep(3.0)  # recovery from stage 1's cache
+            seen = lay.watched()
+            codes = lay.stop_all()
+        finally:
+            lay.stop_all()
+        rec = lay.decisions()
+        rc = lay.recorder_counters()
+    made = {(x[1], x[2]) for x in seen["decisions"]}
+    ids = [(x.seq, x.t) for _, x in rec]
+    if fault == "link_down":
+        resume = min((lt for lt, x in rec if x.t_ingest_ns > t1), default=None)
+    elif fault == "stage2_sigstop":
+        resume = min((x[0] for x in seen["decisions"] if x[0] > t1 and x[3] == 2
+                      and not x[4]), default=None)
+    elif fault == "recorder_sigkill":
+        resume = min((lt for lt, _ in rec if lt > t1), default=None)
+    else:
+        resume = min((x[0] for x in seen["decisions"] if x[0] > t1), default=None)
+    during = [x for x in seen["decisions"] if t0 < x[0] < t1]
+    return {
+        "fault": fault, "fault_s": (t1 - t0) / 1e9,
+        "features_published": len(seen["features"]), "decisions_made": len(made),
+        "decisions_during_fault": len(during),
+        "recorded": len(ids), "recorded_unique": len(set(ids)),
+        "missing": len(made - set(ids)), "recorded_twice": len(ids) - len(set(ids)),
+        "degraded": sum(x[4] for x in seen["decisions"]),
+        "degraded_during_fault": sum(x[4] for x in during),
+        "recovered": rc.get("recovered_decisions"), "lost_counted": rc.get("lost_decisions"),
+        "resume_s": (resume - t1) / 1e9 if resume else None,
+        "exited_before_stop": exited,
+        "exit_codes": codes,
+    }
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--robots", type=int, default=2)
     ap.add_argument("--duration", type=float, default=30.0, help="s per hexfault up run")
     ap.add_argument("--rounds", type=int, default=1, help="plain/secure pairs")
     ap.add_argument("--outage", type=float, default=5.0, help="router outage, s")
+    ap.add_argument("--link-down", type=float, default=30.0, help="netns link down, s")
+    ap.add_argument("--stop", type=float, default=15.0, help="stage 2 SIGSTOPped, s")
+    ap.add_argument("--recorder-down", type=float, default=5.0,
+                    help="recorder SIGKILLed, restarted after, s")
+    ap.add_argument("--parts", default="tls,outage,netns",
+                    help="comma-separated parts to run (tls, outage, netns); the others are "
+                    "kept from the previous results file")
     ap.add_argument("--model", default=None, help="model bundle (default: the cached one)")
     ap.add_argument("--out", type=Path, default=RESULTS)
     a = ap.parse_args()
+    parts = set(a.parts.split(","))
+    if parts - {"tls", "outage", "netns"}:
+        ap.error(f"--parts: unknown part(s) {sorted(parts - {'tls', 'outage', 'netns'})}")
+    if "netns" in parts and netns_unavailable():
+        ap.error(f"--parts netns: {netns_unavailable()}")
+    old = json.loads(a.out.read_text()) if a.out.is_file() else {}
+    now = dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
+    result = {"benchmark": "faults", "date_utc": now, "machine": machine_info(),
+              "settings": {**old.get("settings", {})},
+              "dates": {**old.get("dates", {})}}
+    for key in ("tls_cost", "router_outage", "netns_faults"):
+        if key in old:
+            result[key] = old[key]
+            result["dates"].setdefault(key, old.get("date_utc"))
     with tempfile.TemporaryDirectory(prefix="bench-faults-") as tmp:
         work = Path(tmp)
-        tls_runs = []
-        for k in range(a.rounds):
-            for secure in ((False, True) if k % 2 == 0 else (True, False)):
-                r = run_up(secure, a.robots, a.duration, work, a.model)
+        if "tls" in parts:
+            tls_runs = []
+            for k in range(a.rounds):
+                for secure in ((False, True) if k % 2 == 0 else (True, False)):
+                    r = run_up(secure, a.robots, a.duration, work, a.model)
+                    print(json.dumps(r), flush=True)
+                    tls_runs.append(r)
+            result["tls_cost"] = tls_runs
+            result["dates"]["tls_cost"] = now
+            result["settings"].update(robots=a.robots, duration_s=a.duration, rounds=a.rounds)
+        if "outage" in parts:
+            outages = []
+            for secure in (False, True):
+                r = run_outage(secure, a.outage, work)
                 print(json.dumps(r), flush=True)
-                tls_runs.append(r)
-        outages = []
-        for secure in (False, True):
-            r = run_outage(secure, a.outage, work)
-            print(json.dumps(r), flush=True)
-            outages.append(r)
-    result = {
-        "benchmark": "faults", "date_utc": dt.datetime.now(dt.timezone.utc).isoformat(
-            timespec="seconds"), "machine": machine_info(),
-        "settings": {"robots": a.robots, "duration_s": a.duration, "rounds": a.rounds,
-                     "outage_s": a.outage},
-        "tls_cost": tls_runs, "router_outage": outages,
-    }
+                outages.append(r)
+            result["router_outage"] = outages
+            result["dates"]["router_outage"] = now
+            result["settings"]["outage_s"] = a.outage
+        if "netns" in parts:
+            if a.model:
+                model = Path(a.model)
+            else:
+                from hexfault.cli.default_model import ensure_default_model
+
+                model = ensure_default_model(progress=True)
+            faults = []
+            for fault in NETNS_FAULTS:
+                r = run_netns(fault, model, work, a.link_down, a.stop, a.recorder_down)
+                print(json.dumps(r), flush=True)
+                faults.append(r)
+            result["netns_faults"] = faults
+            result["dates"]["netns_faults"] = now
+            result["settings"].update(link_down_s=a.link_down, stage2_stop_s=a.stop,
+                                      recorder_down_s=a.recorder_down)
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps(result, indent=1) + "\n")
     print(f"written {a.out}")

@@ -250,11 +250,13 @@ class Layout:
             "--source", f"mavlink:udpin:127.0.0.1:{self.mavlink_port}",
             "--mavlink-system-id", "1", "--log-level", "WARNING"], robot=True)
 
-    def start_sim(self, seconds: float) -> None:
+    def start_sim(self, seconds: float, fault: str | None = None) -> None:
+        """The simulated robot (seed 11, 50 Hz); ``fault``: ``J@Ts`` (a locked joint)."""
         self.spawn("sim", [PYTHON, "-m", "hexfault", "--log-level", "WARNING", "sim",
                            "--mavlink", f"udpout:127.0.0.1:{self.mavlink_port}", "--robot",
                            "r1", "--robot-id", "1", "--seed", "11", "--rate", "50",
-                           "--duration", str(seconds)], robot=True)
+                           "--duration", str(seconds),
+                           *(["--fault", fault] if fault else [])], robot=True)
 
     def wait_decisions(self, timeout_s: float = 60.0) -> None:
         """Wait until the recorder has written a decision of r1 (the whole chain is up)."""

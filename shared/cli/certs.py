@@ -58,6 +58,9 @@ def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                    help="subject alternative name clients check when connecting to this "
                    "identity's listener (repeatable; default localhost and 127.0.0.1; give "
                    "the edge router's DNS name or address)")
+    p.add_argument("--reinstate", action="store_true",
+                   help="issue a revoked CN again (refused otherwise: the access control "
+                   "knows only the CN, so the revoked certificate would work again too)")
 
     p = sub.add_parser("list", help="list certificates, expiry and status",
                        description="List every certificate in --pki with its expiry and "
@@ -83,7 +86,8 @@ def run(args: argparse.Namespace) -> int:
     elif action == "issue":
         role = next(r for r in ROLE_FLAGS if getattr(args, r) is not None)
         hosts = args.host if args.host else pki.DEFAULT_HOSTS
-        ident = pki.issue(args.pki, role, getattr(args, role), args.days, hosts)
+        ident = pki.issue(args.pki, role, getattr(args, role), args.days, hosts,
+                          reinstate=args.reinstate)
         print(f"issued {ident.cn}: {ident.cert} (key {ident.key}, mode 0600), CA {ident.ca}")
     elif action == "list":
         print(f"{'CN':<28} {'status':<8} {'expires (UTC)':<20} serial")

@@ -205,7 +205,8 @@ def identity_paths(pki: str | Path, role: str, name: str) -> Identity:
 
 
 def issue(pki: str | Path, role: str, name: str, days: int = DEFAULT_DAYS,
-          hosts: Iterable[str] = DEFAULT_HOSTS, lifetime: dt.timedelta | None = None) -> Identity:
+          hosts: Iterable[str] = DEFAULT_HOSTS, lifetime: dt.timedelta | None = None,
+          reinstate: bool = False) -> Identity:
     """Issue (or re-issue: rotation) the certificate of ``name`` in ``role``.
 
     Args:
@@ -216,10 +217,20 @@ def issue(pki: str | Path, role: str, name: str, days: int = DEFAULT_DAYS,
         hosts: DNS names and IP addresses put in the subject alternative names (what a
             client connecting to this identity's listener checks).
         lifetime: validity as a duration, overriding ``days`` (tests of expiry use seconds).
+        reinstate: issue a CN that was revoked. The access control knows only CNs, so this
+            lets every revoked certificate of that CN back in at the next render: refused
+            (:class:`ConfigError`) unless asked for.
     """
     x509, hashes, serialization, ec, EKU, NameOID = _crypto()
     d = Path(pki)
     ident = identity_paths(d, role, name)
+    if not reinstate and ident.cn in revoked_names(d):
+        raise ConfigError(
+            f"{ident.cn} was revoked: a new certificate with that CN would let the revoked one "
+            "back in too (the router's access control knows only the Common Name, and Zenoh "
+            "reads no revocation list). Give the identity a new name, or replace the CA "
+            "(certs init --force, then re-issue every certificate); --reinstate if the "
+            "revoked key is known to be destroyed")
     if days <= 0:
         raise ConfigError("--days must be > 0")
     ca_cert, ca_key = _load_ca(d)

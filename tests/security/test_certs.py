@@ -40,8 +40,13 @@ def test_init_issue_list_revoke_through_the_cli(tmp_path):
     assert "robot-r1" in out and "revoked" in out
     assert not (d / "robot-r1.key").exists()
     assert pki.revoked_names(d) == {"robot-r1"}
-    # Re-issuing the CN makes it live again (rotation after a revoke is a decision, not a slip).
-    pki.issue(d, "robot", "r1")
+    # Re-issuing the CN would let the revoked certificate back in (the ACL knows only CNs):
+    # refused, unless asked for (rotation after a revoke is a decision, not a slip).
+    r = _cli("certs", "issue", "--pki", str(d), "--robot", "r1")
+    assert r.returncode == 2 and "was revoked" in r.stderr, r.stderr
+    assert pki.revoked_names(d) == {"robot-r1"}
+    assert _cli("certs", "issue", "--pki", str(d), "--robot", "r1",
+                "--reinstate").returncode == 0
     assert pki.revoked_names(d) == set()
 
 
