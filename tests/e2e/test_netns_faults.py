@@ -10,7 +10,8 @@ short): while cut off, the robot keeps making feature vectors, decisions and fau
 instead of waiting; after the link heals, the edge recording has every decision the robot
 made, each exactly once, within the cache's bound (600 decisions), and the recorder counts
 the recovered ones; and what the robot router forwards is still only robot r1's (its forged
-decisions for r2 and queries of r2's escalations do not cross). Skipped (with the reason) when not root or without ``ip netns``.
+decisions for r2 and queries of r2's escalations do not cross). Skipped (with the reason)
+when not root or without ``ip netns``.
 """
 
 from __future__ import annotations
