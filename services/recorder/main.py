@@ -11,10 +11,13 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import json
 import logging
+import os
 import queue
 import threading
 import time
+from pathlib import Path
 
 import zenoh
 
@@ -30,6 +33,57 @@ log = logging.getLogger("hexfault.recorder")
 RECOVERED_AGE_S = 1.0
 """A decision received more than this long after its telemetry's ingest was recovered
 (or held up): counted in ``recovered_decisions``."""
+
+
+class RecordedDecisions:
+    """The decisions already on disk, by robot: ``(seq, t)`` ids kept in a small JSON file
+    beside the recording (``.<prefix>-<instance>-decisions.json``), rewritten after every
+    closed chunk. A recorder restarted after a crash reads it, so the decisions its
+    recovering subscriber fetches again from stage 1's cache (up to ``keep`` per robot) are
+    not recorded twice, while those the crash lost (the unfinished chunk) are recorded.
+
+    A crash between closing a chunk and rewriting the file records that chunk's decisions
+    again (at most ``flush_interval`` s of them). Not thread-safe: the writer thread owns it.
+    """
+
+    def __init__(self, out_dir: str | Path, prefix: str, instance: str, keep: int) -> None:
+        self.path = Path(out_dir) / f".{prefix}-{instance}-decisions.json"
+        self.keep = max(1, int(keep))
+        self.durable: dict[str, collections.deque[tuple[int, float]]] = {}
+        self.pending: collections.deque[tuple[int, str, tuple[int, float]]] = collections.deque()
+
+    def load(self) -> dict[str, list[tuple[int, float]]]:
+        """What an earlier run of this recorder had on disk ({} if nothing or unreadable)."""
+        try:
+            data = json.loads(self.path.read_text())
+            out = {str(r): [(int(i[0]), float(i[1])) for i in ids] for r, ids in data.items()}
+        except FileNotFoundError:
+            return {}
+        except (OSError, ValueError, TypeError, IndexError, AttributeError) as exc:
+            log.warning("ignoring %s (%s): decisions may be recorded twice", self.path, exc)
+            return {}
+        for robot, ids in out.items():
+            self.durable[robot] = collections.deque(ids[-self.keep:], maxlen=self.keep)
+        return out
+
+    def written(self, number: int, robot: str, ident: tuple[int, float]) -> None:
+        """Decision ``ident`` was the writer's ``number``-th recorded sample."""
+        self.pending.append((number, robot, ident))
+
+    def commit(self, flushed: int) -> None:
+        """The writer's first ``flushed`` samples are on disk: rewrite the file atomically
+        if that takes in decisions not in it yet."""
+        if not self.pending or self.pending[0][0] > flushed:
+            return
+        while self.pending and self.pending[0][0] <= flushed:
+            _, robot, ident = self.pending.popleft()
+            self.durable.setdefault(robot, collections.deque(maxlen=self.keep)).append(ident)
+        tmp = self.path.with_suffix(".tmp")
+        try:
+            tmp.write_text(json.dumps({r: list(ids) for r, ids in self.durable.items()}))
+            os.replace(tmp, self.path)
+        except OSError as exc:
+            log.warning("cannot write %s: %s", self.path, exc)
 
 
 def main(config: RecorderConfig) -> int:
@@ -58,6 +112,13 @@ def main(config: RecorderConfig) -> int:
         recover = config.recover and config.key == keys.ALL
         seen: dict[str, collections.OrderedDict[tuple[int, float], None]] = {}
         seen_lock = threading.Lock()
+        on_disk = RecordedDecisions(config.out_dir, config.prefix, config.name,
+                                    config.recover_history) if recover else None
+        if on_disk is not None:
+            # A restart after a crash: what the last run wrote is not recorded again when the
+            # recovering subscriber fetches stage 1's cache.
+            for robot, ids in on_disk.load().items():
+                seen[robot] = collections.OrderedDict.fromkeys(ids)
 
         def on_decision(sample: zenoh.Sample) -> None:
             # The recovering subscriber: live decisions and the ones recovered after a
@@ -133,11 +194,19 @@ def main(config: RecorderConfig) -> int:
                     item = q.get(timeout=0.1)
                 except queue.Empty:
                     rec.tick()
+                    if on_disk is not None:
+                        on_disk.commit(rec.stats.flushed_messages)
                     if undeclared:
                         break
                     continue
                 if rec.write(*item):
                     rt.incr("recorded")
+                    if on_disk is not None and limits.topic_of(item[0]) == keys.FAULT:
+                        with contextlib.suppress(PayloadError):
+                            d = Decision.from_bytes(item[2])
+                            on_disk.written(rec.stats.messages, d.robot, (d.seq, d.t))
+                if on_disk is not None:
+                    on_disk.commit(rec.stats.flushed_messages)
                 rt.set("queue_depth", q.qsize())
                 rt.set("undecodable", rec.stats.undecodable)
                 for reason, n in rec.stats.rejected.items():
@@ -156,6 +225,8 @@ def main(config: RecorderConfig) -> int:
                 sub.undeclare()
                 undeclare_adv()
             rec.close()
+            if on_disk is not None:
+                on_disk.commit(rec.stats.messages)  # the footer is written: all on disk
             rt.set("files", len(rec.stats.files))
             rt.close()
     log.info("recorded %d messages (%d JSON copies, %d undecodable) into %d file(s): %s",

@@ -51,6 +51,9 @@ class WriterStats:
     undecodable: int = 0
     foxglove_messages: int = 0
     files: list[Path] = field(default_factory=list)
+    #: ``messages`` when a chunk was last closed (flushed to the file): the first that many
+    #: recorded samples are on disk.
+    flushed_messages: int = 0
     #: Payloads not recorded, by reason (:data:`hexfault.runtime.limits.REJECT_REASONS`).
     rejected: Counter[str] = field(default_factory=Counter)
 
@@ -129,6 +132,7 @@ class RecordingWriter:
         if self._writer is not None:
             self._writer.finish()
             self._writer = None
+            self.stats.flushed_messages = self.stats.messages
         if self._file is not None:
             self._file.close()
             self._file = None
@@ -263,5 +267,6 @@ class RecordingWriter:
         now = time.monotonic()
         if now - self._last_flush >= self.flush_interval_s:
             self._writer.flush()  # finishes the chunk and flushes the file object
+            self.stats.flushed_messages = self.stats.messages
             self._last_flush = now
             self._unflushed = 0
