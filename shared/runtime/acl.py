@@ -25,7 +25,8 @@ common_name`); what each may do (everything else is denied, on every link):
 
 =========  ===============================================================================
 robot rN   put ``hexfault/rN/{telemetry,features,fault,status,truth}`` and its own services'
-           health and liveliness (``hexfault/{health,alive}/{featurizer,stage1}/rN``); read
+           health and liveliness (``hexfault/{health,alive}/{featurizer,stage1,router}/rN``,
+           ``router``: its robot router); read
            its own telemetry and features; query only ``hexfault/rN/escalation`` (and get
            the replies); serve the ``hexfault/rN/status/reset`` queryable; watch the stage-2
            workers' liveliness tokens
