@@ -14,8 +14,11 @@ def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p = sub.add_parser(
         "render", help="write the router's and every client's Zenoh config",
         description="Write edge-router.json5 (mutual TLS, access_control default deny, one "
-        "subject per certificate CN) and <role>-<name>.json5 per client identity from a fleet "
-        "TOML file (format: docs/deploy.md, example deploy/fleet.toml).")
+        "subject per certificate CN), <role>-<name>.json5 per client identity and, with a "
+        "[robot_router] section, robot-router-<id>.json5 per robot (a router on the robot, "
+        "loopback only, linked to the edge with the robot's certificate; the robot's files "
+        "then connect to it) from a fleet TOML file (format: docs/deploy.md, example "
+        "deploy/fleet.toml).")
     p.add_argument("--fleet", metavar="FILE", required=True, help="fleet description (TOML)")
     p.add_argument("--out", metavar="DIR", required=True, help="output directory")
     p.add_argument("--pki", metavar="DIR", default=None,
