@@ -35,8 +35,19 @@ RECOVERED_AGE_S = 1.0
 (or held up): counted in ``recovered_decisions``."""
 
 
+DecisionId = tuple[int, float, int]
+
+
+def decision_id(d: Decision) -> DecisionId:
+    """What makes a decision the same one: ``(seq, t, t_ingest_ns)``. A decision recovered
+    from stage 1's cache is the same payload; the wall-clock ingest time keeps a new run of
+    the pipeline (whose ``seq`` and ``t`` start again at 0) apart from an earlier one in the
+    same directory."""
+    return (d.seq, d.t, d.t_ingest_ns)
+
+
 class RecordedDecisions:
-    """The decisions already on disk, by robot: ``(seq, t)`` ids kept in a small JSON file
+    """The decisions already on disk, by robot: :func:`decision_id` ids kept in a small JSON file
     beside the recording (``.<prefix>-<instance>-decisions.json``), rewritten after every
     closed chunk. A recorder restarted after a crash reads it, so the decisions its
     recovering subscriber fetches again from stage 1's cache (up to ``keep`` per robot) are
@@ -49,14 +60,15 @@ class RecordedDecisions:
     def __init__(self, out_dir: str | Path, prefix: str, instance: str, keep: int) -> None:
         self.path = Path(out_dir) / f".{prefix}-{instance}-decisions.json"
         self.keep = max(1, int(keep))
-        self.durable: dict[str, collections.deque[tuple[int, float]]] = {}
-        self.pending: collections.deque[tuple[int, str, tuple[int, float]]] = collections.deque()
+        self.durable: dict[str, collections.deque[DecisionId]] = {}
+        self.pending: collections.deque[tuple[int, str, DecisionId]] = collections.deque()
 
-    def load(self) -> dict[str, list[tuple[int, float]]]:
+    def load(self) -> dict[str, list[DecisionId]]:
         """What an earlier run of this recorder had on disk ({} if nothing or unreadable)."""
         try:
             data = json.loads(self.path.read_text())
-            out = {str(r): [(int(i[0]), float(i[1])) for i in ids] for r, ids in data.items()}
+            out = {str(r): [(int(i[0]), float(i[1]), int(i[2])) for i in ids]
+                   for r, ids in data.items()}
         except FileNotFoundError:
             return {}
         except (OSError, ValueError, TypeError, IndexError, AttributeError) as exc:
@@ -66,7 +78,7 @@ class RecordedDecisions:
             self.durable[robot] = collections.deque(ids[-self.keep:], maxlen=self.keep)
         return out
 
-    def written(self, number: int, robot: str, ident: tuple[int, float]) -> None:
+    def written(self, number: int, robot: str, ident: DecisionId) -> None:
         """Decision ``ident`` was the writer's ``number``-th recorded sample."""
         self.pending.append((number, robot, ident))
 
@@ -110,7 +122,7 @@ def main(config: RecorderConfig) -> int:
         rt.expect(what, config.expect_within_s)
 
         recover = config.recover and config.key == keys.ALL
-        seen: dict[str, collections.OrderedDict[tuple[int, float], None]] = {}
+        seen: dict[str, collections.OrderedDict[DecisionId, None]] = {}
         seen_lock = threading.Lock()
         on_disk = RecordedDecisions(config.out_dir, config.prefix, config.name,
                                     config.recover_history) if recover else None
@@ -122,7 +134,7 @@ def main(config: RecorderConfig) -> int:
 
         def on_decision(sample: zenoh.Sample) -> None:
             # The recovering subscriber: live decisions and the ones recovered after a
-            # partition. Each (seq, t) of a robot is recorded once.
+            # partition. Each decision (decision_id) of a robot is recorded once.
             try:
                 d = Decision.from_bytes(sample.payload)
             except PayloadError:
@@ -130,7 +142,7 @@ def main(config: RecorderConfig) -> int:
                 return
             with seen_lock:
                 ids = seen.setdefault(d.robot, collections.OrderedDict())
-                ident = (d.seq, d.t)
+                ident = decision_id(d)
                 if ident in ids:
                     rt.incr("duplicate_decisions")
                     return
@@ -204,7 +216,7 @@ def main(config: RecorderConfig) -> int:
                     if on_disk is not None and limits.topic_of(item[0]) == keys.FAULT:
                         with contextlib.suppress(PayloadError):
                             d = Decision.from_bytes(item[2])
-                            on_disk.written(rec.stats.messages, d.robot, (d.seq, d.t))
+                            on_disk.written(rec.stats.messages, d.robot, decision_id(d))
                 if on_disk is not None:
                     on_disk.commit(rec.stats.flushed_messages)
                 rt.set("queue_depth", q.qsize())

@@ -63,3 +63,22 @@ def test_recorder_killed_and_restarted_records_each_decision_once(router, tmp_pa
     assert not twice, f"{len(twice)} decisions recorded twice across the restart"
     # The restarted run did get the killed run's decisions again, and skipped them.
     assert health[-1]["duplicate_decisions"] > 0, health[-1]
+
+
+def test_decisions_file_round_trip_and_a_new_run_is_not_a_duplicate(tmp_path):
+    from hexfault.recorder.main import RecordedDecisions, decision_id
+
+    def dec(seq: int, ingest: int) -> messages.Decision:
+        return messages.decision_for(-1, robot="r1", t=seq * 0.1, seq=seq, confidence=0.9,
+                                     stage=1, theta=0.5, model="m", t_ingest_ns=ingest)
+
+    run1 = RecordedDecisions(tmp_path, "hexfault", "recorder", keep=3)
+    for k in range(5):
+        run1.written(k + 1, "r1", decision_id(dec(k, 1000 + k)))
+    run1.commit(4)  # the 5th sample is not on disk yet
+    again = RecordedDecisions(tmp_path, "hexfault", "recorder", keep=3).load()
+    assert again == {"r1": [decision_id(dec(k, 1000 + k)) for k in (1, 2, 3)]}
+    # A later pipeline run into the same directory starts seq and t at 0 again.
+    assert decision_id(dec(1, 5000)) not in again["r1"]
+    (tmp_path / ".hexfault-recorder-decisions.json").write_text("{not json")
+    assert RecordedDecisions(tmp_path, "hexfault", "recorder", keep=3).load() == {}
