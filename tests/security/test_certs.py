@@ -40,8 +40,13 @@ def test_init_issue_list_revoke_through_the_cli(tmp_path):
     assert "robot-r1" in out and "revoked" in out
     assert not (d / "robot-r1.key").exists()
     assert pki.revoked_names(d) == {"robot-r1"}
-    # Re-issuing the CN makes it live again (rotation after a revoke is a decision, not a slip).
-    pki.issue(d, "robot", "r1")
+    # Re-issuing the CN would let the revoked certificate back in (the ACL knows only CNs):
+    # refused, unless asked for (rotation after a revoke is a decision, not a slip).
+    r = _cli("certs", "issue", "--pki", str(d), "--robot", "r1")
+    assert r.returncode == 2 and "was revoked" in r.stderr, r.stderr
+    assert pki.revoked_names(d) == {"robot-r1"}
+    assert _cli("certs", "issue", "--pki", str(d), "--robot", "r1",
+                "--reinstate").returncode == 0
     assert pki.revoked_names(d) == set()
 
 
@@ -114,7 +119,15 @@ def test_render_default_deny_one_subject_per_cn_and_revoked_left_out(tmp_path):
     files = acl.render(fleet, tmp_path)
     router = json.loads((tmp_path / "edge-router.json5").read_text().split("\n", 2)[2])
     assert router["scouting"]["gossip"]["enabled"] is False
-    assert len(files) == 1 + sum(len(v) for v in fleet.by_role().values())
+    assert len(files) == 1 + sum(len(v) for v in fleet.by_role().values()) + len(fleet.robots)
+    # The shipped fleet has robot routers: the robot's services connect to it on loopback,
+    # it links to the edge router with the robot's certificate.
+    robot = json.loads((tmp_path / "robot-r1.json5").read_text().split("\n", 2)[2])
+    rr = json.loads((tmp_path / "robot-router-r1.json5").read_text().split("\n", 2)[2])
+    assert robot["connect"]["endpoints"] == rr["listen"]["endpoints"] == ["tls/127.0.0.1:7447"]
+    assert rr["mode"] == "router" and rr["connect"]["endpoints"] == fleet.connect
+    assert rr["transport"]["link"]["tls"]["connect_certificate"].endswith("/robot-r1.crt")
+    assert rr["scouting"]["gossip"]["enabled"] is False
 
 
 @pytest.mark.parametrize("text, match", [
@@ -123,6 +136,11 @@ def test_render_default_deny_one_subject_per_cn_and_revoked_left_out(tmp_path):
     ("[fleet]\nrobot = ['r1']\n", "unknown setting fleet.robot"),
     ("[fleet]\nrobots = 'r1'\n", "list of names"),
     ("[fleet\n", "invalid fleet file"),
+    ("[robot_router]\nlisten = ['tls/0.0.0.0:7447']\n", "must be tls/ on loopback"),
+    ("[robot_router]\nlisten = ['tcp/127.0.0.1:7447']\n", "must be tls/ on loopback"),
+    ("[robot_router]\nconnect = ['tls/127.0.0.1:7447']\n", "unknown setting robot_router"),
+    ("[robot_router]\nlisten = ['tls/127.0.0.1:7447']\n[fleet]\nrobots = ['router-a']\n",
+     "clash"),
 ])
 def test_fleet_file_mistakes_are_named(tmp_path, text, match):
     f = tmp_path / "fleet.toml"
