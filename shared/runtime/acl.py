@@ -68,6 +68,7 @@ from hexfault.errors import ConfigError
 from hexfault.runtime import keys
 from hexfault.runtime.pki import CA_CERT, common_name
 from hexfault.runtime.recovery import ADV
+from hexfault.runtime.zconf import router_defaults
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -397,10 +398,23 @@ def _tls_block(tls_dir: str, cn: str, listen: bool) -> dict:
     return block
 
 
+def _with_router_defaults(config: dict) -> dict:
+    """``config`` with :func:`hexfault.runtime.zconf.router_defaults` written in (egress DROP,
+    the message size limit, shared memory off), so a router started from the file alone (a
+    plain ``zenohd -c``) gets them too, not only ``hexfault router``."""
+    for path, value in router_defaults().items():
+        *parents, leaf = path.split("/")
+        node = config
+        for name in parents:
+            node = node.setdefault(name, {})
+        node[leaf] = value
+    return config
+
+
 def router_config(fleet: Fleet, revoked: set[str] | frozenset[str] = frozenset()) -> dict:
     """The edge router's Zenoh config (a dict; JSON is valid json5)."""
     cn = common_name("edge", fleet.router_name)
-    return {
+    return _with_router_defaults({
         "mode": "router",
         "listen": {"endpoints": list(fleet.listen)},
         "connect": {"endpoints": []},
@@ -411,7 +425,7 @@ def router_config(fleet: Fleet, revoked: set[str] | frozenset[str] = frozenset()
         "transport": {"link": {"tx": {"lease": 3000, "keep_alive": 4},
                                "tls": _tls_block(fleet.tls_dir, cn, listen=True)}},
         "access_control": access_control(fleet, revoked),
-    }
+    })
 
 
 def robot_router_config(fleet: Fleet, robot: str) -> dict:
@@ -432,7 +446,7 @@ def robot_router_config(fleet: Fleet, robot: str) -> dict:
     if not fleet.robot_router_listen:
         raise ConfigError("fleet has no [robot_router] section: no robot routers to render")
     cn = common_name("robot", robot)
-    return {
+    return _with_router_defaults({
         "mode": "router",
         "listen": {"endpoints": list(fleet.robot_router_listen)},
         # Retry the edge for ever, at start and after a partition: the robot runs without it.
@@ -442,7 +456,7 @@ def robot_router_config(fleet: Fleet, robot: str) -> dict:
         "timestamping": {"enabled": {"router": True, "peer": False, "client": False}},
         "transport": {"link": {"tx": {"lease": 3000, "keep_alive": 4},
                                "tls": _tls_block(fleet.tls_dir, cn, listen=True)}},
-    }
+    })
 
 
 def client_config(fleet: Fleet, role: str, name: str) -> dict:
