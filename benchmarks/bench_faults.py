@@ -65,15 +65,10 @@ ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 sys.path.insert(0, str(REPO / "tests"))
 from netns_layout import Layout, RobotNetns, netns_unavailable  # noqa: E402
 from support import CACHED_DECISION_PUBLISHER as PUBLISHER  # noqa: E402
+from support import free_port  # noqa: E402
 
 NETNS_FAULTS: tuple[str, ...] = ("link_down", "stage2_sigstop", "recorder_sigkill",
                                  "featurizer_restart")
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _wait_port(port: int, proc: subprocess.Popen, timeout: float = 20.0) -> None:
@@ -106,7 +101,7 @@ def _cpu_children() -> float:
 def run_up(secure: bool, robots: int, duration: float, work: Path, model: str | None) -> dict:
     """One ``hexfault up`` run; latency and CPU per decision from its recording."""
     rec = work / f"rec-{'secure' if secure else 'plain'}-{time.monotonic_ns()}"
-    port = _free_port()
+    port = free_port()
     argv = [PYTHON, "-m", "hexfault", "up", "--robots", str(robots), "--duration",
             str(duration), "--record", str(rec), "--no-view", "--fault", "3@5s"]
     if model:
@@ -141,7 +136,7 @@ def run_up(secure: bool, robots: int, duration: float, work: Path, model: str | 
 
 def run_outage(secure: bool, outage_s: float, work: Path) -> dict:
     """Router SIGKILLed under a decision publisher and the recorder, back after ``outage_s``."""
-    port = _free_port()
+    port = free_port()
     ep = f"{'tls' if secure else 'tcp'}/127.0.0.1:{port}"
     router_argv = ["--listen", ep]
     tls: dict[str, list[str]] = {"robot": [], "recorder": []}
