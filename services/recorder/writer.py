@@ -14,7 +14,7 @@ from typing import IO
 from mcap.writer import CompressionType, Writer
 
 from hexfault.errors import PayloadError
-from hexfault.runtime import foxglove_view, limits, messages, recording
+from hexfault.runtime import foxglove_view, keys, limits, messages, recording, recovery
 from hexfault.runtime.recording import (
     DEFAULT_CHUNK_SIZE,
     JSON_ENCODING,
@@ -51,8 +51,15 @@ class WriterStats:
     undecodable: int = 0
     foxglove_messages: int = 0
     files: list[Path] = field(default_factory=list)
+    #: ``messages`` when a chunk was last closed (flushed to the file): the first that many
+    #: recorded samples are on disk.
+    flushed_messages: int = 0
     #: Payloads not recorded, by reason (:data:`hexfault.runtime.limits.REJECT_REASONS`).
     rejected: Counter[str] = field(default_factory=Counter)
+    #: Samples missing from each robot's regular telemetry and feature streams, by topic
+    #: (holes in their sample time: :class:`hexfault.runtime.recovery.StreamGaps`). A router
+    #: drops what a recorder that stopped reading cannot take; this says how much.
+    missed: Counter[str] = field(default_factory=Counter)
 
 
 class RecordingWriter:
@@ -88,6 +95,7 @@ class RecordingWriter:
         self.json_topics = frozenset(json_topics or ())
         self.compression = compression
         self.stats = WriterStats()
+        self._gaps = recovery.StreamGaps()
         self._stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
         self._index = 0
         self._file: IO[bytes] | None = None
@@ -129,6 +137,7 @@ class RecordingWriter:
         if self._writer is not None:
             self._writer.finish()
             self._writer = None
+            self.stats.flushed_messages = self.stats.messages
         if self._file is not None:
             self._file.close()
             self._file = None
@@ -198,6 +207,11 @@ class RecordingWriter:
                 if isinstance(value, int) and value > 0:
                     publish_time = value
                     break
+        if isinstance(decoded, (messages.Telemetry, messages.Features)):
+            topic = keys.TELEMETRY if isinstance(decoded, messages.Telemetry) else keys.FEATURES
+            missing = self._gaps.observe(f"{decoded.robot}/{topic}", decoded.t)
+            if missing:
+                self.stats.missed[topic] += missing
         self._add(raw_id, log_time_ns, payload, publish_time)
         self.stats.messages += 1
         if json_id is not None and decoded is not None:
@@ -263,5 +277,6 @@ class RecordingWriter:
         now = time.monotonic()
         if now - self._last_flush >= self.flush_interval_s:
             self._writer.flush()  # finishes the chunk and flushes the file object
+            self.stats.flushed_messages = self.stats.messages
             self._last_flush = now
             self._unflushed = 0
