@@ -20,7 +20,8 @@ loses, measured with real processes on this machine.
    locked 5 s into the walk, so that some samples are escalated): the veth
    link down for ``--link-down`` s; the stage-2 worker SIGSTOPped for ``--stop`` s then
    continued; the recorder SIGKILLed and restarted after ``--recorder-down`` s; the
-   featurizer stopped (SIGTERM) and restarted at once. Per fault: feature vectors and
+   featurizer stopped (SIGTERM) and restarted at once; the edge router SIGKILLed and
+   restarted on the same port after ``--outage`` s. Per fault: feature vectors and
    decisions the robot made (seen by the watcher), decisions in the edge recording (unique,
    missing, recorded twice), degraded decisions, the recorder's recovered/lost counters, the
    time to resume (what "resumed" means per fault is in :func:`run_netns`), and whether every
@@ -68,7 +69,7 @@ from support import CACHED_DECISION_PUBLISHER as PUBLISHER  # noqa: E402
 from support import free_port  # noqa: E402
 
 NETNS_FAULTS: tuple[str, ...] = ("link_down", "stage2_sigstop", "recorder_sigkill",
-                                 "featurizer_restart")
+                                 "featurizer_restart", "edge_router_restart")
 
 
 def _wait_port(port: int, proc: subprocess.Popen, timeout: float = 20.0) -> None:
@@ -204,13 +205,15 @@ def run_outage(secure: bool, outage_s: float, work: Path) -> dict:
 
 
 def run_netns(fault: str, model: Path, work: Path, link_down_s: float, stop_s: float,
-              recorder_down_s: float) -> dict:
+              recorder_down_s: float, router_down_s: float = 5.0) -> dict:
     """One fault in the netns layout. Time to resume, from the end of the fault:
 
     - ``link_down``: link up -> the first decision made after it in the edge recording;
     - ``stage2_sigstop``: SIGCONT -> the first stage-2 answer (not degraded) on the robot;
     - ``recorder_sigkill``: restart -> the first decision the new recorder wrote;
-    - ``featurizer_restart``: SIGTERM -> the first decision on the robot after the restart.
+    - ``featurizer_restart``: SIGTERM -> the first decision on the robot after the restart;
+    - ``edge_router_restart``: the edge router SIGKILLed, restarted on the same port after
+      ``router_down_s``: restart -> the first decision made after it in the edge recording.
     """
     d = work / f"netns-{fault}"
     d.mkdir(parents=True)
@@ -240,6 +243,11 @@ def run_netns(fault: str, model: Path, work: Path, link_down_s: float, stop_s: f
             elif fault == "featurizer_restart":
                 lay.stop("featurizer")
                 lay.restart("featurizer")
+            elif fault == "edge_router_restart":
+                lay.signal("edge-router", signal.SIGKILL)
+                lay.procs["edge-router"].wait(10)
+                time.sleep(router_down_s)
+                lay.restart("edge-router")
             else:
                 raise ValueError(fault)
             t1 = time.time_ns()
@@ -256,7 +264,7 @@ def run_netns(fault: str, model: Path, work: Path, link_down_s: float, stop_s: f
         rc = lay.recorder_counters()
     made = {(x[1], x[2]) for x in seen["decisions"]}
     ids = [(x.seq, x.t) for _, x in rec]
-    if fault == "link_down":
+    if fault in ("link_down", "edge_router_restart"):
         resume = min((lt for lt, x in rec if x.t_ingest_ns > t1), default=None)
     elif fault == "stage2_sigstop":
         resume = min((x[0] for x in seen["decisions"] if x[0] > t1 and x[3] == 2
@@ -286,7 +294,8 @@ def main() -> int:
     ap.add_argument("--robots", type=int, default=2)
     ap.add_argument("--duration", type=float, default=30.0, help="s per hexfault up run")
     ap.add_argument("--rounds", type=int, default=1, help="plain/secure pairs")
-    ap.add_argument("--outage", type=float, default=5.0, help="router outage, s")
+    ap.add_argument("--outage", type=float, default=5.0,
+                    help="router outage (loopback, and the netns edge router restart), s")
     ap.add_argument("--link-down", type=float, default=30.0, help="netns link down, s")
     ap.add_argument("--stop", type=float, default=15.0, help="stage 2 SIGSTOPped, s")
     ap.add_argument("--recorder-down", type=float, default=5.0,
@@ -294,12 +303,19 @@ def main() -> int:
     ap.add_argument("--parts", default="tls,outage,netns",
                     help="comma-separated parts to run (tls, outage, netns); the others are "
                     "kept from the previous results file")
+    ap.add_argument("--netns-faults", default=",".join(NETNS_FAULTS),
+                    help="comma-separated netns faults to run (of %(default)s); the others "
+                    "keep their previous result")
     ap.add_argument("--model", default=None, help="model bundle (default: the cached one)")
     ap.add_argument("--out", type=Path, default=RESULTS)
     a = ap.parse_args()
     parts = set(a.parts.split(","))
     if parts - {"tls", "outage", "netns"}:
         ap.error(f"--parts: unknown part(s) {sorted(parts - {'tls', 'outage', 'netns'})}")
+    netns_faults = [f for f in a.netns_faults.split(",") if f]
+    unknown = sorted(set(netns_faults) - set(NETNS_FAULTS))
+    if unknown:
+        ap.error(f"--netns-faults: unknown fault(s) {unknown}")
     if "netns" in parts and netns_unavailable():
         ap.error(f"--parts netns: {netns_unavailable()}")
     old = json.loads(a.out.read_text()) if a.out.is_file() else {}
@@ -339,15 +355,18 @@ def main() -> int:
                 from hexfault.cli.default_model import ensure_default_model
 
                 model = ensure_default_model(progress=True)
-            faults = []
-            for fault in NETNS_FAULTS:
-                r = run_netns(fault, model, work, a.link_down, a.stop, a.recorder_down)
+            # Faults not re-run keep their previous result (--netns-faults picks some).
+            by_fault = {r["fault"]: r for r in old.get("netns_faults", [])}
+            for fault in netns_faults:
+                r = run_netns(fault, model, work, a.link_down, a.stop, a.recorder_down,
+                              a.outage)
                 print(json.dumps(r), flush=True)
-                faults.append(r)
-            result["netns_faults"] = faults
+                by_fault[fault] = r
+            result["netns_faults"] = [by_fault[f] for f in NETNS_FAULTS if f in by_fault]
             result["dates"]["netns_faults"] = now
             result["settings"].update(link_down_s=a.link_down, stage2_stop_s=a.stop,
-                                      recorder_down_s=a.recorder_down)
+                                      recorder_down_s=a.recorder_down,
+                                      edge_router_down_s=a.outage)
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps(result, indent=1) + "\n")
     print(f"written {a.out}")

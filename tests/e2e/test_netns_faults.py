@@ -10,12 +10,15 @@ short): while cut off, the robot keeps making feature vectors, decisions and fau
 instead of waiting; after the link heals, the edge recording has every decision the robot
 made, each exactly once, within the cache's bound (600 decisions), and the recorder counts
 the recovered ones; and what the robot router forwards is still only robot r1's (its forged
-decisions for r2 and queries of r2's escalations do not cross). Skipped (with the reason)
-when not root or without ``ip netns``.
+decisions for r2 and queries of r2's escalations do not cross). Then, in the same run, the
+edge router is SIGKILLed and restarted on the same port after 5 s: the robot keeps deciding,
+every service reconnects by itself, and the exactly-once check covers that outage too.
+Skipped (with the reason) when not root or without ``ip netns``.
 """
 
 from __future__ import annotations
 
+import signal
 import time
 from collections import Counter
 from pathlib import Path
@@ -26,6 +29,7 @@ from netns_layout import Layout, RobotNetns, log_tail, netns_unavailable
 
 pytestmark = pytest.mark.slow
 LINK_DOWN_S = 30.0
+ROUTER_DOWN_S = 5.0
 
 
 @pytest.fixture(scope="module")
@@ -67,6 +71,13 @@ def test_robot_router_keeps_deciding_through_a_30s_link_down(tmp_path, robot_ns,
         robot_ns.link(up=True)
         up_ns = time.time_ns()
         time.sleep(6.0)
+        kill_ns = time.time_ns()
+        lay.signal("edge-router", signal.SIGKILL)
+        lay.procs["edge-router"].wait(10)
+        time.sleep(ROUTER_DOWN_S)
+        lay.restart("edge-router")
+        back_ns = time.time_ns()
+        time.sleep(6.0)
         lay.stop("sim")
         time.sleep(3.0)  # the recorder fetches what it missed from stage 1's cache
         seen = lay.watched()
@@ -101,6 +112,11 @@ def test_robot_router_keeps_deciding_through_a_30s_link_down(tmp_path, robot_ns,
     assert missing == [], f"{len(missing)} of {len(made)} decisions lost: {missing[:10]}, {rc}"
     assert rc.get("recovered_decisions", 0) >= 0.8 * during(dts), rc
     assert rc.get("lost_decisions", 0) == 0, rc
+    # The edge router's restart: the robot kept deciding, and the edge got its new decisions
+    # with no service restarted by hand (every exit code above is 0).
+    assert sum(kill_ns < t < back_ns for t in dts) >= 2 * ROUTER_DOWN_S, logs
+    after_restart = [t for t, d in rec if d.t_ingest_ns > back_ns]
+    assert after_restart, f"nothing recorded after the edge router came back\n{logs}"
     # The edge router applies robot r1's rules to the robot router's link.
     assert lay.decisions("r2") == [] and seen["r2_replies"] == 0
     first_new = min(t for t, d in rec if d.t_ingest_ns > up_ns)
@@ -110,5 +126,6 @@ def test_robot_router_keeps_deciding_through_a_30s_link_down(tmp_path, robot_ns,
           f"{during(seen['status'])} fault states while cut off; edge recorded "
           f"{len(recorded)}, recovered {rc.get('recovered_decisions')}, lost "
           f"{rc.get('lost_decisions')}; first new decision at the edge "
-          f"{(first_new - up_ns) / 1e9:.1f} s after the link came back; "
+          f"{(first_new - up_ns) / 1e9:.1f} s after the link came back, "
+          f"{(min(after_restart) - back_ns) / 1e9:.1f} s after the edge router's restart; "
           f"{np.mean([d[4] for d in seen['decisions']]):.2f} degraded overall")
