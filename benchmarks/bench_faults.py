@@ -356,10 +356,13 @@ def main() -> int:
 
                 model = ensure_default_model(progress=True)
             # Faults not re-run keep their previous result (--netns-faults picks some).
-            by_fault = {r["fault"]: r for r in old.get("netns_faults", [])}
+            old_date = old.get("dates", {}).get("netns_faults", old.get("date_utc"))
+            by_fault = {r["fault"]: {"date_utc": old_date, **r}
+                        for r in old.get("netns_faults", [])}
             for fault in netns_faults:
                 r = run_netns(fault, model, work, a.link_down, a.stop, a.recorder_down,
                               a.outage)
+                r["date_utc"] = now
                 print(json.dumps(r), flush=True)
                 by_fault[fault] = r
             result["netns_faults"] = [by_fault[f] for f in NETNS_FAULTS if f in by_fault]
