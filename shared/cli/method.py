@@ -526,7 +526,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         dest="group_validation", action="store_const", const=True, default=None,
         help="require whole-run validation (an error without a run column). Default: whole "
         "held-out runs calibrate theta and stage 2 whenever the data has a run column (the "
-        "stage-2 share on new walks is then near beta), else stratified rows",
+        "stage-2 share on new walks is then at or below beta: 2.7 %% for beta 0.1 in "
+        "benchmarks/results/diagnosis.json), else stratified rows",
     )
     val.add_argument(
         "--row-validation",
