@@ -46,7 +46,6 @@ import json
 import os
 import resource
 import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -55,7 +54,7 @@ import time
 from pathlib import Path
 
 from hexfault.provenance import machine_info
-from hexfault.runtime import acl, keys, messages, pki, recording
+from hexfault.runtime import keys, messages, recording
 
 REPO = Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
@@ -66,23 +65,10 @@ ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 sys.path.insert(0, str(REPO / "tests"))
 from netns_layout import Layout, RobotNetns, netns_unavailable  # noqa: E402
 from support import CACHED_DECISION_PUBLISHER as PUBLISHER  # noqa: E402
-from support import free_port  # noqa: E402
+from support import free_port, outage_profile, wait_port  # noqa: E402
 
 NETNS_FAULTS: tuple[str, ...] = ("link_down", "stage2_sigstop", "recorder_sigkill",
                                  "featurizer_restart", "edge_router_restart")
-
-
-def _wait_port(port: int, proc: subprocess.Popen, timeout: float = 20.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise RuntimeError("router exited")
-        try:
-            with socket.create_connection(("127.0.0.1", port), 0.2):
-                return
-        except OSError:
-            time.sleep(0.05)
-    raise TimeoutError(port)
 
 
 def _decisions(rec: Path) -> list[tuple[int, messages.Decision]]:
@@ -139,35 +125,20 @@ def run_outage(secure: bool, outage_s: float, work: Path) -> dict:
     """Router SIGKILLed under a decision publisher and the recorder, back after ``outage_s``."""
     port = free_port()
     ep = f"{'tls' if secure else 'tcp'}/127.0.0.1:{port}"
-    router_argv = ["--listen", ep]
-    tls: dict[str, list[str]] = {"robot": [], "recorder": []}
-    d = work / f"pki-outage-{time.monotonic_ns()}"
-    if secure:
-        pki.init_ca(d)
-        for role, name in [("edge", "edge"), ("robot", "r1"), ("recorder", "recorder")]:
-            pki.issue(d, role, name)
-        fleet = acl.Fleet(listen=[ep], connect=[ep], tls_dir=str(d), robots=["r1"],
-                          recorders=["recorder"]).validate()
-        cfg = work / f"router-{port}.json5"
-        cfg.write_text(json.dumps(acl.router_config(fleet)))
-        router_argv = ["--zenoh-config", str(cfg)]
-        for role, name in [("robot", "r1"), ("recorder", "recorder")]:
-            i = pki.identity_paths(d, role, name)
-            tls[role] = [str(i.ca), str(i.cert), str(i.key)]
+    prof = outage_profile(ep, work / f"outage-{time.monotonic_ns()}", secure)
+    router_argv, tls = prof.router_argv, prof.tls
 
     def router() -> subprocess.Popen:
         r = subprocess.Popen([PYTHON, "-m", "hexfault.router", *router_argv, "--log-level",
                               "ERROR"], env=ENV)
-        _wait_port(port, r)
+        wait_port(port, 20.0, r)
         return r
 
     rt = router()
     rec = work / f"outage-{port}"
     rec_argv = [PYTHON, "-m", "hexfault.recorder", "--connect", ep, "--out", str(rec),
-                "--flush-interval", "0.2", "--connect-timeout", "10", "--log-level", "ERROR"]
-    if secure:
-        rec_argv += ["--tls-ca", tls["recorder"][0], "--tls-cert", tls["recorder"][1],
-                     "--tls-key", tls["recorder"][2]]
+                "--flush-interval", "0.2", "--connect-timeout", "10", "--log-level", "ERROR",
+                *prof.recorder_flags()]
     recorder = subprocess.Popen(rec_argv, env=ENV)
     time.sleep(2.0)
     seconds = 6.0 + outage_s + 4.0

@@ -1,10 +1,12 @@
 """Helpers every area's tests import (``from support import ...``): free loopback ports, a
-real router subprocess, process stop. The fixtures built on them are in ``conftest.py``.
+real router subprocess, process stop, the router-outage profiles. The fixtures built on them
+are in ``conftest.py``.
 """
 
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import socket
 import subprocess
@@ -77,6 +79,44 @@ def start_router(
         stop_process(proc)
         raise
     return Router(proc, port)
+
+
+@dataclass
+class OutageProfile:
+    """A one-router set-up of the router-outage runs: how to start the router, and the TLS
+    flags (``[ca, cert, key]``, empty in the lab profile) of the robot and the recorder."""
+
+    router_argv: list[str]
+    tls: dict[str, list[str]]
+
+    def recorder_flags(self) -> list[str]:
+        """The recorder's ``--tls-*`` flags (none in the lab profile)."""
+        t = self.tls["recorder"]
+        return ["--tls-ca", t[0], "--tls-cert", t[1], "--tls-key", t[2]] if t else []
+
+
+def outage_profile(ep: str, work: Path, secure: bool) -> OutageProfile:
+    """The lab profile (``--listen ep``) or the secure one: a CA and certificates for the edge
+    router, robot r1 and the recorder in ``work/pki``, and the router's rendered config
+    (mutual TLS, access control) in ``work``. Used by the partition test and bench_faults."""
+    if not secure:
+        return OutageProfile(["--listen", ep], {"robot": [], "recorder": []})
+    from hexfault.runtime import acl, pki
+
+    work.mkdir(parents=True, exist_ok=True)
+    d = work / "pki"
+    pki.init_ca(d)
+    for role, name in [("edge", "edge"), ("robot", "r1"), ("recorder", "recorder")]:
+        pki.issue(d, role, name)
+    fleet = acl.Fleet(listen=[ep], connect=[ep], tls_dir=str(d), robots=["r1"],
+                      recorders=["recorder"]).validate()
+    cfg = work / "edge-router.json5"
+    cfg.write_text(json.dumps(acl.router_config(fleet)))
+    tls = {}
+    for role, name in [("robot", "r1"), ("recorder", "recorder")]:
+        i = pki.identity_paths(d, role, name)
+        tls[role] = [str(i.ca), str(i.cert), str(i.key)]
+    return OutageProfile(["--zenoh-config", str(cfg)], tls)
 
 
 def decode_protobuf(schema_name: str, schema_data: bytes, data: bytes) -> dict:

@@ -15,10 +15,10 @@ import time
 
 import pytest
 from support import CACHED_DECISION_PUBLISHER as PUBLISHER
-from support import PYTHON, free_port, stop_process, wait_port
+from support import PYTHON, free_port, outage_profile, stop_process, wait_port
 
 from hexfault.cli.logeval import iter_raw, mcap_files
-from hexfault.runtime import acl, keys, messages, pki
+from hexfault.runtime import keys, messages
 
 pytestmark = pytest.mark.slow
 
@@ -36,29 +36,14 @@ def test_decisions_made_during_a_router_outage_reach_the_recording(tmp_path, sec
     port = free_port()
     proto = "tls" if secure else "tcp"
     ep = f"{proto}/127.0.0.1:{port}"
-    router_argv = ["--listen", ep]
-    tls_of: dict[str, list[str]] = {"robot": [], "recorder": []}
-    if secure:
-        d = tmp_path / "pki"
-        pki.init_ca(d)
-        for role, name in [("edge", "edge"), ("robot", "r1"), ("recorder", "recorder")]:
-            pki.issue(d, role, name)
-        fleet = acl.Fleet(listen=[ep], connect=[ep], tls_dir=str(d), robots=["r1"],
-                          recorders=["recorder"]).validate()
-        cfg = tmp_path / "edge-router.json5"
-        cfg.write_text(json.dumps(acl.router_config(fleet)))
-        router_argv = ["--zenoh-config", str(cfg)]
-        for role, name in [("robot", "r1"), ("recorder", "recorder")]:
-            i = pki.identity_paths(d, role, name)
-            tls_of[role] = [str(i.ca), str(i.cert), str(i.key)]
+    prof = outage_profile(ep, tmp_path, secure)
+    router_argv, tls_of = prof.router_argv, prof.tls
     log = open(tmp_path / "router.log", "ab")  # noqa: SIM115 - closed below
     router = _router(router_argv, port, log)
     rec_dir = tmp_path / "rec"
     rec_argv = [PYTHON, "-m", "hexfault.recorder", "--connect", ep, "--out", str(rec_dir),
-                "--flush-interval", "0.2", "--connect-timeout", "10", "--log-level", "WARNING"]
-    if secure:
-        rec_argv += ["--tls-ca", tls_of["recorder"][0], "--tls-cert", tls_of["recorder"][1],
-                     "--tls-key", tls_of["recorder"][2]]
+                "--flush-interval", "0.2", "--connect-timeout", "10", "--log-level", "WARNING",
+                *prof.recorder_flags()]
     recorder = subprocess.Popen(rec_argv, stderr=log)
     publisher = None
     try:
