@@ -321,6 +321,10 @@ def main() -> int:
     ap.add_argument("--extra-healthy", type=int, default=30,
                     help="also train TSRF on the largest runs-per-class set plus this many "
                          "more healthy runs of 60 s (0: skip)")
+    ap.add_argument("--augment", type=int, default=8, metavar="K",
+                    help="also train TSRF on every runs-per-class set plus the --extra-healthy "
+                         "runs with the fault transplant onto K healthy runs (hexfault train "
+                         "--augment K; 0: skip)")
     ap.add_argument("--row-split-check", action="store_true",
                     help="also train the largest set with theta calibrated on rows (the old "
                          "default) and measure its stage-2 share on the new walks")
@@ -421,6 +425,7 @@ def main() -> int:
         print(f"  row-split theta {m['theta']:.3f}: stage-2 share on new walks "
               f"{results[str(max_rpc)]['row_split_theta']['stage2_share_new_walks']:.3f}",
               flush=True)
+    extra_runs: list[Any] = []
     if args.extra_healthy:
         # Healthy walking is cheap to record: the same fault runs plus more healthy runs (the
         # next indices of the same seeded healthy walks, with fresh run ids).
@@ -429,22 +434,29 @@ def main() -> int:
         first = max(s.run_id for s in specs) + 1
         hspecs = [dataclasses.replace(s, run_id=first + k) for k, s in enumerate(hspecs)]
         extra_runs = simulate_runs(hspecs, TRAIN_INTERVAL_S, jobs=args.jobs, progress=True)
-        subset = [r for s, r in zip(specs, train_runs, strict=True) if s.index < max_rpc]
-        key = f"{max_rpc}+{args.extra_healthy}h"
+    variants = [(max_rpc, 0)] if extra_runs else []
+    if args.augment:
+        variants += [(rpc, args.augment) for rpc in args.runs_per_class]
+    for rpc, k in variants:
+        subset = [r for s, r in zip(specs, train_runs, strict=True) if s.index < rpc]
+        key = f"{rpc}+{len(extra_runs)}h" + (f"+aug{k}" if k else "")
         ds = rows_to_dataset(subset + extra_runs, source=f"simulator realistic "
-                             f"seed={TRAIN_SEED} rpc={max_rpc} + {args.extra_healthy} healthy")
+                             f"seed={TRAIN_SEED} rpc={rpc} + {len(extra_runs)} healthy")
         path = workdir / f"tsrf-{key}"
         t0 = time.perf_counter()
         m = train_bundle(ds, path, feature_set="extended", seed=0, n_estimators=args.trees,
-                         sample_interval_s=TRAIN_INTERVAL_S, n_jobs=args.jobs)
+                         sample_interval_s=TRAIN_INTERVAL_S, n_jobs=args.jobs, augment=k)
         r = evaluate(path, streams)
         r["train_s"] = time.perf_counter() - t0
         r["theta"] = m["theta"]
+        r["augmentation"] = m["augmentation"]
         results[key] = r
         print(f"  {key}: episodes right {r['episodes']['right_share']:.3f}, never "
               f"{r['episodes']['never_share']:.3f}; false declarations "
-              f"{r['healthy']['false_declarations']} in {r['healthy']['robot_hours']:.1f} h",
-              flush=True)
+              f"{r['healthy']['false_declarations']} in {r['healthy']['robot_hours']:.1f} h; "
+              f"per decision {r['per_decision']['accuracy_fault_walks']:.3f}; unseen good "
+              f"{r['unseen']['unknown_or_right_leg_share']:.3f}; trained in "
+              f"{r['train_s']:.0f} s", flush=True)
     if not args.no_default_model:
         from hexfault.cli.default_model import RECIPE, train_default_model
 

@@ -52,9 +52,10 @@ def main() -> int:
     names = {"10": "TSRF, 10 runs/class", "4": "TSRF, 4 runs/class",
              "default": "default model of `hexfault up`"}
     for key, r in doc["results"].items():
-        if "+" in key and key.endswith("h"):  # e.g. "10+30h": extra healthy training runs
-            rpc, extra = key[:-1].split("+")
-            names[key] = f"TSRF, {rpc} runs/class + {extra} more healthy runs"
+        if "+" in key:  # "10+30h": extra healthy training runs; "+aug8": fault transplant
+            rpc, extra, *aug = key.split("+")
+            names[key] = f"TSRF, {rpc} runs/class + {extra[:-1]} more healthy runs" + (
+                f", transplant onto {aug[0][3:]}" if aug else "")
         print(row(names.get(key, key), r))
         if "cautious_profile" in r:
             print(row(f"{names.get(key, key)}, cautious profile", r["cautious_profile"]))

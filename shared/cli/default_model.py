@@ -149,7 +149,7 @@ def train_default_model(
     metrics = train_bundle(
         ds, out, feature_set=r["feature_set"], seed=int(r["seed"]),
         n_estimators=int(r["n_estimators"]), sample_interval_s=float(r["sample_interval_s"]),
-        n_jobs=jobs,
+        n_jobs=jobs, augment=int(r.get("augment", 0)),
     )
     log.info("default model trained in %.1f s total (validation gated accuracy %.3f)",
              time.monotonic() - t0, metrics["validation"]["gated_accuracy"])

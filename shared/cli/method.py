@@ -188,8 +188,14 @@ def train_bundle(
     sample_interval_s: float | None = None,
     n_jobs: int | None = None,
     group_validation: bool | None = None,
+    augment: int = 0,
 ) -> dict[str, Any]:
     """Fit TSRF on all of ``ds`` and save a bundle at ``out``; return the training metrics.
+
+    ``augment`` > 0 transplants every mid-walk fault run's signature onto that many of the
+    data set's healthy runs before fitting (``hexfault.method.augment``; ``extended`` features
+    only). The added rows train the forests only: the training metrics, the healthy reference
+    and the novelty score are computed on the rows of ``ds``.
 
     The metrics are the training-set metrics plus TSRF's internal validation split (20 % that
     stage 1 never fitted on and that chose theta and the feedback round). That split (and the
@@ -214,17 +220,20 @@ def train_bundle(
         params["max_rounds"] = max_rounds
     model = make_model("TSRF", random_state=seed, **params)
     t0 = time.perf_counter()
+    x_fit, y_fit, run_fit, transplant = x, ds.labels, ds.run, None
+    if augment:
+        x_fit, y_fit, run_fit, transplant = _transplanted(ds, x, feature_set, augment, seed)
     fit_params: dict[str, Any] = {}
     if group_validation and ds.run is None:
         raise DataFormatError(f"{ds.source}: --group-validation needs a run column")
     if group_validation is not False and ds.run is not None:
-        fit_params["clf__groups"] = ds.run
+        fit_params["clf__groups"] = run_fit
         # Held-out runs calibrate theta; the shipped stage 1 then learns from every run (with
         # 4 runs per class the held-out one cost 2 of 54 right declarations on the tuning
         # seeds: benchmarks/results/measurements.md#theta-on-held-out-runs).
         model.set_params(clf__refit_stage1=True)
     try:
-        model.fit(x, ds.labels, **fit_params)
+        model.fit(x_fit, y_fit, **fit_params)
     except ValueError as exc:
         raise DataFormatError(f"cannot train TSRF on {ds.source}: {exc}") from exc
     fit_s = time.perf_counter() - t0
@@ -261,7 +270,10 @@ def train_bundle(
         "source": ds.source,
         "dropped_boundary_lines": len(ds.dropped_lines),
         "tsrf_params": {k: v for k, v in clf.get_params().items() if k != "n_jobs"},
+        # How many rows the fault transplant added (None: trained on the data set's rows only).
+        "augmentation": None if transplant is None else transplant.as_dict(),
     }
+    result["augmentation"] = extra["augmentation"]
     diag = _fit_diagnosis(ds, x, feature_columns(feature_set), seed)
     if diag is not None:
         extra["diagnosis"] = diag
@@ -276,6 +288,33 @@ def train_bundle(
         extra=extra,
     )
     return result
+
+
+def _transplanted(ds: Dataset, x: np.ndarray, feature_set: str, copies: int,
+                  seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, Any]:
+    """``ds``'s rows plus their fault transplants: ``(x, labels, run, report)``."""
+    from hexfault.method.augment import transplant_faults
+
+    if feature_set != "extended":
+        raise ConfigError(
+            f"--augment needs the extended features (walk-invariant gait statistics); the "
+            f"{feature_set!r} columns hold absolute positions, where a walk's offset is a "
+            "place, not a walk"
+        )
+    xa, ya, ra, report = transplant_faults(x, ds.labels, ds.run, ds.t, copies=copies,
+                                           seed=seed)
+    if report.fault_runs == 0:
+        raise DataFormatError(
+            f"{ds.source}: --augment found no fault run with healthy rows before its onset "
+            f"({report.skipped_runs} fault runs are faulty from their first row, as in the "
+            "paper's data): nothing to transplant"
+        )
+    log.info("fault transplant: %d fault runs onto %d of %d healthy runs each, +%d rows",
+             report.fault_runs, min(copies, report.donor_runs), report.donor_runs,
+             report.rows_added)
+    assert ds.run is not None  # transplant_faults refused a data set without runs
+    return (np.vstack([x, xa]), np.concatenate([ds.labels, ya]),
+            np.concatenate([ds.run, ra]), report)
 
 
 def _fit_diagnosis(ds: Dataset, x: np.ndarray, columns: list[str],
@@ -308,7 +347,13 @@ def _cmd_train(args: argparse.Namespace) -> int:
         sample_interval_s=args.sample_interval,
         n_jobs=args.n_jobs,
         group_validation=args.group_validation,
+        augment=args.augment,
     )
+    aug = res["augmentation"]
+    if aug is not None:
+        print(f"fault transplant: {aug['fault_runs']} fault runs onto {aug['copies']} healthy "
+              f"runs each (of {aug['donor_runs']}), {aug['rows_added']} rows added; "
+              f"{aug['skipped_runs']} fault runs had no healthy rows before onset")
     print(
         f"trained TSRF on {res['n_rows']} rows ({args.features}) in {res['fit_s']:.1f} s: "
         f"train accuracy {res['train']['accuracy']:.4f}, validation gated accuracy "
@@ -534,6 +579,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         dest="group_validation", action="store_const", const=False,
         help="calibrate theta on a stratified 20 %% of the rows of the training runs (the "
         "paper's split; the stage-2 share on new walks is then well above beta)",
+    )
+    p.add_argument(
+        "--augment", type=non_negative_int, default=0, metavar="K",
+        help="fault transplant: add each mid-walk fault run's signature (its faulty rows minus "
+        "its own rows before onset) to K of the data's all-healthy runs, every 3rd row per "
+        "copy, rows within 1.5 s of onset left out. Needs --features extended and run and t "
+        "columns; more healthy runs than K make it better (default 0: off; the default "
+        "model uses 8). See docs/method.md#fault-transplant",
     )
     p.set_defaults(func=_cmd_train)
 
