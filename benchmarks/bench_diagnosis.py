@@ -27,6 +27,12 @@ Seeds (fixed here; none of them was used to train or tune anything):
 
 All on the ``realistic`` preset (random heading, gait +-20 %, rough terrain in 35 % of runs,
 friction, payload, sensor noise).
+
+Models: TSRF on 10 and 4 runs per class (plus the cautious tracker profile), SGRF and LR on
+the same rows (``--models``), TSRF with ``--extra-healthy`` more healthy walks, TSRF with those
+walks and the fault transplant onto ``--augment`` of them (``hexfault train --augment``), and
+the default model of ``hexfault up``. ``--keep DIR`` keeps the bundles;
+``bench_diagnosis_profiles.py`` measures kept bundles under other tracker profiles.
 """
 
 from __future__ import annotations

@@ -585,8 +585,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="fault transplant: add each mid-walk fault run's signature (its faulty rows minus "
         "its own rows before onset) to K of the data's all-healthy runs, every 3rd row per "
         "copy, rows within 1.5 s of onset left out. Needs --features extended and run and t "
-        "columns; more healthy runs than K make it better (default 0: off; the default "
-        "model uses 8). See docs/method.md#fault-transplant",
+        "columns. 0 = off. More walks declared and sooner, but more false declarations "
+        "(README section 7); see docs/method.md#fault-transplant",
     )
     p.set_defaults(func=_cmd_train)
 
