@@ -316,7 +316,16 @@ class Layout:
                     p.send_signal(signal.SIGCONT)  # a stopped part must be able to exit
                     p.terminate()
             for n, p in ps.items():
-                codes[n] = stop_process(p, 20)
+                # Wait only: a second SIGTERM (stop_process sends one) can land after the
+                # part's handler ran and Python's finalisation put the default action back
+                # while Zenoh's runtime is still shutting down, and the part then "dies of
+                # SIGTERM" (-15) on a clean stop (seen once in a full CI run).
+                try:
+                    p.wait(20)
+                except subprocess.TimeoutExpired:
+                    codes[n] = stop_process(p, 1)  # still running: SIGTERM again, then SIGKILL
+                else:
+                    codes[n] = p.returncode
         return codes
 
     def watched(self) -> dict[str, list]:
