@@ -81,6 +81,26 @@ def _streams(specs: list, jobs: int, label: str) -> list[dict[str, Any]]:
     return out
 
 
+def eval_streams(fault_runs: int, healthy_runs: int, unseen_runs: int,
+                 jobs: int) -> dict[str, list[dict[str, Any]]]:
+    """The evaluation streams: ``fault_runs`` locked walks per joint, ``healthy_runs`` healthy
+    walks and ``unseen_runs`` unseen-mode walks per joint, each of ``DURATION_S``, on the
+    evaluation seeds."""
+    from hexfault.simulator.presets import run_specs
+
+    joints = tuple(range(18))
+    print("evaluation streams (seeds never used in training or tuning):", flush=True)
+    return {
+        "fault": _streams(run_specs("realistic", fault_runs, DURATION_S, EVAL_FAULT_SEED,
+                                    labels=joints), jobs, f"faulty (seed {EVAL_FAULT_SEED})"),
+        "healthy": _streams(run_specs("realistic", healthy_runs, DURATION_S, EVAL_HEALTHY_SEED,
+                                      labels=(-1,)), jobs, f"healthy (seed {EVAL_HEALTHY_SEED})"),
+        "unseen": _streams(run_specs("realistic", unseen_runs, DURATION_S, EVAL_UNSEEN_SEED,
+                                     UNSEEN_MODES, labels=joints), jobs,
+                           f"unseen modes {UNSEEN_MODES} (seed {EVAL_UNSEEN_SEED})"),
+    }
+
+
 def _classify(decl: Any, st: dict[str, Any]) -> str:
     """never / false (before the onset or on a healthy walk) / unknown / right (the joint, or
     one of a double fault's two) / right-leg / wrong."""
@@ -355,18 +375,7 @@ def main() -> int:
         if m not in MODEL_NAMES:
             ap.error(f"unknown model {m!r}; choose from {', '.join(MODEL_NAMES)}")
     t_start = time.perf_counter()
-    joints = tuple(range(18))
-    print("evaluation streams (seeds never used in training or tuning):", flush=True)
-    streams = {
-        "fault": _streams(run_specs("realistic", args.fault_runs, DURATION_S, EVAL_FAULT_SEED,
-                                    labels=joints), args.jobs, f"faulty (seed {EVAL_FAULT_SEED})"),
-        "healthy": _streams(run_specs("realistic", args.healthy_runs, DURATION_S,
-                                      EVAL_HEALTHY_SEED, labels=(-1,)), args.jobs,
-                            f"healthy (seed {EVAL_HEALTHY_SEED})"),
-        "unseen": _streams(run_specs("realistic", args.unseen_runs, DURATION_S,
-                                     EVAL_UNSEEN_SEED, UNSEEN_MODES, labels=joints), args.jobs,
-                           f"unseen modes {UNSEEN_MODES} (seed {EVAL_UNSEEN_SEED})"),
-    }
+    streams = eval_streams(args.fault_runs, args.healthy_runs, args.unseen_runs, args.jobs)
     max_rpc = max(args.runs_per_class)
     t0 = time.perf_counter()
     specs = run_specs("realistic", max_rpc, DURATION_S, TRAIN_SEED)

@@ -25,12 +25,11 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).parent))
 from bench_diagnosis import (  # noqa: E402
     ALT_PROFILE,
-    DURATION_S,
     EVAL_FAULT_SEED,
     EVAL_HEALTHY_SEED,
     EVAL_UNSEEN_SEED,
     UNSEEN_MODES,
-    _streams,
+    eval_streams,
     evaluate,
 )
 
@@ -71,20 +70,9 @@ def main() -> int:
     profiles = dict(args.profile or [("cautious", dict(ALT_PROFILE))])
 
     from hexfault.provenance import machine_info
-    from hexfault.simulator.presets import run_specs
 
     t_start = time.perf_counter()
-    joints = tuple(range(18))
-    streams = {
-        "fault": _streams(run_specs("realistic", args.fault_runs, DURATION_S, EVAL_FAULT_SEED,
-                                    labels=joints), args.jobs, f"faulty (seed {EVAL_FAULT_SEED})"),
-        "healthy": _streams(run_specs("realistic", args.healthy_runs, DURATION_S,
-                                      EVAL_HEALTHY_SEED, labels=(-1,)), args.jobs,
-                            f"healthy (seed {EVAL_HEALTHY_SEED})"),
-        "unseen": _streams(run_specs("realistic", args.unseen_runs, DURATION_S,
-                                     EVAL_UNSEEN_SEED, UNSEEN_MODES, labels=joints), args.jobs,
-                           f"unseen modes {UNSEEN_MODES} (seed {EVAL_UNSEEN_SEED})"),
-    }
+    streams = eval_streams(args.fault_runs, args.healthy_runs, args.unseen_runs, args.jobs)
     results: dict[str, Any] = {}
     for b in args.bundles:
         for name, over in profiles.items():
@@ -107,7 +95,7 @@ def main() -> int:
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     with open(args.out, "w", encoding="utf-8") as fh:
-        json.dump(doc, fh, indent=1, default=float)
+        json.dump(doc, fh, indent=1, default=float)  # numpy scalars in the metrics
         fh.write("\n")
     print(f"wrote {args.out} ({doc['total_s']:.0f} s)")
     return 0
