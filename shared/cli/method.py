@@ -351,8 +351,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
     )
     aug = res["augmentation"]
     if aug is not None:
-        print(f"fault transplant: {aug['fault_runs']} fault runs onto {aug['copies']} healthy "
-              f"runs each (of {aug['donor_runs']}), {aug['rows_added']} rows added; "
+        each = min(aug["copies"], aug["donor_runs"])
+        print(f"fault transplant: {aug['fault_runs']} fault runs onto {each} healthy runs each "
+              f"(of {aug['donor_runs']}), {aug['rows_added']} rows added; "
               f"{aug['skipped_runs']} fault runs had no healthy rows before onset")
     print(
         f"trained TSRF on {res['n_rows']} rows ({args.features}) in {res['fit_s']:.1f} s: "
