@@ -106,3 +106,25 @@ def test_train_bundle_records_the_transplant(tmp_path) -> None:  # noqa: ANN001
     assert res["n_rows"] == len(ds)  # the metrics are on the data set's own rows
     with pytest.raises(ConfigError, match="extended features"):
         train_bundle(ds, tmp_path / "p", feature_set="paper", n_estimators=3, augment=2)
+
+
+def test_train_cli_augment(tmp_path) -> None:  # noqa: ANN001
+    import subprocess
+    import sys
+
+    from hexfault.method.dataset import write_csv
+
+    data = write_csv(tmp_path / "runs.csv", _extended_dataset())
+
+    def train(*flags: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            [sys.executable, "-m", "hexfault", "--log-level", "WARNING", "train", "--data",
+             str(data), "--out", str(tmp_path / "m"), "--n-estimators", "3", *flags],
+            capture_output=True, text=True, timeout=120)
+
+    ok = train("--features", "extended", "--augment", "5")
+    assert ok.returncode == 0, ok.stderr
+    assert "fault transplant: 54 fault runs onto 3 healthy runs each (of 3)" in ok.stdout
+    refused = train("--augment", "2")  # the paper's features
+    assert refused.returncode == 2
+    assert "--augment needs the extended features" in refused.stderr
