@@ -35,6 +35,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from hexfault.errors import DataFormatError
+from hexfault.method.dataset import _group_slices
 from hexfault.vocab import HEALTHY
 
 DEFAULT_COPIES = 8
@@ -114,8 +115,7 @@ def transplant_faults(
     labels = np.asarray(labels)
     run = np.asarray(run)
     t = np.asarray(t, dtype=np.float64)
-    ids, inverse = np.unique(run, return_inverse=True)
-    members = [np.flatnonzero(inverse == k) for k in range(len(ids))]
+    members = _group_slices(run)
     donors = [m for m in members if np.all(labels[m] == HEALTHY)]
     if not donors:
         raise DataFormatError("fault transplant needs all-healthy runs to transplant onto; "
@@ -138,16 +138,16 @@ def transplant_faults(
             n_skipped += 1
             continue
         n_fault += 1
-        baseline = x[m][before].mean(axis=0)
+        xm = x[m]
         keep = faulty & (tm >= onset + skip_s)
-        sig = x[m][keep] - baseline
+        sig = xm[keep] - xm[before].mean(axis=0)
         ysig = y[keep]
         chosen = rng.choice(len(donors), size=min(copies, len(donors)), replace=False)
         for i, k in enumerate(chosen):
             part = slice(i % thin, None, thin)
             xs.append(sig[part] + donor_means[k])
             ys.append(ysig[part])
-            rs.append(np.full(len(ysig[part]), run[m[0]], dtype=run.dtype))
+            rs.append(np.full(len(ys[-1]), run[m[0]], dtype=run.dtype))
     d = x.shape[1] if x.ndim == 2 else 0
     x_new = np.vstack(xs) if xs else np.empty((0, d))
     y_new = np.concatenate(ys) if ys else np.empty(0, dtype=labels.dtype)
