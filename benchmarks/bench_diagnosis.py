@@ -202,7 +202,7 @@ def evaluate(scorer: Scorer | Path, streams: dict[str, list[dict[str, Any]]],
     first_raw: list[float] = []
     per_joint: dict[int, dict[str, int]] = {}
     joint_lat: dict[int, list[float]] = {}
-    correct = total = 0
+    correct = total = ev_correct = 0
     for st in streams["fault"]:
         changes, _, p1 = run(st, "fault")
         d = first_declaration(changes)
@@ -219,6 +219,8 @@ def evaluate(scorer: Scorer | Path, streams: dict[str, list[dict[str, Any]]],
         pred = sc.predict(st["x"])
         correct += int(np.sum(pred == st["y"]))
         total += int(pred.size)
+        ev = sc.classes[np.argmax(dm.evidence(p1, st["x"]), axis=1)]
+        ev_correct += int(np.sum(ev == st["y"]))
     n = len(streams["fault"])
     lat = np.asarray(latency)
     out["episodes"] = {
@@ -266,6 +268,10 @@ def evaluate(scorer: Scorer | Path, streams: dict[str, list[dict[str, Any]]],
         "beta": sc.beta,
         "accuracy_all_streams": (correct + h_correct) / max(total + h_total, 1),
         "accuracy_fault_walks": correct / max(total, 1),
+        # The argmax of what the fault state weighs (P1 blended with the linear evidence
+        # model); equal to stage 1's own argmax when the bundle has no linear model.
+        "evidence_accuracy_fault_walks": ev_correct / max(total, 1),
+        "linear_share": dm.linear_share,
         "healthy_decisions_named_a_fault": (h_total - h_correct) / max(h_total, 1),
     }
     # -- unseen modes
@@ -302,7 +308,8 @@ def stage2_share(bundle_path: Path, streams: dict[str, list[dict[str, Any]]]) ->
 
 
 def tracker_cost(bundle_path: Path, n: int = 20000) -> dict[str, float]:
-    """Cost of one tracker update and one novelty score per decision, µs (median of 5)."""
+    """Cost of one tracker update, one novelty score and one evidence blend per decision, µs
+    (median of 5)."""
     from hexfault.diagnosis import DiagnosisModel, FaultTracker, TrackerParams
     from hexfault.inference.bundle import load_bundle
 
@@ -312,7 +319,7 @@ def tracker_cost(bundle_path: Path, n: int = 20000) -> dict[str, float]:
     rng = np.random.default_rng(0)
     p = rng.dirichlet(np.ones(19), size=256)
     x = dm.healthy_mean + rng.normal(size=(256, len(dm.columns))) * dm.healthy_std
-    upd, nov = [], []
+    upd, nov, lin = [], [], []
     for _ in range(5):
         tr = FaultTracker(b.classes, TrackerParams.from_dict(dm.params), explain=dm.explain)
         t0 = time.perf_counter()
@@ -323,7 +330,12 @@ def tracker_cost(bundle_path: Path, n: int = 20000) -> dict[str, float]:
         for k in range(n // 4):
             dm.novelty(x[k % 256])
         nov.append((time.perf_counter() - t0) / (n // 4) * 1e6)
-    return {"tracker_update_us": float(np.median(upd)), "novelty_us": float(np.median(nov))}
+        t0 = time.perf_counter()
+        for k in range(n // 4):
+            dm.evidence(p[k % 256], x[k % 256])
+        lin.append((time.perf_counter() - t0) / (n // 4) * 1e6)
+    return {"tracker_update_us": float(np.median(upd)), "novelty_us": float(np.median(nov)),
+            "evidence_us": float(np.median(lin)), "linear_share": dm.linear_share}
 
 
 def main() -> int:
@@ -411,7 +423,9 @@ def main() -> int:
             cost = tracker_cost(path)
         if others and rpc in args.compare_at:
             x = feature_matrix(ds, "extended")
-            dm = bundle_scorer(path).dm  # the same training rows' healthy reference / novelty
+            # The same training rows' healthy reference and novelty; without the linear
+            # evidence model, so each row measures that stage-1 model alone.
+            dm = dataclasses.replace(bundle_scorer(path).dm, linear_share=0.0)
             r["other_models"] = {}
             for name in others:
                 t0 = time.perf_counter()

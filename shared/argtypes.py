@@ -68,3 +68,14 @@ def open_unit_float(text: str) -> float:
     if not 0.0 < v < 1.0:
         raise argparse.ArgumentTypeError(f"must be in (0, 1), got {text}")
     return v
+
+
+def unit_float(text: str) -> float:
+    """A number in [0, 1] (a weight; 0 and 1 allowed)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0.0 <= v <= 1.0:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1], got {text}")
+    return v

@@ -108,7 +108,9 @@ class StatusKeeper:
             with self._lock:
                 tr = self._tracker(robot)
                 self._last_update[robot] = time.monotonic()
-                changed = tr.update(t, p1, novelty, x_raw)
+                # The evidence: P1 blended with the bundle's linear model (P1 without one).
+                ev = p1 if self.diag is None else self.diag.evidence(p1, x_raw)
+                changed = tr.update(t, ev, novelty, x_raw)
                 msg = self._message(robot, tr, change=changed) if changed else None
         except Exception as exc:  # noqa: BLE001 - the fault state must never stop stage 1
             self.rt.incr("status_errors")

@@ -18,7 +18,13 @@ from typing import Any
 
 import numpy as np
 
-from hexfault.argtypes import non_negative_float, non_negative_int, open_unit_float, positive_int
+from hexfault.argtypes import (
+    non_negative_float,
+    non_negative_int,
+    open_unit_float,
+    positive_int,
+    unit_float,
+)
 from hexfault.errors import ConfigError, DataFormatError
 from hexfault.features.paper import FEATURE_SETS, feature_columns
 from hexfault.method.baselines import MODEL_NAMES, make_model
@@ -189,8 +195,14 @@ def train_bundle(
     n_jobs: int | None = None,
     group_validation: bool | None = None,
     augment: int = 0,
+    linear_share: float | None = None,
 ) -> dict[str, Any]:
     """Fit TSRF on all of ``ds`` and save a bundle at ``out``; return the training metrics.
+
+    ``linear_share`` is the weight of the linear evidence model in the fault state's evidence
+    (:class:`hexfault.diagnosis.DiagnosisModel`); None = the default,
+    :data:`hexfault.diagnosis.model.LINEAR_SHARE` for the ``extended`` features and 0 (off)
+    for the paper's, whose absolute positions a linear model would learn by run.
 
     ``augment`` > 0 transplants every mid-walk fault run's signature onto that many of the
     data set's healthy runs before fitting (``hexfault.method.augment``; ``extended`` features
@@ -274,7 +286,11 @@ def train_bundle(
         "augmentation": None if transplant is None else transplant.as_dict(),
     }
     result["augmentation"] = extra["augmentation"]
-    diag = _fit_diagnosis(ds, x, feature_columns(feature_set), seed)
+    if linear_share is None:
+        from hexfault.diagnosis.model import LINEAR_SHARE
+
+        linear_share = LINEAR_SHARE if feature_set == "extended" else 0.0
+    diag = _fit_diagnosis(ds, x, feature_columns(feature_set), seed, linear_share)
     if diag is not None:
         extra["diagnosis"] = diag
     save_bundle(
@@ -318,14 +334,15 @@ def _transplanted(ds: Dataset, x: np.ndarray, feature_set: str, copies: int,
 
 
 def _fit_diagnosis(ds: Dataset, x: np.ndarray, columns: list[str],
-                   seed: int) -> dict[str, Any] | None:
+                   seed: int, linear_share: float = 0.0) -> dict[str, Any] | None:
     """The fault-state layer's model (``extra.diagnosis``), or None if the data cannot give
     one (a class with no rows): the bundle then works without novelty and evidence."""
     from hexfault.diagnosis import TrackerParams, fit_diagnosis
 
     try:
         dm = fit_diagnosis(x, ds.labels, ds.run, list(columns),
-                           params=TrackerParams().to_dict(), seed=seed)
+                           params=TrackerParams().to_dict(), seed=seed,
+                           linear_share=linear_share)
     except ConfigError as exc:
         log.warning("no diagnosis model in this bundle: %s", exc)
         return None
@@ -348,6 +365,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         n_jobs=args.n_jobs,
         group_validation=args.group_validation,
         augment=args.augment,
+        linear_share=args.linear_evidence,
     )
     aug = res["augmentation"]
     if aug is not None:
@@ -588,6 +606,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "copy, rows within 1.5 s of onset left out. Needs --features extended and run and t "
         "columns. 0 = off. More walks declared and sooner, but more false declarations "
         "(README section 7); see docs/method.md#fault-transplant",
+    )
+    p.add_argument(
+        "--linear-evidence", type=unit_float, default=None, metavar="S",
+        help="weight S (0..1) of a logistic regression on the same rows in the fault state's "
+        "evidence, (1-S)*P1 + S*P_lin; the published decisions stay TSRF's. Default 0.3 with "
+        "--features extended, 0 (off) with the paper's. See docs/diagnosis.md#linear-evidence",
     )
     p.set_defaults(func=_cmd_train)
 

@@ -16,7 +16,14 @@ training features and stored as plain JSON in the bundle manifest
   so 1.0 is "as unusual as the rarest healthy window in a thousand";
 - **the class prior** of the training rows (the forest's implicit prior), stored for reference:
   the tracker does not divide it out (that tripled the false declarations on the tuning
-  seeds, see ``docs/diagnosis.md``).
+  seeds, see ``docs/diagnosis.md``);
+- **the linear evidence model** (optional, ``linear_share`` > 0): a multinomial logistic
+  regression on the standardised features of the same rows. :meth:`DiagnosisModel.evidence`
+  gives the tracker ``(1 - s) * P1 + s * P_lin`` instead of the forest's ``P1`` alone: the
+  linear model extrapolates to walks unlike the training walks, where a forest falls back to
+  "healthy", and the forest keeps the linear model's over-confident calls on healthy walks in
+  check (measured: ``benchmarks/results/measurements.md#linear-evidence``). The published
+  per-sample decisions stay the forest's.
 
 Plus the tracker's parameters (:class:`~hexfault.diagnosis.tracker.TrackerParams`), so the
 bundle says how its state machine was tuned.
@@ -24,6 +31,7 @@ bundle says how its state machine was tuned.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 from dataclasses import dataclass
@@ -34,8 +42,16 @@ import numpy as np
 from hexfault.errors import BundleError, ConfigError
 from hexfault.vocab import HEALTHY, N_JOINTS
 
-DIAGNOSIS_VERSION = 1
-"""Version of the ``extra.diagnosis`` map in a bundle manifest."""
+DIAGNOSIS_VERSION = 2
+"""Version of the ``extra.diagnosis`` map in a bundle manifest (2 added the optional linear
+evidence model; version 1 maps still load, without it)."""
+
+READABLE_VERSIONS: tuple[int, ...] = (1, 2)
+"""``extra.diagnosis`` versions this hexfault reads."""
+
+LINEAR_SHARE = 0.3
+"""Default weight ``s`` of the linear evidence model in the tracker's evidence (extended
+features; chosen on the tuning seeds: ``benchmarks/results/measurements.md#linear-evidence``)."""
 
 NOVELTY_QUANTILE = 0.999
 """Quantile of held-out healthy distances that novelty 1.0 stands for."""
@@ -59,6 +75,11 @@ class DiagnosisModel:
     distance_scale: float
     prior: np.ndarray  # (19,)
     params: dict[str, float]
+    linear_mean: np.ndarray | None = None  # (d,) standardisation of the linear model
+    linear_scale: np.ndarray | None = None  # (d,)
+    linear_coef: np.ndarray | None = None  # (19, d)
+    linear_intercept: np.ndarray | None = None  # (19,)
+    linear_share: float = 0.0
 
     def __post_init__(self) -> None:
         d = len(self.columns)
@@ -80,11 +101,55 @@ class DiagnosisModel:
                 raise BundleError(f"diagnosis model: {name} has non-finite values")
         if not (math.isfinite(self.distance_scale) and self.distance_scale > 0):
             raise BundleError("diagnosis model: distance_scale must be a positive number")
+        self._check_linear(d)
         self._proj = self.components / self.spread[:, None]
         self._offset = (self.center / self.spread) @ self.components
         self._harm = self._harmonic_index()
 
+    def _check_linear(self, d: int) -> None:
+        parts = (self.linear_mean, self.linear_scale, self.linear_coef, self.linear_intercept)
+        if not (math.isfinite(self.linear_share) and 0.0 <= self.linear_share <= 1.0):
+            raise BundleError(f"diagnosis model: linear_share must be in [0, 1], got "
+                              f"{self.linear_share}")
+        if all(a is None for a in parts):
+            if self.linear_share > 0:
+                raise BundleError("diagnosis model: linear_share > 0 but no linear model")
+            return
+        want = {"linear_mean": (d,), "linear_scale": (d,), "linear_coef": (N_JOINTS + 1, d),
+                "linear_intercept": (N_JOINTS + 1,)}
+        for name, shape in want.items():
+            a = getattr(self, name)
+            if a is None or a.shape != shape:
+                raise BundleError(f"diagnosis model: {name} has shape "
+                                  f"{None if a is None else a.shape}, expected {shape}")
+            if not np.all(np.isfinite(a)):
+                raise BundleError(f"diagnosis model: {name} has non-finite values")
+        if np.any(self.linear_scale <= 0):
+            raise BundleError("diagnosis model: linear_scale must be positive")
+        # Folded once: logits = x @ W + b with the standardisation inside W and b.
+        self._lin_w = (self.linear_coef / self.linear_scale[None, :]).T
+        self._lin_b = self.linear_intercept - self._lin_w.T @ self.linear_mean
+
     # -- run time ----------------------------------------------------------------------------
+    def linear_proba(self, x_raw: np.ndarray) -> np.ndarray:
+        """The linear model's class probabilities (columns -1..17) of one row or a 2-D array."""
+        if self.linear_coef is None:
+            raise ConfigError("this diagnosis model has no linear evidence model")
+        z = np.asarray(x_raw, dtype=np.float64) @ self._lin_w + self._lin_b
+        z = z - z.max(axis=-1, keepdims=True)
+        e = np.exp(z)
+        return e / e.sum(axis=-1, keepdims=True)
+
+    def evidence(self, p1: np.ndarray, x_raw: np.ndarray) -> np.ndarray:
+        """What the tracker weighs for one decision (or a batch of them): ``P1`` blended with
+        the linear model's probabilities at ``linear_share``; ``P1`` itself when the share is
+        0. Columns follow the classes -1..17."""
+        p1 = np.asarray(p1, dtype=np.float64)
+        s = self.linear_share
+        if s <= 0.0:
+            return p1
+        return (1.0 - s) * p1 + s * self.linear_proba(x_raw)
+
     def novelty(self, x_raw: np.ndarray) -> float:
         """Novelty of one raw feature row: nearest-class Mahalanobis distance / calibrated
         scale (1.0 = the held-out healthy 99.9th percentile)."""
@@ -148,6 +213,13 @@ class DiagnosisModel:
             "distance_scale": float(self.distance_scale),
             "prior": self.prior.tolist(),
             "params": dict(self.params),
+            "linear": None if self.linear_coef is None else {
+                "share": float(self.linear_share),
+                "mean": self.linear_mean.tolist(),
+                "scale": self.linear_scale.tolist(),
+                "coef": self.linear_coef.tolist(),
+                "intercept": self.linear_intercept.tolist(),
+            },
         }
 
     @classmethod
@@ -165,16 +237,21 @@ class DiagnosisModel:
         """Rebuild from :meth:`to_dict`'s map; :class:`BundleError` on anything malformed."""
         if not isinstance(d, dict):
             raise BundleError("diagnosis model: not a map")
-        if d.get("version") != DIAGNOSIS_VERSION:
+        if d.get("version") not in READABLE_VERSIONS:
             raise BundleError(f"diagnosis model: unsupported version {d.get('version')!r} "
-                              f"(this hexfault reads {DIAGNOSIS_VERSION})")
+                              f"(this hexfault reads {', '.join(map(str, READABLE_VERSIONS))})")
         try:
             arr = {k: np.asarray(d[k], dtype=np.float64) for k in (
                 "healthy_mean", "healthy_std", "center", "spread", "components",
                 "class_means", "precision", "prior")}
+            lin = d.get("linear")
+            if lin is not None:
+                arr.update({f"linear_{k}": np.asarray(lin[k], dtype=np.float64)
+                            for k in ("mean", "scale", "coef", "intercept")})
             model = cls(columns=[str(c) for c in d["columns"]],
                         distance_scale=float(d["distance_scale"]),
-                        params={str(k): float(v) for k, v in dict(d["params"]).items()}, **arr)
+                        params={str(k): float(v) for k, v in dict(d["params"]).items()},
+                        linear_share=0.0 if lin is None else float(lin["share"]), **arr)
         except (KeyError, TypeError, ValueError) as exc:
             raise BundleError(f"diagnosis model: malformed ({exc})") from None
         if columns is not None and list(columns) != model.columns:
@@ -193,8 +270,10 @@ def fit_diagnosis(
     shrinkage: float = 1e-3,
     holdout: float = 0.2,
     seed: int = 0,
+    linear_share: float = 0.0,
 ) -> DiagnosisModel:
-    """Fit the healthy reference, the novelty detector and the prior.
+    """Fit the healthy reference, the novelty detector, the prior and, if ``linear_share`` >
+    0, the linear evidence model (logistic regression, L2 ``C`` = 1, on every row).
 
     ``groups`` (run ids) let the novelty scale be calibrated on healthy runs the projection
     never saw: a seeded ``holdout`` share of the healthy runs is left out of the fit and its
@@ -248,4 +327,32 @@ def fit_diagnosis(
     if held.any():
         dist = model.novelty_batch(x[held])
         model.distance_scale = float(max(np.quantile(dist, NOVELTY_QUANTILE), 1e-9))
+    if linear_share > 0:
+        if not 0.0 < linear_share <= 1.0:
+            raise ConfigError(f"linear evidence share must be in [0, 1], got {linear_share}")
+        mean, scale, coef, intercept = _fit_linear(x, y)
+        model = dataclasses.replace(model, linear_mean=mean, linear_scale=scale,
+                                    linear_coef=coef, linear_intercept=intercept,
+                                    linear_share=float(linear_share))
     return model
+
+
+def _fit_linear(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Multinomial logistic regression on standardised features: (mean, scale, coef,
+    intercept), classes -1..17 in order (deterministic: lbfgs, no random state used)."""
+    import warnings
+
+    from sklearn.exceptions import ConvergenceWarning
+    from sklearn.linear_model import LogisticRegression
+
+    mean = x.mean(axis=0)
+    scale = x.std(axis=0)
+    scale[scale < 1e-12] = 1.0
+    lr = LogisticRegression(C=1.0, max_iter=2000)
+    with warnings.catch_warnings():
+        # A few more iterations would move the 4th decimal; the evidence does not need more.
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        lr.fit((x - mean) / scale, y)
+    if list(lr.classes_) != list(range(HEALTHY, N_JOINTS)):
+        raise ConfigError(f"linear evidence fit: classes {list(lr.classes_)}, expected -1..17")
+    return mean, scale, lr.coef_.astype(np.float64), lr.intercept_.astype(np.float64)

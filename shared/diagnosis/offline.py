@@ -30,8 +30,12 @@ def replay(
 ) -> tuple[list[Snapshot], FaultTracker]:
     """The tracker's snapshot at every state change over one stream (decisions at times ``t`` s
     with probabilities ``proba``; a snapshot's ``t`` is the decision's); the novelty comes from
-    ``novelty`` or, if None, from ``model`` and ``x_raw``."""
+    ``novelty`` or, if None, from ``model`` and ``x_raw``. With ``model`` and ``x_raw`` the
+    tracker weighs :meth:`DiagnosisModel.evidence` (P1 blended with the linear evidence
+    model, as stage 1 does), else ``proba`` as given."""
     tracker = FaultTracker(classes, params, explain=None if model is None else model.explain)
+    if model is not None and x_raw is not None:
+        proba = model.evidence(proba, x_raw)
     if novelty is None:
         novelty = (model.novelty_batch(x_raw) if model is not None and x_raw is not None
                    else np.zeros(len(t)))

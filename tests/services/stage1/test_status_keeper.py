@@ -105,3 +105,31 @@ def test_operator_keys_need_an_exact_robot():
     assert _robot_of("hexfault/**", "reset") is None
     assert _robot_of("hexfault/r1/status/ack", "reset") is None
     assert _robot_of("hexfault/health/status/reset", "reset") is None
+
+
+def test_keeper_weighs_the_linear_evidence(tmp_path):
+    """With a linear evidence model in the bundle, stage 1's keeper feeds its tracker
+    ``(1 - s) * P1 + s * P_lin``: the same posterior as a tracker fed that blend by hand,
+    and not the one P1 alone gives."""
+    from hexfault.cli.method import train_bundle
+    from hexfault.diagnosis import FaultTracker
+    from hexfault.method.synthetic import generate
+
+    ds = generate(runs_per_class=2, duration_s=4.0, sample_interval_s=0.05, seed=5)
+    train_bundle(ds, tmp_path / "b", n_estimators=8, seed=0, linear_share=0.6)
+    model, keeper, gate, _, _ = _rig((tmp_path / "b", ds.paper, ds.labels))
+    diag = diagnosis_of(model)
+    assert diag is not None and diag.linear_share == pytest.approx(0.6)
+    rows = np.vstack([ds.paper[ds.labels == -1][:20], ds.paper[ds.labels == 7][:20]])
+    _feed(gate, rows)
+    params = tracker_params(model, diag, {})
+    blend, alone = FaultTracker(model.classes, params), FaultTracker(model.classes, params)
+    for k, row in enumerate(rows):
+        xs = model.scale(row[None, :])
+        p1 = model.proba(xs)[0]
+        nov = diag.novelty(row)
+        blend.update(0.1 * k, diag.evidence(p1, row), nov, row)
+        alone.update(0.1 * k, p1, nov, row)
+    got = keeper._trackers["r1"].posterior()
+    np.testing.assert_allclose(got, blend.posterior(), rtol=1e-9, atol=1e-12)
+    assert not np.allclose(got, alone.posterior(), rtol=1e-6, atol=1e-9)
