@@ -33,6 +33,13 @@ the same rows (``--models``), TSRF with ``--extra-healthy`` more healthy walks, 
 walks and the fault transplant onto ``--augment`` of them (``hexfault train --augment``), and
 the default model of ``hexfault up``. ``--keep DIR`` keeps the bundles;
 ``bench_diagnosis_profiles.py`` measures kept bundles under other tracker profiles.
+
+``--linear-evidence S`` trains every TSRF bundle and the default model with the linear
+evidence model at weight S (``hexfault train --linear-evidence``; the state then weighs
+``(1-S) P1 + S P_lin``: docs/diagnosis.md#linear-evidence); the SGRF and LR rows always have
+it off, so each measures that stage-1 model alone. ``results/diagnosis.json`` is the run at
+the defaults (off), ``results/diagnosis_linear.json`` the run with ``--linear-evidence 0.3
+--out benchmarks/results/diagnosis_linear.json``.
 """
 
 from __future__ import annotations
@@ -366,6 +373,9 @@ def main() -> int:
     ap.add_argument("--row-split-check", action="store_true",
                     help="also train the largest set with theta calibrated on rows (the old "
                          "default) and measure its stage-2 share on the new walks")
+    ap.add_argument("--linear-evidence", type=float, default=0.0, metavar="S",
+                    help="train TSRF and the default model with the linear evidence model at "
+                         "weight S (hexfault train --linear-evidence; default 0, off)")
     ap.add_argument("--no-default-model", action="store_true",
                     help="skip training and measuring the default model of hexfault up")
     args = ap.parse_args()
@@ -403,7 +413,8 @@ def main() -> int:
         path = workdir / f"tsrf-{rpc}"
         t0 = time.perf_counter()
         m = train_bundle(ds, path, feature_set="extended", seed=0, n_estimators=args.trees,
-                         sample_interval_s=TRAIN_INTERVAL_S, n_jobs=args.jobs)
+                         sample_interval_s=TRAIN_INTERVAL_S, n_jobs=args.jobs,
+                         linear_share=args.linear_evidence)
         fit_s = time.perf_counter() - t0
         print(f"trained TSRF on {rpc} runs/class ({len(ds)} rows) in {fit_s:.0f} s", flush=True)
         r = evaluate(path, streams)
@@ -448,7 +459,7 @@ def main() -> int:
         path = workdir / f"tsrf-{max_rpc}-rows"
         m = train_bundle(ds, path, feature_set="extended", seed=0, n_estimators=args.trees,
                          sample_interval_s=TRAIN_INTERVAL_S, n_jobs=args.jobs,
-                         group_validation=False)
+                         group_validation=False, linear_share=args.linear_evidence)
         results[str(max_rpc)]["row_split_theta"] = {
             "theta": m["theta"], "stage2_share_new_walks": stage2_share(path, streams)}
         print(f"  row-split theta {m['theta']:.3f}: stage-2 share on new walks "
@@ -474,7 +485,8 @@ def main() -> int:
         path = workdir / f"tsrf-{key}"
         t0 = time.perf_counter()
         m = train_bundle(ds, path, feature_set="extended", seed=0, n_estimators=args.trees,
-                         sample_interval_s=TRAIN_INTERVAL_S, n_jobs=args.jobs, augment=k)
+                         sample_interval_s=TRAIN_INTERVAL_S, n_jobs=args.jobs, augment=k,
+                         linear_share=args.linear_evidence)
         r = evaluate(path, streams)
         r["train_s"] = time.perf_counter() - t0
         r["theta"] = m["theta"]
@@ -491,12 +503,15 @@ def main() -> int:
 
         path = workdir / "default-model"
         t0 = time.perf_counter()
-        train_default_model(path, progress=True, jobs=args.jobs)
+        recipe = dict(RECIPE)
+        if args.linear_evidence:
+            recipe["linear_share"] = args.linear_evidence
+        train_default_model(path, recipe, progress=True, jobs=args.jobs)
         fit_s = time.perf_counter() - t0
-        print(f"default model (recipe {RECIPE}) trained in {fit_s:.0f} s", flush=True)
+        print(f"default model (recipe {recipe}) trained in {fit_s:.0f} s", flush=True)
         r = evaluate(path, streams)
         r["train_s"] = fit_s
-        r["recipe"] = RECIPE
+        r["recipe"] = recipe
         results["default"] = r
         print(f"  default model: episodes right {r['episodes']['right_share']:.3f}, latency "
               f"median {r['episodes']['latency_median_s']} s; false declarations "

@@ -1,7 +1,9 @@
 """Print the README's fault-state table from ``benchmarks/results/diagnosis.json``.
 
-Run: ``.venv/bin/python benchmarks/diagnosis_table.py [results.json]`` and paste the output;
-every figure comes from the results file, none is typed by hand.
+Run: ``.venv/bin/python benchmarks/diagnosis_table.py [results.json [before.json]]`` and paste
+the output; every figure comes from the results files, none is typed by hand. With
+``before.json`` (an earlier run of the same seeds, e.g. ``diagnosis_p1only.json``: the fault
+state on P1 alone) its TSRF and default-model rows are printed too, marked "P1 only".
 """
 
 from __future__ import annotations
@@ -27,10 +29,18 @@ def row(name: str, r: dict[str, Any]) -> str:
         f"{_pct(e['unknown_share'])} / {_pct(e['never_share'])} | "
         f"{_s(e['latency_median_s'])} / {_s(e['latency_p90_s'])} | "
         f"{h['false_declarations']} in {h['robot_hours']:.1f} h | "
-        f"{h['suspect_episodes_per_hour']:.2f} | {_pct(d['accuracy_fault_walks'])} | "
+        f"{h['suspect_episodes_per_hour']:.2f} | {_pct(d['accuracy_fault_walks'])}{_ev(d)} | "
         f"{_pct(u['unknown_or_right_leg_share'])} / {_pct(u['confident_wrong_joint_share'])} | "
         f"{_share(d)} |"
     )
+
+
+def _ev(d: dict[str, Any]) -> str:
+    """The argmax accuracy of the state's evidence, when it differs from stage 1's (the
+    linear evidence model is on)."""
+    if not d.get("linear_share"):
+        return ""
+    return f" (evidence {_pct(d['evidence_accuracy_fault_walks'])})"
 
 
 def _share(d: dict[str, Any]) -> str:
@@ -62,6 +72,13 @@ def main() -> int:
         for model, o in r.get("other_models", {}).items():
             # One-stage models measured offline (a bundle holds TSRF): no stage-2 share.
             print(row(f"{model}, {key} runs/class (offline)", o))
+    if len(sys.argv) > 2:
+        before = json.loads(Path(sys.argv[2]).read_text())
+        for key in ("10", "4", "default"):
+            if key in before["results"]:
+                when = before["date_utc"][:16].replace("T", " ")
+                print(row(f"{names.get(key, key)}, P1 only (run of {when} UTC)",
+                          before["results"][key]))
     for key, r in doc["results"].items():
         if "row_split_theta" in r:
             rs = r["row_split_theta"]
@@ -72,7 +89,9 @@ def main() -> int:
     print(f"\n{doc['date_utc'][:10]}, {m.get('cpu', m.get('processor', '?'))}, "
           f"{m.get('cpus', m.get('cpu_count', '?'))} CPUs; seeds {doc['seeds']}; unseen modes "
           f"{', '.join(doc['unseen_modes'])}; cost per decision: tracker "
-          f"{doc['cost']['tracker_update_us']:.0f} µs + novelty {doc['cost']['novelty_us']:.0f} µs")
+          f"{doc['cost']['tracker_update_us']:.0f} µs + novelty {doc['cost']['novelty_us']:.0f} µs"
+          + (f" + evidence blend {doc['cost']['evidence_us']:.0f} µs"
+             if "evidence_us" in doc["cost"] else ""))
     return 0
 
 

@@ -150,6 +150,7 @@ def train_default_model(
         ds, out, feature_set=r["feature_set"], seed=int(r["seed"]),
         n_estimators=int(r["n_estimators"]), sample_interval_s=float(r["sample_interval_s"]),
         n_jobs=jobs, augment=int(r.get("augment", 0)),
+        linear_share=float(r.get("linear_share", 0.0)),
     )
     log.info("default model trained in %.1f s total (validation gated accuracy %.3f)",
              time.monotonic() - t0, metrics["validation"]["gated_accuracy"])

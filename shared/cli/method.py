@@ -195,14 +195,13 @@ def train_bundle(
     n_jobs: int | None = None,
     group_validation: bool | None = None,
     augment: int = 0,
-    linear_share: float | None = None,
+    linear_share: float = 0.0,
 ) -> dict[str, Any]:
     """Fit TSRF on all of ``ds`` and save a bundle at ``out``; return the training metrics.
 
-    ``linear_share`` is the weight of the linear evidence model in the fault state's evidence
-    (:class:`hexfault.diagnosis.DiagnosisModel`); None = the default,
-    :data:`hexfault.diagnosis.model.LINEAR_SHARE` for the ``extended`` features and 0 (off)
-    for the paper's, whose absolute positions a linear model would learn by run.
+    ``linear_share`` > 0 adds the linear evidence model to the fault state's evidence at that
+    weight (:class:`hexfault.diagnosis.DiagnosisModel`; measured with the ``extended``
+    features at :data:`hexfault.diagnosis.model.LINEAR_SHARE`); 0 = off, the default.
 
     ``augment`` > 0 transplants every mid-walk fault run's signature onto that many of the
     data set's healthy runs before fitting (``hexfault.method.augment``; ``extended`` features
@@ -286,10 +285,6 @@ def train_bundle(
         "augmentation": None if transplant is None else transplant.as_dict(),
     }
     result["augmentation"] = extra["augmentation"]
-    if linear_share is None:
-        from hexfault.diagnosis.model import LINEAR_SHARE
-
-        linear_share = LINEAR_SHARE if feature_set == "extended" else 0.0
     diag = _fit_diagnosis(ds, x, feature_columns(feature_set), seed, linear_share)
     if diag is not None:
         extra["diagnosis"] = diag
@@ -608,10 +603,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "(README section 7); see docs/method.md#fault-transplant",
     )
     p.add_argument(
-        "--linear-evidence", type=unit_float, default=None, metavar="S",
+        "--linear-evidence", type=unit_float, default=0.0, metavar="S",
         help="weight S (0..1) of a logistic regression on the same rows in the fault state's "
-        "evidence, (1-S)*P1 + S*P_lin; the published decisions stay TSRF's. Default 0.3 with "
-        "--features extended, 0 (off) with the paper's. See docs/diagnosis.md#linear-evidence",
+        "evidence, (1-S)*P1 + S*P_lin; the published decisions stay TSRF's. Default 0 (off). "
+        "0.3 with --features extended declared more faults right and sooner, with 1-2 false "
+        "declarations in 10 robot-hours instead of 0 (README section 7; "
+        "docs/diagnosis.md#linear-evidence)",
     )
     p.set_defaults(func=_cmd_train)
 

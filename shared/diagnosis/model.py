@@ -17,13 +17,14 @@ training features and stored as plain JSON in the bundle manifest
 - **the class prior** of the training rows (the forest's implicit prior), stored for reference:
   the tracker does not divide it out (that tripled the false declarations on the tuning
   seeds, see ``docs/diagnosis.md``);
-- **the linear evidence model** (optional, ``linear_share`` > 0): a multinomial logistic
-  regression on the standardised features of the same rows. :meth:`DiagnosisModel.evidence`
-  gives the tracker ``(1 - s) * P1 + s * P_lin`` instead of the forest's ``P1`` alone: the
-  linear model extrapolates to walks unlike the training walks, where a forest falls back to
-  "healthy", and the forest keeps the linear model's over-confident calls on healthy walks in
-  check (measured: ``benchmarks/results/measurements.md#linear-evidence``). The published
-  per-sample decisions stay the forest's.
+- **the linear evidence model** (optional, off by default; ``linear_share`` > 0): a
+  multinomial logistic regression on the standardised features of the same rows.
+  :meth:`DiagnosisModel.evidence` gives the tracker ``(1 - s) * P1 + s * P_lin`` instead of
+  the forest's ``P1`` alone: the linear model extrapolates to walks unlike the training
+  walks, where a forest falls back to "healthy", and the forest keeps the linear model's
+  over-confident calls on healthy walks in check (measured:
+  ``benchmarks/results/measurements.md#linear-evidence``). The published per-sample
+  decisions stay the forest's.
 
 Plus the tracker's parameters (:class:`~hexfault.diagnosis.tracker.TrackerParams`), so the
 bundle says how its state machine was tuned.
@@ -50,8 +51,10 @@ READABLE_VERSIONS: tuple[int, ...] = (1, 2)
 """``extra.diagnosis`` versions this hexfault reads."""
 
 LINEAR_SHARE = 0.3
-"""Default weight ``s`` of the linear evidence model in the tracker's evidence (extended
-features; chosen on the tuning seeds: ``benchmarks/results/measurements.md#linear-evidence``)."""
+"""The measured weight ``s`` of the linear evidence model (``hexfault train --linear-evidence
+0.3``; chosen on the tuning seeds: ``benchmarks/results/measurements.md#linear-evidence``).
+Off by default: on the evaluation seeds it made 1-2 false declarations in 10 robot-hours
+where the forest alone made none (README section 7)."""
 
 NOVELTY_QUANTILE = 0.999
 """Quantile of held-out healthy distances that novelty 1.0 stands for."""

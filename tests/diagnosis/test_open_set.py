@@ -15,7 +15,6 @@ from hexfault.diagnosis import (
     FaultTracker,
     TrackerParams,
 )
-from hexfault.diagnosis.model import LINEAR_SHARE
 
 SEED = 5150
 RUN_ID = 14  # double fault: joints 6 and 7 (leg L3 coxa + femur), onset mid-walk
@@ -31,8 +30,8 @@ def test_unseen_double_fault_is_not_named_as_another_legs_joint():
     s1 = bundle.stage1
     dm = DiagnosisModel.of_manifest(bundle.manifest)
     assert dm is not None
-    # The default model (extended features) carries the linear evidence model at its default.
-    assert dm.linear_share == LINEAR_SHARE and dm.linear_coef is not None
+    # The default model's fault state weighs P1 alone (the linear evidence model is opt-in).
+    assert dm.linear_share == 0.0 and dm.linear_coef is None
     params = TrackerParams.from_dict(dm.params)
     specs = run_specs("realistic", 2, 40.0, SEED, ("passive", "double"),
                       labels=tuple(range(0, 18, 3)))
