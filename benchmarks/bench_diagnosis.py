@@ -184,8 +184,13 @@ def evaluate(scorer: Scorer | Path, streams: dict[str, list[dict[str, Any]]],
     dm = sc.dm
     pd = dict(dm.params)
     pd.update(params_override or {})
+    # ``linear_share`` is the diagnosis model's, not the tracker's: a bundle with a linear
+    # evidence model can be measured at another share (0 = P1 alone) without retraining.
+    if "linear_share" in pd:
+        dm = dataclasses.replace(dm, linear_share=float(pd.pop("linear_share")))
     params = TrackerParams.from_dict(pd)
-    out: dict[str, Any] = {"params": params.to_dict(), "model": sc.name}
+    out: dict[str, Any] = {"params": params.to_dict(), "model": sc.name,
+                           "linear_share": dm.linear_share}
     escalated = rows = 0
     # Per kind of walk, [escalated, decisions]; the shares are taken after the healthy walks,
     # like the overall share (the unseen-mode walks are not in either).

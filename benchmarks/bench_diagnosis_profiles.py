@@ -55,8 +55,9 @@ def main() -> int:
     ap.add_argument("bundles", nargs="+", type=Path, help="bundle folders kept by "
                     "bench_diagnosis.py --keep (the folder name is the results key)")
     ap.add_argument("--profile", type=_profile, action="append", default=None,
-                    help="name=param:value[,...] tracker overrides (repeatable; default: the "
-                         f"cautious profile of bench_diagnosis, {ALT_PROFILE})")
+                    help="name=param:value[,...] tracker overrides, or linear_share (the "
+                         "bundle's linear evidence weight; repeatable; default: the cautious "
+                         f"profile of bench_diagnosis, {ALT_PROFILE})")
     ap.add_argument("--fault-runs", type=int, default=6)
     ap.add_argument("--healthy-runs", type=int, default=620)
     ap.add_argument("--unseen-runs", type=int, default=4)
