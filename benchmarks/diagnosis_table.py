@@ -1,9 +1,8 @@
 """Print the README's fault-state table from ``benchmarks/results/diagnosis.json``.
 
-Run: ``.venv/bin/python benchmarks/diagnosis_table.py [results.json [before.json]]`` and paste
-the output; every figure comes from the results files, none is typed by hand. With
-``before.json`` (an earlier run of the same seeds, e.g. ``diagnosis_p1only.json``: the fault
-state on P1 alone) its TSRF and default-model rows are printed too, marked "P1 only".
+Run: ``.venv/bin/python benchmarks/diagnosis_table.py [results.json]`` and paste the output;
+every figure comes from the results file, none is typed by hand (``diagnosis.json``: the
+defaults; ``diagnosis_linear.json``: with the linear evidence model).
 """
 
 from __future__ import annotations
@@ -72,13 +71,6 @@ def main() -> int:
         for model, o in r.get("other_models", {}).items():
             # One-stage models measured offline (a bundle holds TSRF): no stage-2 share.
             print(row(f"{model}, {key} runs/class (offline)", o))
-    if len(sys.argv) > 2:
-        before = json.loads(Path(sys.argv[2]).read_text())
-        for key in ("10", "4", "default"):
-            if key in before["results"]:
-                when = before["date_utc"][:16].replace("T", " ")
-                print(row(f"{names.get(key, key)}, P1 only (run of {when} UTC)",
-                          before["results"][key]))
     for key, r in doc["results"].items():
         if "row_split_theta" in r:
             rs = r["row_split_theta"]

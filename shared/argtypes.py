@@ -48,12 +48,17 @@ def non_negative_int(text: str) -> int:
     return v
 
 
-def non_negative_float(text: str) -> float:
-    """A finite number >= 0."""
+def _number(text: str) -> float:
+    """``float(text)``, or argparse's "not a number" error."""
     try:
-        v = float(text)
+        return float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+
+
+def non_negative_float(text: str) -> float:
+    """A finite number >= 0."""
+    v = _number(text)
     if not (math.isfinite(v) and v >= 0):
         raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
     return v
@@ -61,10 +66,7 @@ def non_negative_float(text: str) -> float:
 
 def open_unit_float(text: str) -> float:
     """A number strictly between 0 and 1 (a share)."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    v = _number(text)
     if not 0.0 < v < 1.0:
         raise argparse.ArgumentTypeError(f"must be in (0, 1), got {text}")
     return v
@@ -72,10 +74,7 @@ def open_unit_float(text: str) -> float:
 
 def unit_float(text: str) -> float:
     """A number in [0, 1] (a weight; 0 and 1 allowed)."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    v = _number(text)
     if not 0.0 <= v <= 1.0:
         raise argparse.ArgumentTypeError(f"must be in [0, 1], got {text}")
     return v

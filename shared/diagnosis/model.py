@@ -32,7 +32,6 @@ bundle says how its state machine was tuned.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import re
 from dataclasses import dataclass
@@ -322,21 +321,20 @@ def fit_diagnosis(
     hstd = x[healthy].std(axis=0)
     hstd[hstd < 1e-12] = 1.0
     counts = np.array([np.sum(y == c) for c in classes], dtype=np.float64)
+    if linear_share > 1.0:
+        raise ConfigError(f"linear evidence share must be in [0, 1], got {linear_share}")
+    use_linear = linear_share > 0
+    mean, scale, coef, intercept = _fit_linear(x, y) if use_linear else (None,) * 4
     model = DiagnosisModel(
         columns=list(columns), healthy_mean=hmean, healthy_std=hstd, center=center,
         spread=spread, components=comps, class_means=means, precision=prec,
         distance_scale=1.0, prior=counts / counts.sum(), params=dict(params or {}),
+        linear_mean=mean, linear_scale=scale, linear_coef=coef, linear_intercept=intercept,
+        linear_share=float(linear_share) if use_linear else 0.0,
     )
     if held.any():
         dist = model.novelty_batch(x[held])
         model.distance_scale = float(max(np.quantile(dist, NOVELTY_QUANTILE), 1e-9))
-    if linear_share > 0:
-        if not 0.0 < linear_share <= 1.0:
-            raise ConfigError(f"linear evidence share must be in [0, 1], got {linear_share}")
-        mean, scale, coef, intercept = _fit_linear(x, y)
-        model = dataclasses.replace(model, linear_mean=mean, linear_scale=scale,
-                                    linear_coef=coef, linear_intercept=intercept,
-                                    linear_share=float(linear_share))
     return model
 
 
