@@ -2,7 +2,10 @@
 WebSocket client speaking ``foxglove.sdk.v1`` over loopback, as the Foxglove app does.
 
 The client sees the channels advertised (the recording's JSON channels with their schemas,
-and the 3D scene), subscribes, and receives live decisions and scenes. The healthy start is
+and the 3D scene), subscribes, and receives live decisions and scenes. foxglove-sdk can
+refuse a subscribe sent the moment a channel is advertised (it sends the advertise before it
+registers the channel for the client); the client then subscribes again, and the test counts
+those refusals against the SDK's log. The healthy start is
 also checked for ERROR lines in every child's log (issue #12: a clean first run).
 """
 
@@ -27,6 +30,7 @@ from hexfault.runtime.jsonschema_rules import foxglove_schema_problems
 
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 SUBPROTOCOL = "foxglove.sdk.v1"
+UNKNOWN_CHANNEL = "Unknown channel ID: "
 pytestmark = pytest.mark.slow
 
 
@@ -60,6 +64,7 @@ def test_live_pipeline_in_a_foxglove_websocket_client(default_model, tmp_path):
     channels: dict[str, dict] = {}
     decisions: list[dict] = []
     scenes: list[dict] = []
+    retries = 0  # subscriptions the server refused in the advertise race, then sent again
     try:
         deadline = time.monotonic() + 90
         with _connect(wsport, deadline) as ws:
@@ -78,13 +83,22 @@ def test_live_pipeline_in_a_foxglove_websocket_client(default_model, tmp_path):
                     if msg["op"] == "advertise":
                         for c in msg["channels"]:
                             channels[c["topic"]] = c
-                        new = {100 + channels[t]["id"]: t for t in wanted if t in channels
-                               and 100 + channels[t]["id"] not in subscribed}
-                        if new:
-                            ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                                {"id": sid, "channelId": channels[t]["id"]}
-                                for sid, t in new.items()]}))
-                            subscribed.update(new)
+                    elif msg["op"] == "status" and msg["message"].startswith(UNKNOWN_CHANNEL):
+                        # foxglove-sdk sends a new channel's advertise before it registers the
+                        # channel for the client (connected_client.rs, advertise_channels), so
+                        # a subscribe sent at once can be refused: subscribe again, as a
+                        # client has to.
+                        gone = int(msg["message"][len(UNKNOWN_CHANNEL):])
+                        subscribed = {s: t for s, t in subscribed.items()
+                                      if channels[t]["id"] != gone}
+                        retries += 1
+                    new = {100 * (retries + 1) + channels[t]["id"]: t for t in wanted
+                           if t in channels and t not in subscribed.values()}
+                    if new:
+                        ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                            {"id": sid, "channelId": channels[t]["id"]}
+                            for sid, t in new.items()]}))
+                        subscribed.update(new)
                     continue
                 op, sub_id, _t_ns = struct.unpack_from("<BIQ", m)
                 assert op == 1  # message data
@@ -114,7 +128,7 @@ def test_live_pipeline_in_a_foxglove_websocket_client(default_model, tmp_path):
     assert json.loads(fault["schema"]) == messages.json_schema(messages.Decision.SCHEMA)
     assert foxglove_schema_problems(fault["schema"]) == []
     assert channels[foxglove_view.SCENE_TOPIC]["schemaName"] == "foxglove.SceneUpdate"
-    assert len(decisions) >= 5
+    assert len(decisions) >= 5, f"{len(decisions)} decisions, {len(scenes)} scenes"
     for d in decisions:
         messages.Decision.from_dict(d)  # a real decision, the exact msgpack mirror
         assert d["robot"] == "r1"
@@ -124,5 +138,9 @@ def test_live_pipeline_in_a_foxglove_websocket_client(default_model, tmp_path):
     errors = [f"{p.name}: {line}" for p in sorted(logs.glob("*.log"))
               for line in p.read_text(errors="replace").splitlines() if " ERROR " in line]
     refused = [e for e in errors if e.startswith("foxglove.log") and "handshake failed" in e]
-    assert len(refused) == 1 and errors == refused, errors[:10]
+    # The SDK logs each subscribe it refused in the advertise race above as an ERROR too.
+    raced = [e for e in errors if e.startswith("foxglove.log")
+             and "attempted to subscribe to unknown channel" in e]
+    assert len(refused) == 1 and len(raced) == retries, errors[:10]
+    assert sorted(errors) == sorted(refused + raced), errors[:10]
     assert " ERROR " not in err, err[-3000:]
