@@ -40,6 +40,12 @@ evidence model at weight S (``hexfault train --linear-evidence``; the state then
 it off, so each measures that stage-1 model alone. ``results/diagnosis.json`` is the run at
 the defaults (off), ``results/diagnosis_linear.json`` the run with ``--linear-evidence 0.3
 --out benchmarks/results/diagnosis_linear.json``.
+
+``--change-weight W`` measures every TSRF bundle and the default model with the tracker's
+``change_weight`` at W (the within-walk change score against healthy:
+``hexfault.diagnosis.change``; ``hexfault stage1 --diagnosis change_weight=W``); the SGRF and
+LR rows keep it off. ``results/diagnosis_change.json`` is the run with ``--change-weight 4
+--models TSRF --out benchmarks/results/diagnosis_change.json``.
 """
 
 from __future__ import annotations
@@ -322,7 +328,7 @@ def stage2_share(bundle_path: Path, streams: dict[str, list[dict[str, Any]]]) ->
 def tracker_cost(bundle_path: Path, n: int = 20000) -> dict[str, float]:
     """Cost of one tracker update, one novelty score and one evidence blend per decision, µs
     (median of 5)."""
-    from hexfault.diagnosis import DiagnosisModel, FaultTracker, TrackerParams
+    from hexfault.diagnosis import ChangeDetector, DiagnosisModel, FaultTracker, TrackerParams
     from hexfault.inference.bundle import load_bundle
 
     b = load_bundle(bundle_path)
@@ -331,7 +337,7 @@ def tracker_cost(bundle_path: Path, n: int = 20000) -> dict[str, float]:
     rng = np.random.default_rng(0)
     p = rng.dirichlet(np.ones(19), size=256)
     x = dm.healthy_mean + rng.normal(size=(256, len(dm.columns))) * dm.healthy_std
-    upd, nov, lin = [], [], []
+    upd, nov, lin, chg = [], [], [], []
     for _ in range(5):
         tr = FaultTracker(b.classes, TrackerParams.from_dict(dm.params), explain=dm.explain)
         t0 = time.perf_counter()
@@ -346,8 +352,15 @@ def tracker_cost(bundle_path: Path, n: int = 20000) -> dict[str, float]:
         for k in range(n // 4):
             dm.evidence(p[k % 256], x[k % 256])
         lin.append((time.perf_counter() - t0) / (n // 4) * 1e6)
+        if dm.change_precision is not None:
+            det = ChangeDetector(dm)
+            t0 = time.perf_counter()
+            for k in range(n // 4):
+                det.update(k * 0.1, x[k % 256])
+            chg.append((time.perf_counter() - t0) / (n // 4) * 1e6)
     return {"tracker_update_us": float(np.median(upd)), "novelty_us": float(np.median(nov)),
-            "evidence_us": float(np.median(lin)), "linear_share": dm.linear_share}
+            "evidence_us": float(np.median(lin)), "linear_share": dm.linear_share,
+            "change_us": float(np.median(chg)) if chg else None}
 
 
 def main() -> int:
@@ -381,6 +394,9 @@ def main() -> int:
     ap.add_argument("--linear-evidence", type=float, default=0.0, metavar="S",
                     help="train TSRF and the default model with the linear evidence model at "
                          "weight S (hexfault train --linear-evidence; default 0, off)")
+    ap.add_argument("--change-weight", type=float, default=0.0, metavar="W",
+                    help="measure TSRF and the default model with the tracker's change_weight "
+                         "at W (the within-walk change score; default 0, off)")
     ap.add_argument("--no-default-model", action="store_true",
                     help="skip training and measuring the default model of hexfault up")
     args = ap.parse_args()
@@ -401,6 +417,11 @@ def main() -> int:
     for m in others:
         if m not in MODEL_NAMES:
             ap.error(f"unknown model {m!r}; choose from {', '.join(MODEL_NAMES)}")
+    if args.change_weight < 0:
+        ap.error("--change-weight must be >= 0")
+    # Tracker overrides of every TSRF and default-model row (the bundle's defaults otherwise).
+    tracker: dict[str, float] = {"change_weight": args.change_weight} if args.change_weight \
+        else {}
     t_start = time.perf_counter()
     streams = eval_streams(args.fault_runs, args.healthy_runs, args.unseen_runs, args.jobs)
     max_rpc = max(args.runs_per_class)
@@ -422,10 +443,10 @@ def main() -> int:
                          linear_share=args.linear_evidence)
         fit_s = time.perf_counter() - t0
         print(f"trained TSRF on {rpc} runs/class ({len(ds)} rows) in {fit_s:.0f} s", flush=True)
-        r = evaluate(path, streams)
+        r = evaluate(path, streams, tracker)
         r["train_s"] = fit_s
         r["theta"] = m["theta"]
-        r["cautious_profile"] = evaluate(path, streams, ALT_PROFILE)
+        r["cautious_profile"] = evaluate(path, streams, {**ALT_PROFILE, **tracker})
         results[str(rpc)] = r
         ep, h, un = r["episodes"], r["healthy"], r["unseen"]
         print(f"  {rpc} runs/class: episodes right {ep['right_share']:.3f}, wrong "
@@ -492,7 +513,7 @@ def main() -> int:
         m = train_bundle(ds, path, feature_set="extended", seed=0, n_estimators=args.trees,
                          sample_interval_s=TRAIN_INTERVAL_S, n_jobs=args.jobs, augment=k,
                          linear_share=args.linear_evidence)
-        r = evaluate(path, streams)
+        r = evaluate(path, streams, tracker)
         r["train_s"] = time.perf_counter() - t0
         r["theta"] = m["theta"]
         r["augmentation"] = m["augmentation"]
@@ -514,7 +535,7 @@ def main() -> int:
         train_default_model(path, recipe, progress=True, jobs=args.jobs)
         fit_s = time.perf_counter() - t0
         print(f"default model (recipe {recipe}) trained in {fit_s:.0f} s", flush=True)
-        r = evaluate(path, streams)
+        r = evaluate(path, streams, tracker)
         r["train_s"] = fit_s
         r["recipe"] = recipe
         results["default"] = r
@@ -531,6 +552,7 @@ def main() -> int:
                   "eval_unseen": EVAL_UNSEEN_SEED},
         "unseen_modes": list(UNSEEN_MODES),
         "cautious_profile": ALT_PROFILE,
+        "tracker_overrides": tracker,
         "duration_s": DURATION_S,
         "decision_interval_s": DECISION_INTERVAL_S,
         "quick": bool(args.quick),

@@ -2,7 +2,8 @@
 
 Run: ``.venv/bin/python benchmarks/diagnosis_table.py [results.json]`` and paste the output;
 every figure comes from the results file, none is typed by hand (``diagnosis.json``: the
-defaults; ``diagnosis_linear.json``: with the linear evidence model).
+defaults; ``diagnosis_linear.json``: with the linear evidence model;
+``diagnosis_change.json``: with the change score).
 """
 
 from __future__ import annotations
@@ -83,7 +84,11 @@ def main() -> int:
           f"{', '.join(doc['unseen_modes'])}; cost per decision: tracker "
           f"{doc['cost']['tracker_update_us']:.0f} µs + novelty {doc['cost']['novelty_us']:.0f} µs"
           + (f" + evidence blend {doc['cost']['evidence_us']:.0f} µs"
-             if "evidence_us" in doc["cost"] else ""))
+             if doc["cost"].get("linear_share") else "")
+          + (f" + change score {doc['cost']['change_us']:.0f} µs"
+             if doc["cost"].get("change_us") else "")
+          + (f"; tracker overrides {doc['tracker_overrides']}"
+             if doc.get("tracker_overrides") else ""))
     return 0
 
 

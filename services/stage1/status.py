@@ -20,6 +20,7 @@ from hexfault.diagnosis import (
     FAULT,
     STALE,
     UNKNOWN_FAULT,
+    ChangeDetector,
     DiagnosisModel,
     FaultTracker,
     TrackerParams,
@@ -77,6 +78,10 @@ class StatusKeeper:
         self.rt = runtime
         self._lock = threading.Lock()
         self._trackers: dict[str, FaultTracker] = {}
+        # The change detector per robot, when the bundle has one and the tracker weighs it.
+        self._use_change = (diag is not None and diag.change_precision is not None
+                            and params.change_weight > 0)
+        self._change: dict[str, ChangeDetector] = {}
         self._last_update: dict[str, float] = {}
         self._last_pub: dict[str, float] = {}
         self._seq: dict[str, int] = {}
@@ -110,7 +115,14 @@ class StatusKeeper:
                 self._last_update[robot] = time.monotonic()
                 # The evidence: P1 blended with the bundle's linear model (P1 without one).
                 ev = p1 if self.diag is None else self.diag.evidence(p1, x_raw)
-                changed = tr.update(t, ev, novelty, x_raw)
+                change = 0.0
+                if self._use_change:
+                    det = self._change.get(robot)
+                    if det is None:
+                        assert self.diag is not None
+                        det = self._change[robot] = ChangeDetector(self.diag)
+                    change = det.update(t, x_raw)
+                changed = tr.update(t, ev, novelty, x_raw, change)
                 msg = self._message(robot, tr, change=changed) if changed else None
         except Exception as exc:  # noqa: BLE001 - the fault state must never stop stage 1
             self.rt.incr("status_errors")
@@ -143,6 +155,9 @@ class StatusKeeper:
             if tr is None:
                 return None
             tr.reset(by)
+            if robot in self._change:
+                # The walk's own past now holds the fault: the baseline starts again.
+                self._change[robot].reset()
             msg = self._message(robot, tr, change=True)
         self.rt.incr("status_resets")
         log.info("fault state of %s reset by %s", robot, by)

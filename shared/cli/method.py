@@ -337,7 +337,7 @@ def _fit_diagnosis(ds: Dataset, x: np.ndarray, columns: list[str],
     try:
         dm = fit_diagnosis(x, ds.labels, ds.run, list(columns),
                            params=TrackerParams().to_dict(), seed=seed,
-                           linear_share=linear_share)
+                           linear_share=linear_share, t=ds.t)
     except ConfigError as exc:
         log.warning("no diagnosis model in this bundle: %s", exc)
         return None

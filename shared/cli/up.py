@@ -88,6 +88,8 @@ class UpConfig:
             the router's access control default deny, one certificate per part.
         pki: the PKI directory of ``secure`` (None: ``$HEXFAULT_CACHE/pki``).
         foxglove_port: also run the Foxglove bridge on this port of 127.0.0.1 (None: not).
+        diagnosis: ``NAME=VALUE`` fault-state parameters for every stage 1 (``hexfault stage1
+            --diagnosis``; e.g. ``change_weight=4``), checked before anything starts.
     """
 
     listen: str = DEFAULT_LISTEN
@@ -108,6 +110,7 @@ class UpConfig:
     secure: bool = False
     pki: str | Path | None = None
     foxglove_port: int | None = None
+    diagnosis: list[str] = field(default_factory=list)
 
 
 #: Flags ``--low-latency`` gives the featurizer, stage 1 and stage 2 (docs/pipeline.md).
@@ -508,6 +511,7 @@ def main(config: UpConfig) -> int:
             ports[r] = _free_udp_port()
             ln.spawn(f"stage1-{r}", ["-m", "hexfault.stage1", "--model", str(model), "--robot",
                                      r, "--stage2-timeout", str(config.stage2_timeout_s),
+                                     *(f"--diagnosis={d}" for d in config.diagnosis),
                                      *conn, *fast, *tls("robot", r)])
             ln.spawn(f"featurizer-{r}", [
                 "-m", "hexfault.featurizer", "--model", str(model), "--robot", r,
@@ -668,6 +672,10 @@ def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         help="also run the Foxglove bridge (hexfault foxglove) on "
                         "ws://127.0.0.1:PORT (default port 8765): open it in the Foxglove app "
                         "or Lichtblick with the layout deploy/foxglove/hexfault.json")
+    parser.add_argument("--diagnosis", action="append", default=[], metavar="NAME=VALUE",
+                        help="a fault-state parameter for every stage 1, as hexfault stage1 "
+                        "--diagnosis (repeatable), e.g. change_weight=4 to weigh the "
+                        "within-walk change score (docs/diagnosis.md#change-score)")
     parser.add_argument("--log-dir", default=None, metavar="DIR",
                         help="children's logs (default DIR/logs of --record, else a temp dir)")
     parser.add_argument("--secure", action="store_true",
@@ -689,6 +697,9 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
     listen = args.listen or (SECURE_LISTEN if args.secure else DEFAULT_LISTEN)
     if args.foxglove is not None and not 1 <= args.foxglove <= 65535:
         raise ConfigError("--foxglove PORT must be 1..65535")
+    from hexfault.stage1.cli import diagnosis_overrides
+
+    diagnosis_overrides(args)  # NAME=VALUE, names and ranges: a clear error before any start
     return UpConfig(
         listen=listen, robots=args.robots, faults=list(args.fault or []),
         fault_mode=args.fault_mode, model=args.model, record=args.record,
@@ -696,7 +707,7 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         features_rate_hz=args.features_rate, stage2_timeout_s=args.stage2_timeout,
         seed=args.seed, view=not args.no_view, log_dir=args.log_dir,
         low_latency=args.low_latency, secure=args.secure, pki=args.pki,
-        foxglove_port=args.foxglove,
+        foxglove_port=args.foxglove, diagnosis=list(args.diagnosis),
     )
 
 

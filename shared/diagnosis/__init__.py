@@ -1,6 +1,7 @@
 """The fault-state layer: a latched per-robot state (ok / suspect / fault / unknown-fault /
 stale) from the stream of stage-1 probabilities, with the evidence behind each declaration
-and a novelty score for faults the model was never trained on.
+and a novelty score and a within-walk change score for faults the model was never
+trained on.
 
 See ``docs/diagnosis.md`` for the method and its parameters, ``docs/architecture.md`` for who
 may import whom.
@@ -14,6 +15,8 @@ __getattr__, __dir__, __all__ = lazy(__name__, {
         "TrackerParams", "Evidence", "Snapshot", "FaultTracker", "joint_fields",
         "transition_matrix",
     ),
-    "model": ("DIAGNOSIS_VERSION", "NOVELTY_QUANTILE", "DiagnosisModel", "fit_diagnosis"),
+    "model": ("DIAGNOSIS_VERSION", "NOVELTY_QUANTILE", "DiagnosisModel", "fit_diagnosis",
+              "fit_change"),
     "offline": ("replay", "first_declaration"),
+    "change": ("ChangeDetector", "change_scores", "CHANGE_QUANTILE", "CHANGE_MIN_HEALTHY_RUNS"),
 })

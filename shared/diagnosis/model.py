@@ -24,7 +24,11 @@ training features and stored as plain JSON in the bundle manifest
   walks, where a forest falls back to "healthy", and the forest keeps the linear model's
   over-confident calls on healthy walks in check (measured:
   ``benchmarks/results/measurements.md#linear-evidence``). The published per-sample
-  decisions stay the forest's.
+  decisions stay the forest's;
+- **the change detector** (:mod:`hexfault.diagnosis.change`): the within-walk covariance of
+  the projected features on healthy training walks and the calibrated scale of the change
+  score, so the state can notice a walk that moved away from its own recent past (used when
+  the tracker's ``change_weight`` > 0).
 
 Plus the tracker's parameters (:class:`~hexfault.diagnosis.tracker.TrackerParams`), so the
 bundle says how its state machine was tuned.
@@ -32,6 +36,7 @@ bundle says how its state machine was tuned.
 
 from __future__ import annotations
 
+import logging
 import math
 import re
 from dataclasses import dataclass
@@ -39,14 +44,22 @@ from typing import Any
 
 import numpy as np
 
+from hexfault.diagnosis.change import (
+    CHANGE_BASELINE_S,
+    CHANGE_MIN_BASELINE_S,
+    CHANGE_MIN_HEALTHY_RUNS,
+    CHANGE_QUANTILE,
+    CHANGE_RECENT_S,
+    change_scores,
+)
 from hexfault.errors import BundleError, ConfigError
 from hexfault.vocab import HEALTHY, N_JOINTS
 
-DIAGNOSIS_VERSION = 2
+DIAGNOSIS_VERSION = 3
 """Version of the ``extra.diagnosis`` map in a bundle manifest (2 added the optional linear
-evidence model; version 1 maps still load, without it)."""
+evidence model, 3 the optional change detector; older maps still load, without them)."""
 
-READABLE_VERSIONS: tuple[int, ...] = (1, 2)
+READABLE_VERSIONS: tuple[int, ...] = (1, 2, 3)
 """``extra.diagnosis`` versions this hexfault reads."""
 
 LINEAR_SHARE = 0.3
@@ -58,6 +71,7 @@ where the forest alone made none (README section 7)."""
 NOVELTY_QUANTILE = 0.999
 """Quantile of held-out healthy distances that novelty 1.0 stands for."""
 
+log = logging.getLogger(__name__)
 _HARMONIC = re.compile(r"^(?P<signal>.+)_h(?P<k>[1-9])(?P<cs>[cs])$")
 _PHASES = np.linspace(0.0, 1.0, 100, endpoint=False)
 
@@ -82,6 +96,11 @@ class DiagnosisModel:
     linear_coef: np.ndarray | None = None  # (19, d)
     linear_intercept: np.ndarray | None = None  # (19,)
     linear_share: float = 0.0
+    change_precision: np.ndarray | None = None  # (k, k) within-walk, projected features
+    change_scale: float = 1.0
+    change_recent_s: float = CHANGE_RECENT_S
+    change_baseline_s: float = CHANGE_BASELINE_S
+    change_min_baseline_s: float = CHANGE_MIN_BASELINE_S
 
     def __post_init__(self) -> None:
         d = len(self.columns)
@@ -104,6 +123,7 @@ class DiagnosisModel:
         if not (math.isfinite(self.distance_scale) and self.distance_scale > 0):
             raise BundleError("diagnosis model: distance_scale must be a positive number")
         self._check_linear(d)
+        self._check_change(k)
         self._proj = self.components / self.spread[:, None]
         self._offset = (self.center / self.spread) @ self.components
         self._harm = self._harmonic_index()
@@ -132,7 +152,25 @@ class DiagnosisModel:
         self._lin_w = (self.linear_coef / self.linear_scale[None, :]).T
         self._lin_b = self.linear_intercept - self._lin_w.T @ self.linear_mean
 
+    def _check_change(self, k: int) -> None:
+        if self.change_precision is None:
+            return
+        if self.change_precision.shape != (k, k):
+            raise BundleError(f"diagnosis model: change precision has shape "
+                              f"{self.change_precision.shape}, expected {(k, k)}")
+        if not np.all(np.isfinite(self.change_precision)):
+            raise BundleError("diagnosis model: change precision has non-finite values")
+        for name in ("change_scale", "change_recent_s", "change_baseline_s",
+                     "change_min_baseline_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise BundleError(f"diagnosis model: {name} must be a positive number, got {v}")
+
     # -- run time ----------------------------------------------------------------------------
+    def project(self, x_raw: np.ndarray) -> np.ndarray:
+        """Raw feature row(s) on the model's principal axes (standardised first)."""
+        return np.asarray(x_raw, dtype=np.float64) @ self._proj - self._offset
+
     def linear_proba(self, x_raw: np.ndarray) -> np.ndarray:
         """The linear model's class probabilities (columns -1..17) of one row or a 2-D array."""
         if self.linear_coef is None:
@@ -222,6 +260,13 @@ class DiagnosisModel:
                 "coef": self.linear_coef.tolist(),
                 "intercept": self.linear_intercept.tolist(),
             },
+            "change": None if self.change_precision is None else {
+                "precision": self.change_precision.tolist(),
+                "scale": float(self.change_scale),
+                "recent_s": float(self.change_recent_s),
+                "baseline_s": float(self.change_baseline_s),
+                "min_baseline_s": float(self.change_min_baseline_s),
+            },
         }
 
     @classmethod
@@ -250,10 +295,19 @@ class DiagnosisModel:
             if lin is not None:
                 arr.update({f"linear_{k}": np.asarray(lin[k], dtype=np.float64)
                             for k in ("mean", "scale", "coef", "intercept")})
+            chg = d.get("change")
+            change: dict[str, Any] = {} if chg is None else {
+                "change_precision": np.asarray(chg["precision"], dtype=np.float64),
+                "change_scale": float(chg["scale"]),
+                "change_recent_s": float(chg["recent_s"]),
+                "change_baseline_s": float(chg["baseline_s"]),
+                "change_min_baseline_s": float(chg["min_baseline_s"]),
+            }
             model = cls(columns=[str(c) for c in d["columns"]],
                         distance_scale=float(d["distance_scale"]),
                         params={str(k): float(v) for k, v in dict(d["params"]).items()},
-                        linear_share=0.0 if lin is None else float(lin["share"]), **arr)
+                        linear_share=0.0 if lin is None else float(lin["share"]), **arr,
+                        **change)
         except (KeyError, TypeError, ValueError) as exc:
             raise BundleError(f"diagnosis model: malformed ({exc})") from None
         if columns is not None and list(columns) != model.columns:
@@ -273,9 +327,11 @@ def fit_diagnosis(
     holdout: float = 0.2,
     seed: int = 0,
     linear_share: float = 0.0,
+    t: np.ndarray | None = None,
 ) -> DiagnosisModel:
-    """Fit the healthy reference, the novelty detector, the prior and, if ``linear_share`` >
-    0, the linear evidence model (logistic regression, L2 ``C`` = 1, on every row).
+    """Fit the healthy reference, the novelty detector, the prior, if ``linear_share`` >
+    0 the linear evidence model (logistic regression, L2 ``C`` = 1, on every row) and, given
+    ``groups`` and the row times ``t`` (s), the change detector (:func:`fit_change`).
 
     ``groups`` (run ids) let the novelty scale be calibrated on healthy runs the projection
     never saw: a seeded ``holdout`` share of the healthy runs is left out of the fit and its
@@ -335,7 +391,45 @@ def fit_diagnosis(
     if held.any():
         dist = model.novelty_batch(x[held])
         model.distance_scale = float(max(np.quantile(dist, NOVELTY_QUANTILE), 1e-9))
+    if groups is not None and t is not None:
+        fit_change(model, x, y, np.asarray(groups), np.asarray(t, dtype=np.float64),
+                   shrinkage=shrinkage)
     return model
+
+
+def fit_change(model: DiagnosisModel, x: np.ndarray, y: np.ndarray, groups: np.ndarray,
+               t: np.ndarray, *, shrinkage: float = 1e-3,
+               min_healthy_runs: int = CHANGE_MIN_HEALTHY_RUNS) -> None:
+    """Fit ``model``'s change detector in place, from the runs whose every row is healthy:
+    the within-walk covariance of their projected rows (each run's rows minus the run's mean,
+    shrunk like the novelty covariance), and the scale = ``CHANGE_QUANTILE`` of their change
+    scores (rows in time order per run). Left out (``change_precision`` None, with a log
+    line) with fewer than ``min_healthy_runs`` such runs: a 1-in-1000 tail is not estimated
+    from a handful of walks (with 4, the evaluation seeds saw 35 false declarations in 10 h)."""
+    model.change_precision = None
+    runs = [g for g in np.unique(groups) if np.all(y[groups == g] == HEALTHY)]
+    if len(runs) < max(min_healthy_runs, 2):
+        log.info("no change detector: %d all-healthy run(s), %d needed to calibrate it",
+                 len(runs), max(min_healthy_runs, 2))
+        return
+    streams = []
+    for g in runs:
+        idx = np.flatnonzero(groups == g)
+        idx = idx[np.argsort(t[idx], kind="stable")]
+        streams.append((t[idx], x[idx]))
+    z = [model.project(xs) for _, xs in streams]
+    resid = np.vstack([zs - zs.mean(axis=0) for zs in z])
+    k = resid.shape[1]
+    model.change_precision = np.linalg.inv(np.cov(resid.T) + shrinkage * np.eye(k))
+    model.change_scale = 1.0
+    scores = np.concatenate([change_scores(model, ts, xs) for ts, xs in streams])
+    scores = scores[scores > 0]
+    if scores.size < 2:
+        log.info("no change detector: the all-healthy runs are too short for a %g s baseline",
+                 model.change_min_baseline_s)
+        model.change_precision = None
+        return
+    model.change_scale = float(max(np.quantile(scores, CHANGE_QUANTILE), 1e-9))
 
 
 def _fit_linear(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, ...]:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from hexfault.diagnosis.change import change_scores
 from hexfault.diagnosis.model import DiagnosisModel
 from hexfault.diagnosis.tracker import (
     FAULT,
@@ -27,22 +28,29 @@ def replay(
     model: DiagnosisModel | None = None,
     x_raw: np.ndarray | None = None,
     novelty: np.ndarray | None = None,
+    change: np.ndarray | None = None,
 ) -> tuple[list[Snapshot], FaultTracker]:
     """The tracker's snapshot at every state change over one stream (decisions at times ``t`` s
     with probabilities ``proba``; a snapshot's ``t`` is the decision's); the novelty comes from
     ``novelty`` or, if None, from ``model`` and ``x_raw``. With ``model`` and ``x_raw`` the
     tracker weighs :meth:`DiagnosisModel.evidence` (P1 blended with the linear evidence
-    model, as stage 1 does), else ``proba`` as given."""
+    model, as stage 1 does), else ``proba`` as given. The change scores come from ``change``
+    or, if None and ``params.change_weight`` > 0, from the model's change detector over
+    ``x_raw`` (zeros without one)."""
     tracker = FaultTracker(classes, params, explain=None if model is None else model.explain)
     if model is not None and x_raw is not None:
         proba = model.evidence(proba, x_raw)
     if novelty is None:
         novelty = (model.novelty_batch(x_raw) if model is not None and x_raw is not None
                    else np.zeros(len(t)))
+    if change is None:
+        change = (change_scores(model, t, x_raw) if params.change_weight > 0
+                  and model is not None and model.change_precision is not None
+                  and x_raw is not None else np.zeros(len(t)))
     out: list[Snapshot] = []
     for k in range(len(t)):
         x = None if x_raw is None else x_raw[k]
-        if tracker.update(float(t[k]), proba[k], float(novelty[k]), x):
+        if tracker.update(float(t[k]), proba[k], float(novelty[k]), x, float(change[k])):
             out.append(tracker.snapshot())
     return out, tracker
 

@@ -18,7 +18,10 @@ filter at every decision:
   classifier spreads its belief over several classes, or when the **novelty score** (the
   feature vector's distance from every class seen in training, 1.0 = the calibrated healthy
   99.9th percentile) exceeds 1: every known class then loses ``novelty_weight * (novelty - 1)``
-  nats.
+  nats; and the **change score** (the walk against its own recent past,
+  :mod:`hexfault.diagnosis.change`), when ``change_weight`` > 0, above 1 scales the healthy
+  class's probability by ``exp(-change_weight * (change - 1) / evidence_weight)``: about
+  ``change_weight`` nats per unit against healthy alone, until P(healthy) reaches the floor.
 
 States, from that posterior (``b``):
 
@@ -94,6 +97,9 @@ class TrackerParams:
     """Flat likelihood of the unknown-fault hypothesis (a known class needs a larger P)."""
     novelty_weight: float = 2.0
     """Nats every known class loses per unit of novelty above 1."""
+    change_weight: float = 0.0
+    """Nats (about) that healthy loses per unit of change score above 1 (0: the change score
+    is not used; 4 chosen on the tuning seeds: benchmarks/bench_change_detector.py)."""
     declare_p: float = 0.99
     """Posterior at which a fault (or unknown fault) is declared and latched."""
     suspect_p: float = 0.5
@@ -123,7 +129,7 @@ class TrackerParams:
         if self.suspect_p >= self.declare_p:
             raise ConfigError("suspect_p must be below declare_p")
         for name in ("fault_rate_per_h", "recovery_per_s", "switch_per_s", "novelty_weight",
-                     "unknown_after_s", "auto_clear_s"):
+                     "change_weight", "unknown_after_s", "auto_clear_s"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name} must be >= 0")
         if self.stale_after_s <= 0 or self.decision_interval_s <= 0:
@@ -251,6 +257,7 @@ class FaultTracker:
         self._log_b = np.log(b)
         self._t_last: float | None = None
         self._nov = 0.0
+        self._chg = 0.0
         self._recent.clear()
         self._ph_hist.clear()
 
@@ -270,16 +277,17 @@ class FaultTracker:
 
     def update(
         self, t: float, proba: np.ndarray, novelty: float = 0.0,
-        x_raw: np.ndarray | None = None,
+        x_raw: np.ndarray | None = None, change: float = 0.0,
     ) -> bool:
         """Fold in one decision (robot time ``t`` s, class probabilities ``proba`` in
-        ``classes`` order, ``novelty`` score); return True if the state changed."""
+        ``classes`` order, ``novelty`` and ``change`` scores); return True if the state
+        changed."""
         p = self.params
         proba = np.asarray(proba, dtype=np.float64)
         if proba.shape != (N_JOINTS + 1,) or not np.all(np.isfinite(proba)):
             raise ValueError(f"probabilities must be 19 finite values, got shape {proba.shape}")
-        if not math.isfinite(t) or not math.isfinite(novelty):
-            raise ValueError("t and novelty must be finite")
+        if not (math.isfinite(t) and math.isfinite(novelty) and math.isfinite(change)):
+            raise ValueError("t, novelty and change must be finite")
         dt = p.decision_interval_s
         if self._t_last is not None and t > self._t_last:
             # A gap (lost decisions) is one longer step: the prior decays for the real time.
@@ -293,6 +301,11 @@ class FaultTracker:
         w = p.evidence_weight
         e = np.empty(_N_STATES)
         # Likelihood ratios against a uniform classifier (1/19 per class).
+        p_healthy = float(proba[0])
+        if change > 1.0 and p.change_weight > 0:
+            # Evidence against healthy alone; the classifier still says which fault it is.
+            proba = proba.copy()
+            proba[0] *= math.exp(-p.change_weight * (change - 1.0) / w)
         e[:n] = w * (np.log(p.prob_floor / n + (1.0 - p.prob_floor) * proba) + math.log(n))
         e[_U] = w * (math.log(p.unknown_likelihood) + math.log(n))
         if novelty > 1.0:
@@ -302,7 +315,8 @@ class FaultTracker:
         lp -= math.log(np.exp(lp).sum())
         self._log_b = lp
         self._nov = float(novelty)
-        self._ph_hist.append((t, float(proba[0])))
+        self._chg = float(change)
+        self._ph_hist.append((t, p_healthy))
         self.decisions += 1
         if x_raw is not None:
             self._recent.append((t, np.asarray(x_raw, dtype=np.float64)))
@@ -343,7 +357,7 @@ class FaultTracker:
                 self._declare(UNKNOWN_FAULT, -1, t, b, "declared an unknown fault: "
                               f"P(not healthy) {faulty:.3f}, no known joint above "
                               f"{p.declare_p:g} after {self._since_text(t)}, novelty "
-                              f"{self._nov:.2f}")
+                              f"{self._nov:.2f}, change {self._chg:.2f}")
             elif faulty >= p.suspect_p:
                 if self._state != SUSPECT:
                     self._onset_t = self._onset_estimate(t)

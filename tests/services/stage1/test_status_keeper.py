@@ -133,3 +133,39 @@ def test_keeper_weighs_the_linear_evidence(tmp_path):
     got = keeper._trackers["r1"].posterior()
     np.testing.assert_allclose(got, blend.posterior(), rtol=1e-9, atol=1e-12)
     assert not np.allclose(got, alone.posterior(), rtol=1e-6, atol=1e-9)
+
+
+def test_keeper_weighs_the_change_score(tmp_path):
+    """With a change detector in the bundle and ``change_weight`` > 0, stage 1's keeper feeds
+    its tracker the robot's change scores: the same posterior as a tracker fed the
+    detector's scores by hand, and not the one without them."""
+    from hexfault.cli.method import train_bundle
+    from hexfault.diagnosis import CHANGE_MIN_HEALTHY_RUNS, ChangeDetector, FaultTracker
+    from hexfault.method.synthetic import generate
+
+    # Enough all-healthy runs to calibrate the detector (CHANGE_MIN_HEALTHY_RUNS).
+    ds = generate(runs_per_class=CHANGE_MIN_HEALTHY_RUNS, duration_s=20.0,
+                  sample_interval_s=0.5, seed=5)
+    train_bundle(ds, tmp_path / "b", n_estimators=8, seed=0)
+    model, keeper, gate, _, _ = _rig((tmp_path / "b", ds.paper, ds.labels), change_weight=8.0)
+    diag = diagnosis_of(model)
+    assert diag is not None and diag.change_precision is not None
+    healthy = ds.paper[ds.labels == -1]
+    # 6 s of healthy walking, then rows moved by twice their spread: the forest still calls
+    # most of them healthy, but they are a change against the walk's own past.
+    rows = np.vstack([healthy[:60], healthy[60:120] + 2.0 * healthy[:60].std(axis=0)])
+    _feed(gate, rows)
+    params = tracker_params(model, diag, {"change_weight": 8.0})
+    det = ChangeDetector(diag)
+    with_change, without = FaultTracker(model.classes, params), FaultTracker(model.classes, params)
+    scores = []
+    for k, row in enumerate(rows):
+        p1 = model.proba(model.scale(row[None, :]))[0]
+        nov = diag.novelty(row)
+        scores.append(det.update(0.1 * k, row))
+        with_change.update(0.1 * k, p1, nov, row, scores[-1])
+        without.update(0.1 * k, p1, nov, row)
+    assert max(scores) > 1.0
+    got = keeper._trackers["r1"].posterior()
+    np.testing.assert_allclose(got, with_change.posterior(), rtol=1e-9, atol=1e-12)
+    assert not np.allclose(got, without.posterior(), rtol=1e-6, atol=1e-9)

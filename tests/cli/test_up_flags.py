@@ -1,0 +1,33 @@
+"""``hexfault up --diagnosis``: fault-state parameters for every stage 1, checked before
+anything starts (a bad name, value or range is a clear error, not a child that dies)."""
+
+from __future__ import annotations
+
+import argparse
+
+import pytest
+
+from hexfault.cli.up import build_parser, config_from_args
+from hexfault.errors import ConfigError
+
+
+def _config(*argv: str):
+    parser = build_parser(argparse.ArgumentParser())
+    return config_from_args(parser.parse_args(list(argv)), parser)
+
+
+def test_diagnosis_parameters_reach_the_config():
+    assert _config().diagnosis == []
+    cfg = _config("--diagnosis", "change_weight=4", "--diagnosis", "declare_p=0.995")
+    assert cfg.diagnosis == ["change_weight=4", "declare_p=0.995"]
+
+
+@pytest.mark.parametrize("bad, match", [
+    ("change_weight", "NAME=NUMBER"),
+    ("nonsense=1", "unknown diagnosis parameter"),
+    ("change_weight=-1", "change_weight must be >= 0"),
+    ("declare_p=2", "declare_p must be in"),
+])
+def test_bad_diagnosis_parameters_are_refused_before_start(bad, match):
+    with pytest.raises(ConfigError, match=match):
+        _config("--diagnosis", bad)
