@@ -33,9 +33,9 @@ CHANGE_MIN_BASELINE_S = 5.0
 CHANGE_QUANTILE = 0.999
 """Quantile of the healthy training walks' change scores that 1.0 stands for."""
 CHANGE_MIN_HEALTHY_RUNS = 10
-"""All-healthy training runs needed to fit the detector (fewer: none is fitted). With 10
-runs of 60 s it made no false declaration in 10 robot-hours; with 4, many
-(benchmarks/results/measurements.md#change-score)."""
+"""All-healthy training runs needed to fit the detector (fewer: none is fitted). Calibrated
+on 10 healthy runs of 60 s it made no false declaration in 10 robot-hours; on 4, 36 on the
+tuning seeds (benchmarks/results/measurements.md#change-score)."""
 _RESUM_EVERY = 4096
 """Updates between recomputing the running sums from the windows (no float drift over days)."""
 
