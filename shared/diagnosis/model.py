@@ -407,6 +407,9 @@ def fit_change(model: DiagnosisModel, x: np.ndarray, y: np.ndarray, groups: np.n
     line) with fewer than ``min_healthy_runs`` such runs: a 1-in-1000 tail is not estimated
     from a handful of walks (with 4, the evaluation seeds saw 35 false declarations in 10 h)."""
     model.change_precision = None
+    if not np.all(np.isfinite(t)):
+        log.info("no change detector: the row times are not all finite")
+        return
     runs = [g for g in np.unique(groups) if np.all(y[groups == g] == HEALTHY)]
     if len(runs) < max(min_healthy_runs, 2):
         log.info("no change detector: %d all-healthy run(s), %d needed to calibrate it",

@@ -116,6 +116,9 @@ def test_fit_calibrates_on_the_healthy_runs(dm):
     fit_change(dm_few := fit_diagnosis(x[few], y[few], g[few], COLS, n_components=3),
                x[few], y[few], g[few], t[few], min_healthy_runs=2)
     assert dm_few.change_precision is not None
+    t_nan = t.copy()
+    t_nan[5] = np.nan
+    assert fit_diagnosis(x, y, g, COLS, n_components=3, t=t_nan).change_precision is None
 
 
 def test_round_trip_older_maps_and_refusals(dm):
