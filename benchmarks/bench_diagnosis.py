@@ -326,8 +326,8 @@ def stage2_share(bundle_path: Path, streams: dict[str, list[dict[str, Any]]]) ->
 
 
 def tracker_cost(bundle_path: Path, n: int = 20000) -> dict[str, float]:
-    """Cost of one tracker update, one novelty score and one evidence blend per decision, µs
-    (median of 5)."""
+    """Cost of one tracker update, one novelty score, one evidence blend and (when the bundle
+    has a change detector) one change-score update per decision, µs (median of 5)."""
     from hexfault.diagnosis import ChangeDetector, DiagnosisModel, FaultTracker, TrackerParams
     from hexfault.inference.bundle import load_bundle
 

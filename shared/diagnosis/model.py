@@ -193,14 +193,14 @@ class DiagnosisModel:
     def novelty(self, x_raw: np.ndarray) -> float:
         """Novelty of one raw feature row: nearest-class Mahalanobis distance / calibrated
         scale (1.0 = the held-out healthy 99.9th percentile)."""
-        z = np.asarray(x_raw, dtype=np.float64) @ self._proj - self._offset
+        z = self.project(x_raw)
         diff = self.class_means - z
         m = np.einsum("ck,kl,cl->c", diff, self.precision, diff)
         return float(math.sqrt(max(float(m.min()), 0.0)) / self.distance_scale)
 
     def novelty_batch(self, x_raw: np.ndarray) -> np.ndarray:
         """:meth:`novelty` of every row of a 2-D array."""
-        z = np.asarray(x_raw, dtype=np.float64) @ self._proj - self._offset
+        z = self.project(x_raw)
         diff = z[:, None, :] - self.class_means[None]
         m = np.einsum("nck,kl,ncl->nc", diff, self.precision, diff)
         return np.sqrt(np.maximum(m.min(axis=1), 0.0)) / self.distance_scale
@@ -411,9 +411,10 @@ def fit_change(model: DiagnosisModel, x: np.ndarray, y: np.ndarray, groups: np.n
         log.info("no change detector: the row times are not all finite")
         return
     runs = [g for g in np.unique(groups) if np.all(y[groups == g] == HEALTHY)]
-    if len(runs) < max(min_healthy_runs, 2):
+    need = max(min_healthy_runs, 2)
+    if len(runs) < need:
         log.info("no change detector: %d all-healthy run(s), %d needed to calibrate it",
-                 len(runs), max(min_healthy_runs, 2))
+                 len(runs), need)
         return
     streams = []
     for g in runs:
