@@ -45,6 +45,7 @@ from bench_diagnosis import (  # noqa: E402
     TRAIN_INTERVAL_S,
     TRAIN_SEED,
     UNSEEN_MODES,
+    _classify,
     _streams,
     bundle_scorer,
 )
@@ -61,18 +62,6 @@ def first_declared(st: dict[str, Any], change: np.ndarray, params: Any) -> Any:
     changes, _ = replay(st["t"], st["p1"], np.arange(HEALTHY, N_JOINTS), params,
                         novelty=st["nov"], change=change)
     return first_declaration(changes)
-
-
-def _outcome(decl: Any, st: dict[str, Any]) -> str:
-    if decl is None:
-        return "never"
-    if decl.t < st["onset"]:
-        return "false"
-    if decl.state == "unknown-fault":
-        return "unknown"
-    if decl.joint == st["label"]:
-        return "right"
-    return "right-leg" if decl.joint // 3 == st["label"] // 3 else "wrong"
 
 
 def main() -> int:
@@ -148,13 +137,13 @@ def main() -> int:
             lat = []
             for st in fault:
                 d = first_declared(st, st["chg"] / div, params)
-                o = _outcome(d, st)
+                o = _classify(d, st)
                 locked[o] = locked.get(o, 0) + 1
                 if o == "right":
                     lat.append(d.t - st["onset"])
             by_mode: dict[str, dict[str, int]] = {}
             for st in unseen:
-                o = _outcome(first_declared(st, st["chg"] / div, params), st)
+                o = _classify(first_declared(st, st["chg"] / div, params), st)
                 m = by_mode.setdefault(st["mode"], {})
                 m[o] = m.get(o, 0) + 1
             good = sum(n for m in by_mode.values() for o, n in m.items()
