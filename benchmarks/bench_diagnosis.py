@@ -46,6 +46,12 @@ the defaults (off), ``results/diagnosis_linear.json`` the run with ``--linear-ev
 ``hexfault.diagnosis.change``; ``hexfault stage1 --diagnosis change_weight=W``); the SGRF and
 LR rows keep it off. ``results/diagnosis_change.json`` is the run with ``--change-weight 4
 --models TSRF --out benchmarks/results/diagnosis_change.json``.
+
+``--add-mode MODE`` also trains TSRF on the largest locked set plus ``--add-runs`` walks per
+joint of another fault mode (new walks of the training seed): that mode's walks of the
+unseen set are then seen, so read its ``by_mode`` figures. ``results/diagnosis_weak.json`` is
+``--models TSRF --runs-per-class 10 --extra-healthy 0 --augment 0 --no-default-model
+--add-mode weak --add-runs 10 --out benchmarks/results/diagnosis_weak.json``.
 """
 
 from __future__ import annotations
@@ -397,6 +403,14 @@ def main() -> int:
     ap.add_argument("--change-weight", type=float, default=0.0, metavar="W",
                     help="measure TSRF and the default model with the tracker's change_weight "
                          "at W (the within-walk change score; default 0, off)")
+    ap.add_argument("--add-mode", default=None, metavar="MODE",
+                    help="also train TSRF on the largest runs-per-class set plus --add-runs "
+                         "walks per joint of fault mode MODE (e.g. weak; new walks of the "
+                         "training seed): does a mode the state misses become nameable once "
+                         "it is in the training data? Its walks in the unseen set are then "
+                         "seen: read that mode's by_mode figures, not the unseen share")
+    ap.add_argument("--add-runs", type=int, default=10, metavar="N",
+                    help="walks per joint of --add-mode (default 10)")
     ap.add_argument("--no-default-model", action="store_true",
                     help="skip training and measuring the default model of hexfault up")
     args = ap.parse_args()
@@ -419,6 +433,13 @@ def main() -> int:
             ap.error(f"unknown model {m!r}; choose from {', '.join(MODEL_NAMES)}")
     if args.change_weight < 0:
         ap.error("--change-weight must be >= 0")
+    from hexfault.simulator import FAULT_MODES
+
+    if args.add_mode is not None and (args.add_mode not in FAULT_MODES
+                                      or args.add_mode == "locked"):
+        ap.error(f"--add-mode must be one of {', '.join(m for m in FAULT_MODES if m != 'locked')}")
+    if args.add_runs < 1:
+        ap.error("--add-runs must be >= 1")
     # Tracker overrides of every TSRF and default-model row (the bundle's defaults otherwise).
     tracker: dict[str, float] = {"change_weight": args.change_weight} if args.change_weight \
         else {}
@@ -524,6 +545,34 @@ def main() -> int:
               f"per decision {r['per_decision']['accuracy_fault_walks']:.3f}; unseen good "
               f"{r['unseen']['unknown_or_right_leg_share']:.3f}; trained in "
               f"{r['train_s']:.0f} s", flush=True)
+    if args.add_mode is not None:
+        # New walks of the training seed (the indices after the locked ones, fresh run ids),
+        # each with the added fault mode, on top of the largest locked set.
+        aspecs = [s for s in run_specs("realistic", max_rpc + args.add_runs, DURATION_S,
+                                       TRAIN_SEED, (args.add_mode,), labels=tuple(range(18)))
+                  if s.index >= max_rpc]
+        first = max(s.run_id for s in specs) + len(extra_runs) + 1
+        aspecs = [dataclasses.replace(s, run_id=first + k) for k, s in enumerate(aspecs)]
+        added = simulate_runs(aspecs, TRAIN_INTERVAL_S, jobs=args.jobs, progress=True)
+        subset = [r for s, r in zip(specs, train_runs, strict=True) if s.index < max_rpc]
+        key = f"{max_rpc}+{args.add_mode}{args.add_runs}"
+        ds = rows_to_dataset(subset + added, source=f"simulator realistic seed={TRAIN_SEED} "
+                             f"rpc={max_rpc} + {len(added)} {args.add_mode} walks")
+        path = workdir / f"tsrf-{key}"
+        t0 = time.perf_counter()
+        m = train_bundle(ds, path, feature_set="extended", seed=0, n_estimators=args.trees,
+                         sample_interval_s=TRAIN_INTERVAL_S, n_jobs=args.jobs,
+                         linear_share=args.linear_evidence)
+        r = evaluate(path, streams, tracker)
+        r["train_s"] = time.perf_counter() - t0
+        r["theta"] = m["theta"]
+        r["trained_modes"] = ["locked", args.add_mode]
+        results[key] = r
+        print(f"  {key}: episodes right {r['episodes']['right_share']:.3f}, never "
+              f"{r['episodes']['never_share']:.3f}; false declarations "
+              f"{r['healthy']['false_declarations']} in {r['healthy']['robot_hours']:.1f} h; "
+              f"{args.add_mode} walks (now seen) {r['unseen']['by_mode'].get(args.add_mode)}",
+              flush=True)
     if not args.no_default_model:
         from hexfault.cli.default_model import RECIPE, train_default_model
 

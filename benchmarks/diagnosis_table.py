@@ -3,7 +3,8 @@
 Run: ``.venv/bin/python benchmarks/diagnosis_table.py [results.json]`` and paste the output;
 every figure comes from the results file, none is typed by hand (``diagnosis.json``: the
 defaults; ``diagnosis_linear.json``: with the linear evidence model;
-``diagnosis_change.json``: with the change score).
+``diagnosis_change.json``: with the change score; ``diagnosis_weak.json``: with weak walks
+in the training data, and that mode's walks read apart).
 """
 
 from __future__ import annotations
@@ -51,6 +52,15 @@ def _share(d: dict[str, Any]) -> str:
             f"{_pct(by['healthy'])})")
 
 
+def _outcomes(c: dict[str, int]) -> str:
+    """``{"right": 15, "never": 3}`` -> ``"15 of 18 right joint, 3 never declared"``."""
+    words = {"right": "right joint", "right-leg": "right leg", "unknown": "unknown-fault",
+             "wrong": "wrong joint", "never": "never declared", "false": "before onset"}
+    n = sum(c.values())
+    parts = [f"{c[k]} {words.get(k, k)}" for k in words if c.get(k)]
+    return f"{n} walks: " + ", ".join(parts) if n else "no walks"
+
+
 def main() -> int:
     path = Path(sys.argv[1] if len(sys.argv) > 1 else
                 Path(__file__).with_name("results") / "diagnosis.json")
@@ -62,7 +72,12 @@ def main() -> int:
     names = {"10": "TSRF, 10 runs/class", "4": "TSRF, 4 runs/class",
              "default": "default model of `hexfault up`"}
     for key, r in doc["results"].items():
-        if "+" in key:  # "10+30h": extra healthy training runs; "+aug8": fault transplant
+        if "trained_modes" in r:  # "10+weak10": 10 walks per joint of another fault mode
+            rpc, added = key.split("+")
+            mode = added.rstrip("0123456789")
+            names[key] = (f"TSRF, {rpc} runs/class + {added[len(mode):]} {mode} walks per "
+                          "joint")
+        elif "+" in key:  # "10+30h": extra healthy training runs; "+aug8": fault transplant
             rpc, extra, *aug = key.split("+")
             names[key] = f"TSRF, {rpc} runs/class + {extra[:-1]} more healthy runs" + (
                 f", transplant onto {aug[0][3:]}" if aug else "")
@@ -78,6 +93,14 @@ def main() -> int:
             print(f"\nTheta calibrated on rows of the training runs instead ({key} runs/class, "
                   f"theta {rs['theta']:.3f}): stage-2 share on the new walks "
                   f"{_pct(rs['stage2_share_new_walks'])}.")
+    for key, r in doc["results"].items():
+        # A mode added to the training data is no longer unseen: its walks of the unseen set
+        # are read per mode, beside the same walks under the locked-only model.
+        for mode in r.get("trained_modes", [])[1:]:
+            base = doc["results"].get(key.split("+")[0], {}).get("unseen", {})
+            print(f"\n{mode} walks of the unseen-mode set ({mode} now in the training data): "
+                  f"{_outcomes(r['unseen']['by_mode'].get(mode, {}))}; trained on locked "
+                  f"walks only: {_outcomes(base.get('by_mode', {}).get(mode, {}))}.")
     m = doc["machine"]
     print(f"\n{doc['date_utc'][:10]}, {m.get('cpu', m.get('processor', '?'))}, "
           f"{m.get('cpus', m.get('cpu_count', '?'))} CPUs; seeds {doc['seeds']}; unseen modes "
