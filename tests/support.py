@@ -8,6 +8,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -48,6 +49,20 @@ def stop_process(proc: subprocess.Popen, timeout: float = 10.0) -> int:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(5)
+    return proc.returncode
+
+
+def interrupt_process(proc: subprocess.Popen, timeout: float = 30.0) -> int:
+    """Stop a launcher such as ``hexfault up`` the way a user would (SIGINT), so it stops its
+    router and children too; SIGKILL only if it has not exited within ``timeout`` s (which
+    would leave its children running)."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
     return proc.returncode
 
 

@@ -285,6 +285,8 @@ def train_bundle(
         "augmentation": None if transplant is None else transplant.as_dict(),
     }
     result["augmentation"] = extra["augmentation"]
+    log.info("fitting the fault-state model (novelty, change score%s)",
+             ", linear evidence" if linear_share > 0 else "")
     diag = _fit_diagnosis(ds, x, feature_columns(feature_set), seed, linear_share)
     if diag is not None:
         extra["diagnosis"] = diag

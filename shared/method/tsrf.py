@@ -32,7 +32,9 @@ Every choice the paper leaves open, made explicit (``docs/method.md`` has the re
 
 from __future__ import annotations
 
+import logging
 import math
+import time
 from typing import Any
 
 import numpy as np
@@ -43,6 +45,8 @@ from sklearn.ensemble import RandomForestClassifier
 from sklearn.model_selection import StratifiedGroupKFold, StratifiedKFold, train_test_split
 from sklearn.utils.multiclass import check_classification_targets
 from sklearn.utils.validation import check_is_fitted, validate_data
+
+log = logging.getLogger("hexfault.method.tsrf")
 
 
 def _entropy(p: np.ndarray) -> np.ndarray:
@@ -265,6 +269,11 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
         x_tr, y_tr, x_va, y_va = X[idx_tr], y[idx_tr], X[idx_va], y[idx_va]
         g_tr = None if groups is None else groups[idx_tr]
 
+        # Progress at INFO: a fit on tens of thousands of rows takes minutes on 2 cores.
+        t0 = time.perf_counter()
+        n_rounds = int(self.max_rounds) + 1
+        log.info("TSRF: %d training rows, %d validation rows (%s); fitting stage 1",
+                 y_tr.size, y_va.size, self.validation_split_)
         # Stage 1 and its confidence on the untouched validation split.
         self.stage1_ = self._forest(int(seeds[1])).fit(x_tr, y_tr)
         p1_va = _aligned_proba(self.stage1_, x_va, self.classes_)
@@ -272,6 +281,8 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
         low_va = p1_va.max(axis=1) <= self.theta_
         self.stage2_share_val_ = float(low_va.mean())
 
+        log.info("TSRF: stage 1 fitted, theta %.3f (%.0f s); out-of-fold P1 for stage 2",
+                 self.theta_, time.perf_counter() - t0)
         # Out-of-fold P1 for stage 2's training set (stacking).
         p1_tr = self._out_of_fold_p1(x_tr, y_tr, int(seeds[2]), g_tr)
         w_tr = 1.0 + _entropy(p1_tr)
@@ -301,6 +312,8 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
                     "train_oob_error": float(eps.mean()),
                 }
             )
+            log.info("TSRF: stage-2 round %d of at most %d: validation accuracy %.4f (%.0f s)",
+                     rnd + 1, n_rounds, score, time.perf_counter() - t0)
             if score > best_score:
                 best, best_score, since_best = forest, score, 0
                 self.best_round_ = rnd
@@ -314,7 +327,10 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
         assert best is not None
         self.stage2_ = best
         if self.refit_stage1 and self.validation_split_ == "whole groups":
+            log.info("TSRF: refitting stage 1 on every row (%.0f s)", time.perf_counter() - t0)
             self.stage1_ = self._forest(int(seeds[1])).fit(X, y)
+        log.info("TSRF: fitted in %.0f s (round %d kept)", time.perf_counter() - t0,
+                 self.best_round_ + 1)
         return self
 
     def _out_of_fold_p1(

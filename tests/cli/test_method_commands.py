@@ -101,9 +101,14 @@ def test_train_then_predict_adds_columns(runs_csv: Path, tmp_path: Path) -> None
     ds.extra["battery_v"] = np.full(len(ds), 12.0)  # not a feature of any set
     data = write_csv(tmp_path / "train.csv", ds)
     proc = _hexfault("train", "--data", str(data), "--out", str(model), "--n-estimators", "8",
-                     "--alpha", "0.5", "--max-rounds", "1")
+                     "--alpha", "0.5", "--max-rounds", "1", "--log-level", "INFO")
     assert "theta" in proc.stdout
     _one_warning_naming(proc.stderr, "battery_v")
+    # Progress of the fit on stderr at INFO (the default), phase by phase: a big fit takes
+    # minutes.
+    for phase in ("fitting stage 1", "stage-2 round 1 of at most 2", "fitted in",
+                  "fitting the fault-state model"):
+        assert phase in proc.stderr, proc.stderr
     manifest = json.loads((model / "manifest.json").read_text())
     params = manifest["extra"]["tsrf_params"]
     assert params["alpha"] == 0.5 and params["max_rounds"] == 1 and params["n_estimators"] == 8

@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 import pytest
-from support import PYTHON, decode_protobuf, free_port
+from support import PYTHON, decode_protobuf, free_port, interrupt_process
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import ClientConnection, connect
 
@@ -116,15 +116,8 @@ def test_live_pipeline_in_a_foxglove_websocket_client(default_model, tmp_path):
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=60)
     finally:
-        if proc.poll() is None:
-            # A failed check above: stop it the way a user would, so hexfault up stops its
-            # router and children too (SIGKILL would leave them running).
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        # A failed check above: stop hexfault up with its router and children.
+        interrupt_process(proc)
     assert proc.returncode == 0, err[-3000:]
     # The channels are the recording's: a decision channel with the decision's JSON Schema,
     # which Foxglove's parser accepts, and the 3D scene as foxglove.SceneUpdate.
