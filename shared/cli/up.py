@@ -643,7 +643,9 @@ def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         "walk healthy)")
     parser.add_argument("--fault-mode", choices=FAULT_MODE_CHOICES, default="locked",
                         help="kind of fault, passed to hexfault sim (default locked, the "
-                        "paper's; see hexfault sim --help)")
+                        "paper's; see hexfault sim --help). The default model knows locked "
+                        "joints only: a weak joint goes undeclared unless --model was trained "
+                        "with weak walks too (README section 7, weak motors)")
     parser.add_argument("--model", default=None, metavar="DIR",
                         help="model bundle (default: a model trained once on simulated data "
                         "and cached in $HEXFAULT_CACHE or ~/.cache/hexfault)")
