@@ -196,8 +196,11 @@ def train_bundle(
     group_validation: bool | None = None,
     augment: int = 0,
     linear_share: float = 0.0,
+    progress: bool = False,
 ) -> dict[str, Any]:
     """Fit TSRF on all of ``ds`` and save a bundle at ``out``; return the training metrics.
+
+    ``progress`` logs each phase of the fit at INFO (``hexfault train`` turns it on).
 
     ``linear_share`` > 0 adds the linear evidence model to the fault state's evidence at that
     weight (:class:`hexfault.diagnosis.DiagnosisModel`; measured with the ``extended``
@@ -220,7 +223,7 @@ def train_bundle(
 
     dt = sample_interval(ds, sample_interval_s)
     x = feature_matrix(ds, feature_set)
-    params: dict[str, Any] = {"n_jobs": n_jobs}
+    params: dict[str, Any] = {"n_jobs": n_jobs, "verbose": int(progress)}
     if n_estimators is not None:
         params["n_estimators"] = n_estimators
     if beta is not None:
@@ -280,13 +283,16 @@ def train_bundle(
         "train_data_sha256_of": hash_of,
         "source": ds.source,
         "dropped_boundary_lines": len(ds.dropped_lines),
-        "tsrf_params": {k: v for k, v in clf.get_params().items() if k != "n_jobs"},
+        # n_jobs and verbose do not change the model.
+        "tsrf_params": {k: v for k, v in clf.get_params().items()
+                        if k not in ("n_jobs", "verbose")},
         # How many rows the fault transplant added (None: trained on the data set's rows only).
         "augmentation": None if transplant is None else transplant.as_dict(),
     }
     result["augmentation"] = extra["augmentation"]
-    log.info("fitting the fault-state model (novelty, change score%s)",
-             ", linear evidence" if linear_share > 0 else "")
+    if progress:
+        log.info("fitting the fault-state model (novelty, change score%s)",
+                 ", linear evidence" if linear_share > 0 else "")
     diag = _fit_diagnosis(ds, x, feature_columns(feature_set), seed, linear_share)
     if diag is not None:
         extra["diagnosis"] = diag
@@ -363,6 +369,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         group_validation=args.group_validation,
         augment=args.augment,
         linear_share=args.linear_evidence,
+        progress=True,
     )
     aug = res["augmentation"]
     if aug is not None:

@@ -158,6 +158,10 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
             ``stage2_share_val_`` describe the stage 1 that was validated. Only when the
             split held out whole groups: after a row split the validation rows' time
             neighbours are in training anyway, and a refit would make theta stale for nothing.
+        verbose: 0 = quiet; 1 = log each phase of ``fit`` (stage 1, the out-of-fold P1, every
+            stage-2 round with its validation score, the refit) at INFO on
+            ``hexfault.method.tsrf``, with the seconds since the start: a fit on tens of
+            thousands of rows takes minutes on 2 cores. Does not change the model.
 
     Attributes:
         classes_: sorted class labels.
@@ -186,6 +190,7 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
         random_state: int | None = 0,
         n_jobs: int | None = None,
         refit_stage1: bool = False,
+        verbose: int = 0,
     ) -> None:
         self.n_estimators = n_estimators
         self.beta = beta
@@ -198,6 +203,7 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
         self.random_state = random_state
         self.n_jobs = n_jobs
         self.refit_stage1 = refit_stage1
+        self.verbose = verbose
 
     # -- construction helpers -------------------------------------------------------------
     def _forest(self, seed: int) -> RandomForestClassifier:
@@ -269,10 +275,11 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
         x_tr, y_tr, x_va, y_va = X[idx_tr], y[idx_tr], X[idx_va], y[idx_va]
         g_tr = None if groups is None else groups[idx_tr]
 
-        # Progress at INFO: a fit on tens of thousands of rows takes minutes on 2 cores.
+        # Progress (verbose): a fit on tens of thousands of rows takes minutes on 2 cores.
+        say = log.info if self.verbose else log.debug
         t0 = time.perf_counter()
         n_rounds = int(self.max_rounds) + 1
-        log.info("TSRF: %d training rows, %d validation rows (%s); fitting stage 1",
+        say("TSRF: %d training rows, %d validation rows (%s); fitting stage 1",
                  y_tr.size, y_va.size, self.validation_split_)
         # Stage 1 and its confidence on the untouched validation split.
         self.stage1_ = self._forest(int(seeds[1])).fit(x_tr, y_tr)
@@ -281,7 +288,7 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
         low_va = p1_va.max(axis=1) <= self.theta_
         self.stage2_share_val_ = float(low_va.mean())
 
-        log.info("TSRF: stage 1 fitted, theta %.3f (%.0f s); out-of-fold P1 for stage 2",
+        say("TSRF: stage 1 fitted, theta %.3f (%.0f s); out-of-fold P1 for stage 2",
                  self.theta_, time.perf_counter() - t0)
         # Out-of-fold P1 for stage 2's training set (stacking).
         p1_tr = self._out_of_fold_p1(x_tr, y_tr, int(seeds[2]), g_tr)
@@ -312,7 +319,7 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
                     "train_oob_error": float(eps.mean()),
                 }
             )
-            log.info("TSRF: stage-2 round %d of at most %d: validation accuracy %.4f (%.0f s)",
+            say("TSRF: stage-2 round %d of at most %d: validation accuracy %.4f (%.0f s)",
                      rnd + 1, n_rounds, score, time.perf_counter() - t0)
             if score > best_score:
                 best, best_score, since_best = forest, score, 0
@@ -327,9 +334,9 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
         assert best is not None
         self.stage2_ = best
         if self.refit_stage1 and self.validation_split_ == "whole groups":
-            log.info("TSRF: refitting stage 1 on every row (%.0f s)", time.perf_counter() - t0)
+            say("TSRF: refitting stage 1 on every row (%.0f s)", time.perf_counter() - t0)
             self.stage1_ = self._forest(int(seeds[1])).fit(X, y)
-        log.info("TSRF: fitted in %.0f s (round %d kept)", time.perf_counter() - t0,
+        say("TSRF: fitted in %.0f s (round %d kept)", time.perf_counter() - t0,
                  self.best_round_ + 1)
         return self
 
