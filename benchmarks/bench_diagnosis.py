@@ -534,8 +534,9 @@ def main() -> int:
         m = train_bundle(ds, path, feature_set="extended", seed=0, n_estimators=args.trees,
                          sample_interval_s=TRAIN_INTERVAL_S, n_jobs=args.jobs, augment=k,
                          linear_share=args.linear_evidence)
+        fit_s = time.perf_counter() - t0
         r = evaluate(path, streams, tracker)
-        r["train_s"] = time.perf_counter() - t0
+        r["train_s"] = fit_s
         r["theta"] = m["theta"]
         r["augmentation"] = m["augmentation"]
         results[key] = r
@@ -563,8 +564,9 @@ def main() -> int:
         m = train_bundle(ds, path, feature_set="extended", seed=0, n_estimators=args.trees,
                          sample_interval_s=TRAIN_INTERVAL_S, n_jobs=args.jobs,
                          linear_share=args.linear_evidence)
+        fit_s = time.perf_counter() - t0
         r = evaluate(path, streams, tracker)
-        r["train_s"] = time.perf_counter() - t0
+        r["train_s"] = fit_s
         r["theta"] = m["theta"]
         r["trained_modes"] = ["locked", args.add_mode]
         results[key] = r
