@@ -454,21 +454,43 @@ def main() -> int:
     workdir = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="hexfault-diag-"))
     results: dict[str, Any] = {}
     cost = None
-    for rpc in args.runs_per_class:
-        subset = [r for s, r in zip(specs, train_runs, strict=True) if s.index < rpc]
-        ds = rows_to_dataset(subset, source=f"simulator realistic seed={TRAIN_SEED} rpc={rpc}")
-        path = workdir / f"tsrf-{rpc}"
+
+    def locked_runs(rpc: int) -> list[Any]:
+        """The first ``rpc`` locked (and healthy) training runs per class."""
+        return [r for s, r in zip(specs, train_runs, strict=True) if s.index < rpc]
+
+    def more_walks(n: int, first_id: int, labels: tuple[int, ...],
+                   modes: tuple[str, ...] = ("locked",)) -> list[Any]:
+        """``n`` new walks per label of the training seed (the indices after the largest
+        locked set's), with fresh run ids from ``first_id``."""
+        more = [s for s in run_specs("realistic", max_rpc + n, DURATION_S, TRAIN_SEED, modes,
+                                     labels=labels) if s.index >= max_rpc]
+        more = [dataclasses.replace(s, run_id=first_id + k) for k, s in enumerate(more)]
+        return simulate_runs(more, TRAIN_INTERVAL_S, jobs=args.jobs, progress=True)
+
+    def fit_and_measure(key: str, runs: list[Any], source: str,
+                        augment: int = 0) -> tuple[dict[str, Any], dict[str, Any], Any, Path]:
+        """Train the TSRF bundle ``tsrf-<key>`` on ``runs`` as hexfault train does, measure
+        it on the evaluation streams and store the result under ``key``: ``(result, training
+        metrics, data set, bundle path)``."""
+        ds = rows_to_dataset(runs, source=source)
+        path = workdir / f"tsrf-{key}"
         t0 = time.perf_counter()
         m = train_bundle(ds, path, feature_set="extended", seed=0, n_estimators=args.trees,
-                         sample_interval_s=TRAIN_INTERVAL_S, n_jobs=args.jobs,
+                         sample_interval_s=TRAIN_INTERVAL_S, n_jobs=args.jobs, augment=augment,
                          linear_share=args.linear_evidence)
         fit_s = time.perf_counter() - t0
-        print(f"trained TSRF on {rpc} runs/class ({len(ds)} rows) in {fit_s:.0f} s", flush=True)
+        print(f"trained TSRF on {source} ({len(ds)} rows) in {fit_s:.0f} s", flush=True)
         r = evaluate(path, streams, tracker)
         r["train_s"] = fit_s
         r["theta"] = m["theta"]
+        results[key] = r
+        return r, m, ds, path
+
+    for rpc in args.runs_per_class:
+        r, _, ds, path = fit_and_measure(
+            str(rpc), locked_runs(rpc), f"simulator realistic seed={TRAIN_SEED} rpc={rpc}")
         r["cautious_profile"] = evaluate(path, streams, {**ALT_PROFILE, **tracker})
-        results[str(rpc)] = r
         ep, h, un = r["episodes"], r["healthy"], r["unseen"]
         print(f"  {rpc} runs/class: episodes right {ep['right_share']:.3f}, wrong "
               f"{ep['wrong_joint_share']:.3f}, never {ep['never_share']:.3f}; latency median "
@@ -501,8 +523,8 @@ def main() -> int:
     if args.row_split_check:
         # The stage-2 share on new walks with theta calibrated the old way (a stratified 20 %
         # of the rows of the training runs), beside the whole-run default above.
-        subset = [r for s, r in zip(specs, train_runs, strict=True) if s.index < max_rpc]
-        ds = rows_to_dataset(subset, source=f"simulator realistic seed={TRAIN_SEED}")
+        ds = rows_to_dataset(locked_runs(max_rpc),
+                             source=f"simulator realistic seed={TRAIN_SEED}")
         path = workdir / f"tsrf-{max_rpc}-rows"
         m = train_bundle(ds, path, feature_set="extended", seed=0, n_estimators=args.trees,
                          sample_interval_s=TRAIN_INTERVAL_S, n_jobs=args.jobs,
@@ -516,30 +538,16 @@ def main() -> int:
     if args.extra_healthy:
         # Healthy walking is cheap to record: the same fault runs plus more healthy runs (the
         # next indices of the same seeded healthy walks, with fresh run ids).
-        hspecs = [s for s in run_specs("realistic", max_rpc + args.extra_healthy, DURATION_S,
-                                       TRAIN_SEED, labels=(-1,)) if s.index >= max_rpc]
-        first = max(s.run_id for s in specs) + 1
-        hspecs = [dataclasses.replace(s, run_id=first + k) for k, s in enumerate(hspecs)]
-        extra_runs = simulate_runs(hspecs, TRAIN_INTERVAL_S, jobs=args.jobs, progress=True)
+        extra_runs = more_walks(args.extra_healthy, max(s.run_id for s in specs) + 1, (-1,))
     variants = [(max_rpc, 0)] if extra_runs else []
     if args.augment:
         variants += [(rpc, args.augment) for rpc in args.runs_per_class]
     for rpc, k in variants:
-        subset = [r for s, r in zip(specs, train_runs, strict=True) if s.index < rpc]
         key = f"{rpc}+{len(extra_runs)}h" + (f"+aug{k}" if k else "")
-        ds = rows_to_dataset(subset + extra_runs, source=f"simulator realistic "
-                             f"seed={TRAIN_SEED} rpc={rpc} + {len(extra_runs)} healthy")
-        path = workdir / f"tsrf-{key}"
-        t0 = time.perf_counter()
-        m = train_bundle(ds, path, feature_set="extended", seed=0, n_estimators=args.trees,
-                         sample_interval_s=TRAIN_INTERVAL_S, n_jobs=args.jobs, augment=k,
-                         linear_share=args.linear_evidence)
-        fit_s = time.perf_counter() - t0
-        r = evaluate(path, streams, tracker)
-        r["train_s"] = fit_s
-        r["theta"] = m["theta"]
+        r, m, _, _ = fit_and_measure(key, locked_runs(rpc) + extra_runs,
+                                     f"simulator realistic seed={TRAIN_SEED} rpc={rpc} + "
+                                     f"{len(extra_runs)} healthy", augment=k)
         r["augmentation"] = m["augmentation"]
-        results[key] = r
         print(f"  {key}: episodes right {r['episodes']['right_share']:.3f}, never "
               f"{r['episodes']['never_share']:.3f}; false declarations "
               f"{r['healthy']['false_declarations']} in {r['healthy']['robot_hours']:.1f} h; "
@@ -547,29 +555,14 @@ def main() -> int:
               f"{r['unseen']['unknown_or_right_leg_share']:.3f}; trained in "
               f"{r['train_s']:.0f} s", flush=True)
     if args.add_mode is not None:
-        # New walks of the training seed (the indices after the locked ones, fresh run ids),
-        # each with the added fault mode, on top of the largest locked set.
-        aspecs = [s for s in run_specs("realistic", max_rpc + args.add_runs, DURATION_S,
-                                       TRAIN_SEED, (args.add_mode,), labels=tuple(range(18)))
-                  if s.index >= max_rpc]
-        first = max(s.run_id for s in specs) + len(extra_runs) + 1
-        aspecs = [dataclasses.replace(s, run_id=first + k) for k, s in enumerate(aspecs)]
-        added = simulate_runs(aspecs, TRAIN_INTERVAL_S, jobs=args.jobs, progress=True)
-        subset = [r for s, r in zip(specs, train_runs, strict=True) if s.index < max_rpc]
+        # Walks with the added fault mode on top of the largest locked set.
+        added = more_walks(args.add_runs, max(s.run_id for s in specs) + len(extra_runs) + 1,
+                           tuple(range(18)), (args.add_mode,))
         key = f"{max_rpc}+{args.add_mode}{args.add_runs}"
-        ds = rows_to_dataset(subset + added, source=f"simulator realistic seed={TRAIN_SEED} "
-                             f"rpc={max_rpc} + {len(added)} {args.add_mode} walks")
-        path = workdir / f"tsrf-{key}"
-        t0 = time.perf_counter()
-        m = train_bundle(ds, path, feature_set="extended", seed=0, n_estimators=args.trees,
-                         sample_interval_s=TRAIN_INTERVAL_S, n_jobs=args.jobs,
-                         linear_share=args.linear_evidence)
-        fit_s = time.perf_counter() - t0
-        r = evaluate(path, streams, tracker)
-        r["train_s"] = fit_s
-        r["theta"] = m["theta"]
+        r, _, _, _ = fit_and_measure(key, locked_runs(max_rpc) + added,
+                                     f"simulator realistic seed={TRAIN_SEED} rpc={max_rpc} + "
+                                     f"{len(added)} {args.add_mode} walks")
         r["trained_modes"] = ["locked", args.add_mode]
-        results[key] = r
         print(f"  {key}: episodes right {r['episodes']['right_share']:.3f}, never "
               f"{r['episodes']['never_share']:.3f}; false declarations "
               f"{r['healthy']['false_declarations']} in {r['healthy']['robot_hours']:.1f} h; "
