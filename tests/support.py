@@ -40,29 +40,18 @@ def wait_port(port: int, timeout: float = 10.0, proc: subprocess.Popen | None = 
     raise TimeoutError(f"nothing listening on 127.0.0.1:{port} after {timeout} s")
 
 
-def stop_process(proc: subprocess.Popen, timeout: float = 10.0) -> int:
-    """SIGTERM ``proc`` and wait; SIGKILL it if it does not exit within ``timeout`` s."""
+def stop_process(proc: subprocess.Popen, timeout: float = 10.0,
+                 sig: int = signal.SIGTERM) -> int:
+    """Send ``sig`` (SIGTERM) to ``proc`` and wait; SIGKILL it if it does not exit within
+    ``timeout`` s. Stop a launcher such as ``hexfault up`` with SIGINT, as a user would, so it
+    stops its router and children too (SIGKILL would leave them running)."""
     if proc.poll() is None:
-        proc.terminate()
+        proc.send_signal(sig)
         try:
             proc.wait(timeout)
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(5)
-    return proc.returncode
-
-
-def interrupt_process(proc: subprocess.Popen, timeout: float = 30.0) -> int:
-    """Stop a launcher such as ``hexfault up`` the way a user would (SIGINT), so it stops its
-    router and children too; SIGKILL only if it has not exited within ``timeout`` s (which
-    would leave its children running)."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
     return proc.returncode
 
 

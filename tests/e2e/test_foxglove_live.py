@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 import pytest
-from support import PYTHON, decode_protobuf, free_port, interrupt_process
+from support import PYTHON, decode_protobuf, free_port, stop_process
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import ClientConnection, connect
 
@@ -117,7 +117,7 @@ def test_live_pipeline_in_a_foxglove_websocket_client(default_model, tmp_path):
         _, err = proc.communicate(timeout=60)
     finally:
         # A failed check above: stop hexfault up with its router and children.
-        interrupt_process(proc)
+        stop_process(proc, 30.0, signal.SIGINT)
     assert proc.returncode == 0, err[-3000:]
     # The channels are the recording's: a decision channel with the decision's JSON Schema,
     # which Foxglove's parser accepts, and the 3D scene as foxglove.SceneUpdate.

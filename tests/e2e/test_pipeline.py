@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from support import PYTHON, free_port, interrupt_process, start_router, stop_process
+from support import PYTHON, free_port, start_router, stop_process
 
 from hexfault.cli.logeval import evaluate, iter_raw, mcap_files
 from hexfault.runtime import keys, messages, zconf
@@ -254,7 +254,7 @@ def test_up_stops_cleanly_on_sigint(default_model, tmp_path):
         if session is not None:
             session.close()
         # A failed check above: stop hexfault up with its router and children.
-        interrupt_process(proc)
+        stop_process(proc, 30.0, signal.SIGINT)
     assert proc.returncode == 0, err[-3000:]
     (f,) = mcap_files([rec])
     with open(f, "rb") as fh:
