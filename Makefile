@@ -4,6 +4,8 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+# Where `make bench` keeps bench_diagnosis's bundles for bench_diagnosis_profiles.
+DIAG_KEEP ?= /tmp/hexfault-bench-diagnosis
 
 .PHONY: demo demo-method test lint bench clean venv
 
@@ -43,7 +45,15 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_extended.py
 	$(BIN)/python benchmarks/bench_faults.py
 	$(BIN)/python benchmarks/bench_foxglove.py
-	$(BIN)/python benchmarks/bench_diagnosis.py
+	$(BIN)/python benchmarks/bench_diagnosis.py --keep $(DIAG_KEEP)
+	$(BIN)/python benchmarks/bench_diagnosis_profiles.py $(DIAG_KEEP)/tsrf-10+30h+aug8 $(DIAG_KEEP)/tsrf-4+30h+aug8 --profile cautious=evidence_weight:1.0
+	$(BIN)/python benchmarks/bench_diagnosis.py --linear-evidence 0.3 --out benchmarks/results/diagnosis_linear.json
+	$(BIN)/python benchmarks/bench_diagnosis.py --change-weight 4 --models TSRF --out benchmarks/results/diagnosis_change.json
+	$(BIN)/python benchmarks/bench_diagnosis.py --models TSRF --runs-per-class 10 --extra-healthy 0 --augment 0 --no-default-model --add-mode weak --add-runs 10 --out benchmarks/results/diagnosis_weak.json
+	$(BIN)/python benchmarks/bench_change_detector.py
+	$(BIN)/python benchmarks/bench_change_detector.py --runs-per-class 4 --min-healthy-runs 2 --weights 0,4 --quantiles bundle --out benchmarks/results/change_detector_4.json
+	$(BIN)/python benchmarks/bench_stage2_evidence.py
+	$(BIN)/python benchmarks/bench_default_live.py
 	$(BIN)/python benchmarks/bench_isolation.py --load-kbps 500 --blob-kib 200 --label lab-stall-hexfault-all
 	$(BIN)/python benchmarks/bench_isolation.py --stall-recorder --load-kbps 500 --burst-rounds 0 --label lab-stall-recorder
 	$(BIN)/python benchmarks/bench_isolation.py --secure --stall-key 'hexfault/*/fault' --burst-rounds 0 --label secure-stall-viewer

@@ -159,9 +159,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "Walk one simulated hexapod in real time (or --speed times faster) and send MAVLink "
             "2: HEARTBEAT at 1 Hz, and per sample NAMED_VALUE_FLOAT 'gait_ph' (gait phase), "
             "ATTITUDE and LOCAL_POSITION_NED at --rate Hz. Ground truth never goes into the "
-            "telemetry: --truth writes it as JSON lines (robot, t, label, fault_mode, onset) at "
-            "start, at the fault's onset and every second. Stops on Ctrl-C/SIGTERM or after "
-            "--duration."
+            "telemetry: --truth writes it as JSON lines (robot, t, label, fault_mode, onset, "
+            "fault_joints) at start, at the fault's onset and every second. Stops on "
+            "Ctrl-C/SIGTERM or after --duration."
         ),
     )
     s.add_argument("--mavlink", default=None, help="pymavlink URL, e.g. udpout:127.0.0.1:14550")
