@@ -18,6 +18,9 @@ import threading
 import msgpack
 import zenoh
 
+# The decision's leg is an index 0..5; these are the names the status and the live view use.
+LEGS = ("L1", "L2", "L3", "R1", "R2", "R3")
+
 
 def main(connect: list[str], robot: str, count: int, as_json: bool) -> None:
     config = zenoh.Config()
@@ -41,8 +44,8 @@ def main(connect: list[str], robot: str, count: int, as_json: bool) -> None:
         if as_json:
             print(json.dumps(d), flush=True)
         elif d["fault"]:
-            print(f"{d['robot']} t={d['t']:.2f}s FAULT joint {d['joint']} (leg {d['leg']} "
-                  f"{d['segment']}) conf {d['confidence']:.2f} stage {d['stage']}"
+            print(f"{d['robot']} t={d['t']:.2f}s FAULT J{d['joint']} {LEGS[d['leg']]}-"
+                  f"{d['segment']} conf {d['confidence']:.2f} stage {d['stage']}"
                   f"{' DEGRADED' if d['degraded'] else ''}", flush=True)
         else:
             print(f"{d['robot']} t={d['t']:.2f}s healthy conf {d['confidence']:.2f}", flush=True)

@@ -26,6 +26,7 @@ import argparse
 import contextlib
 import json
 import logging
+import math
 import os
 import signal
 import socket
@@ -41,10 +42,12 @@ from typing import IO
 
 import zenoh
 
+from hexfault.argtypes import non_negative_float, non_negative_int
 from hexfault.errors import ConfigError, HexfaultError, PayloadError
 from hexfault.programs import add_program
 from hexfault.runtime import keys, zconf
 from hexfault.runtime.messages import Decision, Status, Truth
+from hexfault.vocab import class_name
 
 log = logging.getLogger("hexfault.up")
 
@@ -90,6 +93,8 @@ class UpConfig:
         foxglove_port: also run the Foxglove bridge on this port of 127.0.0.1 (None: not).
         diagnosis: ``NAME=VALUE`` fault-state parameters for every stage 1 (``hexfault stage1
             --diagnosis``; e.g. ``change_weight=4``), checked before anything starts.
+        sample_interval_s: seconds between the rows the model was trained on, passed to
+            every featurizer (None: the model's; needed for a model trained without ``t``).
     """
 
     listen: str = DEFAULT_LISTEN
@@ -111,6 +116,7 @@ class UpConfig:
     pki: str | Path | None = None
     foxglove_port: int | None = None
     diagnosis: list[str] = field(default_factory=list)
+    sample_interval_s: float | None = None
 
 
 #: Flags ``--low-latency`` gives the featurizer, stage 1 and stage 2 (docs/pipeline.md).
@@ -222,13 +228,20 @@ class Launcher:
             f"token {key} never appeared): another pipeline holds the port? pick another "
             "--listen")
 
+    def log_tail(self, name: str, lines: int = 5) -> list[str]:
+        """The last ``lines`` lines of child ``name``'s log (where a failing part says why)."""
+        c = next(c for c in self.children if c.name == name)
+        try:
+            return c.log_path.read_text(errors="replace").strip().splitlines()[-lines:]
+        except OSError as exc:
+            return [f"(log {c.log_path} unreadable: {exc})"]
+
     def _fail_if_dead(self, what: str) -> None:
         dead = self.check_alive()
         if dead:
             c = next(c for c in self.children if c.name == dead[0])
-            tail = c.log_path.read_text(errors="replace").strip().splitlines()[-5:]
             raise HexfaultError(f"{dead[0]} exited with {c.proc.returncode} while {what}:\n  "
-                                + "\n  ".join(tail))
+                                + "\n  ".join(self.log_tail(dead[0])))
 
     def wait_port(self, timeout_s: float = 20.0) -> None:
         """Wait until the router accepts TCP connections."""
@@ -405,7 +418,7 @@ class LiveView:
                 return "?"
             if label == -1:
                 return "healthy"
-            return f"joint {label} (leg {label // 3} {('coxa', 'femur', 'tibia')[label % 3]})"
+            return class_name(label)  # "J3 L2-coxa", as the state column and the status say
 
         lines = [f"hexfault up: {len(self.robots)} robot(s), {elapsed_s:6.1f} s  "
                  "(Ctrl-C stops everything)",
@@ -440,6 +453,14 @@ def main(config: UpConfig) -> int:
                           "the k-th --fault goes to robot k")
     for f in config.faults:
         parse_fault(f)  # ConfigError on a bad J@Ts
+    record = Path(config.record) if config.record else None
+    if record is not None and record.is_dir():
+        # The recorder adds files to a folder; two runs in one would be evaluated as one.
+        old = sorted(p.name for p in record.glob("*.mcap"))
+        if old:
+            raise ConfigError(f"--record {record} already holds {len(old)} recording file(s) "
+                              f"({', '.join(old[:3])}{', ...' if len(old) > 3 else ''}): "
+                              "give each run its own folder (or remove them)")
     if config.model is None:
         from hexfault.cli.default_model import ensure_default_model
 
@@ -448,7 +469,8 @@ def main(config: UpConfig) -> int:
         model = Path(config.model)
         if not (model / "manifest.json").is_file():
             raise ConfigError(f"--model {model}: not a model bundle (no manifest.json)")
-    record = Path(config.record) if config.record else None
+    log.info("model: %s", model)
+    temp_logs = False
     if config.log_dir:
         log_dir = Path(config.log_dir)
     elif record is not None:
@@ -457,6 +479,7 @@ def main(config: UpConfig) -> int:
         import tempfile
 
         log_dir = Path(tempfile.mkdtemp(prefix="hexfault-up-"))
+        temp_logs = True
     log_dir.mkdir(parents=True, exist_ok=True)
 
     stop = threading.Event()
@@ -517,7 +540,9 @@ def main(config: UpConfig) -> int:
                 "-m", "hexfault.featurizer", "--model", str(model), "--robot", r,
                 "--source", f"mavlink:udpin:127.0.0.1:{ports[r]}",
                 "--rate", str(config.features_rate_hz), *conn, *fast, *tls("robot", r),
-                "--mavlink-system-id", str(ln.robots.index(r) + 1), *mav_key(r)])
+                "--mavlink-system-id", str(ln.robots.index(r) + 1), *mav_key(r),
+                *(["--sample-interval", str(config.sample_interval_s)]
+                  if config.sample_interval_s is not None else [])])
             tokens += [keys.alive("stage1", r), keys.alive("featurizer", r)]
         own = (sec.session_config("operator", "up") if sec is not None
                else zconf.make_config(connect=[ln.connect], connect_timeout_s=10))
@@ -561,6 +586,10 @@ def main(config: UpConfig) -> int:
                 if dead:
                     log.error("%s exited on its own; stopping (see %s)", ", ".join(dead),
                               log_dir)
+                    for name in dead:
+                        # The reason is at the end of its log: show it, not only the path.
+                        print(f"hexfault up: {name} exited:\n  " + "\n  ".join(
+                            ln.log_tail(name)), file=sys.stderr)
                     break
                 if config.view and now >= next_view:
                     text = view.render(relay.latest, now - t_run)
@@ -594,6 +623,11 @@ def main(config: UpConfig) -> int:
         print(f"hexfault up: parts exited with errors: {bad} (logs in {log_dir})",
               file=sys.stderr)
         return 1
+    if temp_logs:
+        # Nothing failed and no --log-dir/--record asked for them: do not leave them in /tmp.
+        import shutil
+
+        shutil.rmtree(log_dir, ignore_errors=True)
     return 0
 
 
@@ -638,9 +672,9 @@ def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--robots", type=int, default=1, metavar="N",
                         help="simulated robots r1..rN (default 1)")
     parser.add_argument("--fault", action="append", default=None, metavar="J@Ts",
-                        help="joint J fails at T s (J1+J2@Ts: two joints locked at once); "
-                        "the k-th --fault goes to robot k (repeatable; robots without one "
-                        "walk healthy)")
+                        help="joint J (0..17) fails at T s of the robot's clock (J alone: "
+                        "from 0 s; J1+J2@Ts: two joints locked at once); the k-th --fault "
+                        "goes to robot k (repeatable; robots without one walk healthy)")
     parser.add_argument("--fault-mode", choices=FAULT_MODE_CHOICES, default="locked",
                         help="kind of fault, passed to hexfault sim (default locked, the "
                         "paper's; see hexfault sim --help). The default model knows locked "
@@ -650,20 +684,28 @@ def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         help="model bundle (default: a model trained once on simulated data "
                         "and cached in $HEXFAULT_CACHE or ~/.cache/hexfault)")
     parser.add_argument("--record", default=None, metavar="DIR",
-                        help="record everything to MCAP files in DIR (then: hexfault eval DIR)")
+                        help="record everything to MCAP files in DIR, a new or empty folder "
+                        "(one run per folder; then: hexfault eval DIR)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="stop S wall-clock seconds after start-up began (start-up "
                         "included, first-run model training not; the clean shutdown after it "
                         "takes a few seconds more and is reported). Default: until Ctrl-C")
-    parser.add_argument("--speed", type=float, default=1.0, metavar="X",
-                        help="simulated seconds per wall second (default 1: real time)")
+    parser.add_argument("--speed", type=non_negative_float, default=1.0, metavar="X",
+                        help="simulated seconds per wall second (default 1: real time; 0: as "
+                        "fast as the machine goes)")
     parser.add_argument("--rate", type=float, default=50.0, metavar="HZ",
-                        help="telemetry rate per robot, Hz (default 50)")
+                        help="telemetry rate per robot, Hz: a whole, even number of ms per "
+                        "sample, e.g. 25, 50, 100, 125, 250 (default 50)")
+    parser.add_argument("--sample-interval", type=float, default=None, metavar="S",
+                        help="seconds between the rows --model was trained on, for a model "
+                        "trained on rows without a t column (passed to every featurizer; "
+                        "default: the interval the model records)")
     parser.add_argument("--features-rate", type=float, default=10.0, metavar="HZ",
                         help="decisions per robot per second (default 10)")
     parser.add_argument("--stage2-timeout", type=float, default=0.05, metavar="S",
                         help="stage-1 escalation deadline, s (default 0.05)")
-    parser.add_argument("--seed", type=int, default=0, help="base seed of the robots")
+    parser.add_argument("--seed", type=non_negative_int, default=0,
+                        help="base seed: robot k walks with seed SEED+k (default 0)")
     parser.add_argument("--no-view", action="store_true", help="no live terminal view")
     parser.add_argument("--low-latency", action="store_true",
                         help="featurizer, stage 1 and stage 2 as Zenoh peers linked directly "
@@ -679,7 +721,8 @@ def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         "--diagnosis (repeatable), e.g. change_weight=4 to weigh the "
                         "within-walk change score (docs/diagnosis.md#change-score)")
     parser.add_argument("--log-dir", default=None, metavar="DIR",
-                        help="children's logs (default DIR/logs of --record, else a temp dir)")
+                        help="children's logs (default DIR/logs of --record, else a temp dir, "
+                        "removed after a run in which every part exited cleanly)")
     parser.add_argument("--secure", action="store_true",
                         help="secure profile: mutual TLS on every link with a local CA, one "
                         "certificate per part, the router's access control default deny "
@@ -699,6 +742,11 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
     listen = args.listen or (SECURE_LISTEN if args.secure else DEFAULT_LISTEN)
     if args.foxglove is not None and not 1 <= args.foxglove <= 65535:
         raise ConfigError("--foxglove PORT must be 1..65535")
+    if not (args.rate > 0 and math.isfinite(args.rate)):
+        raise ConfigError(f"--rate must be > 0 Hz, got {args.rate:g}")
+    if args.sample_interval is not None and not (args.sample_interval > 0
+                                                 and math.isfinite(args.sample_interval)):
+        raise ConfigError(f"--sample-interval must be > 0 s, got {args.sample_interval:g}")
     from hexfault.stage1.cli import diagnosis_overrides
 
     diagnosis_overrides(args)  # NAME=VALUE, names and ranges: a clear error before any start
@@ -710,6 +758,7 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         seed=args.seed, view=not args.no_view, log_dir=args.log_dir,
         low_latency=args.low_latency, secure=args.secure, pki=args.pki,
         foxglove_port=args.foxglove, diagnosis=list(args.diagnosis),
+        sample_interval_s=args.sample_interval,
     )
 
 
