@@ -10,6 +10,7 @@ import re
 from dataclasses import replace
 from typing import TYPE_CHECKING
 
+from hexfault.argtypes import non_negative_int
 from hexfault.errors import ConfigError
 
 if TYPE_CHECKING:  # the config imports MuJoCo; `hexfault up` and --help must not pay for it
@@ -114,8 +115,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "locked-trained model never saw, for open-set evaluation."
         ),
     )
-    p.add_argument("--out", required=True, help="output CSV path")
-    p.add_argument("--preset", choices=["paper", "realistic"], default="realistic")
+    p.add_argument(
+        "--out", required=True,
+        help="output CSV file (checked before simulating; a missing parent folder is created)",
+    )  # fmt: skip
+    p.add_argument(
+        "--preset", choices=["paper", "realistic"], default="realistic",
+        help="variation of the runs (default realistic): paper = the paper's set-up, "
+        "realistic = varied walks with mid-walk onset (both described above)",
+    )  # fmt: skip
     p.add_argument(
         "--runs-per-class",
         type=_positive(int),
@@ -131,7 +139,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=1.0,
         help="seconds between rows (default 1, as in the paper)",
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of everything (default 0)")
+    p.add_argument(
+        "--seed", type=non_negative_int, default=0, help="seed of everything, >= 0 (default 0)"
+    )
     p.add_argument(
         "--fault-modes",
         type=_modes,
@@ -193,13 +203,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=1.0,
         help="simulated seconds per wall second (default 1; 0 = as fast as possible)",
     )
-    s.add_argument("--duration", type=_positive(float), default=None, help="stop after S s")
+    s.add_argument(
+        "--duration", type=_positive(float), default=None, metavar="S",
+        help="stop after S simulated seconds (default: run until Ctrl-C/SIGTERM)",
+    )  # fmt: skip
     s.add_argument("--robot-id", type=int, default=1, help="MAVLink system id 1..255 (default 1)")
     s.add_argument("--mavlink-signing-key", default=None, metavar="FILE",
                    help="sign every MAVLink 2 frame with this key (64 hex digits; the "
                    "featurizer's --mavlink-signing-key)")
     s.add_argument("--robot", default=None, help="robot name in truth records (robot<id>)")
-    s.add_argument("--seed", type=int, default=0, help="seed of the robot's variation and noise")
+    s.add_argument(
+        "--seed", type=non_negative_int, default=0,
+        help="seed of the robot's variation and sensor noise, >= 0 (default 0)",
+    )  # fmt: skip
     s.add_argument(
         "--preset",
         choices=["paper", "realistic"],
@@ -215,10 +231,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     """Generate a data set."""
-    from hexfault.method.dataset import write_csv
+    from hexfault.method.dataset import check_output_file, write_csv
     from hexfault.simulator.dataset import simulate_dataset
     from hexfault.simulator.presets import DEFAULT_RUNS_PER_CLASS
 
+    # Minutes of simulation must not end in "cannot write": check the outputs first.
+    check_output_file(args.out, "--out")
+    if args.raw is not None:
+        check_output_file(_npz_path(args.raw), "--raw")
     rpc = args.runs_per_class or DEFAULT_RUNS_PER_CLASS[args.preset]
     ds = simulate_dataset(
         preset=args.preset,
@@ -244,6 +264,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     print(f"{path}: {ds.n} rows, {rpc * n_classes} runs ({counts}), preset {args.preset}, "
           f"seed {args.seed}")
     return 0
+
+
+def _npz_path(path: str) -> str:
+    """The file ``numpy.savez_compressed(path)`` writes: it appends ``.npz`` when missing."""
+    return path if path.endswith(".npz") else path + ".npz"
 
 
 def config_from_args(args: argparse.Namespace) -> SimConfig:

@@ -9,8 +9,11 @@ scikit-learn nor MuJoCo; ``hexfault --help`` imports them all. A module that can
 is an error, never a command quietly missing from the list.
 
 :func:`main` is also what every ``python -m hexfault.<service>`` runs: it sets up logging
-(``--log-level`` before or after the subcommand), turns :class:`~hexfault.errors.HexfaultError`
-into ``hexfault <command>: error: ...`` with exit code 2, and Ctrl-C into exit code 130.
+(``--log-level`` before or after the subcommand, any case), turns
+:class:`~hexfault.errors.HexfaultError` (bad input, flags or files) into
+``hexfault <command>: error: ...`` with exit code 2, an :class:`OSError` the command did not
+expect (a path that cannot be written or read) into the same one-line error with exit code 1,
+and Ctrl-C into exit code 130.
 """
 
 from __future__ import annotations
@@ -54,7 +57,16 @@ COMMANDS: dict[str, str] = {
 
 
 LOG_LEVELS: tuple[str, ...] = ("DEBUG", "INFO", "WARNING", "ERROR")
-LOG_LEVEL_HELP = "logging verbosity (logs go to stderr)"
+LOG_LEVEL_HELP = "logging verbosity, any case (logs go to stderr)"
+EXIT_INPUT_ERROR = 2
+"""Exit code of bad input: a flag, a data file, a bundle (:class:`HexfaultError`), as argparse."""
+EXIT_OS_ERROR = 1
+"""Exit code of an operating-system failure the command did not foresee (:class:`OSError`)."""
+
+
+def _log_level(text: str) -> str:
+    """``--log-level`` value, upper-cased so ``debug`` works (``choices`` then checks it)."""
+    return text.strip().upper()
 
 
 def _add_log_level_everywhere(parser: argparse.ArgumentParser) -> None:
@@ -71,6 +83,7 @@ def _add_log_level_everywhere(parser: argparse.ArgumentParser) -> None:
             if "--log-level" not in sub._option_string_actions:
                 sub.add_argument(
                     "--log-level", default=argparse.SUPPRESS, choices=LOG_LEVELS,
+                    type=_log_level,
                     help=f"{LOG_LEVEL_HELP}; also accepted before the subcommand",
                 )
             _add_log_level_everywhere(sub)
@@ -97,7 +110,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"hexfault {__version__}")
     parser.add_argument(
-        "--log-level", default="INFO", choices=LOG_LEVELS, help=LOG_LEVEL_HELP,
+        "--log-level", default="INFO", choices=LOG_LEVELS, type=_log_level,
+        help=LOG_LEVEL_HELP,
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     wanted = [COMMANDS[command]] if command in COMMANDS else list(dict.fromkeys(COMMANDS.values()))
@@ -132,6 +146,28 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
 
 
+def describe_os_error(exc: OSError) -> str:
+    """``exc`` as one line naming what failed and the path(s): ``Is a directory: out/x.csv``.
+
+    ``str(exc)`` would read ``[Errno 21] Is a directory: 'out/x.csv'``; the errno number means
+    nothing to a user, the path quoted as a Python literal hardly more.
+    """
+    what = exc.strerror or str(exc) or type(exc).__name__
+    if exc.filename is None:
+        return what
+    paths = _path_text(exc.filename)
+    if exc.filename2 is not None:
+        paths += f" -> {_path_text(exc.filename2)}"
+    return f"{what}: {paths}"
+
+
+def _path_text(name: object) -> str:
+    """An ``OSError`` filename (str, bytes, path, or an fd number) as text."""
+    if isinstance(name, (str, bytes, os.PathLike)):
+        return os.fsdecode(name)
+    return str(name)
+
+
 def _main(argv: Sequence[str] | None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser(_command_of(argv))
@@ -145,7 +181,14 @@ def _main(argv: Sequence[str] | None) -> int:
         return int(func(args) or 0)
     except HexfaultError as exc:
         print(f"hexfault {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_INPUT_ERROR
+    except BrokenPipeError:
+        raise  # an OSError too, but a reader that left early: main() ends quietly with 0
+    except OSError as exc:
+        # The traceback is for developers: --log-level DEBUG shows it, users get one line.
+        logging.getLogger("hexfault.cli").debug("%s failed", args.command, exc_info=True)
+        print(f"hexfault {args.command}: error: {describe_os_error(exc)}", file=sys.stderr)
+        return EXIT_OS_ERROR
     except KeyboardInterrupt:
         return 130
     finally:

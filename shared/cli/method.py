@@ -26,10 +26,11 @@ from hexfault.argtypes import (
     unit_float,
 )
 from hexfault.errors import ConfigError, DataFormatError
-from hexfault.features.paper import FEATURE_SETS, feature_columns
+from hexfault.features.paper import FEATURE_SETS, PAPER_COLUMNS, feature_columns
 from hexfault.method.baselines import MODEL_NAMES, make_model
 from hexfault.method.dataset import (
     Dataset,
+    check_output_file,
     feature_matrix,
     load_csv,
     warn_unused_columns,
@@ -352,9 +353,40 @@ def _fit_diagnosis(ds: Dataset, x: np.ndarray, columns: list[str],
     return dm.to_dict()
 
 
+def _check_train_out(out: Path) -> None:
+    """Refuse an unwritable bundle folder now, not after minutes of fitting; warn when an
+    existing bundle will be replaced (scripts retrain into the same folder, so it is not
+    refused)."""
+    from hexfault.inference.bundle import check_bundle_target
+
+    if check_bundle_target(out):
+        log.warning("--out %s already holds a model bundle: it will be replaced when training "
+                    "ends", out)
+
+
+def _warn_paper_features_on_extended_data(ds: Dataset, feature_set: str) -> None:
+    """One WARNING when the paper's features are trained on data that also has the
+    ``extended`` columns (the simulator's CSVs): the default ``--features paper`` stays (the
+    paper's own CSVs must train with no flag), but on such data it is rarely what is wanted."""
+    if feature_set not in ("paper", "paper+physics"):
+        return
+    extended_only = [c for c in feature_columns("extended") if c not in PAPER_COLUMNS]
+    if not all(c in ds.extra for c in extended_only):
+        return
+    log.warning(
+        "%s has the extended feature columns, but --features %s trains on the paper's "
+        "positions and slopes, which do not carry over to new walks (about 35-38 %% accuracy on "
+        "unseen runs, README section 2); --features extended is what hexfault up's default "
+        "model uses",
+        ds.source, feature_set,
+    )
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     """Train TSRF on a CSV and save a model bundle."""
+    _check_train_out(args.out)
     ds = _load(args)
+    _warn_paper_features_on_extended_data(ds, args.features)
     res = train_bundle(
         ds,
         args.out,
@@ -402,6 +434,8 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     """Classify the rows of a CSV with a saved bundle."""
     from hexfault.inference.bundle import load_bundle
 
+    if args.out is not None:
+        check_output_file(args.out, "--out")
     bundle = load_bundle(args.model)
     ds = load_csv(args.data)
     warn_unused_columns(ds, list(bundle.feature_columns), bundle.feature_set)
@@ -557,7 +591,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     _add_data_flags(p)
     p.add_argument("--out", type=Path, required=True, help="bundle folder to write")
     p.add_argument("--features", choices=FEATURE_SETS, default="paper", help="feature set")
-    p.add_argument("--seed", type=int, default=0, help="random seed")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="random seed (>= 0)")
     p.add_argument(
         "--n-estimators", type=positive_int, default=tsrf["n_estimators"],
         help="trees per forest (stage 1, the out-of-fold forests and stage 2)",
@@ -647,7 +681,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         formatter_class=fmt,
     )
     p.add_argument("--out", type=Path, default=DEMO_DIR, help="output folder")
-    p.add_argument("--seed", type=int, default=0, help="random seed")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="random seed (>= 0)")
     p.add_argument("--runs-per-class", type=positive_int, default=4, help="runs per class")
     p.add_argument("--duration", type=float, default=10.0, help="seconds per run")
     p.add_argument("--n-estimators", type=positive_int, default=30, help="trees per forest")

@@ -27,6 +27,7 @@ import math
 import os
 import platform
 import shutil
+import tempfile
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -189,12 +190,7 @@ def save_bundle(
         raise BundleError(f"cannot convert the stage forests: {exc}") from None
 
     target = Path(path)
-    if target.exists():
-        if not target.is_dir():
-            raise BundleError(f"{target} exists and is not a bundle folder")
-        if any(target.iterdir()) and not (target / MANIFEST_NAME).is_file():
-            raise BundleError(f"{target} is a non-empty folder without {MANIFEST_NAME}: "
-                              "refusing to overwrite it")
+    _check_target(target)
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = target.parent / f".{target.name}.tmp-{os.getpid()}"
     if tmp.exists():
@@ -254,10 +250,61 @@ def save_bundle(
     return target
 
 
+def _check_target(target: Path) -> bool:
+    """Refuse a ``save_bundle`` target that is a file or a non-empty folder that is not a
+    bundle (:class:`BundleError`); True when it is an existing bundle (to be replaced)."""
+    if not (target.exists() or target.is_symlink()):
+        return False
+    if not target.is_dir():
+        raise BundleError(f"{target} exists and is not a bundle folder (it is a file)")
+    if (target / MANIFEST_NAME).is_file():
+        return True
+    if any(target.iterdir()):
+        raise BundleError(f"{target} is a non-empty folder without {MANIFEST_NAME}: "
+                          "refusing to overwrite it")
+    return False
+
+
+def check_bundle_target(path: str | os.PathLike[str]) -> bool:
+    """Check, before training, that :func:`save_bundle` will be able to write ``path``.
+
+    Applies ``save_bundle``'s own refusals (a file; a non-empty folder that is no bundle),
+    then makes the parent folder if missing and creates and removes a probe folder in it
+    (``save_bundle`` writes next to ``path`` and renames), so a parent that cannot be made or
+    written fails now, not after minutes of fitting. Returns True when ``path`` holds a bundle
+    that saving will replace. Raises :class:`BundleError`.
+    """
+    target = Path(path)
+    replaces = _check_target(target)
+    for anc in target.parents:
+        if anc.exists() or anc.is_symlink():
+            if not anc.is_dir():
+                raise BundleError(f"cannot write a bundle at {target}: {anc} is not a folder")
+            break
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        probe = tempfile.mkdtemp(prefix=f".{target.name}.probe-", dir=target.parent)
+        os.rmdir(probe)
+    except OSError as exc:
+        raise BundleError(
+            f"cannot write a bundle at {target}: {exc.strerror or exc}"
+            f"{f' ({exc.filename})' if exc.filename else ''}"
+        ) from exc
+    return replaces
+
+
 # ---------------------------------------------------------------------------- loading
 def read_manifest(path: str | os.PathLike[str]) -> dict[str, Any]:
     """The checked manifest of the bundle at ``path`` (schema, version, content id)."""
-    mpath = Path(path) / MANIFEST_NAME
+    folder = Path(path)
+    mpath = folder / MANIFEST_NAME
+    # Say what is wrong with the folder itself before blaming a manifest inside it (a data
+    # CSV given as --model used to read "sim.csv/manifest.json is unreadable: Not a directory").
+    if not folder.exists():
+        raise BundleError(f"no such model bundle folder: {folder}")
+    if not folder.is_dir():
+        raise BundleError(f"{folder} is a file, not a model bundle folder (made by hexfault "
+                          "train)")
     try:
         with open(mpath, encoding="utf-8") as fh:
             manifest = json.load(fh)

@@ -48,6 +48,7 @@ import hashlib
 import io
 import logging
 import math
+import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -55,7 +56,12 @@ from pathlib import Path
 import numpy as np
 
 from hexfault.errors import ConfigError, DataFormatError
-from hexfault.features.paper import PAPER_COLUMNS, feature_columns, paper_plus_physics
+from hexfault.features.paper import (
+    PAPER_COLUMNS,
+    PHYSICS_COLUMNS,
+    feature_columns,
+    paper_plus_physics,
+)
 from hexfault.vocab import N_JOINTS
 
 log = logging.getLogger("hexfault.method.dataset")
@@ -182,15 +188,25 @@ def _parse_float_column(
     return arr
 
 
+def _is_ratio_column(name: str) -> bool:
+    """True for a column that divides by a step (a paper slope ratio such as ``slop(x/z)``, or
+    a physics feature), where a zero step is the usual cause of an infinite value."""
+    return (name.startswith("slop(") and "/" in name) or name in PHYSICS_COLUMNS
+
+
 def _check_finite(arr: np.ndarray, name: str, lines: np.ndarray, source: str) -> None:
     bad = np.nonzero(~np.isfinite(arr))[0]
     if bad.size:
+        # Only a ratio column has a known cause to suggest; for Label, X or t it would mislead.
+        cause = (
+            " (a zero step makes a slope ratio infinite: drop or regenerate those rows)"
+            if _is_ratio_column(name)
+            else ""
+        )
         # float() so the message says nan/inf, not the numpy repr np.float64(nan).
         raise DataFormatError(
             f"{source}: column {name!r}: non-finite value ({float(arr[bad[0]])}) at "
-            f"{_fmt_lines(lines[bad])}; "
-            "NaN/inf are not accepted (a zero step makes a slope ratio infinite: drop or "
-            "regenerate those rows)"
+            f"{_fmt_lines(lines[bad])}; NaN/inf are not accepted{cause}"
         )
 
 
@@ -745,14 +761,62 @@ def write_csv(path: str | Path, ds: Dataset) -> Path:
         header.append(name)
         cols.append(arr)
     tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", newline="", encoding="utf-8") as f:
-        w = csv.writer(f, lineterminator="\n")
-        w.writerow(header)
-        lists = [c.tolist() for c in cols]
-        for row in zip(*lists, strict=True):
-            w.writerow([_fmt_value(v) for v in row])
-    tmp.replace(path)
+    try:
+        with open(tmp, "w", newline="", encoding="utf-8") as f:
+            w = csv.writer(f, lineterminator="\n")
+            w.writerow(header)
+            lists = [c.tolist() for c in cols]
+            for row in zip(*lists, strict=True):
+                w.writerow([_fmt_value(v) for v in row])
+        tmp.replace(path)
+    except BaseException:
+        # A failed write (disk full, path is a folder, Ctrl-C) must not leave x.csv.tmp behind.
+        tmp.unlink(missing_ok=True)
+        raise
     return path
+
+
+def check_output_file(path: str | Path, flag: str = "--out") -> Path:
+    """Check, before any long work, that a file can be written at ``path`` as :func:`write_csv`
+    does (a temporary file next to it, renamed into place); return the path.
+
+    Refuses (:class:`ConfigError`, naming ``flag``) a path that is an existing folder, a path
+    under a file, and a folder where no file can be created. A missing parent folder is created
+    now, as :func:`write_csv` would create it later, so a folder that cannot be made (under
+    ``/proc``, read-only media) fails here and not after the work.
+    """
+    p = Path(path)
+    if p.is_dir():
+        raise ConfigError(f"{flag} {p} is an existing folder: give a file path, e.g. "
+                          f"{p / 'data.csv'}")
+    _ensure_writable_folder(p.parent, f"{flag} {p}")
+    return p
+
+
+def _ensure_writable_folder(folder: Path, what: str) -> None:
+    """Make ``folder`` (and its parents) if missing, then create and remove a probe file in it.
+
+    ``what`` starts every message (e.g. ``"--out runs/x.csv"``). Raises :class:`ConfigError`.
+    """
+    for anc in (folder, *folder.parents):
+        if anc.exists() or anc.is_symlink():
+            if not anc.is_dir():
+                raise ConfigError(f"{what}: {anc} exists and is not a folder")
+            break
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(
+            f"{what}: cannot create the folder {folder}: {exc.strerror or exc}"
+        ) from exc
+    try:
+        # The real write makes a new file here and renames it: the probe does the same.
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".hexfault-probe-"):
+            pass
+    except OSError as exc:
+        raise ConfigError(
+            f"{what}: cannot write into the folder {folder}: {exc.strerror or exc}"
+        ) from exc
 
 
 def feature_matrix(ds: Dataset, feature_set: str) -> np.ndarray:
@@ -761,13 +825,19 @@ def feature_matrix(ds: Dataset, feature_set: str) -> np.ndarray:
     ``"paper"`` -> ``ds.paper``; ``"paper+physics"`` -> paper rows with the five physics
     features appended (14 columns); ``"extended"`` -> the :func:`feature_columns` columns, each
     taken from the paper block when it is a paper column, else from ``ds.extra``. Raises
-    :class:`DataFormatError` naming the missing columns when the file lacks them.
+    :class:`DataFormatError` naming the missing columns when the file lacks them, and, as the
+    loader does for the paper columns, the file, column and line of a non-numeric or non-finite
+    value in a column it reads.
     """
     cols = feature_columns(feature_set)
     if feature_set == "paper":
         return np.asarray(ds.paper, dtype=np.float64)
     if feature_set == "paper+physics":
-        return paper_plus_physics(ds.paper)
+        out = paper_plus_physics(ds.paper)
+        lines = _row_lines(ds)
+        for j, c in enumerate(PHYSICS_COLUMNS, start=len(PAPER_COLUMNS)):
+            _check_finite(out[:, j], c, lines, ds.source)
+        return out
     missing = [c for c in cols if c not in PAPER_COLUMNS and c not in ds.extra]
     if missing:
         raise DataFormatError(
@@ -775,19 +845,28 @@ def feature_matrix(ds: Dataset, feature_set: str) -> np.ndarray:
             f"{', '.join(missing[:10])}{' ...' if len(missing) > 10 else ''} "
             f"({len(missing)} of {len(cols)} missing); generate the data with the simulator"
         )
+    lines = _row_lines(ds)
     out = np.empty((ds.paper.shape[0], len(cols)), dtype=np.float64)
     for j, c in enumerate(cols):
         if c in PAPER_COLUMNS:
             out[:, j] = ds.paper[:, PAPER_COLUMNS.index(c)]
         else:
+            values = ds.extra[c]
             try:
-                out[:, j] = np.asarray(ds.extra[c], dtype=np.float64)
+                out[:, j] = np.asarray(values, dtype=np.float64)
             except (TypeError, ValueError) as exc:
-                raise DataFormatError(f"column {c!r} is not numeric") from exc
-    if not np.all(np.isfinite(out)):
-        bad_rows, bad_cols = np.nonzero(~np.isfinite(out))
-        raise DataFormatError(
-            f"non-finite value in column {cols[bad_cols[0]]!r} at data row {bad_rows[0] + 1} "
-            f"({bad_rows.size} non-finite values in the {feature_set!r} features)"
-        )
+                # The loader kept the column as text: name the first bad cell as it does for
+                # the paper columns (file, column, value, line).
+                _parse_float_column([str(v) for v in values.tolist()], c, lines, require=True,
+                                    source=ds.source)
+                raise DataFormatError(f"{ds.source}: column {c!r} is not numeric") from exc
+            _check_finite(out[:, j], c, lines, ds.source)
     return out
+
+
+def _row_lines(ds: Dataset) -> np.ndarray:
+    """The file line of each row of ``ds``, or for a generated table (lines all 0) its row
+    number counted as a file would (header line 1, first row line 2)."""
+    if ds.lines is not None and np.any(ds.lines):
+        return ds.lines
+    return np.arange(2, len(ds) + 2, dtype=np.int64)
