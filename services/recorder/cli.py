@@ -111,10 +111,14 @@ def build_replay_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
     parser.add_argument("--robot", action="append", default=None, metavar="ID",
                         help="only this robot (repeatable; default all)")
     parser.add_argument("--topic", action="append", default=None, choices=REPLAY_TOPICS,
-                        help="only this topic (repeatable; default telemetry)")
+                        help="only this topic (repeatable; default telemetry); status: the "
+                        "recorded fault states (hexfault/<robot>/status) for status watchers, "
+                        "best with no live stage 1 serving those robots (watchers would see "
+                        "both; a replay answers no status query, reset or ack)")
     parser.add_argument("--loop", action="store_true", help="start again at the end")
     parser.add_argument("--wait-matching", type=float, default=1.0, metavar="S",
-                        help="wait at most S s in total for subscribers before first puts")
+                        help="wait at most S seconds in total for subscribers before the first "
+                        "put on each key (default %(default)s s)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--skip-damaged", action="store_true",
                         help="exit 0 even if damaged chunks had to be skipped (they are still "

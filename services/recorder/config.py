@@ -76,7 +76,7 @@ class RecorderConfig:
 
 
 REPLAY_TOPICS: tuple[str, ...] = (
-    keys.TELEMETRY, keys.FEATURES, keys.FAULT, keys.TRUTH, keys.HEALTH_SEGMENT,
+    keys.TELEMETRY, keys.FEATURES, keys.FAULT, keys.TRUTH, keys.HEALTH_SEGMENT, keys.STATUS,
 )
 
 

@@ -2,9 +2,10 @@
 
 Reads the raw channels of one or more MCAP files (a split recording in order; unfinished files
 are read up to their last complete chunk), and puts each message's exact bytes on its original
-key with its original Zenoh encoding. Timing: the original gaps between receive times
-(``log_time``) by default, divided by ``--rate``, or none with ``--fast``. JSON copy channels
-are never replayed.
+key with its original Zenoh encoding (``--topic`` picks telemetry, features, fault, truth,
+health and/or status; fault states are only published: a replay answers no query). Timing: the
+original gaps between receive times (``log_time``) by default, divided by ``--rate``, or none
+with ``--fast``. JSON copy channels are never replayed.
 
 Bad input is never silent. A missing, empty or non-MCAP file is an error before anything is
 published (exit 2). A damaged chunk inside a file is skipped with a warning naming the file,

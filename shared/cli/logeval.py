@@ -17,6 +17,9 @@ with the ground-truth label in force at the decision's *source* time ``t`` (s), 
   ``never``) and the time from onset to it; declarations while the truth was healthy are
   false declarations, reported per hour of healthy time, with the ``suspect`` episodes.
 
+Several runs of the pipeline in one folder (``seq`` and the robot clock start again at 0 each
+time) are told apart and scored one by one, then summed: see :func:`split_sessions`.
+
 Nothing here reads the live system: it is a pure function of the recording, so a replayed
 recording and the live one can be compared number for number.
 """
@@ -32,7 +35,7 @@ import os
 import statistics
 import sys
 from collections.abc import Iterable, Iterator, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +46,11 @@ log = logging.getLogger("hexfault.eval")
 
 #: Decisions further apart than this (s, source time) leave the gap uncovered in healthy time.
 DEFAULT_MAX_GAP_S = 1.0
+
+#: How far (s, robot clock) a robot's time may step back from one file to the next, in the
+#: wall-clock order of the messages, within one run. Reordered samples step back by ms; a new
+#: run of the pipeline starts its clock again near 0, i.e. by the length of the earlier run.
+SESSION_BACKSTEP_S = 0.5
 
 
 @dataclass(frozen=True, slots=True)
@@ -143,6 +151,13 @@ class EvalReport:
     median_time_to_declare_s: float = float("nan")
     false_declarations: int = 0
     false_declarations_per_hour: float = float("nan")
+    #: The files of each run found in the recording (one list per run, in time order); each
+    #: run was scored on its own and the figures summed (see :func:`split_sessions`).
+    sessions: list[list[str]] = field(default_factory=list)
+    #: Files that could not be read completely (damaged or truncated).
+    unreadable_files: list[str] = field(default_factory=list)
+    #: What the figures may get wrong (mixed runs inside one file, the same decisions twice).
+    warnings: list[str] = field(default_factory=list)
 
     def to_json(self) -> dict[str, Any]:
         """Plain JSON-ready dict; NaN becomes ``None`` so the output is strict JSON."""
@@ -242,62 +257,188 @@ def coverage(decisions: Sequence[DecisionRow]) -> tuple[int, float, float, int]:
     return len(gaps), float(sum(gaps)), float(max(gaps, default=0.0)), missing
 
 
+@dataclass
+class FileRecords:
+    """What one MCAP file holds for scoring, per robot, and the robot clock of each series.
+
+    ``clocks[(robot, kind)]`` is ``(wall_ns, t)`` per message: ``t`` the robot clock (s) and
+    ``wall_ns`` a wall clock that follows it within one run. For decisions that is their
+    ``t_ingest_ns`` (kept by a decision recovered late from stage 1's cache, so a recovered
+    decision is in its place), for fault states ``t_pub_ns``, for ground truth the recorder's
+    receive time. ``first_log_ns``: earliest receive time in the file (-1: no message).
+    """
+
+    path: Path
+    decisions: dict[str, list[DecisionRow]] = field(default_factory=dict)
+    truths: dict[str, list[TruthRow]] = field(default_factory=dict)
+    statuses: dict[str, list[StatusRow]] = field(default_factory=dict)
+    bad: int = 0
+    clocks: dict[tuple[str, str], list[tuple[int, float]]] = field(default_factory=dict)
+    decision_ids: set[tuple[str, int, float, int]] = field(default_factory=set)
+    first_log_ns: int = -1
+    result: recording.StreamResult = field(default_factory=recording.StreamResult)
+
+
+def load_file(
+    path: Path, bad_by_topic: dict[str, int] | None = None,
+    recorders: dict[str, dict[str, int]] | None = None,
+) -> FileRecords:
+    """Decisions, truth and fault-state changes of one file (see :class:`FileRecords`); bad
+    payloads of every topic are counted into ``bad_by_topic`` and the recorders' last health
+    counters kept in ``recorders``; what could not be read is in ``.result``."""
+    from hexfault.runtime.messages import Decision, Status, Truth
+
+    fr = FileRecords(path)
+    for _schema, channel, message in recording.iter_file(path, fr.result):
+        topic, encoding, data = channel.topic, channel.message_encoding, message.data
+        if fr.first_log_ns < 0 or message.log_time < fr.first_log_ns:
+            fr.first_log_ns = message.log_time
+        if encoding != "json" and bad_by_topic is not None:
+            _check_topic(topic, data, bad_by_topic, recorders if recorders is not None else {})
+        kind = _topic_kind(topic)
+        # The recorder also writes a JSON copy of some channels for Foxglove: score only the
+        # exact msgpack bytes so nothing is counted twice.
+        if kind is None or encoding != "msgpack":
+            continue
+        robot, what = kind
+        try:
+            if what == "status":
+                st = Status.from_bytes(data)
+                if st.t >= 0:  # -1.0: no decision yet, no robot time to order by
+                    fr.clocks.setdefault((st.robot, what), []).append((st.t_pub_ns, st.t))
+                if st.change:
+                    fr.statuses.setdefault(st.robot, []).append(
+                        StatusRow(st.robot, float(st.t), st.state, int(st.joint),
+                                  float(st.declared_t)))
+            elif what == "fault":
+                d = Decision.from_bytes(data)
+                fr.decisions.setdefault(d.robot, []).append(
+                    DecisionRow(
+                        d.robot, float(d.t), int(d.seq), int(d.label), bool(d.fault),
+                        int(d.stage), bool(d.degraded),
+                    )
+                )
+                fr.clocks.setdefault((d.robot, what), []).append((d.t_ingest_ns, float(d.t)))
+                fr.decision_ids.add((d.robot, int(d.seq), float(d.t), int(d.t_ingest_ns)))
+            else:
+                tr = Truth.from_bytes(data)
+                fr.truths.setdefault(tr.robot, []).append(
+                    TruthRow(tr.robot, float(tr.t), int(tr.label), str(tr.fault_mode),
+                             None if tr.onset is None else float(tr.onset))
+                )
+                fr.clocks.setdefault((tr.robot, what), []).append((message.log_time, tr.t))
+        except PayloadError as exc:
+            fr.bad += 1
+            log.warning("%s on %s: bad payload: %s", path.name, topic, exc)
+    for pts in fr.clocks.values():
+        pts.sort()
+    return fr
+
+
+def _merge(files: Sequence[FileRecords]) -> tuple[
+        dict[str, list[DecisionRow]], dict[str, list[TruthRow]], dict[str, list[StatusRow]]]:
+    """The decisions, truth and fault states of ``files`` together, each sorted by time."""
+    decisions: dict[str, list[DecisionRow]] = {}
+    truths: dict[str, list[TruthRow]] = {}
+    statuses: dict[str, list[StatusRow]] = {}
+    for fr in files:
+        for src, dst in ((fr.decisions, decisions), (fr.truths, truths),
+                         (fr.statuses, statuses)):
+            for robot, rows in src.items():
+                dst.setdefault(robot, []).extend(rows)  # type: ignore[arg-type]
+    for drows in decisions.values():
+        drows.sort(key=lambda r: (r.t, r.seq))
+    for trows in truths.values():
+        trows.sort(key=lambda r: r.t)
+    for srows in statuses.values():
+        srows.sort(key=lambda r: r.t)
+    return decisions, truths, statuses
+
+
 def load_records(
     paths: Iterable[Path], stats: recording.ReadTotals | None = None,
     statuses: dict[str, list[StatusRow]] | None = None,
     bad_by_topic: dict[str, int] | None = None,
     recorders: dict[str, dict[str, int]] | None = None,
 ) -> tuple[dict[str, list[DecisionRow]], dict[str, list[TruthRow]], int]:
-    """Decisions and truth per robot from the msgpack channels, plus the bad-payload count;
-    what could not be read is added to ``stats``, fault-state changes to ``statuses``; bad
-    payloads of every topic are counted into ``bad_by_topic`` and the recorders' last health
-    counters kept in ``recorders``."""
-    from hexfault.runtime.messages import Decision, Status, Truth
+    """Decisions and truth per robot from the msgpack channels of all ``paths`` together, plus
+    the bad-payload count; what could not be read is added to ``stats``, fault-state changes
+    to ``statuses``; bad payloads of every topic are counted into ``bad_by_topic`` and the
+    recorders' last health counters kept in ``recorders``. Does not tell runs apart (see
+    :func:`split_sessions`)."""
+    files = [load_file(p, bad_by_topic, recorders) for p in paths]
+    if stats is not None:
+        for fr in files:
+            stats.add(fr.result)
+    decisions, truths, st = _merge(files)
+    if statuses is not None:
+        for robot, rows in st.items():
+            statuses.setdefault(robot, []).extend(rows)
+            statuses[robot].sort(key=lambda r: r.t)
+    return decisions, truths, sum(fr.bad for fr in files)
 
-    decisions: dict[str, list[DecisionRow]] = {}
-    truths: dict[str, list[TruthRow]] = {}
-    bad = 0
-    for path in paths:
-        for topic, encoding, data in iter_raw(path, stats):
-            if encoding != "json" and bad_by_topic is not None:
-                _check_topic(topic, data, bad_by_topic, recorders if recorders is not None else {})
-            kind = _topic_kind(topic)
-            # The recorder also writes a JSON copy of some channels for Foxglove: score only the
-            # exact msgpack bytes so nothing is counted twice.
-            if kind is None or encoding != "msgpack":
+
+def _steps_back(fr: FileRecords, latest: dict[tuple[str, str], tuple[int, float]]) -> str | None:
+    """Why ``fr`` is not the continuation of the run whose latest ``(wall_ns, t)`` per series
+    is ``latest`` (None if it is): a series whose robot clock, after that wall-clock time, is
+    more than :data:`SESSION_BACKSTEP_S` behind it."""
+    for series, pts in fr.clocks.items():
+        if series not in latest:
+            continue
+        wall, t = latest[series]
+        later = [x for w, x in pts if w > wall]
+        if later and min(later) < t - SESSION_BACKSTEP_S:
+            return (f"robot {series[0]}'s clock ({series[1]}) goes back from {t:.1f} s "
+                    f"to {min(later):.1f} s")
+    return None
+
+
+def split_sessions(files: Sequence[FileRecords]) -> list[list[FileRecords]]:
+    """Group ``files`` into runs of the pipeline, each in time order.
+
+    Files are taken in the order of their first receive time. Within one run a robot's clock
+    only moves forward with the wall clock (see :class:`FileRecords` for which wall clock; a
+    recording split by ``--max-bytes``/``--max-seconds`` continues it file after file, and a
+    decision recovered late keeps its place). A file whose robot clock goes back by more than
+    :data:`SESSION_BACKSTEP_S` after the latest message of the run so far starts a new run:
+    the pipeline was started again (``seq`` and ``t`` start again at 0).
+    """
+    runs: list[list[FileRecords]] = []
+    latest: dict[tuple[str, str], tuple[int, float]] = {}
+    for fr in sorted(files, key=lambda f: (f.first_log_ns, str(f.path))):
+        why = _steps_back(fr, latest) if runs else None
+        if not runs or why is not None:
+            if why is not None:
+                log.info("%s starts another run: %s", fr.path, why)
+            runs.append([])
+            latest = {}
+        runs[-1].append(fr)
+        for series, pts in fr.clocks.items():
+            if pts and (series not in latest or pts[-1][0] > latest[series][0]):
+                latest[series] = pts[-1]
+    return runs
+
+
+def _file_warnings(files: Sequence[FileRecords]) -> list[str]:
+    """What session splitting cannot fix: one file holding two runs of a robot, and the same
+    decisions in two files (a copied file, or two recorders on one run)."""
+    out = []
+    for fr in files:
+        for (robot, kind), pts in sorted(fr.clocks.items()):
+            if kind != "truth" and kind != "fault":
                 continue
-            robot, what = kind
-            try:
-                if what == "status":
-                    st = Status.from_bytes(data)
-                    if statuses is not None and st.change:
-                        statuses.setdefault(st.robot, []).append(
-                            StatusRow(st.robot, float(st.t), st.state, int(st.joint),
-                                      float(st.declared_t)))
-                elif what == "fault":
-                    d = Decision.from_bytes(data)
-                    decisions.setdefault(d.robot, []).append(
-                        DecisionRow(
-                            d.robot, float(d.t), int(d.seq), int(d.label), bool(d.fault),
-                            int(d.stage), bool(d.degraded),
-                        )
-                    )
-                else:
-                    tr = Truth.from_bytes(data)
-                    truths.setdefault(tr.robot, []).append(
-                        TruthRow(tr.robot, float(tr.t), int(tr.label), str(tr.fault_mode),
-                                 None if tr.onset is None else float(tr.onset))
-                    )
-            except PayloadError as exc:
-                bad += 1
-                log.warning("%s on %s: bad payload: %s", path.name, topic, exc)
-    for rows in decisions.values():
-        rows.sort(key=lambda r: (r.t, r.seq))
-    for trows in truths.values():
-        trows.sort(key=lambda r: r.t)
-    for srows in (statuses or {}).values():
-        srows.sort(key=lambda r: r.t)
-    return decisions, truths, bad
+            back = max((a[1] - b[1] for a, b in zip(pts, pts[1:], strict=False)), default=0.0)
+            if back > SESSION_BACKSTEP_S:
+                out.append(f"{fr.path} holds more than one run of robot {robot} (its clock "
+                           f"goes back by {back:.1f} s): the figures mix those runs")
+                break
+    for i, a in enumerate(files):
+        for b in files[i + 1:]:
+            common = len(a.decision_ids & b.decision_ids)
+            if common:
+                out.append(f"{a.path} and {b.path} hold the same {common} decision(s) (a "
+                           "copied file, or two recorders on one run): they count twice")
+    return out
 
 
 _DECLARED = ("fault", "unknown-fault")
@@ -397,39 +538,89 @@ def score_robot(
     return s
 
 
+def _score_run(files: Sequence[FileRecords], max_gap_s: float) -> dict[str, RobotScore]:
+    """Score every robot of one run (the files of :func:`split_sessions`' one group)."""
+    decisions, truths, statuses = _merge(files)
+    out = {}
+    for robot in sorted(decisions):
+        score = score_robot(robot, decisions[robot], truths.get(robot, []), max_gap_s)
+        (score.coverage_gaps, score.gap_s, score.longest_gap_s,
+         score.missing_seq) = coverage(decisions[robot])
+        if robot in statuses:
+            score_status(score, statuses[robot], truths.get(robot, []))
+        out[robot] = score
+    return out
+
+
+def _sum_scores(parts: Sequence[tuple[int, RobotScore]], label_runs: bool) -> RobotScore:
+    """One robot's scores over several runs ``(run number, score)``: counts and times added,
+    ratios recomputed; with ``label_runs`` each fault episode names its run (``session``,
+    from 1)."""
+    if len(parts) == 1 and not label_runs:
+        return parts[0][1]
+    s = RobotScore(robot=parts[0][1].robot)
+    for f in fields(RobotScore):
+        if f.type in ("int", int):
+            setattr(s, f.name, sum(getattr(p, f.name) for _, p in parts))
+    s.healthy_time_s = sum(p.healthy_time_s for _, p in parts)
+    s.gap_s = sum(p.gap_s for _, p in parts)
+    s.longest_gap_s = max(p.longest_gap_s for _, p in parts)
+    s.onsets = [{**o, "session": run + 1} if label_runs else o
+                for run, p in parts for o in p.onsets]
+    s.accuracy = _ratio(s.correct, s.matched)
+    s.specificity = _ratio(s.healthy_correct, s.healthy_decisions)
+    s.sensitivity = _ratio(s.faulty_flagged, s.faulty_decisions)
+    hours = s.healthy_time_s / 3600.0
+    s.false_alarms_per_hour = s.false_alarm_episodes / hours if hours > 0 else float("nan")
+    return s
+
+
 def evaluate(
     paths: Sequence[str | os.PathLike[str]], max_gap_s: float = DEFAULT_MAX_GAP_S
 ) -> EvalReport:
-    """Score every robot found in the recording(s) at ``paths`` (files or directories)."""
+    """Score every robot found in the recording(s) at ``paths`` (files or directories).
+
+    Each run of the pipeline found in them (:func:`split_sessions`) is scored on its own and
+    the figures summed, so two runs in one folder are not read as one interleaved run."""
+    if max_gap_s <= 0:
+        raise ValueError(f"max_gap_s must be > 0 s, not {max_gap_s}")
     files = mcap_files(paths)
     stats = recording.ReadTotals()
-    statuses: dict[str, list[StatusRow]] = {}
     by_topic: dict[str, int] = {}
     recorders: dict[str, dict[str, int]] = {}
-    decisions, truths, bad = load_records(files, stats, statuses, bad_by_topic=by_topic,
-                                          recorders=recorders)
+    loaded = [load_file(f, by_topic, recorders) for f in files]
+    for fr in loaded:
+        stats.add(fr.result)
+    bad = sum(fr.bad for fr in loaded)
     bad_by_topic = dict(sorted(by_topic.items()))
     rejected: dict[str, int] = {}
     for counters in recorders.values():
         for k, v in counters.items():
             if k.startswith("rejected_") and v:
                 rejected[k[len("rejected_"):]] = rejected.get(k[len("rejected_"):], 0) + v
-    if not decisions:
+    if not any(fr.decisions for fr in loaded):
         lost = stats.describe()
         raise DataFormatError(
             f"{', '.join(map(str, files))}: no decisions (hexfault/<robot>/fault) recorded"
             + (f"; unreadable: {lost}" if lost else "")
         )
+    runs = split_sessions(loaded)
+    warnings = _file_warnings(loaded)
+    if len(runs) > 1:
+        log.warning("%d separate runs of the pipeline in these files (a robot clock starts "
+                    "again): each is scored on its own and the figures summed", len(runs))
+    for w in warnings:
+        log.warning("%s", w)
+    per_robot: dict[str, list[tuple[int, RobotScore]]] = {}
+    for k, run in enumerate(runs):
+        for robot, score in _score_run(run, max_gap_s).items():
+            per_robot.setdefault(robot, []).append((k, score))
+    truth_robots = {r for fr in loaded for r in fr.truths}
     robots = []
-    for robot in sorted(decisions):
-        if robot not in truths:
+    for robot in sorted(per_robot):
+        if robot not in truth_robots:
             log.warning("robot %s: decisions but no ground truth (hexfault/%s/truth)", robot, robot)
-        score = score_robot(robot, decisions[robot], truths.get(robot, []), max_gap_s)
-        (score.coverage_gaps, score.gap_s, score.longest_gap_s,
-         score.missing_seq) = coverage(decisions[robot])
-        robots.append(score)
-        if robot in statuses:
-            score_status(robots[-1], statuses[robot], truths.get(robot, []))
+        robots.append(_sum_scores(per_robot[robot], label_runs=len(runs) > 1))
     matched = sum(r.matched for r in robots)
     declared: dict[str, int] = {}
     ttdecl = []
@@ -465,7 +656,7 @@ def evaluate(
         median_time_to_detect_s=statistics.median(detected) if detected else float("nan"),
         undetected_faults=len(ttd) - len(detected),
         bad_payloads=max(bad, sum(bad_by_topic.values())),
-        truth_records=sum(len(v) for v in truths.values()),
+        truth_records=sum(len(v) for fr in loaded for v in fr.truths.values()),
         bad_payloads_by_topic=bad_by_topic,
         recorder_rejected=rejected,
         unreadable=stats,
@@ -475,6 +666,10 @@ def evaluate(
         false_declarations=false_decl,
         false_declarations_per_hour=(false_decl / (healthy_s / 3600.0) if healthy_s > 0
                                      else float("nan")),
+        sessions=[[str(fr.path) for fr in run] for run in runs],
+        unreadable_files=[str(fr.path) for fr in loaded
+                          if fr.result.damaged or fr.result.truncated],
+        warnings=warnings,
     )
 
 
@@ -531,9 +726,26 @@ def format_report(rep: EvalReport) -> str:
         lines.append(f"note: {unfinished}")
     lost = rep.unreadable.describe()
     if lost:
-        lines.append(f"UNREADABLE: {lost} in {rep.unreadable.files_damaged} file(s); the "
-                     "scores cover only the readable messages")
+        lines.append(f"UNREADABLE: {lost}; {len(rep.unreadable_files)} of {len(rep.files)} "
+                     "file(s) not read completely; the scores cover only the readable messages")
+    if len(rep.sessions) > 1:
+        runs = "; ".join(f"run {k + 1}: " + ", ".join(Path(f).name for f in run)
+                         for k, run in enumerate(rep.sessions))
+        lines.append(f"sessions: {len(rep.sessions)} separate runs of the pipeline (a robot "
+                     f"clock starts again), each scored on its own and summed: {runs}")
+    lines.extend(f"WARNING: {w}" for w in rep.warnings)
     return "\n".join(lines)
+
+
+def _positive_seconds(text: str) -> float:
+    """``--max-gap``: a finite number of seconds > 0 (argparse names the flag on error)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a time > 0 s, not {text}")
+    return value
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -549,9 +761,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="also write the full report as JSON to FILE ('-' for stdout, then no table)",
     )
     parser.add_argument(
-        "--max-gap", type=float, default=DEFAULT_MAX_GAP_S, metavar="S",
-        help="decision gaps longer than S seconds (source time) do not count as healthy time "
-        f"(default {DEFAULT_MAX_GAP_S})",
+        "--max-gap", type=_positive_seconds, default=DEFAULT_MAX_GAP_S, metavar="S",
+        help="decision gaps longer than S seconds (source time, > 0) do not count as healthy "
+        f"time (default {DEFAULT_MAX_GAP_S} s)",
     )
 
 

@@ -441,9 +441,12 @@ class FaultTracker:
         self._clear(f"reset by {by}")
 
     def acknowledge(self, by: str = "operator") -> bool:
-        """Mark a latched declaration as seen (it stays latched); False if nothing is latched."""
+        """Mark a latched declaration as seen (it stays latched); False if nothing is latched.
+        Idempotent: a second acknowledgement keeps the first one's name in the reason."""
         if not self._latched:
             return False
+        if self._acknowledged:
+            return True
         self._acknowledged = True
         self._reason = f"acknowledged by {by}; {self._reason}"
         return True

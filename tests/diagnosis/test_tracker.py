@@ -85,6 +85,8 @@ def test_declared_fault_latches_until_reset():
     assert set(states) == {FAULT}
     assert tr.snapshot().joint == 7
     assert tr.acknowledge("alice") and tr.snapshot().acknowledged
+    reason = tr.snapshot().reason
+    assert tr.acknowledge("bob") and tr.snapshot().reason == reason  # idempotent
     tr.reset("alice")
     s = tr.snapshot()
     assert s.state == OK and not s.latched and s.joint == -1 and "alice" in s.reason
