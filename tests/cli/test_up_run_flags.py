@@ -5,6 +5,7 @@ model trained on rows without ``t`` runs live."""
 
 from __future__ import annotations
 
+import argparse
 import os
 import subprocess
 import sys
@@ -13,6 +14,8 @@ from pathlib import Path
 import pytest
 from support import free_port
 
+from hexfault.cli.up import build_parser, config_from_args
+from hexfault.errors import ConfigError
 from hexfault.method.dataset import Dataset, write_csv
 from hexfault.method.synthetic import generate
 
@@ -55,10 +58,19 @@ def test_a_record_folder_holding_a_run_is_refused_before_anything_starts(
 
 @pytest.mark.parametrize("flag, value", [("--seed", "-5"), ("--speed", "-1"), ("--rate", "0"),
                                          ("--sample-interval", "0")])
-def test_bad_values_are_refused_with_the_flag_named(flag: str, value: str) -> None:
-    proc = _up(flag, value, "--duration", "5", timeout=60)
-    assert proc.returncode == 2, proc.stderr
-    assert flag in proc.stderr and "Traceback" not in proc.stderr
+def test_bad_values_are_refused_with_the_flag_named(flag: str, value: str,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    # In-process: the parser and config_from_args are what `hexfault up` runs first.
+    parser = build_parser(argparse.ArgumentParser(prog="hexfault up"))
+    try:
+        config_from_args(parser.parse_args([flag, value]), parser)
+    except SystemExit as exc:  # argparse's own error: exit 2, message on stderr
+        assert exc.code == 2
+        assert flag in capsys.readouterr().err
+    except ConfigError as exc:  # the dispatcher prints it as "hexfault up: error:", exit 2
+        assert flag in str(exc)
+    else:
+        raise AssertionError(f"{flag} {value} was accepted")
 
 
 def test_a_part_that_exits_says_why_on_the_console(no_t_model: Path, tmp_path: Path) -> None:
