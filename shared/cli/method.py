@@ -437,7 +437,7 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     if args.out is not None:
         check_output_file(args.out, "--out")
     bundle = load_bundle(args.model)
-    ds = load_csv(args.data)
+    ds = load_csv(args.data, labels_optional=True)
     warn_unused_columns(ds, list(bundle.feature_columns), bundle.feature_set)
     pred, conf, stage = _predict_rows(bundle, ds)
     # Echo the input rows exactly as written (the loader's line numbers pick them out).
@@ -461,10 +461,11 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     else:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(buf.getvalue(), encoding="utf-8")
-        acc = float(np.mean(pred == ds.labels))
+        agree = (f"agreement with the Label column {float(np.mean(pred == ds.labels)):.4f}"
+                 if ds.labelled else "no Label column")
         print(
-            f"predicted {len(ds)} rows -> {args.out} (agreement with the Label column "
-            f"{acc:.4f}; stage 2 answered {np.mean(stage == 2):.3f})",
+            f"predicted {len(ds)} rows -> {args.out} ({agree}; stage 2 answered "
+            f"{np.mean(stage == 2):.3f})",
             file=sys.stderr,
         )
     return 0
@@ -666,7 +667,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         formatter_class=fmt,
     )
     p.add_argument("--model", type=Path, required=True, help="bundle folder")
-    p.add_argument("--data", type=Path, required=True, help="CSV in the paper's format")
+    p.add_argument("--data", type=Path, required=True,
+                   help="CSV in the paper's format; the Label column may be left out (rows "
+                   "to classify, e.g. a robot's own log: the header then starts with X)")
     p.add_argument("--out", type=Path, default=None, help="output CSV (default: stdout)")
     p.set_defaults(func=_cmd_predict)
 

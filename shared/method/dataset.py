@@ -101,6 +101,9 @@ class Dataset:
         boundary_lines: file lines of detected run-boundary rows still in the table.
         dropped_lines: file lines of rows dropped by ``drop_boundary``.
         chain_report: what ``reorder`` found, when the rows were reordered by chaining.
+        labelled: False for a file without a ``Label`` column (``load_csv(...,
+            labels_optional=True)``: a robot's own log); ``labels`` are then all -1 and mean
+            nothing.
     """
 
     labels: np.ndarray
@@ -115,6 +118,7 @@ class Dataset:
     boundary_lines: list[int] = field(default_factory=list)
     dropped_lines: list[int] = field(default_factory=list)
     chain_report: ChainReport | None = None
+    labelled: bool = True
 
     def __post_init__(self) -> None:
         self.labels = np.asarray(self.labels, dtype=np.int64)
@@ -149,6 +153,7 @@ class Dataset:
             lines=None if self.lines is None else self.lines[idx],
             source=self.source,
             in_time_order=self.in_time_order,
+            labelled=self.labelled,
         )
 
     def run_ids(self) -> np.ndarray:
@@ -501,6 +506,7 @@ def load_csv(
     boundary_k: float = DEFAULT_BOUNDARY_K,
     sort: bool = False,
     reorder: bool = False,
+    labels_optional: bool = False,
 ) -> Dataset:
     """Load and validate a CSV in the paper's format.
 
@@ -513,6 +519,9 @@ def load_csv(
         reorder: put rows in time order by chaining positions (:func:`reorder`, whatever the
             ``t`` column says); without a ``run`` column the chains become the runs. The
             report is in :attr:`Dataset.chain_report` and logged.
+        labels_optional: also accept a file whose header starts with the nine feature columns
+            (no ``Label``: data to classify, e.g. a robot's log); the result then has
+            ``labelled`` False and every label -1.
 
     Raises:
         DataFormatError: on any format problem, naming the file line.
@@ -530,7 +539,7 @@ def load_csv(
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         raise DataFormatError(f"{path}: not UTF-8 text ({exc})") from exc
-    ds = _parse(text, str(path))
+    ds = _parse(text, str(path), labels_optional)
     ds.sha256 = digest
     if text and not text.endswith(("\n", "\r")) and len(ds) and ds.lines is not None:
         # A writer killed mid-row can leave a last row that still parses (a cut number).
@@ -544,7 +553,7 @@ def load_csv(
     )
 
 
-def _parse(text: str, source: str) -> Dataset:
+def _parse(text: str, source: str, labels_optional: bool = False) -> Dataset:
     reader = csv.reader(io.StringIO(text))
     try:
         header = [h.strip() for h in next(reader)]
@@ -552,9 +561,18 @@ def _parse(text: str, source: str) -> Dataset:
         raise DataFormatError(f"{source}: empty file (no header)") from None
     except csv.Error as exc:
         raise DataFormatError(f"{source}: line 1: {exc}") from None
+    labelled = True
+    if (labels_optional and LABEL_COLUMN not in header
+            and tuple(header[: len(PAPER_COLUMNS)]) == PAPER_COLUMNS):
+        # Data to classify: read every row as if its Label were -1, and say it has none.
+        labelled = False
+        header = [LABEL_COLUMN, *header]
     if tuple(header[: len(HEADER)]) != HEADER:
+        hint = (f" (or, to classify unlabelled rows, with {','.join(PAPER_COLUMNS)})"
+                if labels_optional else "")
         raise DataFormatError(
-            f"{source}: line 1: header must start with {','.join(HEADER)}; got {','.join(header)}"
+            f"{source}: line 1: header must start with {','.join(HEADER)}{hint}; got "
+            f"{','.join(header)}"
         )
     dup = sorted({h for h in header if header.count(h) > 1})
     if dup:
@@ -569,10 +587,14 @@ def _parse(text: str, source: str) -> Dataset:
             line = reader.line_num
             if not row or all(not c.strip() for c in row):
                 continue  # blank lines (e.g. a trailing newline) carry nothing
+            if not labelled:
+                row = ["-1", *row]
             if len(row) != ncol:
                 hint = " (truncated file?)" if len(row) < ncol else ""
+                added = 0 if labelled else 1  # the Label this reader put in front
                 raise DataFormatError(
-                    f"{source}: line {line}: expected {ncol} fields, got {len(row)}{hint}"
+                    f"{source}: line {line}: expected {ncol - added} fields, got "
+                    f"{len(row) - added}{hint}"
                 )
             rows.append([c.strip() for c in row])
             line_nos.append(line)
@@ -623,6 +645,7 @@ def _parse(text: str, source: str) -> Dataset:
         extra=extra,
         lines=lines,
         source=source,
+        labelled=labelled,
     )
 
 
@@ -833,11 +856,7 @@ def feature_matrix(ds: Dataset, feature_set: str) -> np.ndarray:
     if feature_set == "paper":
         return np.asarray(ds.paper, dtype=np.float64)
     if feature_set == "paper+physics":
-        out = paper_plus_physics(ds.paper)
-        lines = _row_lines(ds)
-        for j, c in enumerate(PHYSICS_COLUMNS, start=len(PAPER_COLUMNS)):
-            _check_finite(out[:, j], c, lines, ds.source)
-        return out
+        return paper_plus_physics(ds.paper)
     missing = [c for c in cols if c not in PAPER_COLUMNS and c not in ds.extra]
     if missing:
         raise DataFormatError(

@@ -5,7 +5,9 @@ simulated data set (19 runs of 10 s)."""
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import io
 import subprocess
 import sys
 from pathlib import Path
@@ -13,6 +15,7 @@ from pathlib import Path
 import pytest
 
 from hexfault.cli import build_parser
+from hexfault.cli import main as cli_main
 from hexfault.errors import BundleError, ConfigError, DataFormatError
 from hexfault.inference.bundle import load_bundle
 from hexfault.method.dataset import (
@@ -28,10 +31,23 @@ ON_LINUX_PROC = Path("/proc/self").is_dir()
 
 
 def _hexfault(*args: str, log_level: str | None = "WARNING") -> subprocess.CompletedProcess[str]:
-    """Run ``hexfault args`` (``log_level`` None: the default level, INFO)."""
+    """Run ``hexfault args`` as its own process (``log_level`` None: the default, INFO)."""
     level = [] if log_level is None else ["--log-level", log_level]
     return subprocess.run([sys.executable, "-m", "hexfault", *level, *args],
                           capture_output=True, text=True, timeout=120)
+
+
+def _dispatch(*args: str) -> subprocess.CompletedProcess[str]:
+    """``hexfault args`` through the same dispatcher in this process (no interpreter start-up
+    per call): its exit code and what it printed. Log lines are not in ``stderr`` here (pytest
+    holds the logging handlers), so checks on logs use :func:`_hexfault`."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = cli_main(list(args))
+        except SystemExit as exc:  # argparse's errors
+            code = exc.code if isinstance(exc.code, int) else 2
+    return subprocess.CompletedProcess(list(args), code, out.getvalue(), err.getvalue())
 
 
 def _clean_error(proc: subprocess.CompletedProcess[str], command: str, code: int,
@@ -78,7 +94,7 @@ def test_simulate_refuses_bad_out_at_once(tmp_path: Path) -> None:
         cases.append((Path("/proc/x/x.csv"), "cannot create"))
     for out, why in cases:
         # Minutes of simulation would come first: 19 runs x 600 s must not start.
-        proc = _hexfault("simulate", "--out", str(out), "--duration", "600",
+        proc = _dispatch("simulate", "--out", str(out), "--duration", "600",
                          "--runs-per-class", "1", "--no-progress")
         _clean_error(proc, "simulate", 2, "--out", str(out), why)
         assert "wrote" not in proc.stderr
@@ -128,13 +144,13 @@ def test_predict_refuses_a_file_or_missing_model_and_a_bad_out(
     sim_csv: Path, bundle: tuple[Path, str], tmp_path: Path
 ) -> None:
     model = bundle[0]
-    proc = _hexfault("predict", "--model", str(sim_csv), "--data", str(sim_csv))
+    proc = _dispatch("predict", "--model", str(sim_csv), "--data", str(sim_csv))
     line = _clean_error(proc, "predict", 2, "is a file, not a model bundle folder",
                         "hexfault train")
     assert "Not a directory" not in line and "manifest.json" not in line
     with pytest.raises(BundleError, match="no such model bundle folder: .*nope"):
         load_bundle(tmp_path / "nope")
-    proc = _hexfault("predict", "--model", str(model), "--data", str(sim_csv), "--out",
+    proc = _dispatch("predict", "--model", str(model), "--data", str(sim_csv), "--out",
                      str(tmp_path))
     _clean_error(proc, "predict", 2, "--out", "existing folder")
     with pytest.raises(ConfigError, match="not a folder"):
@@ -161,7 +177,7 @@ def test_mcap_recover_to_an_impossible_path_is_one_line_with_exit_1(tmp_path: Pa
         w = Writer(fh)
         w.start()
         w.finish()
-    proc = _hexfault("mcap", "recover", str(src), "-o", "/proc/x/f.mcap")
+    proc = _dispatch("mcap", "recover", str(src), "-o", "/proc/x/f.mcap")
     _clean_error(proc, "mcap", 1, "/proc/x/f.mcap", "No such file or directory")
 
 
@@ -170,7 +186,7 @@ def test_negative_seed_is_an_argparse_error_naming_the_flag(tmp_path: Path) -> N
     for cmd in (["simulate", "--out", str(tmp_path / "s.csv")],
                 ["train", "--data", "x.csv", "--out", str(tmp_path / "m")],
                 ["sim", "--duration", "1"]):
-        proc = _hexfault(*cmd, "--seed", "-1")
+        proc = _dispatch(*cmd, "--seed", "-1")
         _clean_error(proc, cmd[0], 2, "argument --seed", "-1")
 
 
@@ -235,7 +251,7 @@ def _edited(sim_csv: Path, path: Path, column: str, value: str) -> Path:
 
 def test_extended_column_errors_name_file_and_line(sim_csv: Path, tmp_path: Path) -> None:
     bad = _edited(sim_csv, tmp_path / "nan.csv", "roll_mean", "nan")
-    proc = _hexfault("train", "--data", str(bad), "--features", "extended", "--out",
+    proc = _dispatch("train", "--data", str(bad), "--features", "extended", "--out",
                      str(tmp_path / "m"), "--n-estimators", "3")
     line = _clean_error(proc, "train", 2, f"{bad}: column 'roll_mean'",
                         "non-finite value (nan)", "line 6")

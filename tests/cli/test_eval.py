@@ -145,3 +145,65 @@ def test_evaluate_reports_coverage_gaps_and_bad_payloads_on_every_topic(tmp_path
     text = format_report(rep)
     assert "coverage r1: 1 gap(s)" in text and "50 feature vector(s) never decided" in text
     assert "r1/fault 70" in text and "4 oversize" in text
+
+
+def _write_run(path, wall0_s: float, t_range: tuple[float, float], onset: float = 1.0,
+               joint: int = 11) -> None:
+    """One robot's recording as the recorder writes it: truth and decisions (10 Hz, robot
+    clock ``t`` in ``t_range``), received ``wall0_s`` s after the epoch plus ``t``."""
+    from mcap.writer import Writer
+
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start()
+        chans = {k: w.register_channel(topic=f"hexfault/r1/{k}", message_encoding="msgpack",
+                                       schema_id=0) for k in ("fault", "truth")}
+
+        def add(chan: int, data: bytes, t: float) -> None:
+            ns = int((wall0_s + t) * 1e9)
+            w.add_message(chan, log_time=ns, data=data, publish_time=ns)
+
+        t0, t1 = t_range
+        if t0 <= 0.0:
+            add(chans["truth"], Truth(robot="r1", t=0.0, label=-1, fault_mode="locked",
+                                      onset=onset).to_bytes(), 0.0)
+        if t0 <= onset < t1:
+            add(chans["truth"], Truth(robot="r1", t=onset, label=joint, fault_mode="locked",
+                                      onset=onset).to_bytes(), onset)
+        for k in range(int(round(t0 * 10)), int(round(t1 * 10))):
+            t = 0.1 * k
+            d = decision_for(-1 if t < onset + 0.45 else joint, robot="r1", t=t, seq=k,
+                             confidence=0.9, stage=1, theta=0.5, model="m",
+                             t_ingest_ns=int((wall0_s + t) * 1e9))
+            add(chans["fault"], d.to_bytes(), t)
+        w.finish()
+
+
+def test_two_runs_in_one_folder_are_scored_apart_and_summed(tmp_path):
+    # A user ran the pipeline twice into one folder: the robot clock starts again at 0.
+    _write_run(tmp_path / "a.mcap", 1000.0, (0.0, 2.0))
+    _write_run(tmp_path / "b.mcap", 2000.0, (0.0, 2.0))
+    one = evaluate([tmp_path / "a.mcap"])
+    both = evaluate([tmp_path])
+    assert len(both.sessions) == 2
+    (r,) = both.robots
+    assert [o["session"] for o in r.onsets] == [1, 2]  # two fault episodes, not one
+    assert both.decisions == 2 * one.decisions
+    assert both.healthy_time_s == pytest.approx(2 * one.healthy_time_s)
+    assert both.time_to_detect_s == [pytest.approx(0.5)] * 2
+
+
+def test_a_run_split_over_files_is_one_run(tmp_path):
+    # The recorder's --max-bytes split: the clock goes on from one file to the next.
+    _write_run(tmp_path / "p1.mcap", 1000.0, (0.0, 1.2))
+    _write_run(tmp_path / "p2.mcap", 1000.0, (1.2, 2.0))
+    rep = evaluate([tmp_path])
+    assert len(rep.sessions) == 1 and rep.warnings == []
+    (r,) = rep.robots
+    assert len(r.onsets) == 1 and rep.decisions == 20
+    # The same decisions in two files (a copied file) are flagged, not silently counted twice.
+    import shutil
+
+    shutil.copy(tmp_path / "p2.mcap", tmp_path / "p2-copy.mcap")
+    rep = evaluate([tmp_path])
+    assert any("hold the same" in w for w in rep.warnings)

@@ -68,6 +68,29 @@ def test_train_predict_benchmark_without_t_need_no_flag(paper_csvs, model: Path,
     assert res["data"]["n_rows"] == len(ordered.read_text().splitlines()) - 1
 
 
+def test_predict_classifies_rows_without_a_label_column(paper_csvs, model: Path,
+                                                        tmp_path: Path) -> None:
+    """A robot's own log has no Label: predict classifies it; train still needs labels."""
+    ordered, _, _ = paper_csvs
+    lines = ordered.read_text().splitlines()
+    bare = tmp_path / "unlabelled.csv"
+    bare.write_text("\n".join(line.split(",", 1)[1] for line in lines) + "\n")
+    pred = tmp_path / "pred.csv"
+    proc = _hexfault("predict", "--model", str(model), "--data", str(bare), "--out", str(pred))
+    assert "no Label column" in proc.stderr
+    out = pred.read_text().splitlines()
+    assert out[0] == lines[0].split(",", 1)[1] + ",predicted,confidence,stage"
+    assert len(out) == len(lines)
+    # The same rows with their labels get the same predictions.
+    pred2 = tmp_path / "pred2.csv"
+    _hexfault("predict", "--model", str(model), "--data", str(ordered), "--out", str(pred2))
+    assert [r.rsplit(",", 3)[1:] for r in out[1:]] == [
+        r.rsplit(",", 3)[1:] for r in pred2.read_text().splitlines()[1:]]
+    refused = _hexfault("train", "--data", str(bare), "--out", str(tmp_path / "m"),
+                        check=False)
+    assert refused.returncode == 2 and "header must start with Label" in refused.stderr
+
+
 def test_reorder_recovers_runs_for_temporal_and_group(paper_csvs, tmp_path: Path) -> None:
     _, shuffled, n_runs = paper_csvs
     # Shuffled and without t, the temporal protocol is refused with a pointer to --reorder.

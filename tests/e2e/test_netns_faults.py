@@ -1,18 +1,19 @@
-"""A robot cut off from the edge for 30 s, in network namespaces, in the shipped layout: the
+"""A robot cut off from the edge for 15 s, in network namespaces, in the shipped layout: the
 robot runs its own router (``robot-router-r1.json5``), featurizer, stage 1 and a simulator in
 its own network namespace, joined to the edge's (this one: edge router, stage-2 worker,
 recorder) by a veth pair the test creates; every file is ``hexfault deploy render`` of a fleet
 with a ``[robot_router]`` section (mutual TLS and access control on every link).
 
-The veth link goes down for 30 s and comes back. Proved at once (one run, to keep the suite
-short): while cut off, the robot keeps making feature vectors, decisions and fault states
-(counted by a watcher on the robot router); its escalations degrade (``degraded: true``)
-instead of waiting; after the link heals, the edge recording has every decision the robot
-made, each exactly once, within the cache's bound (600 decisions), and the recorder counts
-the recovered ones; and what the robot router forwards is still only robot r1's (its forged
-decisions for r2 and queries of r2's escalations do not cross). Then, in the same run, the
-edge router is SIGKILLed and restarted on the same port after 5 s: the robot keeps deciding,
-every service reconnects by itself, and the exactly-once check covers that outage too.
+The veth link goes down for 15 s and comes back (``benchmarks/bench_faults.py`` measures 30
+s). Proved at once (one run, to keep the suite short): while cut off, the robot keeps making
+feature vectors, decisions and fault states (counted by a watcher on the robot router); its
+escalations degrade (``degraded: true``) instead of waiting; after the link heals, the edge
+recording has every decision the robot made, each exactly once, within the cache's bound (600
+decisions), and the recorder counts the recovered ones; and what the robot router forwards is
+still only robot r1's (its forged decisions for r2 and queries of r2's escalations do not
+cross). Then, in the same run, the edge router is SIGKILLed and restarted on the same port
+after 5 s: the robot keeps deciding, every service reconnects by itself, and the exactly-once
+check covers that outage too.
 Skipped (with the reason) when not root or without ``ip netns``.
 """
 
@@ -28,7 +29,7 @@ import pytest
 from netns_layout import Layout, RobotNetns, log_tail, netns_unavailable
 
 pytestmark = pytest.mark.slow
-LINK_DOWN_S = 30.0
+LINK_DOWN_S = 15.0
 ROUTER_DOWN_S = 5.0
 
 
@@ -56,7 +57,7 @@ def robot_ns():
         pytest.skip(f"cannot create the robot's network namespace: {exc}")
 
 
-def test_robot_router_keeps_deciding_through_a_30s_link_down(tmp_path, robot_ns, small_model):
+def test_robot_router_keeps_deciding_through_a_link_down(tmp_path, robot_ns, small_model):
     lay = Layout(robot_ns, tmp_path, small_model, watch_s=300.0)
     lay.render()
     try:

@@ -1,17 +1,16 @@
 """The operator tools around the fault state, against real processes: the example watcher's
 reset and acknowledge (an unknown robot, a wildcard, a declared fault, no router at all),
-``hexfault eval`` on a folder holding two runs of the pipeline (and on one run split over
-several files), its ``--max-gap`` check, and ``hexfault replay --topic status``.
+``hexfault eval``'s ``--max-gap`` check, and ``hexfault replay --topic status``. (Two runs in
+one folder and a split recording: ``tests/cli/test_eval.py``, on MCAP files written there.)
 
-Two short ``hexfault up`` runs (cached default model, joint 3 locked at 2 s of robot time) feed
-everything; the whole file takes about 30 s.
+One short ``hexfault up`` run (cached default model, joint 3 locked at 2 s of robot time)
+feeds everything; the whole file takes about 15 s.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import shutil
 import signal
 import subprocess
 import threading
@@ -75,7 +74,7 @@ def live(work: Path) -> Iterator[Live]:
 
     ensure_default_model(progress=False)  # cached: `hexfault up` starts in seconds
     port = free_port()
-    proc = _up(port, work / "run1", 14)
+    proc = _up(port, work / "run1", 12)
     try:
         wait_port(port, timeout=30, proc=proc)
         yield Live(proc, f"tcp/127.0.0.1:{port}", work / "run1")
@@ -132,65 +131,9 @@ def test_ack_of_a_declared_fault(live: Live):
     assert "ERROR fault joint 3" in ex.stdout
 
 
-@pytest.fixture(scope="module")
-def two_runs(live: Live, work: Path) -> tuple[Path, Path, Path]:
-    """run1 (the live fixture's, once finished), run2 (a second ``hexfault up``), and a copy
-    of a third recorder of run2 that split it into several files (``--max-bytes``)."""
-    live.proc.wait(timeout=40)
-    port = free_port()
-    run2 = work / "run2"
-    proc = _up(port, run2, 9)
-    split = work / "split"
-    rec = None
-    try:
-        wait_port(port, timeout=30, proc=proc)
-        rec = subprocess.Popen([PYTHON, "-m", "hexfault", "recorder", "--connect",
-                                f"tcp/127.0.0.1:{port}", "--out", str(split), "--max-bytes",
-                                "60000", "--log-level", "WARNING"], env=ENV)
-        proc.wait(timeout=40)
-    finally:
-        if rec is not None:
-            stop_process(rec)
-        stop_process(proc, sig=signal.SIGINT)
-    return live.record, run2, split
-
-
-def _eval(*paths: Path) -> dict:
-    ex = _hexfault("eval", "--json", "-", *map(str, paths))
-    assert ex.returncode == 0, ex.stderr[-3000:]
-    return json.loads(ex.stdout)
-
-
-def test_eval_two_runs_in_one_folder(two_runs: tuple[Path, Path, Path], work: Path):
-    run1, run2, _ = two_runs
-    both = work / "both"
-    both.mkdir()
-    for f in [*run1.glob("*.mcap"), *run2.glob("*.mcap")]:
-        shutil.copy(f, both / f.name)
-    a, b, ab = _eval(run1), _eval(run2), _eval(both)
-    assert len(a["robots"][0]["onsets"]) == len(b["robots"][0]["onsets"]) == 1
-    # Each run is scored on its own: the figures are the two runs' added up, not one run's.
-    assert len(ab["sessions"]) == 2
-    assert len(ab["robots"][0]["onsets"]) == 2
-    assert [o["session"] for o in ab["robots"][0]["onsets"]] == [1, 2]
-    assert ab["decisions"] == a["decisions"] + b["decisions"]
-    assert ab["healthy_time_s"] == pytest.approx(a["healthy_time_s"] + b["healthy_time_s"])
-    assert ab["declarations"].get("right", 0) == (a["declarations"].get("right", 0)
-                                                 + b["declarations"].get("right", 0))
-    ex = _hexfault("eval", str(both))
-    assert ex.returncode == 0 and "sessions: 2 separate runs" in ex.stdout, ex
-
-
-def test_eval_split_recording_is_one_run(two_runs: tuple[Path, Path, Path]):
-    _, _, split = two_runs
-    assert len(list(split.glob("*.mcap"))) >= 2, "the recorder did not split the run"
-    rep = _eval(split)
-    assert len(rep["sessions"]) == 1 and len(rep["robots"][0]["onsets"]) == 1
-    assert rep["warnings"] == []
-
-
-def test_replay_status_topic(two_runs: tuple[Path, Path, Path]):
-    run1, _, _ = two_runs
+def test_replay_status_topic(live: Live):
+    live.proc.wait(timeout=40)  # the run is over: its recording is finished
+    run1 = live.record
     router = start_router()
     session = zconf.open_raw(zconf.make_config(connect=[router.endpoint]))
     got: list[messages.Status] = []
