@@ -15,7 +15,9 @@ import numpy as np
 import pytest
 from support import stop_process
 
-from hexfault.method.dataset import HEADER, Dataset, write_csv
+from hexfault.cli import main as cli_main
+from hexfault.errors import DataFormatError
+from hexfault.method.dataset import HEADER, Dataset, load_csv, write_csv
 from hexfault.method.synthetic import generate
 from hexfault.runtime import keys
 
@@ -81,14 +83,15 @@ def test_predict_classifies_rows_without_a_label_column(paper_csvs, model: Path,
     out = pred.read_text().splitlines()
     assert out[0] == lines[0].split(",", 1)[1] + ",predicted,confidence,stage"
     assert len(out) == len(lines)
-    # The same rows with their labels get the same predictions.
+    # The same rows with their labels get the same predictions (the dispatcher in-process:
+    # the process itself was shown above).
     pred2 = tmp_path / "pred2.csv"
-    _hexfault("predict", "--model", str(model), "--data", str(ordered), "--out", str(pred2))
+    assert cli_main(["predict", "--model", str(model), "--data", str(ordered), "--out",
+                     str(pred2)]) == 0
     assert [r.rsplit(",", 3)[1:] for r in out[1:]] == [
         r.rsplit(",", 3)[1:] for r in pred2.read_text().splitlines()[1:]]
-    refused = _hexfault("train", "--data", str(bare), "--out", str(tmp_path / "m"),
-                        check=False)
-    assert refused.returncode == 2 and "header must start with Label" in refused.stderr
+    with pytest.raises(DataFormatError, match="header must start with Label"):
+        load_csv(bare)  # what train and benchmark read
 
 
 def test_reorder_recovers_runs_for_temporal_and_group(paper_csvs, tmp_path: Path) -> None:

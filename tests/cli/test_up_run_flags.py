@@ -88,7 +88,7 @@ def test_sample_interval_reaches_the_featurizers(no_t_model: Path, tmp_path: Pat
     assert "featurizer-r1 exited" in refused.stderr
     assert "--sample-interval S" in refused.stderr
     rec = tmp_path / "rec"
-    ok = _up("--model", str(no_t_model), "--sample-interval", "0.1", "--duration", "6",
+    ok = _up("--model", str(no_t_model), "--sample-interval", "0.1", "--duration", "5",
              "--record", str(rec))
     assert ok.returncode == 0, ok.stderr
     assert list(rec.glob("*.mcap")), "the run recorded nothing"

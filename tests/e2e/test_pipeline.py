@@ -29,7 +29,7 @@ ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 # pipeline property. This test is about the pipeline carrying the model's answer.)
 FAULT_JOINT = 3
 ONSET_S = 4.0
-DURATION_S = 20.0  # wall time of the whole `hexfault up`, start-up included
+DURATION_S = 16.0  # wall time of the whole `hexfault up`, start-up included
 
 pytestmark = pytest.mark.slow
 

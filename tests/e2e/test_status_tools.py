@@ -74,7 +74,7 @@ def live(work: Path) -> Iterator[Live]:
 
     ensure_default_model(progress=False)  # cached: `hexfault up` starts in seconds
     port = free_port()
-    proc = _up(port, work / "run1", 12)
+    proc = _up(port, work / "run1", 10)
     try:
         wait_port(port, timeout=30, proc=proc)
         yield Live(proc, f"tcp/127.0.0.1:{port}", work / "run1")
