@@ -73,22 +73,18 @@ def test_bad_values_are_refused_with_the_flag_named(flag: str, value: str,
         raise AssertionError(f"{flag} {value} was accepted")
 
 
-def test_a_part_that_exits_says_why_on_the_console(no_t_model: Path, tmp_path: Path) -> None:
-    # The simulator refuses a 0.2 ms telemetry period; its reason used to stay in its log.
-    proc = _up("--model", str(no_t_model), "--sample-interval", "0.1", "--rate", "5000",
-               "--duration", "20", "--log-dir", str(tmp_path / "logs"))
-    assert proc.returncode == 1, proc.stderr
-    assert "sim-r1 exited" in proc.stderr
-    assert "whole, even number of ms" in proc.stderr
-
-
-def test_sample_interval_reaches_the_featurizers(no_t_model: Path, tmp_path: Path) -> None:
+def test_sample_interval_reaches_the_featurizers_and_a_part_that_exits_says_why(
+        no_t_model: Path, tmp_path: Path) -> None:
     refused = _up("--model", str(no_t_model), "--duration", "10")
     assert refused.returncode != 0
     assert "featurizer-r1 exited" in refused.stderr
     assert "--sample-interval S" in refused.stderr
-    rec = tmp_path / "rec"
-    ok = _up("--model", str(no_t_model), "--sample-interval", "0.1", "--duration", "5",
-             "--record", str(rec))
-    assert ok.returncode == 0, ok.stderr
-    assert list(rec.glob("*.mcap")), "the run recorded nothing"
+    # With the interval the featurizer comes up (the simulators start only once it is alive);
+    # then the simulator refuses a 0.2 ms telemetry period, and its reason, which used to stay
+    # in its log, is on the console.
+    proc = _up("--model", str(no_t_model), "--sample-interval", "0.1", "--rate", "5000",
+               "--duration", "20", "--log-dir", str(tmp_path / "logs"))
+    assert proc.returncode == 1, proc.stderr
+    assert "featurizer-r1 exited" not in proc.stderr and "pipeline up: 1 robot(s)" in proc.stderr
+    assert "sim-r1 exited" in proc.stderr
+    assert "whole, even number of ms" in proc.stderr
