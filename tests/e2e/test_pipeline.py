@@ -220,6 +220,29 @@ def test_replay_reproduces_decisions(recording, default_model, tmp_path):
             live.t, live.label, live.stage, live.confidence), seq
 
 
+def test_replay_status_topic_reaches_a_status_watcher(recording):
+    """``hexfault replay --topic status``: the recorded fault states, fault included, reach a
+    subscriber of ``hexfault/*/status`` (a replay only publishes: it answers no query)."""
+    router = start_router()
+    session = zconf.open_raw(zconf.make_config(connect=[router.endpoint]))
+    got: list[messages.Status] = []
+    sub = session.declare_subscriber(keys.ALL_STATUS, lambda s: got.append(
+        messages.Status.from_bytes(s.payload)))
+    try:
+        ex = subprocess.run([PYTHON, "-m", "hexfault", "replay", *map(str, mcap_files([recording])),
+                             "--topic", "status", "--fast", "--no-progress", "--connect",
+                             router.endpoint, "--wait-matching", "3"], env=ENV,
+                            capture_output=True, text=True, timeout=60)
+        assert ex.returncode == 0, ex.stderr[-2000:]
+        time.sleep(0.5)
+    finally:
+        sub.undeclare()
+        session.close()
+        stop_process(router.proc)
+    assert got and {s.robot for s in got} == {"r1"}
+    assert any(s.state == "fault" and s.joint == FAULT_JOINT for s in got)
+
+
 def test_up_stops_cleanly_on_sigint(default_model, tmp_path):
     """Ctrl-C (SIGINT to the launcher) stops every part in order: exit 0, MCAP finished."""
     import signal

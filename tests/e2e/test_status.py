@@ -1,8 +1,9 @@
 """The latched fault state in a live pipeline (real router, simulators, featurizers and stage 1
 as separate processes; no stage-2 worker, so the state is shown to need only the robot side):
 a locked joint ends in ``fault`` on that joint, a healthy robot stays ``ok``, a late joiner gets
-the state by query, a reset query clears it (a wildcard one changes nothing), and a robot whose
-telemetry stops goes ``stale``.
+the state by query, the example watcher acknowledges it (and says so when no stage 1 answers),
+a reset query clears it (a wildcard one changes nothing), and a robot whose telemetry stops
+goes ``stale``.
 """
 
 from __future__ import annotations
@@ -127,6 +128,25 @@ def test_fault_state_live(default_model, tmp_path):
         # The healthy robot: no suspect, no fault, ever (stale only before its first decision).
         assert set(seen.states("r2")) <= {"ok", "stale"}, seen.states("r2")
         assert seen.latest("r2").state == "ok"
+        # Acknowledged through the example: it stays latched, and says who saw it.
+        watch = [PYTHON, str(REPO / "examples" / "watch_status.py"), "--connect",
+                 router.endpoint]
+        ex = subprocess.run([*watch, "--ack", "r1", "--by", "pytest", "--json"],
+                            capture_output=True, text=True, timeout=30)
+        assert ex.returncode == 0, ex.stderr[-2000:]
+        (acked,) = [json.loads(line) for line in ex.stdout.splitlines() if line.startswith("{")]
+        assert acked["state"] == "fault" and acked["joint"] == FAULT_JOINT
+        assert acked["latched"] and acked["acknowledged"]
+        assert "acknowledged by pytest" in acked["reason"]
+        # A robot no stage 1 serves gets no reply: the example says so and exits 1 (it used to
+        # print nothing and exit 0); a wildcard robot is refused before anything is sent.
+        ex = subprocess.run([*watch, "--reset", "r9"], capture_output=True, text=True,
+                            timeout=30)
+        assert ex.returncode == 1, ex
+        assert "no stage 1 answered the reset of hexfault/r9/status/reset" in ex.stderr
+        ex = subprocess.run([*watch, "--reset", "*"], capture_output=True, text=True,
+                            timeout=30)
+        assert ex.returncode == 2 and "exact robot id" in ex.stderr, ex
         # An exact reset (here by the example) clears the latch; the fault may be declared
         # again later: it is real.
         ex = subprocess.run(
