@@ -64,6 +64,17 @@ def non_negative_float(text: str) -> float:
     return v
 
 
+def positive_seconds(text: str) -> float:
+    """A time in seconds: a finite number > 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"must be a time > 0 s, not {text}")
+    return v
+
+
 def open_unit_float(text: str) -> float:
     """A number strictly between 0 and 1 (a share)."""
     v = _number(text)

@@ -39,6 +39,7 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from hexfault.argtypes import positive_seconds
 from hexfault.errors import DataFormatError, PayloadError
 from hexfault.runtime import recording
 
@@ -737,17 +738,6 @@ def format_report(rep: EvalReport) -> str:
     return "\n".join(lines)
 
 
-def _positive_seconds(text: str) -> float:
-    """``--max-gap``: a finite number of seconds > 0 (argparse names the flag on error)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
-    if not math.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"must be a time > 0 s, not {text}")
-    return value
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``hexfault eval``."""
     parser.add_argument(
@@ -761,7 +751,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="also write the full report as JSON to FILE ('-' for stdout, then no table)",
     )
     parser.add_argument(
-        "--max-gap", type=_positive_seconds, default=DEFAULT_MAX_GAP_S, metavar="S",
+        "--max-gap", type=positive_seconds, default=DEFAULT_MAX_GAP_S, metavar="S",
         help="decision gaps longer than S seconds (source time, > 0) do not count as healthy "
         f"time (default {DEFAULT_MAX_GAP_S} s)",
     )

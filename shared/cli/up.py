@@ -42,7 +42,7 @@ from typing import IO
 
 import zenoh
 
-from hexfault.argtypes import non_negative_float, non_negative_int
+from hexfault.argtypes import non_negative_float, non_negative_int, positive_seconds
 from hexfault.errors import ConfigError, HexfaultError, PayloadError
 from hexfault.programs import add_program
 from hexfault.runtime import keys, zconf
@@ -696,7 +696,7 @@ def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--rate", type=float, default=50.0, metavar="HZ",
                         help="telemetry rate per robot, Hz: a whole, even number of ms per "
                         "sample, e.g. 25, 50, 100, 125, 250 (default 50)")
-    parser.add_argument("--sample-interval", type=float, default=None, metavar="S",
+    parser.add_argument("--sample-interval", type=positive_seconds, default=None, metavar="S",
                         help="seconds between the rows --model was trained on, for a model "
                         "trained on rows without a t column (passed to every featurizer; "
                         "default: the interval the model records)")
@@ -744,9 +744,6 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         raise ConfigError("--foxglove PORT must be 1..65535")
     if not (args.rate > 0 and math.isfinite(args.rate)):
         raise ConfigError(f"--rate must be > 0 Hz, got {args.rate:g}")
-    if args.sample_interval is not None and not (args.sample_interval > 0
-                                                 and math.isfinite(args.sample_interval)):
-        raise ConfigError(f"--sample-interval must be > 0 s, got {args.sample_interval:g}")
     from hexfault.stage1.cli import diagnosis_overrides
 
     diagnosis_overrides(args)  # NAME=VALUE, names and ranges: a clear error before any start
