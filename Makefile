@@ -6,6 +6,9 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 # Where `make bench` keeps bench_diagnosis's bundles for bench_diagnosis_profiles.
 DIAG_KEEP ?= /tmp/hexfault-bench-diagnosis
+# pytest worker processes (pytest-xdist). Most tests wait on real time (live pipelines, timeouts),
+# so two workers on 2 cores take the suite from about 11 to about 7 minutes; 0 runs it serially.
+PYTEST_WORKERS ?= 2
 
 .PHONY: demo demo-method test lint bench clean venv
 
@@ -30,7 +33,7 @@ demo-method: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(PYTEST_WORKERS)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
