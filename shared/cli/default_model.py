@@ -63,17 +63,19 @@ def recipe_id(recipe: dict[str, Any] | None = None) -> str:
     """A short hash of the recipe, package version and simulator data version (folder suffix)."""
     # DATA_VERSION changes whenever the simulator would give other data for the same seed, so
     # a model trained on an older simulator is never reused.
-    from hexfault.diagnosis import DIAGNOSIS_VERSION
+    from hexfault.diagnosis import DIAGNOSIS_VERSION, TrackerParams
     from hexfault.features.paper import FEATURE_SCHEMA_VERSION
     from hexfault.features.streaming import columns_of
     from hexfault.simulator import DATA_VERSION
 
     r = recipe or RECIPE
     # The diagnosis model (novelty, healthy reference) is part of the bundle: a new version
-    # of it needs a new model too.
+    # of it needs a new model too. So do new tracker defaults: the bundle stores the ones it
+    # was trained with, and stage 1 runs with those.
     text = json.dumps({"recipe": r, "version": __version__, "simulator_data": DATA_VERSION,
                        "columns": list(columns_of(r["feature_set"])),
                        "diagnosis": DIAGNOSIS_VERSION,
+                       "tracker": TrackerParams().to_dict(),
                        "feature_schema": FEATURE_SCHEMA_VERSION}, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 

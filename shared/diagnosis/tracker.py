@@ -82,7 +82,10 @@ class TrackerParams:
     evidence_weight: float = 2.0
     """Exponent on each decision's likelihood ratio (0 < w). Above 1 because a forest's vote
     shares are shrunk towards uniform; 2 was chosen on the tuning seeds (no false declaration
-    in 4.9 h, declared 0.17 s sooner than 1.0: benchmarks/results/measurements.md)."""
+    in 4.9 h, declared 0.17 s sooner than 1.0). 2.25 declares 0.02-0.06 s sooner but made
+    more false declarations on the evaluation seeds for five of eight models, the default
+    model among them, so it is a choice, not the default
+    (benchmarks/results/measurements.md#diagnosis-defaults)."""
     prob_floor: float = 0.02
     """Share of a uniform distribution mixed into P (a forest's hard 0 is not certainty)."""
     fault_rate_per_h: float = 3.6
