@@ -18,3 +18,17 @@ def test_recipe_adds_healthy_runs_with_fresh_run_ids() -> None:
     # runs whose class is known from the spec instead: the extra ones come after every class.
     assert {19, 20} <= healthy_runs
     assert "healthy=3" in ds.source
+
+
+def test_recipe_id_changes_with_the_tracker_defaults(monkeypatch) -> None:
+    """A bundle stores the tracker parameters it was trained with and stage 1 runs with them,
+    so new tracker defaults must not reuse a cached default model trained under the old ones."""
+    from hexfault.cli.default_model import recipe_id
+    from hexfault.diagnosis import TrackerParams
+
+    before = recipe_id()
+    assert recipe_id() == before  # stable for the same code
+    old = TrackerParams.to_dict
+    monkeypatch.setattr(TrackerParams, "to_dict",
+                        lambda self: {**old(self), "evidence_weight": 2.25})
+    assert recipe_id() != before

@@ -97,7 +97,9 @@ def test_recording_holds_every_message(recording):
     s1 = last_health[keys.health("stage1", "r1")]
     # Services stop before the recorder, so their final ("stopped") health is in the file.
     assert fz.state == "stopped" and s1.state == "stopped"
-    assert count[keys.telemetry("r1")] == fz.counters["telemetry_published"] > 500
+    # The floor only proves that data flowed (about 5 s of 50 Hz telemetry): a loaded machine
+    # starts the parts later and the run has a fixed length, so it is not the expected count.
+    assert count[keys.telemetry("r1")] == fz.counters["telemetry_published"] > 250
     assert count[keys.features("r1")] == fz.counters["published"]
     assert count[keys.fault("r1")] == s1.counters["published"] == s1.counters["received"]
     assert count[keys.truth("r1")] >= 2

@@ -62,12 +62,24 @@ class _Statuses:
         with self.lock:
             return [s.state for s in self.by_robot.get(robot, [])]
 
-    def wait(self, robot: str, pred, timeout: float) -> messages.Status:
+    def count(self, robot: str) -> int:
+        with self.lock:
+            return len(self.by_robot.get(robot, []))
+
+    def wait(self, robot: str, pred, timeout: float, since: int | None = None) -> messages.Status:
+        """The latest status once it meets ``pred``; with ``since``, any status received after
+        the first ``since`` (a state that was published and already superseded counts)."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            st = self.latest(robot)
-            if st is not None and pred(st):
-                return st
+            if since is None:
+                st = self.latest(robot)
+                if st is not None and pred(st):
+                    return st
+            else:
+                with self.lock:
+                    hits = [s for s in self.by_robot.get(robot, [])[since:] if pred(s)]
+                if hits:
+                    return hits[0]
             time.sleep(0.05)
         raise AssertionError(f"{robot}: condition not met in {timeout} s; states "
                              f"{self.states(robot)[-20:]}")
@@ -148,7 +160,9 @@ def test_fault_state_live(default_model, tmp_path):
                             timeout=30)
         assert ex.returncode == 2 and "exact robot id" in ex.stderr, ex
         # An exact reset (here by the example) clears the latch; the fault may be declared
-        # again later: it is real.
+        # again later: it is real (on a loaded machine even before the example has returned,
+        # so the reset's status is looked for among all received since, not only the latest).
+        before_reset = seen.count("r1")
         ex = subprocess.run(
             [PYTHON, str(REPO / "examples" / "watch_status.py"), "--connect", router.endpoint,
              "--reset", "r1", "--by", "pytest", "--json"], capture_output=True, text=True,
@@ -156,7 +170,8 @@ def test_fault_state_live(default_model, tmp_path):
         assert ex.returncode == 0, ex.stderr[-2000:]
         after = [json.loads(line) for line in ex.stdout.splitlines() if line.startswith("{")]
         assert len(after) == 1 and after[0]["state"] == "ok" and "pytest" in after[0]["reason"]
-        assert seen.wait("r1", lambda s: s.reason == after[0]["reason"], timeout=3)
+        assert seen.wait("r1", lambda s: s.reason == after[0]["reason"], timeout=3,
+                         since=before_reset)
         # Telemetry stops: stale within the timeout (2 s) plus the 1 Hz clock.
         stop_process(procs.pop("sim-r1"))
         st = seen.wait("r1", lambda s: s.state == "stale", timeout=6)

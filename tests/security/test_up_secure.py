@@ -75,7 +75,8 @@ def test_up_secure_runs_the_pipeline_and_refuses_r2_and_the_viewer(tmp_path):
               if e == "msgpack" and t.startswith("hexfault/health/")}
     for r in ("r1", "r2"):
         s1 = health[keys.health("stage1", r)]
-        assert count[keys.fault(r)] == s1.counters["published"] > 50, r
+        # > 25: decisions flowed for seconds (a loaded machine starts the parts later).
+        assert count[keys.fault(r)] == s1.counters["published"] > 25, r
         assert s1.counters.get("dropped_bad_input", 0) == 0, r  # no forged features got in
         assert count[keys.truth(r)] >= 2, r
     decisions = [messages.Decision.from_bytes(d) for t, e, d in msgs
