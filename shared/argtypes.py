@@ -48,12 +48,12 @@ def non_negative_int(text: str) -> int:
     return v
 
 
-def _number(text: str) -> float:
-    """``float(text)``, or argparse's "not a number" error."""
+def _number(text: str, what: str = "a number") -> float:
+    """``float(text)``, or argparse's "not <what>" error."""
     try:
         return float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        raise argparse.ArgumentTypeError(f"not {what}: {text!r}") from None
 
 
 def non_negative_float(text: str) -> float:
@@ -66,10 +66,7 @@ def non_negative_float(text: str) -> float:
 
 def positive_seconds(text: str) -> float:
     """A time in seconds: a finite number > 0."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
+    v = _number(text, "a number of seconds")
     if not (math.isfinite(v) and v > 0):
         raise argparse.ArgumentTypeError(f"must be a time > 0 s, not {text}")
     return v
