@@ -71,15 +71,11 @@ class _Statuses:
         the first ``since`` (a state that was published and already superseded counts)."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            if since is None:
-                st = self.latest(robot)
-                if st is not None and pred(st):
-                    return st
-            else:
-                with self.lock:
-                    hits = [s for s in self.by_robot.get(robot, [])[since:] if pred(s)]
-                if hits:
-                    return hits[0]
+            with self.lock:
+                seq = self.by_robot.get(robot, [])
+                hits = [s for s in (seq[-1:] if since is None else seq[since:]) if pred(s)]
+            if hits:
+                return hits[0]
             time.sleep(0.05)
         raise AssertionError(f"{robot}: condition not met in {timeout} s; states "
                              f"{self.states(robot)[-20:]}")
@@ -150,23 +146,28 @@ def test_fault_state_live(default_model, tmp_path):
         assert acked["state"] == "fault" and acked["joint"] == FAULT_JOINT
         assert acked["latched"] and acked["acknowledged"]
         assert "acknowledged by pytest" in acked["reason"]
+        # The text form names who acknowledged and the state.
+        ex = subprocess.run([*watch, "--ack", "r1", "--by", "pytest"], capture_output=True,
+                            text=True, timeout=30)
+        assert ex.returncode == 0 and ex.stdout.startswith("ack by pytest -> r1 "), ex
+        assert f"ERROR fault joint {FAULT_JOINT}" in ex.stdout, ex.stdout
         # A robot no stage 1 serves gets no reply: the example says so and exits 1 (it used to
         # print nothing and exit 0); a wildcard robot is refused before anything is sent.
         ex = subprocess.run([*watch, "--reset", "r9"], capture_output=True, text=True,
                             timeout=30)
         assert ex.returncode == 1, ex
-        assert "no stage 1 answered the reset of hexfault/r9/status/reset" in ex.stderr
+        assert ("no stage 1 answered the reset of hexfault/r9/status/reset (is robot r9 "
+                "running? `hexfault list` shows the robots)") in ex.stderr, ex.stderr
         ex = subprocess.run([*watch, "--reset", "*"], capture_output=True, text=True,
                             timeout=30)
         assert ex.returncode == 2 and "exact robot id" in ex.stderr, ex
+        assert "wildcard" in ex.stderr, ex.stderr
         # An exact reset (here by the example) clears the latch; the fault may be declared
         # again later: it is real (on a loaded machine even before the example has returned,
         # so the reset's status is looked for among all received since, not only the latest).
         before_reset = seen.count("r1")
-        ex = subprocess.run(
-            [PYTHON, str(REPO / "examples" / "watch_status.py"), "--connect", router.endpoint,
-             "--reset", "r1", "--by", "pytest", "--json"], capture_output=True, text=True,
-            timeout=30)
+        ex = subprocess.run([*watch, "--reset", "r1", "--by", "pytest", "--json"],
+                            capture_output=True, text=True, timeout=30)
         assert ex.returncode == 0, ex.stderr[-2000:]
         after = [json.loads(line) for line in ex.stdout.splitlines() if line.startswith("{")]
         assert len(after) == 1 and after[0]["state"] == "ok" and "pytest" in after[0]["reason"]
