@@ -105,8 +105,10 @@ def main() -> int:
     train = simulate_runs(specs, TRAIN_INTERVAL_S, jobs=args.jobs, progress=True)
     path = Path(tempfile.mkdtemp(prefix="hexfault-change-")) / f"tsrf-{args.runs_per_class}"
     ds = rows_to_dataset(train, source=f"simulator realistic seed={TRAIN_SEED}")
+    # The fault state on P1 (+ the change score) alone, as when change_detector.json was
+    # measured: the linear evidence, on by default since, is left out.
     train_bundle(ds, path, feature_set="extended", seed=0, sample_interval_s=TRAIN_INTERVAL_S,
-                 n_jobs=args.jobs)
+                 n_jobs=args.jobs, linear_share=0.0)
     sc = bundle_scorer(path)
     dm = sc.dm
     if args.min_healthy_runs is not None:

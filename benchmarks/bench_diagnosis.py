@@ -34,12 +34,15 @@ walks and the fault transplant onto ``--augment`` of them (``hexfault train --au
 the default model of ``hexfault up``. ``--keep DIR`` keeps the bundles;
 ``bench_diagnosis_profiles.py`` measures kept bundles under other tracker profiles.
 
-``--linear-evidence S`` trains every TSRF bundle and the default model with the linear
-evidence model at weight S (``hexfault train --linear-evidence``; the state then weighs
-``(1-S) P1 + S P_lin``: docs/diagnosis.md#linear-evidence); the SGRF and LR rows always have
+``--linear-evidence S`` (default ``LINEAR_SHARE`` = 0.5, ``hexfault train``'s default with
+the extended features) trains every TSRF bundle and the default model with the linear
+evidence model at weight S, gated by ``--linear-gate G`` (default 1.0, ``off`` = ungated;
+``hexfault train --linear-evidence/--linear-gate``; the state then weighs ``(1-S) P1 + S
+P_lin`` on steady walks: docs/diagnosis.md#linear-evidence); the SGRF and LR rows always have
 it off, so each measures that stage-1 model alone. ``results/diagnosis.json`` is the run at
-the defaults (off), ``results/diagnosis_linear.json`` the run with ``--linear-evidence 0.3
---out benchmarks/results/diagnosis_linear.json``.
+the defaults; ``results/diagnosis_p1.json`` the run with ``--linear-evidence 0`` (the fault
+state on P1 alone, the default until 2026-12-17); ``results/diagnosis_linear.json`` the run
+with ``--linear-evidence 0.3 --linear-gate off``.
 
 ``--change-weight W`` measures every TSRF bundle and the default model with the tracker's
 ``change_weight`` at W (the within-walk change score against healthy:
@@ -191,6 +194,7 @@ def evaluate(scorer: Scorer | Path, streams: dict[str, list[dict[str, Any]]],
         first_declaration,
         replay,
     )
+    from hexfault.diagnosis.regularity import regularity_scores
 
     sc = bundle_scorer(scorer) if isinstance(scorer, Path) else scorer
     dm = sc.dm
@@ -200,17 +204,31 @@ def evaluate(scorer: Scorer | Path, streams: dict[str, list[dict[str, Any]]],
     # evidence model can be measured at another share (0 = P1 alone) without retraining.
     if "linear_share" in pd:
         dm = dataclasses.replace(dm, linear_share=float(pd.pop("linear_share")))
+    # So are ``linear_gate`` (the regularity gate of that evidence; 0 = no gate, the blend on
+    # every row as in bundles before the gate) and ``linear_novelty_max``.
+    if "linear_gate" in pd:
+        g = float(pd.pop("linear_gate"))
+        dm = (dataclasses.replace(dm, linear_gate=g) if g > 0
+              else dataclasses.replace(dm, regularity_ref=None))
+    if "linear_novelty_max" in pd:
+        dm = dataclasses.replace(dm, linear_novelty_max=float(pd.pop("linear_novelty_max")))
     params = TrackerParams.from_dict(pd)
     out: dict[str, Any] = {"params": params.to_dict(), "model": sc.name,
-                           "linear_share": dm.linear_share}
+                           "linear_share": dm.linear_share,
+                           "linear_gate": dm.linear_gate if dm.gated else None,
+                           "linear_novelty_max": dm.linear_novelty_max if dm.gated else None}
     escalated = rows = 0
     # Per kind of walk, [escalated, decisions]; the shares are taken after the healthy walks,
     # like the overall share (the unseen-mode walks are not in either).
     esc_by: dict[str, list[int]] = {"fault": [0, 0], "healthy": [0, 0], "unseen": [0, 0]}
 
-    def run(stream: dict[str, Any], kind: str) -> tuple[Any, Any, np.ndarray]:
+    def run(stream: dict[str, Any], kind: str) -> tuple[Any, Any, np.ndarray, Any]:
         p1 = sc.p1(stream["x"])
-        changes, tracker = replay(stream["t"], p1, sc.classes, params, dm, stream["x"])
+        # The regularity scores a per-robot meter gives (None: no gated linear evidence).
+        reg = (regularity_scores(dm.regularity_meter(), stream["t"], stream["x"])
+               if dm.gated else None)
+        changes, tracker = replay(stream["t"], p1, sc.classes, params, dm, stream["x"],
+                                  regularity=reg)
         nonlocal escalated, rows
         if sc.theta is not None:
             low = int(np.sum(p1.max(axis=1) <= sc.theta))
@@ -218,7 +236,7 @@ def evaluate(scorer: Scorer | Path, streams: dict[str, list[dict[str, Any]]],
             esc_by[kind][0] += low
         rows += int(p1.shape[0])
         esc_by[kind][1] += int(p1.shape[0])
-        return changes, tracker, p1
+        return changes, tracker, p1, reg
 
     # -- faulty episodes
     outcomes: dict[str, int] = {}
@@ -228,7 +246,7 @@ def evaluate(scorer: Scorer | Path, streams: dict[str, list[dict[str, Any]]],
     joint_lat: dict[int, list[float]] = {}
     correct = total = ev_correct = 0
     for st in streams["fault"]:
-        changes, _, p1 = run(st, "fault")
+        changes, _, p1, reg = run(st, "fault")
         d = first_declaration(changes)
         c = _classify(d, st)
         outcomes[c] = outcomes.get(c, 0) + 1
@@ -243,7 +261,7 @@ def evaluate(scorer: Scorer | Path, streams: dict[str, list[dict[str, Any]]],
         pred = sc.predict(st["x"])
         correct += int(np.sum(pred == st["y"]))
         total += int(pred.size)
-        ev = sc.classes[np.argmax(dm.evidence(p1, st["x"]), axis=1)]
+        ev = sc.classes[np.argmax(dm.evidence(p1, st["x"], reg), axis=1)]
         ev_correct += int(np.sum(ev == st["y"]))
     n = len(streams["fault"])
     lat = np.asarray(latency)
@@ -270,7 +288,7 @@ def evaluate(scorer: Scorer | Path, streams: dict[str, list[dict[str, Any]]],
     hours = 0.0
     h_correct = h_total = 0
     for st in streams["healthy"]:
-        changes, _, _ = run(st, "healthy")
+        changes, _, _, _ = run(st, "healthy")
         hours += (st["t"][-1] - st["t"][0]) / 3600.0 if st["t"].size else 0.0
         false_decl += sum(c.state in (FAULT, UNKNOWN_FAULT) for c in changes)
         suspect_eps += sum(c.state == SUSPECT for c in changes)
@@ -302,7 +320,7 @@ def evaluate(scorer: Scorer | Path, streams: dict[str, list[dict[str, Any]]],
     u: dict[str, int] = {}
     by_mode: dict[str, dict[str, int]] = {}
     for st in streams["unseen"]:
-        changes, _, _ = run(st, "unseen")
+        changes, _, _, _ = run(st, "unseen")
         c = _classify(first_declaration(changes), st)
         u[c] = u.get(c, 0) + 1
         by_mode.setdefault(st["mode"], {}).setdefault(c, 0)
@@ -333,7 +351,8 @@ def stage2_share(bundle_path: Path, streams: dict[str, list[dict[str, Any]]]) ->
 
 def tracker_cost(bundle_path: Path, n: int = 20000) -> dict[str, float]:
     """Cost of one tracker update, one novelty score, one evidence blend and (when the bundle
-    has a change detector) one change-score update per decision, µs (median of 5)."""
+    has a change detector) one change-score update and (when it gates its linear evidence) one
+    regularity-meter update per decision, µs (median of 5)."""
     from hexfault.diagnosis import ChangeDetector, DiagnosisModel, FaultTracker, TrackerParams
     from hexfault.inference.bundle import load_bundle
 
@@ -343,7 +362,7 @@ def tracker_cost(bundle_path: Path, n: int = 20000) -> dict[str, float]:
     rng = np.random.default_rng(0)
     p = rng.dirichlet(np.ones(19), size=256)
     x = dm.healthy_mean + rng.normal(size=(256, len(dm.columns))) * dm.healthy_std
-    upd, nov, lin, chg = [], [], [], []
+    upd, nov, lin, chg, reg = [], [], [], [], []
     for _ in range(5):
         tr = FaultTracker(b.classes, TrackerParams.from_dict(dm.params), explain=dm.explain)
         t0 = time.perf_counter()
@@ -356,7 +375,8 @@ def tracker_cost(bundle_path: Path, n: int = 20000) -> dict[str, float]:
         nov.append((time.perf_counter() - t0) / (n // 4) * 1e6)
         t0 = time.perf_counter()
         for k in range(n // 4):
-            dm.evidence(p[k % 256], x[k % 256])
+            # Regularity and novelty 0: a gated blend is measured open, as on a steady walk.
+            dm.evidence(p[k % 256], x[k % 256], 0.0, 0.0)
         lin.append((time.perf_counter() - t0) / (n // 4) * 1e6)
         if dm.change_precision is not None:
             det = ChangeDetector(dm)
@@ -364,12 +384,23 @@ def tracker_cost(bundle_path: Path, n: int = 20000) -> dict[str, float]:
             for k in range(n // 4):
                 det.update(k * 0.1, x[k % 256])
             chg.append((time.perf_counter() - t0) / (n // 4) * 1e6)
+        if dm.gated:
+            meter = dm.regularity_meter()
+            t0 = time.perf_counter()
+            for k in range(n // 4):
+                meter.update(k * 0.1, x[k % 256])
+            reg.append((time.perf_counter() - t0) / (n // 4) * 1e6)
     return {"tracker_update_us": float(np.median(upd)), "novelty_us": float(np.median(nov)),
             "evidence_us": float(np.median(lin)), "linear_share": dm.linear_share,
-            "change_us": float(np.median(chg)) if chg else None}
+            "change_us": float(np.median(chg)) if chg else None,
+            "regularity_us": float(np.median(reg)) if reg else None}
 
 
 def main() -> int:
+    from hexfault.argtypes import positive_or_off
+    from hexfault.diagnosis.model import LINEAR_SHARE
+    from hexfault.diagnosis.regularity import LINEAR_GATE
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs-per-class", type=int, nargs="+", default=[10, 4])
     ap.add_argument("--fault-runs", type=int, default=6, help="eval walks per joint")
@@ -397,9 +428,13 @@ def main() -> int:
     ap.add_argument("--row-split-check", action="store_true",
                     help="also train the largest set with theta calibrated on rows (the old "
                          "default) and measure its stage-2 share on the new walks")
-    ap.add_argument("--linear-evidence", type=float, default=0.0, metavar="S",
+    ap.add_argument("--linear-evidence", type=float, default=LINEAR_SHARE, metavar="S",
                     help="train TSRF and the default model with the linear evidence model at "
-                         "weight S (hexfault train --linear-evidence; default 0, off)")
+                         "weight S (hexfault train --linear-evidence; default %(default)s, "
+                         "as hexfault train with the extended features; 0 = off)")
+    ap.add_argument("--linear-gate", type=positive_or_off, default=LINEAR_GATE, metavar="G",
+                    help="with --linear-evidence: its regularity gate (hexfault train "
+                         "--linear-gate; default %(default)s, 'off' = no gate)")
     ap.add_argument("--change-weight", type=float, default=0.0, metavar="W",
                     help="measure TSRF and the default model with the tracker's change_weight "
                          "at W (the within-walk change score; default 0, off)")
@@ -478,7 +513,7 @@ def main() -> int:
         t0 = time.perf_counter()
         m = train_bundle(ds, path, feature_set="extended", seed=0, n_estimators=args.trees,
                          sample_interval_s=TRAIN_INTERVAL_S, n_jobs=args.jobs, augment=augment,
-                         linear_share=args.linear_evidence)
+                         linear_share=args.linear_evidence, linear_gate=args.linear_gate)
         fit_s = time.perf_counter() - t0
         print(f"trained TSRF on {source} ({len(ds)} rows) in {fit_s:.0f} s", flush=True)
         r = evaluate(path, streams, tracker)
@@ -528,7 +563,8 @@ def main() -> int:
         path = workdir / f"tsrf-{max_rpc}-rows"
         m = train_bundle(ds, path, feature_set="extended", seed=0, n_estimators=args.trees,
                          sample_interval_s=TRAIN_INTERVAL_S, n_jobs=args.jobs,
-                         group_validation=False, linear_share=args.linear_evidence)
+                         group_validation=False, linear_share=args.linear_evidence,
+                         linear_gate=args.linear_gate)
         results[str(max_rpc)]["row_split_theta"] = {
             "theta": m["theta"], "stage2_share_new_walks": stage2_share(path, streams)}
         print(f"  row-split theta {m['theta']:.3f}: stage-2 share on new walks "
@@ -573,9 +609,7 @@ def main() -> int:
 
         path = workdir / "default-model"
         t0 = time.perf_counter()
-        recipe = dict(RECIPE)
-        if args.linear_evidence:
-            recipe["linear_share"] = args.linear_evidence
+        recipe = {**RECIPE, "linear_share": args.linear_evidence}
         train_default_model(path, recipe, progress=True, jobs=args.jobs)
         fit_s = time.perf_counter() - t0
         print(f"default model (recipe {recipe}) trained in {fit_s:.0f} s", flush=True)

@@ -88,8 +88,10 @@ def main() -> int:
         runs = simulate_runs(specs, TRAIN_INTERVAL_S, jobs=args.jobs, progress=True)
         ds = rows_to_dataset(runs, source=f"simulator realistic seed={TRAIN_SEED}")
         path = Path(tempfile.mkdtemp(prefix="hexfault-s2ev-")) / "tsrf"
+        # P1 vs P2 as the state's evidence: without the linear evidence (on by default since
+        # stage2_evidence.json was measured), so the two differ only there.
         train_bundle(ds, path, feature_set="extended", seed=0, n_estimators=args.trees,
-                     sample_interval_s=TRAIN_INTERVAL_S, n_jobs=args.jobs)
+                     sample_interval_s=TRAIN_INTERVAL_S, n_jobs=args.jobs, linear_share=0.0)
     bundle = load_bundle(path)
     s1 = bundle.stage1
     dm = DiagnosisModel.of_manifest(bundle.manifest)

@@ -110,6 +110,8 @@ def main() -> int:
              if doc["cost"].get("linear_share") else "")
           + (f" + change score {doc['cost']['change_us']:.0f} µs"
              if doc["cost"].get("change_us") else "")
+          + (f" + regularity {doc['cost']['regularity_us']:.0f} µs"
+             if doc["cost"].get("regularity_us") else "")
           + (f"; tracker overrides {doc['tracker_overrides']}"
              if doc.get("tracker_overrides") else ""))
     return 0

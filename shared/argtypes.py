@@ -72,6 +72,16 @@ def positive_seconds(text: str) -> float:
     return v
 
 
+def positive_or_off(text: str) -> float | None:
+    """A finite number > 0, or ``off`` (None: the feature it sets is switched off)."""
+    if text.strip().lower() == "off":
+        return None
+    v = _number(text, "a number or 'off'")
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"must be a number > 0 or 'off', got {text}")
+    return v
+
+
 def open_unit_float(text: str) -> float:
     """A number strictly between 0 and 1 (a share)."""
     v = _number(text)

@@ -23,6 +23,7 @@ from hexfault.diagnosis import (
     ChangeDetector,
     DiagnosisModel,
     FaultTracker,
+    RegularityMeter,
     TrackerParams,
 )
 from hexfault.errors import BundleError, ConfigError
@@ -82,6 +83,8 @@ class StatusKeeper:
         self._use_change = (diag is not None and diag.change_precision is not None
                             and params.change_weight > 0)
         self._change: dict[str, ChangeDetector] = {}
+        # The regularity meter per robot, when the bundle gates its linear evidence.
+        self._regularity: dict[str, RegularityMeter] = {}
         self._last_update: dict[str, float] = {}
         self._last_pub: dict[str, float] = {}
         self._seq: dict[str, int] = {}
@@ -113,8 +116,15 @@ class StatusKeeper:
             with self._lock:
                 tr = self._tracker(robot)
                 self._last_update[robot] = time.monotonic()
-                # The evidence: P1 blended with the bundle's linear model (P1 without one).
-                ev = p1 if self.diag is None else self.diag.evidence(p1, x_raw)
+                # The evidence: P1 blended with the bundle's linear model (P1 without one),
+                # while the walk is steady if the bundle gates it.
+                reg = None
+                if self.diag is not None and self.diag.gated:
+                    meter = self._regularity.get(robot)
+                    if meter is None:
+                        meter = self._regularity[robot] = self.diag.regularity_meter()
+                    reg = meter.update(t, x_raw)
+                ev = p1 if self.diag is None else self.diag.evidence(p1, x_raw, reg, novelty)
                 change = 0.0
                 if self._use_change:
                     det = self._change.get(robot)

@@ -44,6 +44,9 @@ RECIPE: dict[str, Any] = {
     "fault_modes": ["locked"],
     "feature_set": "extended",
     "n_estimators": 60,
+    # The linear evidence weight (hexfault.diagnosis.model.LINEAR_SHARE, gated by the walk's
+    # regularity): in the recipe, so a new default weight trains a new model.
+    "linear_share": 0.5,
 }
 """What the default model is trained on and with (seeded: same recipe -> same model).
 

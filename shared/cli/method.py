@@ -23,8 +23,10 @@ from hexfault.argtypes import (
     non_negative_int,
     open_unit_float,
     positive_int,
+    positive_or_off,
     unit_float,
 )
+from hexfault.diagnosis.regularity import LINEAR_GATE
 from hexfault.errors import ConfigError, DataFormatError
 from hexfault.features.paper import FEATURE_SETS, PAPER_COLUMNS, feature_columns
 from hexfault.method.baselines import MODEL_NAMES, make_model
@@ -196,7 +198,8 @@ def train_bundle(
     n_jobs: int | None = None,
     group_validation: bool | None = None,
     augment: int = 0,
-    linear_share: float = 0.0,
+    linear_share: float | None = None,
+    linear_gate: float | None = LINEAR_GATE,
     progress: bool = False,
 ) -> dict[str, Any]:
     """Fit TSRF on all of ``ds`` and save a bundle at ``out``; return the training metrics.
@@ -204,8 +207,13 @@ def train_bundle(
     ``progress`` logs each phase of the fit at INFO (``hexfault train`` turns it on).
 
     ``linear_share`` > 0 adds the linear evidence model to the fault state's evidence at that
-    weight (:class:`hexfault.diagnosis.DiagnosisModel`; measured with the ``extended``
-    features at :data:`hexfault.diagnosis.model.LINEAR_SHARE`); 0 = off, the default.
+    weight (:class:`hexfault.diagnosis.DiagnosisModel`); 0 = off; None (the default) =
+    :data:`hexfault.diagnosis.model.LINEAR_SHARE` with the ``extended`` features, where it is
+    measured, and off with the paper's (a linear model on absolute positions would learn runs,
+    not faults).
+    ``linear_gate`` (default :data:`hexfault.diagnosis.regularity.LINEAR_GATE`; None = no gate,
+    the blend always) lets that evidence in only while the walk's regularity score is below
+    it (:mod:`hexfault.diagnosis.regularity`).
 
     ``augment`` > 0 transplants every mid-walk fault run's signature onto that many of the
     data set's healthy runs before fitting (``hexfault.method.augment``; ``extended`` features
@@ -224,6 +232,8 @@ def train_bundle(
 
     dt = sample_interval(ds, sample_interval_s)
     x = feature_matrix(ds, feature_set)
+    if linear_share is None:
+        linear_share = default_linear_share(feature_set)
     params: dict[str, Any] = {"n_jobs": n_jobs, "verbose": int(progress)}
     if n_estimators is not None:
         params["n_estimators"] = n_estimators
@@ -294,7 +304,7 @@ def train_bundle(
     if progress:
         log.info("fitting the fault-state model (novelty, change score%s)",
                  ", linear evidence" if linear_share > 0 else "")
-    diag = _fit_diagnosis(ds, x, feature_columns(feature_set), seed, linear_share)
+    diag = _fit_diagnosis(ds, x, feature_columns(feature_set), seed, linear_share, linear_gate)
     if diag is not None:
         extra["diagnosis"] = diag
     save_bundle(
@@ -337,8 +347,17 @@ def _transplanted(ds: Dataset, x: np.ndarray, feature_set: str, copies: int,
             np.concatenate([ds.run, ra]), report)
 
 
-def _fit_diagnosis(ds: Dataset, x: np.ndarray, columns: list[str],
-                   seed: int, linear_share: float = 0.0) -> dict[str, Any] | None:
+def default_linear_share(feature_set: str) -> float:
+    """The linear evidence weight ``hexfault train`` uses when none is given: the measured
+    :data:`~hexfault.diagnosis.model.LINEAR_SHARE` for ``extended``, 0 (off) otherwise."""
+    from hexfault.diagnosis.model import LINEAR_SHARE
+
+    return LINEAR_SHARE if feature_set == "extended" else 0.0
+
+
+def _fit_diagnosis(ds: Dataset, x: np.ndarray, columns: list[str], seed: int,
+                   linear_share: float = 0.0,
+                   linear_gate: float | None = LINEAR_GATE) -> dict[str, Any] | None:
     """The fault-state layer's model (``extra.diagnosis``), or None if the data cannot give
     one (a class with no rows): the bundle then works without novelty and evidence."""
     from hexfault.diagnosis import TrackerParams, fit_diagnosis
@@ -346,7 +365,7 @@ def _fit_diagnosis(ds: Dataset, x: np.ndarray, columns: list[str],
     try:
         dm = fit_diagnosis(x, ds.labels, ds.run, list(columns),
                            params=TrackerParams().to_dict(), seed=seed,
-                           linear_share=linear_share, t=ds.t)
+                           linear_share=linear_share, t=ds.t, linear_gate=linear_gate)
     except ConfigError as exc:
         log.warning("no diagnosis model in this bundle: %s", exc)
         return None
@@ -401,6 +420,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         group_validation=args.group_validation,
         augment=args.augment,
         linear_share=args.linear_evidence,
+        linear_gate=args.linear_gate,
         progress=True,
     )
     aug = res["augmentation"]
@@ -647,12 +667,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "(README section 7); see docs/method.md#fault-transplant",
     )
     p.add_argument(
-        "--linear-evidence", type=unit_float, default=0.0, metavar="S",
+        "--linear-evidence", type=unit_float, default=None, metavar="S",
         help="weight S (0..1) of a logistic regression on the same rows in the fault state's "
-        "evidence, (1-S)*P1 + S*P_lin; the published decisions stay TSRF's. Default 0 (off). "
-        "0.3 with --features extended declared more faults right and sooner, with 1-2 false "
-        "declarations in 10 robot-hours instead of 0 (README section 7; "
+        "evidence, (1-S)*P1 + S*P_lin, used on steady walks only (--linear-gate); the "
+        "published decisions stay TSRF's. Default: 0.5 with --features extended, 0 (off) "
+        "with the paper's features; 0 switches it off (README section 7; "
         "docs/diagnosis.md#linear-evidence)",
+    )
+    p.add_argument(
+        "--linear-gate", type=positive_or_off, default=LINEAR_GATE, metavar="G",
+        help="with --linear-evidence: use it only while the walk is steady, i.e. while its "
+        "regularity score (the median cycle-to-cycle change of mean roll, pitch and height "
+        "over 10 s, 1.0 = the typical healthy training walk) is below G; 'off' = always. "
+        "Needs --features extended and run and t columns "
+        "(docs/diagnosis.md#regularity-gate)",
     )
     p.set_defaults(func=_cmd_train)
 

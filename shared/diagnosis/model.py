@@ -24,7 +24,12 @@ training features and stored as plain JSON in the bundle manifest
   walks, where a forest falls back to "healthy", and the forest keeps the linear model's
   over-confident calls on healthy walks in check (measured:
   ``benchmarks/results/measurements.md#linear-evidence``). The published per-sample
-  decisions stay the forest's;
+  decisions stay the forest's. With a **regularity gate** (``regularity_ref``, fitted with
+  the linear model from version 4 on) the blend is used only while the walk is steady
+  (:mod:`hexfault.diagnosis.regularity` score below ``linear_gate``) and the row is not
+  novel (novelty below ``linear_novelty_max``): the linear model's false declarations came
+  from walks on rough ground, its gains from walks on flat ground, and on fault modes it was
+  never trained on it named joints where the forest said "unknown";
 - **the change detector** (:mod:`hexfault.diagnosis.change`): the within-walk covariance of
   the projected features on healthy training walks and the calibrated scale of the change
   score, so the state can notice a walk that moved away from its own recent past (used when
@@ -52,21 +57,32 @@ from hexfault.diagnosis.change import (
     CHANGE_RECENT_S,
     change_scores,
 )
+from hexfault.diagnosis.regularity import (
+    LINEAR_GATE,
+    LINEAR_NOVELTY_MAX,
+    REGULARITY_FEATURES,
+    RegularityMeter,
+    feature_index,
+    fit_reference,
+)
 from hexfault.errors import BundleError, ConfigError
 from hexfault.vocab import HEALTHY, N_JOINTS
 
-DIAGNOSIS_VERSION = 3
+DIAGNOSIS_VERSION = 4
 """Version of the ``extra.diagnosis`` map in a bundle manifest (2 added the optional linear
-evidence model, 3 the optional change detector; older maps still load, without them)."""
+evidence model, 3 the optional change detector, 4 the optional regularity gate of the linear
+evidence; older maps still load, without them: a version-2/3 linear model stays ungated)."""
 
-READABLE_VERSIONS: tuple[int, ...] = (1, 2, 3)
+READABLE_VERSIONS: tuple[int, ...] = (1, 2, 3, 4)
 """``extra.diagnosis`` versions this hexfault reads."""
 
-LINEAR_SHARE = 0.3
-"""The measured weight ``s`` of the linear evidence model (``hexfault train --linear-evidence
-0.3``; chosen on the tuning seeds: ``benchmarks/results/measurements.md#linear-evidence``).
-Off by default: on the evaluation seeds it made 1-2 false declarations in 10 robot-hours
-where the forest alone made none (README section 7)."""
+LINEAR_SHARE = 0.5
+"""The default weight ``s`` of the linear evidence model with the ``extended`` features
+(``hexfault train --linear-evidence``), gated by the walk's regularity and the row's novelty
+(:mod:`hexfault.diagnosis.regularity`). Chosen on the tuning seeds: ungated, 0.3 was the most
+that stayed quiet on 4.9 healthy hours and still made 1-2 false declarations in 10 robot-hours
+of the evaluation seeds; gated, 0.5 declared every locked walk of the tuning seeds right with
+none in 9.8 h (``benchmarks/results/measurements.md#regularity-gate``)."""
 
 NOVELTY_QUANTILE = 0.999
 """Quantile of held-out healthy distances that novelty 1.0 stands for."""
@@ -101,6 +117,9 @@ class DiagnosisModel:
     change_recent_s: float = CHANGE_RECENT_S
     change_baseline_s: float = CHANGE_BASELINE_S
     change_min_baseline_s: float = CHANGE_MIN_BASELINE_S
+    regularity_ref: np.ndarray | None = None  # (3,) healthy median cycle-to-cycle change
+    linear_gate: float = LINEAR_GATE
+    linear_novelty_max: float = LINEAR_NOVELTY_MAX
 
     def __post_init__(self) -> None:
         d = len(self.columns)
@@ -124,6 +143,7 @@ class DiagnosisModel:
             raise BundleError("diagnosis model: distance_scale must be a positive number")
         self._check_linear(d)
         self._check_change(k)
+        self._check_regularity()
         self._proj = self.components / self.spread[:, None]
         self._offset = (self.center / self.spread) @ self.components
         self._harm = self._harmonic_index()
@@ -166,7 +186,38 @@ class DiagnosisModel:
             if not (math.isfinite(v) and v > 0):
                 raise BundleError(f"diagnosis model: {name} must be a positive number, got {v}")
 
+    def _check_regularity(self) -> None:
+        self._reg_index: list[int] | None = None
+        if self.regularity_ref is None:
+            return
+        idx = feature_index(self.columns)
+        if idx is None:
+            raise BundleError(f"diagnosis model: a regularity gate needs the columns "
+                              f"{', '.join(REGULARITY_FEATURES)}")
+        ref = self.regularity_ref
+        if ref.shape != (len(REGULARITY_FEATURES),) or not np.all(np.isfinite(ref)) \
+                or np.any(ref <= 0):
+            raise BundleError(f"diagnosis model: regularity_ref must be "
+                              f"{len(REGULARITY_FEATURES)} positive numbers, got {ref.tolist()}")
+        for name in ("linear_gate", "linear_novelty_max"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise BundleError(f"diagnosis model: {name} must be a positive number, got {v}")
+        self._reg_index = idx
+
     # -- run time ----------------------------------------------------------------------------
+    @property
+    def gated(self) -> bool:
+        """True when the linear evidence is used and only while the walk is steady (the
+        callers then keep a :meth:`regularity_meter` per robot)."""
+        return self.linear_share > 0 and self._reg_index is not None
+
+    def regularity_meter(self) -> RegularityMeter:
+        """A fresh per-robot :class:`~hexfault.diagnosis.regularity.RegularityMeter`."""
+        if self._reg_index is None or self.regularity_ref is None:
+            raise ConfigError("this diagnosis model has no regularity gate")
+        return RegularityMeter(self._reg_index, self.regularity_ref)
+
     def project(self, x_raw: np.ndarray) -> np.ndarray:
         """Raw feature row(s) on the model's principal axes (standardised first)."""
         return np.asarray(x_raw, dtype=np.float64) @ self._proj - self._offset
@@ -180,15 +231,42 @@ class DiagnosisModel:
         e = np.exp(z)
         return e / e.sum(axis=-1, keepdims=True)
 
-    def evidence(self, p1: np.ndarray, x_raw: np.ndarray) -> np.ndarray:
+    def evidence(self, p1: np.ndarray, x_raw: np.ndarray,
+                 regularity: float | np.ndarray | None = None,
+                 novelty: float | np.ndarray | None = None) -> np.ndarray:
         """What the tracker weighs for one decision (or a batch of them): ``P1`` blended with
         the linear model's probabilities at ``linear_share``; ``P1`` itself when the share is
-        0. Columns follow the classes -1..17."""
+        0. With a gate (:attr:`gated`) the blend applies only to rows whose ``regularity``
+        (the :mod:`~hexfault.diagnosis.regularity` score of the same row(s)) is below
+        ``linear_gate`` and whose novelty is below ``linear_novelty_max``; a regularity of
+        None or NaN (not known yet) means ``P1``; ``novelty`` None is computed from ``x_raw``.
+        Columns follow the classes -1..17."""
         p1 = np.asarray(p1, dtype=np.float64)
         s = self.linear_share
         if s <= 0.0:
             return p1
-        return (1.0 - s) * p1 + s * self.linear_proba(x_raw)
+        if self._reg_index is None:
+            return (1.0 - s) * p1 + s * self.linear_proba(x_raw)
+        x = np.asarray(x_raw, dtype=np.float64)
+        reg = np.asarray(np.nan if regularity is None else regularity, dtype=np.float64)
+        on = reg < self.linear_gate  # NaN compares False: the gate stays shut
+        if p1.ndim == 1:
+            if not bool(on):
+                return p1
+            nov = self.novelty(x) if novelty is None else float(novelty)
+            return (1.0 - s) * p1 + s * self.linear_proba(x) if nov < self.linear_novelty_max \
+                else p1
+        on = np.broadcast_to(on, (p1.shape[0],)).copy()
+        if on.any():
+            nov = (self.novelty_batch(x) if novelty is None
+                   else np.broadcast_to(np.asarray(novelty, dtype=np.float64), on.shape))
+            on &= nov < self.linear_novelty_max
+        if not on.any():
+            return p1
+        out = p1.copy()
+        rows = np.flatnonzero(on)
+        out[rows] = (1.0 - s) * p1[rows] + s * self.linear_proba(x[rows])
+        return out
 
     def novelty(self, x_raw: np.ndarray) -> float:
         """Novelty of one raw feature row: nearest-class Mahalanobis distance / calibrated
@@ -267,6 +345,12 @@ class DiagnosisModel:
                 "baseline_s": float(self.change_baseline_s),
                 "min_baseline_s": float(self.change_min_baseline_s),
             },
+            "regularity": None if self.regularity_ref is None else {
+                "features": list(REGULARITY_FEATURES),
+                "ref": self.regularity_ref.tolist(),
+                "linear_gate": float(self.linear_gate),
+                "novelty_max": float(self.linear_novelty_max),
+            },
         }
 
     @classmethod
@@ -303,11 +387,21 @@ class DiagnosisModel:
                 "change_baseline_s": float(chg["baseline_s"]),
                 "change_min_baseline_s": float(chg["min_baseline_s"]),
             }
+            reg = d.get("regularity")
+            if reg is not None and list(reg["features"]) != list(REGULARITY_FEATURES):
+                raise BundleError(f"diagnosis model: regularity features {reg['features']!r}, "
+                                  f"this hexfault computes {list(REGULARITY_FEATURES)}")
+            regularity: dict[str, Any] = {} if reg is None else {
+                "regularity_ref": np.asarray(reg["ref"], dtype=np.float64),
+                "linear_gate": float(reg["linear_gate"]),
+                # Absent from the first maps of version 4 (before the novelty condition).
+                "linear_novelty_max": float(reg.get("novelty_max", LINEAR_NOVELTY_MAX)),
+            }
             model = cls(columns=[str(c) for c in d["columns"]],
                         distance_scale=float(d["distance_scale"]),
                         params={str(k): float(v) for k, v in dict(d["params"]).items()},
                         linear_share=0.0 if lin is None else float(lin["share"]), **arr,
-                        **change)
+                        **change, **regularity)
         except (KeyError, TypeError, ValueError) as exc:
             raise BundleError(f"diagnosis model: malformed ({exc})") from None
         if columns is not None and list(columns) != model.columns:
@@ -328,10 +422,15 @@ def fit_diagnosis(
     seed: int = 0,
     linear_share: float = 0.0,
     t: np.ndarray | None = None,
+    linear_gate: float | None = LINEAR_GATE,
 ) -> DiagnosisModel:
     """Fit the healthy reference, the novelty detector, the prior, if ``linear_share`` >
     0 the linear evidence model (logistic regression, L2 ``C`` = 1, on every row) and, given
-    ``groups`` and the row times ``t`` (s), the change detector (:func:`fit_change`).
+    ``groups`` and the row times ``t`` (s), the change detector (:func:`fit_change`) and,
+    with the linear model and ``linear_gate`` not None, its gate: the healthy runs'
+    cycle-to-cycle change (:func:`hexfault.diagnosis.regularity.fit_reference`) and
+    :data:`~hexfault.diagnosis.regularity.LINEAR_NOVELTY_MAX` (ungated, with a log line, when
+    the data cannot give it).
 
     ``groups`` (run ids) let the novelty scale be calibrated on healthy runs the projection
     never saw: a seeded ``holdout`` share of the healthy runs is left out of the fit and its
@@ -394,6 +493,23 @@ def fit_diagnosis(
     if groups is not None and t is not None:
         fit_change(model, x, y, np.asarray(groups), np.asarray(t, dtype=np.float64),
                    shrinkage=shrinkage)
+    if use_linear and linear_gate is not None:
+        if not (math.isfinite(linear_gate) and linear_gate > 0):
+            raise ConfigError(f"linear evidence gate must be a positive number, got "
+                              f"{linear_gate}")
+        idx = feature_index(list(columns))
+        ref = None
+        if idx is not None and groups is not None and t is not None \
+                and np.all(np.isfinite(np.asarray(t, dtype=np.float64))):
+            ref = fit_reference(idx, x, np.asarray(t, dtype=np.float64), np.asarray(groups),
+                                healthy)
+        if ref is None:
+            log.info("linear evidence without a regularity gate: it needs the columns %s, run "
+                     "ids and row times", ", ".join(REGULARITY_FEATURES))
+        else:
+            model.regularity_ref = ref
+            model.linear_gate = float(linear_gate)
+            model._check_regularity()
     return model
 
 

@@ -11,6 +11,7 @@ import numpy as np
 
 from hexfault.diagnosis.change import change_scores
 from hexfault.diagnosis.model import DiagnosisModel
+from hexfault.diagnosis.regularity import regularity_scores
 from hexfault.diagnosis.tracker import (
     FAULT,
     UNKNOWN_FAULT,
@@ -29,6 +30,7 @@ def replay(
     x_raw: np.ndarray | None = None,
     novelty: np.ndarray | None = None,
     change: np.ndarray | None = None,
+    regularity: np.ndarray | None = None,
 ) -> tuple[list[Snapshot], FaultTracker]:
     """The tracker's snapshot at every state change over one stream (decisions at times ``t`` s
     with probabilities ``proba``; a snapshot's ``t`` is the decision's); the novelty comes from
@@ -36,13 +38,17 @@ def replay(
     tracker weighs :meth:`DiagnosisModel.evidence` (P1 blended with the linear evidence
     model, as stage 1 does), else ``proba`` as given. The change scores come from ``change``
     or, if None and ``params.change_weight`` > 0, from the model's change detector over
-    ``x_raw`` (zeros without one)."""
+    ``x_raw`` (zeros without one). With a gated linear evidence model the regularity scores
+    come from ``regularity`` or, if None, from the model's meter over ``t`` and ``x_raw``, as
+    stage 1 keeps one per robot."""
     tracker = FaultTracker(classes, params, explain=None if model is None else model.explain)
-    if model is not None and x_raw is not None:
-        proba = model.evidence(proba, x_raw)
     if novelty is None:
         novelty = (model.novelty_batch(x_raw) if model is not None and x_raw is not None
                    else np.zeros(len(t)))
+    if model is not None and x_raw is not None:
+        if regularity is None and model.gated:
+            regularity = regularity_scores(model.regularity_meter(), t, x_raw)
+        proba = model.evidence(proba, x_raw, regularity, novelty)
     if change is None:
         change = (change_scores(model, t, x_raw) if params.change_weight > 0
                   and model is not None and model.change_precision is not None

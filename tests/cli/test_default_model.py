@@ -32,3 +32,16 @@ def test_recipe_id_changes_with_the_tracker_defaults(monkeypatch) -> None:
     monkeypatch.setattr(TrackerParams, "to_dict",
                         lambda self: {**old(self), "evidence_weight": 2.25})
     assert recipe_id() != before
+
+
+def test_recipe_weighs_the_measured_linear_evidence() -> None:
+    """The default model carries the gated linear evidence at the measured default weight,
+    and that weight is in the recipe, so changing it trains a new model."""
+    from hexfault.cli.default_model import RECIPE, recipe_id
+    from hexfault.cli.method import default_linear_share
+    from hexfault.diagnosis.model import LINEAR_SHARE
+
+    assert RECIPE["feature_set"] == "extended"
+    assert RECIPE["linear_share"] == LINEAR_SHARE == default_linear_share("extended")
+    assert default_linear_share("paper") == default_linear_share("paper+physics") == 0.0
+    assert recipe_id({**RECIPE, "linear_share": 0.3}) != recipe_id()

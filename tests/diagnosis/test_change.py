@@ -123,7 +123,7 @@ def test_fit_calibrates_on_the_healthy_runs(dm):
 
 def test_round_trip_older_maps_and_refusals(dm):
     d = dm.to_dict()
-    assert d["version"] == DIAGNOSIS_VERSION == 3
+    assert d["version"] == DIAGNOSIS_VERSION == 4
     again = DiagnosisModel.from_dict(d, columns=COLS)
     t = np.arange(300) * 0.1
     x = np.random.default_rng(2).normal(size=(300, len(COLS)))

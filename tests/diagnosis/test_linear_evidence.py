@@ -76,7 +76,7 @@ def test_round_trip_and_version_one_maps(dm):
 
 
 @pytest.mark.parametrize("bad, match", [
-    ({"version": 4}, "unsupported version 4"),
+    ({"version": 5}, "unsupported version 5"),
     ({"linear": {"share": 0.3, "mean": [0.0] * 3, "scale": [1.0] * 4,
                  "coef": [[0.0] * 4] * 19, "intercept": [0.0] * 19}}, "linear_mean has shape"),
     ({"linear": {"share": 1.5, "mean": [0.0] * 4, "scale": [1.0] * 4,

@@ -15,6 +15,8 @@ from hexfault.diagnosis import (
     FaultTracker,
     TrackerParams,
 )
+from hexfault.diagnosis.model import LINEAR_SHARE
+from hexfault.diagnosis.regularity import regularity_scores
 
 SEED = 5150
 RUN_ID = 14  # double fault: joints 6 and 7 (leg L3 coxa + femur), onset mid-walk
@@ -30,8 +32,9 @@ def test_unseen_double_fault_is_not_named_as_another_legs_joint():
     s1 = bundle.stage1
     dm = DiagnosisModel.of_manifest(bundle.manifest)
     assert dm is not None
-    # The default model's fault state weighs P1 alone (the linear evidence model is opt-in).
-    assert dm.linear_share == 0.0 and dm.linear_coef is None
+    # The default model's fault state weighs P1 blended with the linear evidence model on
+    # steady walks (hexfault train's default with the extended features).
+    assert dm.linear_share == LINEAR_SHARE and dm.gated
     params = TrackerParams.from_dict(dm.params)
     specs = run_specs("realistic", 2, 40.0, SEED, ("passive", "double"),
                       labels=tuple(range(0, 18, 3)))
@@ -41,12 +44,15 @@ def test_unseen_double_fault_is_not_named_as_another_legs_joint():
     (run,) = simulate_runs([spec], 0.1, jobs=1, progress=False)
     p1 = s1.proba(s1.scale(run.extended))
     nov = dm.novelty_batch(run.extended)
+    # What stage 1's keeper weighs: the gated blend, with a regularity meter per robot.
+    reg = regularity_scores(dm.regularity_meter(), run.t, run.extended)
+    ev = dm.evidence(p1, run.extended, reg, nov)
     tracker = FaultTracker(bundle.classes, params, explain=dm.explain)
     other_legs = [j for j in range(18) if j // 3 not in fault.legs]
     worst_other = 0.0
     first = None
     for k in range(len(run.t)):
-        tracker.update(float(run.t[k]), p1[k], float(nov[k]), run.extended[k])
+        tracker.update(float(run.t[k]), ev[k], float(nov[k]), run.extended[k])
         post = tracker.posterior()
         worst_other = max(worst_other, float(post[1:19][other_legs].max()))
         if first is None and tracker.state in (FAULT, UNKNOWN_FAULT):

@@ -169,3 +169,50 @@ def test_keeper_weighs_the_change_score(tmp_path):
     got = keeper._trackers["r1"].posterior()
     np.testing.assert_allclose(got, with_change.posterior(), rtol=1e-9, atol=1e-12)
     assert not np.allclose(got, without.posterior(), rtol=1e-6, atol=1e-9)
+
+
+def test_keeper_gates_the_linear_evidence(model_dir):
+    """With a gated linear evidence model, stage 1's keeper keeps a regularity meter per robot
+    and feeds its tracker the blend only on steady rows: the same posterior as a tracker fed
+    by hand through a meter, and not the one the ungated blend gives."""
+    import dataclasses
+
+    from hexfault.diagnosis import FaultTracker, TrackerParams, fit_diagnosis
+    from hexfault.diagnosis.regularity import REGULARITY_FEATURES
+
+    cols = [*REGULARITY_FEATURES, "pitch_h1c"]
+    rng = np.random.default_rng(8)
+    y = np.repeat(np.arange(-1, 18), 80)
+    x = np.column_stack([rng.normal(scale=0.001, size=(y.size, 3)),
+                         rng.normal(size=y.size) + 0.5 * (y + 1)])
+    runs = np.repeat(np.arange(y.size // 40), 40)
+    t = np.tile(np.arange(40) * 0.1, y.size // 40)
+    diag = fit_diagnosis(x, y, runs, cols, n_components=3, linear_share=0.6, t=t)
+    assert diag.gated
+    model = load_stage1(model_dir[0])
+    rt = ServiceRuntime("stage1", "t", session=None, start=False)
+    params = TrackerParams()
+    keeper = StatusKeeper(model, params, diag, lambda s: None, rt)
+    # 12 s steadier than training, then 12 s bumpy: the gate opens once the meter has 9 s of
+    # differences and shuts again on the bumps.
+    rows = np.column_stack([np.vstack([rng.normal(scale=0.0005, size=(120, 3)),
+                                       rng.normal(scale=0.005, size=(120, 3))]),
+                            np.full(240, 0.5 * 8)])
+    p1 = np.full(19, 1 / 19)
+    meter = diag.regularity_meter()
+    by_hand = FaultTracker(model.classes, params)
+    ungated = FaultTracker(model.classes, params)
+    opened = []
+    for k, row in enumerate(rows):
+        keeper.on_decision("r1", 0.1 * k, p1, row)
+        reg = meter.update(0.1 * k, row)
+        opened.append(reg < diag.linear_gate)
+        nov = diag.novelty(row)
+        by_hand.update(0.1 * k, diag.evidence(p1, row, reg), nov, row)
+        ungated.update(0.1 * k, dataclasses.replace(diag, regularity_ref=None).evidence(p1, row),
+                       nov, row)
+    assert any(opened[:120]) and not any(opened[-60:])
+    got = keeper._trackers["r1"].posterior()
+    np.testing.assert_allclose(got, by_hand.posterior(), rtol=1e-9, atol=1e-12)
+    assert not np.allclose(got, ungated.posterior(), rtol=1e-6, atol=1e-9)
+    assert rt.counters.get("status_errors", 0) == 0
