@@ -676,7 +676,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--linear-gate", type=positive_or_off, default=LINEAR_GATE, metavar="G",
-        help="with --linear-evidence: use it only while the walk is steady, i.e. while its "
+        help="the linear evidence counts only while the walk is steady, i.e. while its "
         "regularity score (the median cycle-to-cycle change of mean roll, pitch and height "
         "over 10 s, 1.0 = the typical healthy training walk) is below G; 'off' = always. "
         "Needs --features extended and run and t columns "

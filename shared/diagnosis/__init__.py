@@ -1,8 +1,7 @@
 """The fault-state layer: a latched per-robot state (ok / suspect / fault / unknown-fault /
 stale) from the stream of stage-1 probabilities, with the evidence behind each declaration
 and a novelty score and a within-walk change score for faults the model was never
-trained on, and a regularity score that lets the optional linear evidence in only on steady
-walks.
+trained on, and a regularity score that lets the linear evidence in only on steady walks.
 
 See ``docs/diagnosis.md`` for the method and its parameters, ``docs/architecture.md`` for who
 may import whom.

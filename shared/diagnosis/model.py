@@ -17,7 +17,8 @@ training features and stored as plain JSON in the bundle manifest
 - **the class prior** of the training rows (the forest's implicit prior), stored for reference:
   the tracker does not divide it out (that tripled the false declarations on the tuning
   seeds, see ``docs/diagnosis.md``);
-- **the linear evidence model** (optional, off by default; ``linear_share`` > 0): a
+- **the linear evidence model** (``linear_share`` > 0; ``hexfault train`` fits it by default
+  with the ``extended`` features, at :data:`LINEAR_SHARE`): a
   multinomial logistic regression on the standardised features of the same rows.
   :meth:`DiagnosisModel.evidence` gives the tracker ``(1 - s) * P1 + s * P_lin`` instead of
   the forest's ``P1`` alone: the linear model extrapolates to walks unlike the training
