@@ -7,7 +7,8 @@ STAMP := $(VENV)/.installed
 # Where `make bench` keeps bench_diagnosis's bundles for bench_diagnosis_profiles.
 DIAG_KEEP ?= /tmp/hexfault-bench-diagnosis
 # pytest worker processes (pytest-xdist). Most tests wait on real time (live pipelines, timeouts),
-# so two workers on 2 cores take the suite from about 11 to 8-9 minutes; 0 runs it serially.
+# so two workers on 2 cores take the suite from about 11 to 5-9 minutes (fresh-clone .ci/run:
+# 315-551 s of pytest); 0 runs it serially.
 # --dist loadgroup: the `slow` end-to-end tests share one worker (tests/conftest.py).
 PYTEST_WORKERS ?= 2
 
