@@ -108,7 +108,7 @@ def main() -> int:
           f"{doc['cost']['tracker_update_us']:.0f} µs + novelty {doc['cost']['novelty_us']:.0f} µs"
           + (f" + evidence blend {doc['cost']['evidence_us']:.0f} µs"
              if doc["cost"].get("linear_share") else "")
-          + (f" + change score {doc['cost']['change_us']:.0f} µs"
+          + (f" + change score (when on) {doc['cost']['change_us']:.0f} µs"
              if doc["cost"].get("change_us") else "")
           + (f" + regularity {doc['cost']['regularity_us']:.0f} µs"
              if doc["cost"].get("regularity_us") else "")
