@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from hexfault import __version__
+from hexfault.diagnosis.model import LINEAR_SHARE
 from hexfault.errors import BundleError
 
 log = logging.getLogger("hexfault.cli.default_model")
@@ -44,9 +45,9 @@ RECIPE: dict[str, Any] = {
     "fault_modes": ["locked"],
     "feature_set": "extended",
     "n_estimators": 60,
-    # The linear evidence weight (hexfault.diagnosis.model.LINEAR_SHARE, gated by the walk's
-    # regularity): in the recipe, so a new default weight trains a new model.
-    "linear_share": 0.5,
+    # The linear evidence weight, gated by the walk's regularity: in the recipe, so a new
+    # default weight trains a new model.
+    "linear_share": LINEAR_SHARE,
 }
 """What the default model is trained on and with (seeded: same recipe -> same model).
 

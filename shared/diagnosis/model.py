@@ -481,25 +481,12 @@ def fit_diagnosis(
         raise ConfigError(f"linear evidence share must be in [0, 1], got {linear_share}")
     use_linear = linear_share > 0
     mean, scale, coef, intercept = _fit_linear(x, y) if use_linear else (None,) * 4
-    model = DiagnosisModel(
-        columns=list(columns), healthy_mean=hmean, healthy_std=hstd, center=center,
-        spread=spread, components=comps, class_means=means, precision=prec,
-        distance_scale=1.0, prior=counts / counts.sum(), params=dict(params or {}),
-        linear_mean=mean, linear_scale=scale, linear_coef=coef, linear_intercept=intercept,
-        linear_share=float(linear_share) if use_linear else 0.0,
-    )
-    if held.any():
-        dist = model.novelty_batch(x[held])
-        model.distance_scale = float(max(np.quantile(dist, NOVELTY_QUANTILE), 1e-9))
-    if groups is not None and t is not None:
-        fit_change(model, x, y, np.asarray(groups), np.asarray(t, dtype=np.float64),
-                   shrinkage=shrinkage)
+    ref = None
     if use_linear and linear_gate is not None:
         if not (math.isfinite(linear_gate) and linear_gate > 0):
             raise ConfigError(f"linear evidence gate must be a positive number, got "
                               f"{linear_gate}")
         idx = feature_index(list(columns))
-        ref = None
         if idx is not None and groups is not None and t is not None \
                 and np.all(np.isfinite(np.asarray(t, dtype=np.float64))):
             ref = fit_reference(idx, x, np.asarray(t, dtype=np.float64), np.asarray(groups),
@@ -507,10 +494,21 @@ def fit_diagnosis(
         if ref is None:
             log.info("linear evidence without a regularity gate: it needs the columns %s, run "
                      "ids and row times", ", ".join(REGULARITY_FEATURES))
-        else:
-            model.regularity_ref = ref
-            model.linear_gate = float(linear_gate)
-            model._check_regularity()
+    model = DiagnosisModel(
+        columns=list(columns), healthy_mean=hmean, healthy_std=hstd, center=center,
+        spread=spread, components=comps, class_means=means, precision=prec,
+        distance_scale=1.0, prior=counts / counts.sum(), params=dict(params or {}),
+        linear_mean=mean, linear_scale=scale, linear_coef=coef, linear_intercept=intercept,
+        linear_share=float(linear_share) if use_linear else 0.0,
+        regularity_ref=ref,
+        linear_gate=LINEAR_GATE if ref is None else float(linear_gate),
+    )
+    if held.any():
+        dist = model.novelty_batch(x[held])
+        model.distance_scale = float(max(np.quantile(dist, NOVELTY_QUANTILE), 1e-9))
+    if groups is not None and t is not None:
+        fit_change(model, x, y, np.asarray(groups), np.asarray(t, dtype=np.float64),
+                   shrinkage=shrinkage)
     return model
 
 
