@@ -17,7 +17,7 @@ give the time from onset to declaration per robot.
 
 Writes ``benchmarks/results/default_live.json``. Run: ``.venv/bin/python
 benchmarks/bench_default_live.py`` (about 6 min on 2 cores once the default model is cached;
-training it first takes 1.5-2 min more).
+training it first takes about 2 min more).
 """
 
 from __future__ import annotations

@@ -448,6 +448,12 @@ def main() -> int:
                     help="walks per joint of --add-mode (default 10)")
     ap.add_argument("--no-default-model", action="store_true",
                     help="skip training and measuring the default model of hexfault up")
+    ap.add_argument("--default-runs-per-class", type=int, default=None, metavar="N",
+                    help="train the default model on N runs per class instead of its "
+                         "recipe's (the runs of 2026-12-16 and 17 before 14:30 UTC used 12)")
+    ap.add_argument("--default-healthy-runs", type=int, default=None, metavar="N",
+                    help="healthy runs in all for the default model instead of its recipe's "
+                         "(36 with 12 runs per class before 2026-12-17 14:30 UTC)")
     args = ap.parse_args()
     if args.quick:
         args.fault_runs, args.healthy_runs, args.unseen_runs = 1, 10, 1
@@ -475,6 +481,10 @@ def main() -> int:
         ap.error(f"--add-mode must be one of {', '.join(m for m in FAULT_MODES if m != 'locked')}")
     if args.add_runs < 1:
         ap.error("--add-runs must be >= 1")
+    for flag, v in (("--default-runs-per-class", args.default_runs_per_class),
+                    ("--default-healthy-runs", args.default_healthy_runs)):
+        if v is not None and v < 1:
+            ap.error(f"{flag} must be >= 1")
     # Tracker overrides of every TSRF and default-model row (the bundle's defaults otherwise).
     tracker: dict[str, float] = {"change_weight": args.change_weight} if args.change_weight \
         else {}
@@ -610,6 +620,10 @@ def main() -> int:
         path = workdir / "default-model"
         t0 = time.perf_counter()
         recipe = {**RECIPE, "linear_share": args.linear_evidence}
+        if args.default_runs_per_class is not None:
+            recipe["runs_per_class"] = args.default_runs_per_class
+        if args.default_healthy_runs is not None:
+            recipe["healthy_runs"] = args.default_healthy_runs
         train_default_model(path, recipe, progress=True, jobs=args.jobs)
         fit_s = time.perf_counter() - t0
         print(f"default model (recipe {recipe}) trained in {fit_s:.0f} s", flush=True)

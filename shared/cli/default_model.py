@@ -37,9 +37,9 @@ log = logging.getLogger("hexfault.cli.default_model")
 
 RECIPE: dict[str, Any] = {
     "preset": "realistic",
-    "runs_per_class": 12,
+    "runs_per_class": 16,
     "duration_s": 30.0,
-    "healthy_runs": 36,
+    "healthy_runs": 48,
     "sample_interval_s": 0.5,
     "seed": 0,
     "fault_modes": ["locked"],
@@ -51,10 +51,12 @@ RECIPE: dict[str, Any] = {
 }
 """What the default model is trained on and with (seeded: same recipe -> same model).
 
-12 runs per class of 30 s instead of 6 of 60 s (the same simulated time: more walks, each
-shorter, generalise better to new walks), and 24 more healthy walks of 30 s (healthy walking
-is the cheap data; it halves the raw false fault decisions). Measured on the tuning seeds:
-benchmarks/results/measurements.md#default-model-recipe."""
+Walks of 30 s rather than 60 s (for the same simulated time, more walks, each shorter,
+generalise better to new walks), 16 per class, and 32 more healthy walks of 30 s (healthy
+walking is the cheap data; it halves the raw false fault decisions). 16 rather than 12 runs per
+class since the training budget (3 min on 2 cores) allows it: more walks named, sooner, no
+false declaration (118 s instead of 86 s to train). Measured on the tuning seeds:
+benchmarks/results/measurements.md#default-model-recipe and #default-model-16."""
 
 
 def cache_root() -> Path:
