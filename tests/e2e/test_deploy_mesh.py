@@ -280,15 +280,20 @@ def default_model() -> Path:
 
 
 def _real_vectors(model: Path) -> tuple[str, np.ndarray, np.ndarray, np.ndarray]:
-    """Feature vectors of two short MuJoCo runs (healthy, then joint 3 locked mid-walk), in
-    the default model's feature set, with the stage the bundle itself gives each one."""
+    """Feature vectors of four short MuJoCo runs (healthy, then joints 2, 3 and 16 locked
+    mid-walk), in the default model's feature set, with the stage the bundle itself gives each
+    one. Four runs, not two: a better default model escalates fewer vectors (the 16-run recipe
+    sends 2 of the 28 of a healthy and a joint-3 run to stage 2, 15 of the 57 of these four),
+    and the test needs a few."""
     from hexfault.inference.bundle import load_bundle
     from hexfault.method.dataset import feature_matrix
     from hexfault.simulator.dataset import rows_to_dataset, simulate_runs
     from hexfault.simulator.presets import run_specs
 
     specs = run_specs("realistic", 1, 8.0, 11, ("locked",))
-    ds = rows_to_dataset(simulate_runs([specs[0], specs[4]], 0.5, jobs=1, progress=False))
+    # specs[k] is class k - 1: healthy, joints 2, 3 and 16.
+    ds = rows_to_dataset(simulate_runs([specs[0], specs[3], specs[4], specs[17]], 0.5, jobs=1,
+                                       progress=False))
     bundle = load_bundle(model)
     x = feature_matrix(ds, bundle.feature_set)
     _, _, stage = bundle.predict(x)
