@@ -222,13 +222,15 @@ def evaluate(scorer: Scorer | Path, streams: dict[str, list[dict[str, Any]]],
     # like the overall share (the unseen-mode walks are not in either).
     esc_by: dict[str, list[int]] = {"fault": [0, 0], "healthy": [0, 0], "unseen": [0, 0]}
 
-    def run(stream: dict[str, Any], kind: str) -> tuple[Any, Any, np.ndarray, Any]:
+    def run(stream: dict[str, Any], kind: str) -> tuple[Any, Any, np.ndarray, Any, np.ndarray]:
         p1 = sc.p1(stream["x"])
+        # Computed once here, for the tracker and for the evidence accuracy below.
+        nov = dm.novelty_batch(stream["x"])
         # The regularity scores a per-robot meter gives (None: no gated linear evidence).
         reg = (regularity_scores(dm.regularity_meter(), stream["t"], stream["x"])
                if dm.gated else None)
         changes, tracker = replay(stream["t"], p1, sc.classes, params, dm, stream["x"],
-                                  regularity=reg)
+                                  novelty=nov, regularity=reg)
         nonlocal escalated, rows
         if sc.theta is not None:
             low = int(np.sum(p1.max(axis=1) <= sc.theta))
@@ -236,7 +238,7 @@ def evaluate(scorer: Scorer | Path, streams: dict[str, list[dict[str, Any]]],
             esc_by[kind][0] += low
         rows += int(p1.shape[0])
         esc_by[kind][1] += int(p1.shape[0])
-        return changes, tracker, p1, reg
+        return changes, tracker, p1, reg, nov
 
     # -- faulty episodes
     outcomes: dict[str, int] = {}
@@ -246,7 +248,7 @@ def evaluate(scorer: Scorer | Path, streams: dict[str, list[dict[str, Any]]],
     joint_lat: dict[int, list[float]] = {}
     correct = total = ev_correct = 0
     for st in streams["fault"]:
-        changes, _, p1, reg = run(st, "fault")
+        changes, _, p1, reg, nov = run(st, "fault")
         d = first_declaration(changes)
         c = _classify(d, st)
         outcomes[c] = outcomes.get(c, 0) + 1
@@ -261,7 +263,7 @@ def evaluate(scorer: Scorer | Path, streams: dict[str, list[dict[str, Any]]],
         pred = sc.predict(st["x"])
         correct += int(np.sum(pred == st["y"]))
         total += int(pred.size)
-        ev = sc.classes[np.argmax(dm.evidence(p1, st["x"], reg), axis=1)]
+        ev = sc.classes[np.argmax(dm.evidence(p1, st["x"], reg, nov), axis=1)]
         ev_correct += int(np.sum(ev == st["y"]))
     n = len(streams["fault"])
     lat = np.asarray(latency)
@@ -288,7 +290,7 @@ def evaluate(scorer: Scorer | Path, streams: dict[str, list[dict[str, Any]]],
     hours = 0.0
     h_correct = h_total = 0
     for st in streams["healthy"]:
-        changes, _, _, _ = run(st, "healthy")
+        changes, *_ = run(st, "healthy")
         hours += (st["t"][-1] - st["t"][0]) / 3600.0 if st["t"].size else 0.0
         false_decl += sum(c.state in (FAULT, UNKNOWN_FAULT) for c in changes)
         suspect_eps += sum(c.state == SUSPECT for c in changes)
@@ -320,7 +322,7 @@ def evaluate(scorer: Scorer | Path, streams: dict[str, list[dict[str, Any]]],
     u: dict[str, int] = {}
     by_mode: dict[str, dict[str, int]] = {}
     for st in streams["unseen"]:
-        changes, _, _, _ = run(st, "unseen")
+        changes, *_ = run(st, "unseen")
         c = _classify(first_declaration(changes), st)
         u[c] = u.get(c, 0) + 1
         by_mode.setdefault(st["mode"], {}).setdefault(c, 0)

@@ -65,6 +65,7 @@ from hexfault.diagnosis.regularity import (
     RegularityMeter,
     feature_index,
     fit_reference,
+    valid_reference,
 )
 from hexfault.errors import BundleError, ConfigError
 from hexfault.vocab import HEALTHY, N_JOINTS
@@ -181,8 +182,11 @@ class DiagnosisModel:
                               f"{self.change_precision.shape}, expected {(k, k)}")
         if not np.all(np.isfinite(self.change_precision)):
             raise BundleError("diagnosis model: change precision has non-finite values")
-        for name in ("change_scale", "change_recent_s", "change_baseline_s",
-                     "change_min_baseline_s"):
+        self._check_positive("change_scale", "change_recent_s", "change_baseline_s",
+                             "change_min_baseline_s")
+
+    def _check_positive(self, *names: str) -> None:
+        for name in names:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise BundleError(f"diagnosis model: {name} must be a positive number, got {v}")
@@ -195,15 +199,11 @@ class DiagnosisModel:
         if idx is None:
             raise BundleError(f"diagnosis model: a regularity gate needs the columns "
                               f"{', '.join(REGULARITY_FEATURES)}")
-        ref = self.regularity_ref
-        if ref.shape != (len(REGULARITY_FEATURES),) or not np.all(np.isfinite(ref)) \
-                or np.any(ref <= 0):
+        if not valid_reference(self.regularity_ref):
             raise BundleError(f"diagnosis model: regularity_ref must be "
-                              f"{len(REGULARITY_FEATURES)} positive numbers, got {ref.tolist()}")
-        for name in ("linear_gate", "linear_novelty_max"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise BundleError(f"diagnosis model: {name} must be a positive number, got {v}")
+                              f"{len(REGULARITY_FEATURES)} positive numbers, got "
+                              f"{self.regularity_ref.tolist()}")
+        self._check_positive("linear_gate", "linear_novelty_max")
         self._reg_index = idx
 
     # -- run time ----------------------------------------------------------------------------

@@ -40,15 +40,21 @@ REGULARITY_MIN_SPAN_S = 9.0
 LINEAR_GATE = 1.0
 """Default gate: the linear evidence counts while the score is below this (the walk steadier
 than the typical healthy training walk). Measured on the tuning seeds (measurements.md)."""
-
-
-_CAPACITY = 256
-"""Initial room for differences (rows at 10 Hz fill 100 per window; it grows if needed)."""
 LINEAR_NOVELTY_MAX = 1.0
 """The linear evidence counts only on rows whose novelty (1.0 = the held-out healthy 99.9th
 percentile of the distance to the nearest class) is below this: on fault modes it was never
 trained on, the linear model names a joint where the forest leaves the belief to
 ``unknown-fault``. Measured on the tuning seeds (measurements.md)."""
+
+_CAPACITY = 256
+"""Initial room for differences (rows at 10 Hz fill 100 per window; it grows if needed)."""
+
+
+def valid_reference(ref: np.ndarray, n: int = len(REGULARITY_FEATURES)) -> bool:
+    """True if ``ref`` is ``n`` finite, positive numbers (a usable ``regularity_ref``: one per
+    feature of :data:`REGULARITY_FEATURES` by default)."""
+    ref = np.asarray(ref, dtype=np.float64)
+    return ref.shape == (n,) and bool(np.all(np.isfinite(ref))) and bool(np.all(ref > 0))
 
 
 def feature_index(columns: list[str] | tuple[str, ...]) -> list[int] | None:
@@ -67,7 +73,7 @@ class RegularityMeter:
 
     def __init__(self, index: list[int], ref: np.ndarray) -> None:
         ref = np.asarray(ref, dtype=np.float64)
-        if len(index) != ref.shape[0] or not np.all(np.isfinite(ref)) or np.any(ref <= 0):
+        if not valid_reference(ref, len(index)):
             raise ValueError(f"regularity reference must be {len(index)} positive numbers")
         self._index = list(index)
         self._ref = ref
@@ -160,6 +166,4 @@ def fit_reference(index: list[int], x: np.ndarray, t: np.ndarray, groups: np.nda
     if not diffs:
         return None
     ref = np.median(np.vstack(diffs), axis=0)
-    if not (np.all(np.isfinite(ref)) and np.all(ref > 0)):
-        return None
-    return ref
+    return ref if valid_reference(ref, len(index)) else None
