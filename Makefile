@@ -42,10 +42,12 @@ lint: $(STAMP)
 
 # Every benchmark quoted in the README; each writes benchmarks/results/<name>.json.
 # The runs of 2026-12-16/17 that compare against P1 alone trained the default model on its
-# recipe of then (12 runs per class); OLD_DEFAULT reproduces them.
-OLD_DEFAULT := --default-runs-per-class 12 --default-healthy-runs 36
+# recipe of then (12 runs per class, no discriminant directions) and had no TSRF rows with
+# discriminant directions; OLD_DEFAULT reproduces them.
+OLD_DEFAULT := --default-runs-per-class 12 --default-healthy-runs 36 --default-lda-components 0 --lda-components 0
 bench: $(STAMP)
-	$(BIN)/python benchmarks/tune_default_recipe.py
+	$(BIN)/python benchmarks/tune_default_recipe.py --variants 12x30s,16x30s,12x30s+transplant4,20x20s
+	$(BIN)/python benchmarks/tune_default_recipe.py --variants 16x30s+lda18 --out benchmarks/results/default_recipe_lda.json
 	$(BIN)/python benchmarks/bench_inference.py
 	$(BIN)/python benchmarks/bench_sim.py
 	$(BIN)/python benchmarks/bench_method.py
@@ -60,7 +62,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_diagnosis_profiles.py $(DIAG_KEEP)-p1/tsrf-10 $(DIAG_KEEP)-p1/tsrf-4 $(DIAG_KEEP)-p1/default-model --profile weight-2.0=evidence_weight:2.0 --profile weight-2.25=evidence_weight:2.25 --out benchmarks/results/diagnosis_weight.json
 	$(BIN)/python benchmarks/bench_diagnosis.py --linear-evidence 0.3 --linear-gate off $(OLD_DEFAULT) --out benchmarks/results/diagnosis_linear.json
 	$(BIN)/python benchmarks/bench_diagnosis.py --linear-evidence 0 --change-weight 4 --models TSRF $(OLD_DEFAULT) --out benchmarks/results/diagnosis_change.json
-	$(BIN)/python benchmarks/bench_diagnosis.py --linear-evidence 0 --models TSRF --runs-per-class 10 --extra-healthy 0 --augment 0 --no-default-model --add-mode weak --add-runs 10 --out benchmarks/results/diagnosis_weak.json
+	$(BIN)/python benchmarks/bench_diagnosis.py --linear-evidence 0 --models TSRF --runs-per-class 10 --extra-healthy 0 --augment 0 --no-default-model --lda-components 0 --add-mode weak --add-runs 10 --out benchmarks/results/diagnosis_weak.json
 	$(BIN)/python benchmarks/bench_change_detector.py
 	$(BIN)/python benchmarks/bench_change_detector.py --runs-per-class 4 --min-healthy-runs 2 --weights 0,4 --quantiles bundle --out benchmarks/results/change_detector_4.json
 	$(BIN)/python benchmarks/bench_stage2_evidence.py

@@ -50,6 +50,12 @@ with ``--linear-evidence 0.3 --linear-gate off``.
 LR rows keep it off. ``results/diagnosis_change.json`` is the run with ``--change-weight 4
 --models TSRF --out benchmarks/results/diagnosis_change.json``.
 
+``--lda-components K`` (default 18) also trains TSRF with K discriminant directions
+(``hexfault train --lda-components K``; 0 = not) on 10 and 4 runs per class: rows
+``10+lda18`` and ``4+lda18`` beside the paper's method. ``--default-lda-components K``
+overrides the default model's recipe value (0 reproduces the runs before 2026-12-17 17:00 UTC,
+whose default model had none).
+
 ``--add-mode MODE`` also trains TSRF on the largest locked set plus ``--add-runs`` walks per
 joint of another fault mode (new walks of the training seed): that mode's walks of the
 unseen set are then seen, so read its ``by_mode`` figures. ``results/diagnosis_weak.json`` is
@@ -448,6 +454,12 @@ def main() -> int:
                          "seen: read that mode's by_mode figures, not the unseen share")
     ap.add_argument("--add-runs", type=int, default=10, metavar="N",
                     help="walks per joint of --add-mode (default 10)")
+    ap.add_argument("--lda-components", type=int, default=18, metavar="K",
+                    help="also train TSRF with K discriminant directions on every "
+                         "--runs-per-class set (rows '<n>+lda<K>'; default 18, 0 = not)")
+    ap.add_argument("--default-lda-components", type=int, default=None, metavar="K",
+                    help="the default model's discriminant directions instead of its "
+                         "recipe's (0 before 2026-12-17 17:00 UTC)")
     ap.add_argument("--no-default-model", action="store_true",
                     help="skip training and measuring the default model of hexfault up")
     ap.add_argument("--default-runs-per-class", type=int, default=None, metavar="N",
@@ -487,6 +499,10 @@ def main() -> int:
                     ("--default-healthy-runs", args.default_healthy_runs)):
         if v is not None and v < 1:
             ap.error(f"{flag} must be >= 1")
+    for flag, v in (("--lda-components", args.lda_components),
+                    ("--default-lda-components", args.default_lda_components)):
+        if v is not None and not 0 <= v <= 18:
+            ap.error(f"{flag} must be 0..18")
     # Tracker overrides of every TSRF and default-model row (the bundle's defaults otherwise).
     tracker: dict[str, float] = {"change_weight": args.change_weight} if args.change_weight \
         else {}
@@ -515,8 +531,8 @@ def main() -> int:
         more = [dataclasses.replace(s, run_id=first_id + k) for k, s in enumerate(more)]
         return simulate_runs(more, TRAIN_INTERVAL_S, jobs=args.jobs, progress=True)
 
-    def fit_and_measure(key: str, runs: list[Any], source: str,
-                        augment: int = 0) -> tuple[dict[str, Any], dict[str, Any], Any, Path]:
+    def fit_and_measure(key: str, runs: list[Any], source: str, augment: int = 0,
+                        lda: int = 0) -> tuple[dict[str, Any], dict[str, Any], Any, Path]:
         """Train the TSRF bundle ``tsrf-<key>`` on ``runs`` as hexfault train does, measure
         it on the evaluation streams and store the result under ``key``: ``(result, training
         metrics, data set, bundle path)``."""
@@ -525,12 +541,14 @@ def main() -> int:
         t0 = time.perf_counter()
         m = train_bundle(ds, path, feature_set="extended", seed=0, n_estimators=args.trees,
                          sample_interval_s=TRAIN_INTERVAL_S, n_jobs=args.jobs, augment=augment,
-                         linear_share=args.linear_evidence, linear_gate=args.linear_gate)
+                         linear_share=args.linear_evidence, linear_gate=args.linear_gate,
+                         lda_components=lda)
         fit_s = time.perf_counter() - t0
         print(f"trained TSRF on {source} ({len(ds)} rows) in {fit_s:.0f} s", flush=True)
         r = evaluate(path, streams, tracker)
         r["train_s"] = fit_s
         r["theta"] = m["theta"]
+        r["lda_components"] = lda
         results[key] = r
         return r, m, ds, path
 
@@ -567,6 +585,20 @@ def main() -> int:
                       f"{o['episodes']['wrong_joint_share']:.3f}, latency median "
                       f"{o['episodes']['latency_median_s']} s; false declarations "
                       f"{o['healthy']['false_declarations']}", flush=True)
+    if args.lda_components:
+        for rpc in args.runs_per_class:
+            key = f"{rpc}+lda{args.lda_components}"
+            r, _, _, _ = fit_and_measure(key, locked_runs(rpc),
+                                         f"simulator realistic seed={TRAIN_SEED} rpc={rpc}",
+                                         lda=args.lda_components)
+            ep, h, un = r["episodes"], r["healthy"], r["unseen"]
+            print(f"  {key}: episodes right {ep['right_share']:.3f}, wrong "
+                  f"{ep['wrong_joint_share']:.3f}, never {ep['never_share']:.3f}; latency "
+                  f"median {ep['latency_median_s']} s p90 {ep['latency_p90_s']} s; false "
+                  f"declarations {h['false_declarations']} in {h['robot_hours']:.1f} h; per "
+                  f"decision {r['per_decision']['accuracy_fault_walks']:.3f}; unseen good "
+                  f"{un['unknown_or_right_leg_share']:.3f} wrong "
+                  f"{un['confident_wrong_joint_share']:.3f}", flush=True)
     if args.row_split_check:
         # The stage-2 share on new walks with theta calibrated the old way (a stratified 20 %
         # of the rows of the training runs), beside the whole-run default above.
@@ -626,6 +658,8 @@ def main() -> int:
             recipe["runs_per_class"] = args.default_runs_per_class
         if args.default_healthy_runs is not None:
             recipe["healthy_runs"] = args.default_healthy_runs
+        if args.default_lda_components is not None:
+            recipe["lda_components"] = args.default_lda_components
         train_default_model(path, recipe, progress=True, jobs=args.jobs)
         fit_s = time.perf_counter() - t0
         print(f"default model (recipe {recipe}) trained in {fit_s:.0f} s", flush=True)

@@ -70,13 +70,19 @@ def main() -> int:
           "| unseen modes: unknown or right leg / wrong joint | stage-2 share (all walks) |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     names = {"10": "TSRF, 10 runs/class", "4": "TSRF, 4 runs/class",
-             "default": "default model of `hexfault up`"}
+             "default": "default model of `hexfault up`"
+             + (f" ({lda} discriminant directions)"
+                if (lda := doc["results"].get("default", {}).get("recipe", {})
+                    .get("lda_components")) else "")}
     for key, r in doc["results"].items():
         if "trained_modes" in r:  # "10+weak10": 10 walks per joint of another fault mode
             rpc, added = key.split("+")
             mode = added.rstrip("0123456789")
             names[key] = (f"TSRF, {rpc} runs/class + {added[len(mode):]} {mode} walks per "
                           "joint")
+        elif "+lda" in key:  # "10+lda18": TSRF with 18 discriminant directions
+            rpc, lda = key.split("+lda")
+            names[key] = f"TSRF + {lda} discriminant directions, {rpc} runs/class"
         elif "+" in key:  # "10+30h": extra healthy training runs; "+aug8": fault transplant
             rpc, extra, *aug = key.split("+")
             names[key] = f"TSRF, {rpc} runs/class + {extra[:-1]} more healthy runs" + (

@@ -15,7 +15,7 @@ candidate recipe as ``hexfault up`` does (``train_default_model``) and measures 
 The evaluation seeds of ``bench_diagnosis.py`` (9001-9003) and ``bench_default_live.py``
 (4200+, 4300) are not used here. Writes ``benchmarks/results/default_recipe.json``; the
 README and ``measurements.md#default-model-16`` quote it. Run: ``.venv/bin/python
-benchmarks/tune_default_recipe.py`` (about 30 min on 2 cores for the four recipes;
+benchmarks/tune_default_recipe.py`` (about 35 min on 2 cores for the five recipes;
 ``--quick`` is a smoke run, not for the README). ``--keep DIR`` keeps the trained bundles.
 """
 
@@ -43,14 +43,21 @@ DURATION_S = 60.0
 N_JOINTS = 18
 
 VARIANTS: dict[str, dict[str, Any]] = {
-    "12x30s": {"runs_per_class": 12, "duration_s": 30.0, "healthy_runs": 36},
-    "16x30s": {"runs_per_class": 16, "duration_s": 30.0, "healthy_runs": 48},
+    "12x30s": {"runs_per_class": 12, "duration_s": 30.0, "healthy_runs": 36,
+               "lda_components": 0},
+    "16x30s": {"runs_per_class": 16, "duration_s": 30.0, "healthy_runs": 48,
+               "lda_components": 0},
     "12x30s+transplant4": {"runs_per_class": 12, "duration_s": 30.0, "healthy_runs": 36,
-                           "augment": 4},
-    "20x20s": {"runs_per_class": 20, "duration_s": 20.0, "healthy_runs": 54},
+                           "augment": 4, "lda_components": 0},
+    "20x20s": {"runs_per_class": 20, "duration_s": 20.0, "healthy_runs": 54,
+               "lda_components": 0},
+    "16x30s+lda18": {"runs_per_class": 16, "duration_s": 30.0, "healthy_runs": 48,
+                     "lda_components": 18},
 }
-"""Candidate recipes: each overrides ``RECIPE`` (the 16-run one is the default since
-2026-12-17; the 12-run one was the default before)."""
+"""Candidate recipes: each overrides ``RECIPE``. The 12-run one was the default until
+2026-12-17 14:30 UTC, the 16-run one until 17:30 UTC, then the 16-run one with 18
+discriminant directions (``16x30s+lda18``); the first four have none, as when they were
+measured."""
 
 
 def tuning_streams(locked_per_joint: int, early_per_joint: int, healthy: int,

@@ -48,6 +48,8 @@ RECIPE: dict[str, Any] = {
     # The linear evidence weight, gated by the walk's regularity: in the recipe, so a new
     # default weight trains a new model.
     "linear_share": LINEAR_SHARE,
+    # Both forests also split on the 18 discriminant directions (TSRF's lda_components).
+    "lda_components": 18,
 }
 """What the default model is trained on and with (seeded: same recipe -> same model).
 
@@ -55,8 +57,12 @@ Walks of 30 s rather than 60 s (for the same simulated time, more walks, each sh
 generalise better to new walks), 16 per class, and 32 more healthy walks of 30 s (healthy
 walking is the cheap data; it halves the raw false fault decisions). 16 rather than 12 runs per
 class since the training budget (3 min on 2 cores) allows it: more walks named, sooner, no
-false declaration (118 s instead of 86 s to train). Measured on the tuning seeds:
-benchmarks/results/measurements.md#default-model-recipe and #default-model-16."""
+false declaration (118 s instead of 86 s to train). The forests also see the 18 linear
+discriminant directions of the features: on the same tuning walks 229 instead of 227 of 234
+named right, sooner, all 54 walks with the fault at 5 s, still no false declaration, for about
+2 % more training time. Measured on the tuning seeds:
+benchmarks/results/measurements.md#default-model-recipe, #default-model-16 and
+#discriminant-directions."""
 
 
 def cache_root() -> Path:
@@ -159,6 +165,7 @@ def train_default_model(
         n_estimators=int(r["n_estimators"]), sample_interval_s=float(r["sample_interval_s"]),
         n_jobs=jobs, augment=int(r.get("augment", 0)),
         linear_share=float(r.get("linear_share", 0.0)),
+        lda_components=int(r.get("lda_components", 0)),
     )
     log.info("default model trained in %.1f s total (validation gated accuracy %.3f)",
              time.monotonic() - t0, metrics["validation"]["gated_accuracy"])

@@ -200,6 +200,7 @@ def train_bundle(
     augment: int = 0,
     linear_share: float | None = None,
     linear_gate: float | None = LINEAR_GATE,
+    lda_components: int = 0,
     progress: bool = False,
 ) -> dict[str, Any]:
     """Fit TSRF on all of ``ds`` and save a bundle at ``out``; return the training metrics.
@@ -214,6 +215,9 @@ def train_bundle(
     ``linear_gate`` (default :data:`hexfault.diagnosis.regularity.LINEAR_GATE`; None = no gate,
     the blend always) lets that evidence in only while the walk's regularity score is below
     it (:mod:`hexfault.diagnosis.regularity`).
+
+    ``lda_components`` > 0 lets both forests also split on that many linear discriminant
+    directions of the features (TSRF's ``lda_components``; the bundle is then version 3).
 
     ``augment`` > 0 transplants every mid-walk fault run's signature onto that many of the
     data set's healthy runs before fitting (``hexfault.method.augment``; ``extended`` features
@@ -234,7 +238,8 @@ def train_bundle(
     x = feature_matrix(ds, feature_set)
     if linear_share is None:
         linear_share = default_linear_share(feature_set)
-    params: dict[str, Any] = {"n_jobs": n_jobs, "verbose": int(progress)}
+    params: dict[str, Any] = {"n_jobs": n_jobs, "verbose": int(progress),
+                              "lda_components": lda_components}
     if n_estimators is not None:
         params["n_estimators"] = n_estimators
     if beta is not None:
@@ -421,6 +426,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         augment=args.augment,
         linear_share=args.linear_evidence,
         linear_gate=args.linear_gate,
+        lda_components=args.lda_components,
         progress=True,
     )
     aug = res["augmentation"]
@@ -665,6 +671,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "copy, rows within 1.5 s of onset left out. Needs --features extended and run and t "
         "columns. 0 = off. More walks declared and sooner, but more false declarations "
         "(README section 7); see docs/method.md#fault-transplant",
+    )
+    p.add_argument(
+        "--lda-components", type=non_negative_int, default=0, metavar="K",
+        help="let both forests also split on K linear discriminant directions of the "
+        "features (a shrunk LDA of the training runs; at most 18 for 19 classes). 0 = the "
+        "paper's TSRF. With --features extended and few runs per class it names more "
+        "faults and more of the decisions right (README section 7; "
+        "docs/method.md#discriminant-directions)",
     )
     p.add_argument(
         "--linear-evidence", type=unit_float, default=None, metavar="S",

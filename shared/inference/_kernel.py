@@ -195,3 +195,36 @@ def stacked_proba_one(xs: Array, p1: Array, roots: Array, nodes: Array, leaf_ptr
         xe[d + j] = p1[j]
     _proba_into(xe, roots, nodes, leaf_ptr, leaf_class, leaf_prob, out)
     return _argmax(out)
+
+
+@njit(**_OPTS)
+def scaled_projected_proba_one(x: Array, scale: Array, offset: Array, clip_lo: float,
+                               clip_hi: float, do_clip: bool, coef: Array, z0: Array,
+                               xa: Array, roots: Array, nodes: Array, leaf_ptr: Array,
+                               leaf_class: Array, leaf_prob: Array, out: Array) -> int:
+    """Stage-1 hot path of a bundle with a discriminant projection: ``xa[:d]`` = the scaled
+    features (as :func:`scaled_proba_one`), ``xa[d + i] = z0[i] + sum_j xa[j] coef[j, i]``
+    summed in ``j`` order (:func:`hexfault.inference.projection.project`), ``out = P1`` of
+    ``xa``. Returns ``argmax out``, or -1 on a non-finite value."""
+    d = x.shape[0]
+    for j in range(d):
+        v = x[j]
+        if not np.isfinite(v):
+            return -1
+        s = v * scale[j]
+        s = s + offset[j]
+        if do_clip:
+            s = min(max(s, clip_lo), clip_hi)
+        if not np.isfinite(s):
+            return -1
+        xa[j] = s
+    for i in range(coef.shape[1]):
+        acc = z0[i]
+        for j in range(d):
+            p = xa[j] * coef[j, i]
+            acc = acc + p
+        if not np.isfinite(acc):
+            return -1
+        xa[d + i] = acc
+    _proba_into(xa, roots, nodes, leaf_ptr, leaf_class, leaf_prob, out)
+    return _argmax(out)

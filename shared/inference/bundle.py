@@ -37,19 +37,29 @@ import numpy as np
 
 from hexfault.errors import BundleError
 from hexfault.inference.forest import NUMBA_AVAILABLE, CompactForest, as_kernel_row
+from hexfault.inference.projection import augment
 from hexfault.provenance import sha256_file
 
 BUNDLE_SCHEMA = "hexfault-bundle"
 """The ``schema`` string of every bundle manifest."""
 
-BUNDLE_VERSION = 2
-"""Manifest/layout version this code writes.
+BUNDLE_VERSION = 3
+"""Newest manifest/layout version this code writes.
 
 Version 2 lets ``sample_interval_s`` be ``null``: the model was trained on rows whose sample
 interval is unknown (a CSV in the paper's format without a ``t`` column). Nothing else
-changed, so version 1 bundles (always a positive interval) are still read."""
+changed, so version 1 bundles (always a positive interval) are still read.
 
-READABLE_VERSIONS: tuple[int, ...] = (1, 2)
+Version 3 adds ``projection``: the forests' input is ``[xs, z]`` with ``z = offset + xs @
+coef`` (:mod:`hexfault.inference.projection`, TSRF's ``lda_components``). A bundle without a
+projection is still written as version 2, so older hexfault releases keep reading it; one
+with a projection is version 3, which they refuse by its version instead of failing on a
+forest width."""
+
+PLAIN_VERSION = 2
+"""The version written for a bundle without a projection."""
+
+READABLE_VERSIONS: tuple[int, ...] = (1, 2, 3)
 """Manifest versions this code reads; any other version is refused."""
 
 MANIFEST_NAME = "manifest.json"
@@ -173,8 +183,15 @@ def save_bundle(
     d = int(scaler.n_features_in_)
     if len(feature_columns) != d:
         raise BundleError(f"{len(feature_columns)} feature columns for a model of {d} features")
-    if int(s1.n_features_in_) != d or int(s2.n_features_in_) != d + classes.shape[0]:
-        raise BundleError("stage forests' input widths do not match [x] and [x, P1]")
+    coef = getattr(clf, "projection_coef_", None)
+    offset = getattr(clf, "projection_offset_", None)
+    k = 0 if coef is None else int(coef.shape[1])
+    if k and (coef.shape != (d, k) or np.shape(offset) != (k,)
+              or not (np.all(np.isfinite(coef)) and np.all(np.isfinite(offset)))):
+        raise BundleError(f"projection must be a finite ({d}, k) matrix and a (k,) offset, got "
+                          f"{coef.shape} and {np.shape(offset)}")
+    if int(s1.n_features_in_) != d + k or int(s2.n_features_in_) != d + k + classes.shape[0]:
+        raise BundleError("stage forests' input widths do not match [x, z] and [x, z, P1]")
     theta = float(clf.theta_)
     if not math.isfinite(theta):
         raise BundleError(f"theta_ must be finite, got {theta}")
@@ -203,7 +220,7 @@ def save_bundle(
         lo, hi = scaler.feature_range
         manifest: dict[str, Any] = {
             "schema": BUNDLE_SCHEMA,
-            "version": BUNDLE_VERSION,
+            "version": BUNDLE_VERSION if k else PLAIN_VERSION,
             "classes": [int(c) for c in classes],
             "theta": theta,
             "beta": None if beta is None else float(beta),
@@ -229,13 +246,23 @@ def save_bundle(
             "metrics": _jsonable(metrics or {}),
             "extra": _jsonable(extra or {}),
             "stage1": {"dir": STAGE1_DIR, "name": FOREST_NAME, "n_trees": f1.n_trees,
-                       "n_features": d, "input": "xs (scaled features)",
+                       "n_features": d + k,
+                       "input": "[xs, z] (scaled features, projection)" if k
+                       else "xs (scaled features)",
                        "bytes": f1.nbytes},
             "stage2": {"dir": STAGE2_DIR, "name": FOREST_NAME, "n_trees": f2.n_trees,
-                       "n_features": d + int(classes.shape[0]), "input": "[xs, P1]",
+                       "n_features": d + k + int(classes.shape[0]),
+                       "input": "[xs, z, P1]" if k else "[xs, P1]",
                        "bytes": f2.nbytes},
             "files": files,
         }
+        if k:
+            # Decimal repr of float64 round-trips exactly through JSON.
+            manifest["projection"] = {
+                "type": "lda", "components": k,
+                "coef": [[float(v) for v in row] for row in coef],
+                "offset": [float(v) for v in offset],
+            }
         manifest["model_id"] = _content_id(manifest)
         manifest["created_utc"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
         with open(tmp / MANIFEST_NAME, "w", encoding="utf-8") as fh:
@@ -399,6 +426,41 @@ class _BundleMeta:
         if len(self.feature_columns) != self.n_features:
             raise BundleError(f"{path / MANIFEST_NAME}: feature_columns length differs from "
                               "n_features")
+        self.projection_coef, self.projection_offset = _projection(path, manifest,
+                                                                   self.n_features)
+        self.n_projected = 0 if self.projection_coef is None else \
+            int(self.projection_coef.shape[1])
+
+    def forest_input(self, xs: np.ndarray) -> np.ndarray:
+        """The forests' input from scaled features: ``[xs, z]`` with a projection, else ``xs``
+        (stage 2 appends ``P1`` to it)."""
+        return augment(xs, self.projection_coef, self.projection_offset)
+
+
+def _projection(path: Path, manifest: dict[str, Any],
+                d: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """``(coef (d, k), offset (k,))`` of the manifest's ``projection``, or ``(None, None)``."""
+    entry = manifest.get("projection")
+    if entry is None:
+        return None, None
+    where = f"{path / MANIFEST_NAME}: projection"
+    if manifest.get("version", 0) < 3:
+        raise BundleError(f"{where} in a version {manifest.get('version')} bundle (needs 3)")
+    try:
+        if entry["type"] != "lda":
+            raise BundleError(f"{where}: unknown type {entry['type']!r} (this hexfault knows "
+                              "'lda')")
+        k = int(entry["components"])
+        coef = np.ascontiguousarray(entry["coef"], dtype=np.float64)
+        offset = np.ascontiguousarray(entry["offset"], dtype=np.float64)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise BundleError(f"{where}: bad entry: {exc}") from None
+    if k < 1 or coef.shape != (d, k) or offset.shape != (k,):
+        raise BundleError(f"{where}: expected {d} x components coefficients and components "
+                          f"offsets, got {coef.shape} and {offset.shape} for {k} components")
+    if not (np.all(np.isfinite(coef)) and np.all(np.isfinite(offset))):
+        raise BundleError(f"{where}: non-finite values")
+    return coef, offset
 
 
 @dataclass(slots=True)
@@ -435,8 +497,9 @@ class Stage1Model(_BundleMeta):
         if not (np.all(np.isfinite(self.scale_)) and np.all(np.isfinite(self.min_))):
             raise BundleError(f"{path / MANIFEST_NAME}: scaler has non-finite values")
         self.feature_range = (lo, hi)
-        if forest.n_features != self.n_features:
-            raise BundleError("stage-1 forest width differs from n_features")
+        if forest.n_features != self.n_features + self.n_projected:
+            raise BundleError("stage-1 forest width differs from n_features + projection "
+                              "components")
         self.forest = forest
         self._fast = forest.backend == "numba" and _nb is not None
         # Prepared once so the hot path does no attribute chasing or conversions.
@@ -464,11 +527,11 @@ class Stage1Model(_BundleMeta):
     def proba(self, xs: np.ndarray) -> np.ndarray:
         """Stage-1 probabilities ``P1`` of scaled features (1-D row or 2-D batch)."""
         xs = np.asarray(xs, dtype=np.float64)
-        if xs.ndim == 1:
-            _check_finite(xs, "xs")
-            return self.forest.predict_proba_one(xs)
         _check_finite(xs, "xs")
-        return self.forest.predict_proba(xs)
+        xa = self.forest_input(xs)
+        if xa.ndim == 1:
+            return self.forest.predict_proba_one(xa)
+        return self.forest.predict_proba(xa)
 
     def decide_one(self, x_raw: np.ndarray) -> Stage1Decision:
         """The stage-1 hot path for one raw feature row of shape ``(n_features,)``.
@@ -480,9 +543,17 @@ class Stage1Model(_BundleMeta):
             raise ValueError(f"expected one raw feature row of shape ({self.n_features},), got "
                              f"{x.shape}")
         x = as_kernel_row(x)
-        xs = np.empty(self.n_features, dtype=np.float64)
         p1 = np.empty(self.n_classes, dtype=np.float64)
-        if self._fast:
+        if self._fast and self.n_projected:
+            xa = np.empty(self.n_features + self.n_projected, dtype=np.float64)
+            best = _nb.scaled_projected_proba_one(x, *self._scale_args, self.projection_coef,
+                                                  self.projection_offset, xa,
+                                                  *self._kernel_args, p1)
+            if best < 0:
+                raise ValueError("non-finite value in the raw, scaled or projected features")
+            xs = xa[: self.n_features]
+        elif self._fast:
+            xs = np.empty(self.n_features, dtype=np.float64)
             best = _nb.scaled_proba_one(x, *self._scale_args, xs, *self._kernel_args, p1)
             if best < 0:
                 raise ValueError("non-finite value in the raw or scaled features")
@@ -490,7 +561,7 @@ class Stage1Model(_BundleMeta):
             _check_finite(x, "x_raw")
             xs = self.scale(x)
             _check_finite(xs, "scaled features")
-            p1 = self.forest.predict_proba_one(xs)
+            p1 = self.proba(xs)
             best = int(np.argmax(p1))
         conf = p1.item(best)
         return Stage1Decision(self._labels[best], conf, conf <= self.theta, xs, p1)
@@ -501,8 +572,9 @@ class Stage2Model(_BundleMeta):
 
     def __init__(self, path: Path, manifest: dict[str, Any], forest: CompactForest) -> None:
         super().__init__(path, manifest)
-        if forest.n_features != self.n_features + self.n_classes:
-            raise BundleError("stage-2 forest width differs from n_features + n_classes")
+        if forest.n_features != self.n_features + self.n_projected + self.n_classes:
+            raise BundleError("stage-2 forest width differs from n_features + projection "
+                              "components + n_classes")
         self.forest = forest
         self._fast = forest.backend == "numba" and _nb is not None
         self.decide_one(np.zeros(self.n_features), np.full(self.n_classes, 1.0 / self.n_classes))
@@ -521,7 +593,7 @@ class Stage2Model(_BundleMeta):
                              f"{self.n_classes}), got {xs.shape} and {p1.shape}")
         _check_finite(xs, "xs")
         _check_finite(p1, "p1")
-        xe = np.concatenate([xs, p1], axis=-1)
+        xe = np.concatenate([self.forest_input(xs), p1], axis=-1)
         if xe.ndim == 1:
             return self.forest.predict_proba_one(xe)
         return self.forest.predict_proba(xe)
@@ -534,9 +606,9 @@ class Stage2Model(_BundleMeta):
             raise ValueError(f"expected xs of shape ({self.n_features},) and p1 of shape "
                              f"({self.n_classes},), got {xs.shape} and {p1.shape}")
         if self._fast:
-            xs = as_kernel_row(xs)
+            xs = as_kernel_row(self.forest_input(xs) if self.n_projected else xs)
             p1 = as_kernel_row(p1)
-            xe = np.empty(self.n_features + self.n_classes, dtype=np.float64)
+            xe = np.empty(xs.shape[0] + self.n_classes, dtype=np.float64)
             p2 = np.empty(self.n_classes, dtype=np.float64)
             best = _nb.stacked_proba_one(xs, p1, *self.forest._kernel_args, xe, p2)
             if best < 0:

@@ -26,7 +26,10 @@ Every choice the paper leaves open, made explicit (``docs/method.md`` has the re
    the validation split; ``theta_ = inf{t : KDE-CDF(t) >= beta}`` (bisection to 1e-9), so
    ``beta`` is the expected share of samples sent to stage 2. Degenerate confidences (all equal,
    singular KDE) fall back to the empirical ``beta`` quantile.
-7. **Gating**: ``max P1 > theta_`` -> stage-1 answer, else stage-2 answer.
+7. **Discriminant directions** (optional, ``lda_components``; not in the paper): both
+   forests also see ``k`` linear combinations of the features (shrunk LDA on the training
+   split), so trees can cut along a direction no single feature follows.
+8. **Gating**: ``max P1 > theta_`` -> stage-1 answer, else stage-2 answer.
    :meth:`TwoStageRandomForest.predict_gated` returns ``(pred, confidence, stage)``.
 """
 
@@ -41,10 +44,13 @@ import numpy as np
 from scipy.special import ndtr
 from scipy.stats import gaussian_kde
 from sklearn.base import BaseEstimator, ClassifierMixin
+from sklearn.discriminant_analysis import LinearDiscriminantAnalysis
 from sklearn.ensemble import RandomForestClassifier
 from sklearn.model_selection import StratifiedGroupKFold, StratifiedKFold, train_test_split
 from sklearn.utils.multiclass import check_classification_targets
 from sklearn.utils.validation import check_is_fitted, validate_data
+
+from hexfault.inference.projection import augment, project
 
 log = logging.getLogger("hexfault.method.tsrf")
 
@@ -158,6 +164,12 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
             ``stage2_share_val_`` describe the stage 1 that was validated. Only when the
             split held out whole groups: after a row split the validation rows' time
             neighbours are in training anyway, and a refit would make theta stale for nothing.
+        lda_components: 0 (the paper's method) or ``k`` >= 1: append the first ``k`` linear
+            discriminant directions of the features (Ledoit-Wolf-shrunk LDA fitted on the
+            training split, centred) to both forests' inputs, so that trees can split on a
+            combination of features as well as on one
+            (:mod:`hexfault.inference.projection`). At most ``n_classes - 1``. Measured:
+            ``benchmarks/results/measurements.md#discriminant-directions``.
         verbose: 0 = quiet; 1 = log each phase of ``fit`` (stage 1, the out-of-fold P1, every
             stage-2 round with its validation score, the refit) at INFO on
             ``hexfault.method.tsrf``, with the seconds since the start: a fit on tens of
@@ -175,6 +187,9 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
         validation_split_: ``"stratified rows"`` or ``"whole groups"`` (when ``groups`` given).
         stage2_share_val_: share of validation samples sent to stage 2 by ``theta_``.
         n_features_in_: number of input features.
+        projection_coef_, projection_offset_: the discriminant projection ``z = offset +
+            xs @ coef`` (``(n_features_in_, k)`` and ``(k,)``), or None when
+            ``lda_components`` is 0. The forests take ``[x, z]`` (stage 2 ``[x, z, P1]``).
     """
 
     def __init__(
@@ -190,6 +205,7 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
         random_state: int | None = 0,
         n_jobs: int | None = None,
         refit_stage1: bool = False,
+        lda_components: int = 0,
         verbose: int = 0,
     ) -> None:
         self.n_estimators = n_estimators
@@ -203,6 +219,7 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
         self.random_state = random_state
         self.n_jobs = n_jobs
         self.refit_stage1 = refit_stage1
+        self.lda_components = lda_components
         self.verbose = verbose
 
     # -- construction helpers -------------------------------------------------------------
@@ -227,6 +244,44 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
             raise ValueError(f"n_folds must be >= 2, got {self.n_folds!r}")
         if not 0.0 < float(self.validation_fraction) < 1.0:
             raise ValueError("validation_fraction must be in (0, 1)")
+        if not (isinstance(self.lda_components, (int, np.integer))
+                and not isinstance(self.lda_components, bool) and self.lda_components >= 0):
+            raise ValueError(f"lda_components must be an int >= 0, got "
+                             f"{self.lda_components!r}")
+
+    def _fit_projection(self, x: np.ndarray, y: np.ndarray) -> None:
+        """``projection_coef_`` / ``projection_offset_``: the first ``lda_components``
+        discriminant directions of ``(x, y)`` (shrunk LDA), centred on ``x``'s mean; None
+        for the paper's method (0)."""
+        k = int(self.lda_components)
+        self.projection_coef_: np.ndarray | None = None
+        self.projection_offset_: np.ndarray | None = None
+        if k == 0:
+            return
+        kmax = min(self.classes_.size - 1, x.shape[1])
+        if k > kmax:
+            raise ValueError(f"lda_components must be at most min(n_classes - 1, n_features) "
+                             f"= {kmax}, got {k}")
+        # Ledoit-Wolf shrinkage: with a few walks per class the within-class covariance of
+        # ~100 features is poorly estimated, and unshrunk directions fit the training walks.
+        lda = LinearDiscriminantAnalysis(solver="eigen", shrinkage="auto")
+        try:
+            lda.fit(x, y)
+        except (np.linalg.LinAlgError, ValueError) as exc:
+            raise ValueError(f"cannot fit the {k} discriminant directions "
+                             f"(lda_components): {exc}") from None
+        coef = np.ascontiguousarray(lda.scalings_[:, :k], dtype=np.float64)
+        if not np.all(np.isfinite(coef)):
+            raise ValueError("the discriminant directions (lda_components) are not finite: "
+                             "a constant or duplicated feature column?")
+        centre = project(x.mean(axis=0), coef, np.zeros(k))
+        self.projection_coef_, self.projection_offset_ = coef, -centre
+
+    def _augment(self, x: np.ndarray) -> np.ndarray:
+        """The forests' input ``[x, z]`` (``x`` itself for the paper's method)."""
+        # getattr: an estimator fitted before the option existed has neither attribute.
+        return augment(x, getattr(self, "projection_coef_", None),
+                       getattr(self, "projection_offset_", None))
 
     # -- fitting --------------------------------------------------------------------------
     def fit(
@@ -274,6 +329,10 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
             idx_tr, idx_va = split
         x_tr, y_tr, x_va, y_va = X[idx_tr], y[idx_tr], X[idx_va], y[idx_va]
         g_tr = None if groups is None else groups[idx_tr]
+        # The discriminant directions see the training split only, so theta and the
+        # stage-2 round are still chosen on rows nothing was fitted on.
+        self._fit_projection(x_tr, y_tr)
+        x_tr, x_va = self._augment(x_tr), self._augment(x_va)
 
         # Progress (verbose): a fit on tens of thousands of rows takes minutes on 2 cores.
         say = log.info if self.verbose else log.debug
@@ -335,7 +394,7 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
         self.stage2_ = best
         if self.refit_stage1 and self.validation_split_ == "whole groups":
             say("TSRF: refitting stage 1 on every row (%.0f s)", time.perf_counter() - t0)
-            self.stage1_ = self._forest(int(seeds[1])).fit(X, y)
+            self.stage1_ = self._forest(int(seeds[1])).fit(self._augment(X), y)
         say("TSRF: fitted in %.0f s (round %d kept)", time.perf_counter() - t0,
                  self.best_round_ + 1)
         return self
@@ -412,7 +471,7 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
     def stage1_proba(self, xs: np.ndarray) -> np.ndarray:
         """``P1(y|x)``: stage-1 forest probabilities, columns in ``classes_`` order."""
         xs = self._check_x(xs)
-        return _aligned_proba(self.stage1_, xs, self.classes_)
+        return _aligned_proba(self.stage1_, self._augment(xs), self.classes_)
 
     def stage2_proba(self, xs: np.ndarray, p1: np.ndarray) -> np.ndarray:
         """``P2(y|x, P1)``: stage-2 probabilities from scaled ``xs`` and their stage-1 ``p1``."""
@@ -420,7 +479,7 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
         p1 = np.asarray(p1, dtype=np.float64)
         if p1.shape != (xs.shape[0], self.classes_.size):
             raise ValueError(f"p1 must be ({xs.shape[0]}, {self.classes_.size}), got {p1.shape}")
-        return self.stage2_.predict_proba(np.hstack([xs, p1]))
+        return self.stage2_.predict_proba(np.hstack([self._augment(xs), p1]))
 
     def predict_proba(self, X: np.ndarray) -> np.ndarray:  # noqa: N803
         """Gated probabilities: stage 1's where ``max P1 > theta_``, stage 2's elsewhere."""

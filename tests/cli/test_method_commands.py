@@ -194,3 +194,25 @@ def test_train_validates_on_whole_runs_by_default(runs_csv: Path, tmp_path: Path
                   *flags)
         manifest = json.loads((model / "manifest.json").read_text())
         assert manifest["metrics"]["validation_split"] == expected, flags
+
+
+def test_train_with_discriminant_directions_writes_a_version_3_bundle(runs_csv: Path,
+                                                                       tmp_path: Path) -> None:
+    model = tmp_path / "model"
+    _hexfault("train", "--data", str(runs_csv), "--out", str(model), "--n-estimators", "8",
+              "--max-rounds", "1", "--lda-components", "3")
+    manifest = json.loads((model / "manifest.json").read_text())
+    assert manifest["version"] == 3 and manifest["projection"]["components"] == 3
+    assert manifest["extra"]["tsrf_params"]["lda_components"] == 3
+    assert manifest["stage1"]["n_features"] == 9 + 3
+    proc = _hexfault("predict", "--model", str(model), "--data", str(runs_csv))
+    rows = list(csv.reader(proc.stdout.splitlines()))
+    assert rows[0][-3:] == ["predicted", "confidence", "stage"] and len(rows) > 10
+    # More directions than the nine features allow: a clear refusal, exit 2, no bundle.
+    bad = _hexfault("train", "--data", str(runs_csv), "--out", str(tmp_path / "m2"),
+                    "--n-estimators", "4", "--lda-components", "12", check=False)
+    assert bad.returncode == 2 and "lda_components must be at most" in bad.stderr, bad.stderr
+    assert not (tmp_path / "m2").exists()
+    neg = _hexfault("train", "--data", str(runs_csv), "--out", str(tmp_path / "m3"),
+                    "--lda-components", "-1", check=False)
+    assert neg.returncode == 2 and "--lda-components" in neg.stderr

@@ -17,6 +17,7 @@ from hexfault.inference import bundle as bundle_mod
 from hexfault.inference.bundle import (
     BUNDLE_SCHEMA,
     BUNDLE_VERSION,
+    PLAIN_VERSION,
     Stage1Decision,
     load_bundle,
     load_stage1,
@@ -67,7 +68,9 @@ def _copy(saved: Path, tmp_path: Path, parts: tuple[str, ...] = ("stage1", "stag
 def test_manifest_contents(saved: Path, pipeline) -> None:
     m = json.loads((saved / "manifest.json").read_text())
     clf = pipeline.named_steps["clf"]
-    assert m["schema"] == BUNDLE_SCHEMA and m["version"] == BUNDLE_VERSION
+    # Without a discriminant projection a bundle stays version 2 (older releases read it).
+    assert m["schema"] == BUNDLE_SCHEMA and m["version"] == PLAIN_VERSION == 2
+    assert "projection" not in m
     assert m["classes"] == [int(c) for c in clf.classes_]
     assert m["theta"] == float(clf.theta_) and m["beta"] == 0.3
     assert m["feature_columns"] == COLUMNS and m["feature_set"] == "test"
@@ -388,7 +391,7 @@ def test_unknown_sample_interval_recorded_and_older_bundles_still_load(
                           feature_columns=COLUMNS, sample_interval_s=None,
                           train_data_sha256="0", metrics={})
     m = json.loads((unknown / "manifest.json").read_text())
-    assert m["version"] == BUNDLE_VERSION == 2 and m["sample_interval_s"] is None
+    assert m["version"] == PLAIN_VERSION == 2 and m["sample_interval_s"] is None
     b = load_bundle(unknown)
     assert b.sample_interval_s is None and load_stage1(unknown).sample_interval_s is None
     x = np.random.default_rng(0).normal(size=(5, 6))
@@ -406,3 +409,81 @@ def test_unknown_sample_interval_recorded_and_older_bundles_still_load(
     (old / "manifest.json").write_text(json.dumps(m1))
     with pytest.raises(BundleError, match="sample_interval_s must be a positive number"):
         load_bundle(old)
+
+
+# ---------------------------------------------------------------- discriminant projection
+@pytest.fixture(scope="module")
+def projected(tmp_path_factory) -> tuple[object, Path]:
+    X, y = _data(900, 0)
+    model = make_model("TSRF", random_state=0, n_estimators=8, max_rounds=1, n_folds=2,
+                       beta=0.3, lda_components=4).fit(X, y)
+    path = tmp_path_factory.mktemp("p") / "model"
+    save_bundle(path, model, feature_set="test", feature_columns=COLUMNS,
+                sample_interval_s=0.02, train_data_sha256="ab" * 32, metrics={})
+    return model, path
+
+
+def test_projected_bundle_is_version_3_and_predicts_like_the_pipeline(projected) -> None:
+    model, path = projected
+    m = json.loads((path / "manifest.json").read_text())
+    assert m["version"] == BUNDLE_VERSION == 3
+    assert m["projection"]["components"] == 4 and len(m["projection"]["coef"]) == 6
+    assert m["stage1"]["n_features"] == 10 and m["stage2"]["n_features"] == 10 + 7
+    clf = model.named_steps["clf"]
+    # JSON keeps every float64 of the projection exactly.
+    assert np.array_equal(np.asarray(m["projection"]["coef"]), clf.projection_coef_)
+    b = load_bundle(path)
+    X, _ = _data(400, 5)
+    ref, got = predict_gated(model, X), b.predict(X)
+    assert np.array_equal(ref[0], got[0]) and np.array_equal(ref[2], got[2])
+    assert np.array_equal(ref[1], got[1])
+    xs = model.named_steps["scale"].transform(X)
+    assert np.array_equal(clf.stage1_proba(xs), b.stage1.proba(b.stage1.scale(X)))
+
+
+def test_projected_one_row_paths_equal_the_batch_bit_for_bit(projected) -> None:
+    # The compiled one-row projection sums in the same order as the batch one; a different
+    # order (a BLAS product) would move z by an ulp and could flip a split near a threshold.
+    _, path = projected
+    b = load_bundle(path)
+    X, _ = _data(300, 6)
+    xs = b.stage1.scale(X)
+    p1 = b.stage1.proba(xs)
+    p2 = b.stage2.proba(xs, p1)
+    for i in range(X.shape[0]):
+        dec = b.stage1.decide_one(X[i])
+        assert np.array_equal(dec.p1, p1[i]) and np.array_equal(dec.xs, xs[i])
+        label, conf = b.stage2.decide_one(dec.xs, dec.p1)
+        assert conf == p2[i].max() and label == b.classes[np.argmax(p2[i])]
+
+
+def test_projected_bundle_refuses_bad_projection_entries(projected, tmp_path: Path) -> None:
+    _, path = projected
+
+    def edited(name: str, **changes) -> Path:
+        dst = tmp_path / name
+        shutil.copytree(path, dst)
+        m = json.loads((dst / "manifest.json").read_text())
+        for k, v in changes.items():
+            if v is None:
+                m.pop(k)
+            else:
+                m[k] = v
+        m["model_id"] = bundle_mod._content_id(m)  # a consistent manifest, bad content
+        (dst / "manifest.json").write_text(json.dumps(m))
+        return dst
+
+    m = json.loads((path / "manifest.json").read_text())
+    proj = m["projection"]
+    with pytest.raises(BundleError, match="needs 3"):
+        load_stage1(edited("v2", version=2))
+    with pytest.raises(BundleError, match="expected 6 x components"):
+        load_stage1(edited("shape", projection={**proj, "coef": proj["coef"][:5]}))
+    with pytest.raises(BundleError, match="unknown type"):
+        load_stage2(edited("type", projection={**proj, "type": "pca"}))
+    with pytest.raises(BundleError, match="non-finite"):
+        # JSON has no NaN, but numpy reads the string "nan" as one.
+        load_stage1(edited("nan", projection={**proj, "offset": ["nan"] * 4}))
+    # A projection dropped from the manifest leaves forests one projection too wide.
+    with pytest.raises(BundleError, match="forest width"):
+        load_stage1(edited("none", projection=None))

@@ -272,3 +272,46 @@ def test_refit_stage1_fits_stage1_on_every_row_and_keeps_theta() -> None:
     assert root[True] == len(ds) > root[False]
     assert fits[True].theta_ == fits[False].theta_
     assert fits[True].best_round_ == fits[False].best_round_
+
+
+def test_lda_components_add_discriminant_inputs_to_both_stages() -> None:
+    # Three classes that differ by 0.3 (a third of the noise) in each of 20 features, with
+    # alternating signs: one discriminant direction holds all of it, no single feature does.
+    rng = np.random.default_rng(4)
+    w = np.where(np.arange(20) % 2 == 0, 0.3, -0.3)
+
+    def draw(n: int) -> tuple[np.ndarray, np.ndarray]:
+        y = rng.integers(-1, 2, size=n)
+        return rng.normal(size=(n, 20)) + np.outer(y, w), y
+
+    X, y = draw(1200)
+    Xte, yte = draw(1200)
+    plain = TwoStageRandomForest(n_estimators=30, random_state=0).fit(X, y)
+    lda = TwoStageRandomForest(n_estimators=30, random_state=0, lda_components=2).fit(X, y)
+    assert plain.projection_coef_ is None and plain.stage1_.n_features_in_ == 20
+    assert lda.projection_coef_.shape == (20, 2) and lda.projection_offset_.shape == (2,)
+    assert lda.stage1_.n_features_in_ == 22 and lda.stage2_.n_features_in_ == 22 + 3
+    assert lda.n_features_in_ == 20  # the caller still passes the 20 features
+    # Centred on the training rows: the projected training mean is ~0.
+    z = lda._augment(X)[:, 20:]
+    assert np.allclose(z.mean(axis=0), 0.0, atol=0.1)
+    acc_plain = float(np.mean(plain.predict(Xte) == yte))
+    acc_lda = float(np.mean(lda.predict(Xte) == yte))
+    # Measured 0.571 against 0.648 (seed 4).
+    assert acc_lda > acc_plain + 0.04, (acc_plain, acc_lda)
+    again = TwoStageRandomForest(n_estimators=30, random_state=0, lda_components=2).fit(X, y)
+    assert np.array_equal(again.predict_proba(Xte), lda.predict_proba(Xte))
+
+
+@pytest.mark.parametrize("bad", [-1, 1.5, True, "2"])
+def test_lda_components_must_be_a_non_negative_int(data, bad) -> None:
+    xtr, ytr, _, _ = data
+    with pytest.raises(ValueError, match="lda_components must be an int >= 0"):
+        TwoStageRandomForest(n_estimators=5, lda_components=bad).fit(xtr, ytr)
+
+
+def test_lda_components_beyond_the_classes_are_refused() -> None:
+    X = np.random.default_rng(0).normal(size=(200, 6))
+    y = np.repeat([0, 1, 2, 3], 50)
+    with pytest.raises(ValueError, match=r"at most min\(n_classes - 1, n_features\) = 3"):
+        TwoStageRandomForest(n_estimators=5, lda_components=4).fit(X, y)
