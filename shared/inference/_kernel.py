@@ -157,55 +157,18 @@ def _argmax(p: Array) -> int:
 
 @njit(**_OPTS)
 def scaled_proba_one(x: Array, scale: Array, offset: Array, clip_lo: float, clip_hi: float,
-                     do_clip: bool, xs: Array, roots: Array, nodes: Array, leaf_ptr: Array,
-                     leaf_class: Array, leaf_prob: Array, out: Array) -> int:
-    """Stage-1 hot path: ``xs = x * scale + offset`` (MinMaxScaler.transform), ``out = P1``.
+                     do_clip: bool, coef: Array, z0: Array, xa: Array, roots: Array,
+                     nodes: Array, leaf_ptr: Array, leaf_class: Array, leaf_prob: Array,
+                     out: Array) -> int:
+    """Stage-1 hot path: ``xa[:d] = x * scale + offset`` (MinMaxScaler.transform), then the
+    ``k = coef.shape[1]`` projected inputs ``xa[d + i] = z0[i] + sum_j xa[j] coef[j, i]``
+    summed in ``j`` order (:func:`hexfault.inference.projection.project`; ``k`` = 0 for a
+    bundle without a projection), ``out = P1`` of ``xa``.
 
-    Returns ``argmax out`` (first maximum), or -1 if ``x`` or ``xs`` has a non-finite value.
+    Returns ``argmax out`` (first maximum), or -1 if ``x`` or ``xa`` has a non-finite value.
     The multiply and the add round separately, exactly as MinMaxScaler's ``X *= scale_;
     X += min_`` does.
     """
-    for j in range(x.shape[0]):
-        v = x[j]
-        if not np.isfinite(v):
-            return -1
-        s = v * scale[j]
-        s = s + offset[j]
-        if do_clip:
-            s = min(max(s, clip_lo), clip_hi)
-        if not np.isfinite(s):
-            return -1
-        xs[j] = s
-    _proba_into(xs, roots, nodes, leaf_ptr, leaf_class, leaf_prob, out)
-    return _argmax(out)
-
-
-@njit(**_OPTS)
-def stacked_proba_one(xs: Array, p1: Array, roots: Array, nodes: Array, leaf_ptr: Array,
-                      leaf_class: Array, leaf_prob: Array, xe: Array, out: Array) -> int:
-    """Stage-2 hot path: ``xe = [xs, p1]``, ``out = P2``; argmax, or -1 if non-finite input."""
-    d = xs.shape[0]
-    for j in range(d):
-        if not np.isfinite(xs[j]):
-            return -1
-        xe[j] = xs[j]
-    for j in range(p1.shape[0]):
-        if not np.isfinite(p1[j]):
-            return -1
-        xe[d + j] = p1[j]
-    _proba_into(xe, roots, nodes, leaf_ptr, leaf_class, leaf_prob, out)
-    return _argmax(out)
-
-
-@njit(**_OPTS)
-def scaled_projected_proba_one(x: Array, scale: Array, offset: Array, clip_lo: float,
-                               clip_hi: float, do_clip: bool, coef: Array, z0: Array,
-                               xa: Array, roots: Array, nodes: Array, leaf_ptr: Array,
-                               leaf_class: Array, leaf_prob: Array, out: Array) -> int:
-    """Stage-1 hot path of a bundle with a discriminant projection: ``xa[:d]`` = the scaled
-    features (as :func:`scaled_proba_one`), ``xa[d + i] = z0[i] + sum_j xa[j] coef[j, i]``
-    summed in ``j`` order (:func:`hexfault.inference.projection.project`), ``out = P1`` of
-    ``xa``. Returns ``argmax out``, or -1 on a non-finite value."""
     d = x.shape[0]
     for j in range(d):
         v = x[j]
@@ -228,3 +191,21 @@ def scaled_projected_proba_one(x: Array, scale: Array, offset: Array, clip_lo: f
         xa[d + i] = acc
     _proba_into(xa, roots, nodes, leaf_ptr, leaf_class, leaf_prob, out)
     return _argmax(out)
+
+
+@njit(**_OPTS)
+def stacked_proba_one(xs: Array, p1: Array, roots: Array, nodes: Array, leaf_ptr: Array,
+                      leaf_class: Array, leaf_prob: Array, xe: Array, out: Array) -> int:
+    """Stage-2 hot path: ``xe = [xs, p1]``, ``out = P2``; argmax, or -1 if non-finite input."""
+    d = xs.shape[0]
+    for j in range(d):
+        if not np.isfinite(xs[j]):
+            return -1
+        xe[j] = xs[j]
+    for j in range(p1.shape[0]):
+        if not np.isfinite(p1[j]):
+            return -1
+        xe[d + j] = p1[j]
+    _proba_into(xe, roots, nodes, leaf_ptr, leaf_class, leaf_prob, out)
+    return _argmax(out)
+

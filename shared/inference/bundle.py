@@ -506,6 +506,10 @@ class Stage1Model(_BundleMeta):
         self._row_shape = (self.n_features,)
         self._labels = [int(c) for c in self.classes]
         self._scale_args = (self.scale_, self.min_, lo, hi, self.clip)
+        # No projection = zero projected columns: the same compiled kernel either way.
+        self._projection_args = (
+            (self.projection_coef, self.projection_offset) if self.n_projected
+            else (np.zeros((self.n_features, 0)), np.zeros(0)))
         self._kernel_args = forest._kernel_args
         # Compile or load the kernels now (numba's cache), not on the first sample: either
         # takes far longer than one decision
@@ -544,19 +548,13 @@ class Stage1Model(_BundleMeta):
                              f"{x.shape}")
         x = as_kernel_row(x)
         p1 = np.empty(self.n_classes, dtype=np.float64)
-        if self._fast and self.n_projected:
+        if self._fast:
             xa = np.empty(self.n_features + self.n_projected, dtype=np.float64)
-            best = _nb.scaled_projected_proba_one(x, *self._scale_args, self.projection_coef,
-                                                  self.projection_offset, xa,
-                                                  *self._kernel_args, p1)
+            best = _nb.scaled_proba_one(x, *self._scale_args, *self._projection_args, xa,
+                                        *self._kernel_args, p1)
             if best < 0:
                 raise ValueError("non-finite value in the raw, scaled or projected features")
             xs = xa[: self.n_features]
-        elif self._fast:
-            xs = np.empty(self.n_features, dtype=np.float64)
-            best = _nb.scaled_proba_one(x, *self._scale_args, xs, *self._kernel_args, p1)
-            if best < 0:
-                raise ValueError("non-finite value in the raw or scaled features")
         else:
             _check_finite(x, "x_raw")
             xs = self.scale(x)
