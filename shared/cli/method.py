@@ -675,7 +675,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--lda-components", type=non_negative_int, default=0, metavar="K",
         help="let both forests also split on K linear discriminant directions of the "
-        "features (a shrunk LDA of the training runs; at most 18 for 19 classes). 0 = the "
+        "features (a shrunk LDA of TSRF's training split, not of the runs held out for "
+        "theta; at most 18 for 19 classes). 0 = the "
         "paper's TSRF. With --features extended and few runs per class it names more "
         "faults and more of the decisions right (README section 7; "
         "docs/method.md#discriminant-directions)",

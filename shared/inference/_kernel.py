@@ -156,6 +156,22 @@ def _argmax(p: Array) -> int:
 
 
 @njit(**_OPTS)
+def _project_into(src: Array, d: int, coef: Array, z0: Array, dst: Array, at: int) -> bool:
+    """``dst[at + i] = z0[i] + sum_j src[j] coef[j, i]`` for the ``coef.shape[1]`` directions,
+    summed in ``j`` order, each product and sum rounded on its own
+    (:func:`hexfault.inference.projection.project`); False if a sum is not finite."""
+    for i in range(coef.shape[1]):
+        acc = z0[i]
+        for j in range(d):
+            p = src[j] * coef[j, i]
+            acc = acc + p
+        if not np.isfinite(acc):
+            return False
+        dst[at + i] = acc
+    return True
+
+
+@njit(**_OPTS)
 def scaled_proba_one(x: Array, scale: Array, offset: Array, clip_lo: float, clip_hi: float,
                      do_clip: bool, coef: Array, z0: Array, xa: Array, roots: Array,
                      nodes: Array, leaf_ptr: Array, leaf_class: Array, leaf_prob: Array,
@@ -181,31 +197,31 @@ def scaled_proba_one(x: Array, scale: Array, offset: Array, clip_lo: float, clip
         if not np.isfinite(s):
             return -1
         xa[j] = s
-    for i in range(coef.shape[1]):
-        acc = z0[i]
-        for j in range(d):
-            p = xa[j] * coef[j, i]
-            acc = acc + p
-        if not np.isfinite(acc):
-            return -1
-        xa[d + i] = acc
+    if not _project_into(xa, d, coef, z0, xa, d):
+        return -1
     _proba_into(xa, roots, nodes, leaf_ptr, leaf_class, leaf_prob, out)
     return _argmax(out)
 
 
 @njit(**_OPTS)
-def stacked_proba_one(xs: Array, p1: Array, roots: Array, nodes: Array, leaf_ptr: Array,
-                      leaf_class: Array, leaf_prob: Array, xe: Array, out: Array) -> int:
-    """Stage-2 hot path: ``xe = [xs, p1]``, ``out = P2``; argmax, or -1 if non-finite input."""
+def stacked_proba_one(xs: Array, coef: Array, z0: Array, p1: Array, roots: Array,
+                      nodes: Array, leaf_ptr: Array, leaf_class: Array, leaf_prob: Array,
+                      xe: Array, out: Array) -> int:
+    """Stage-2 hot path: ``xe = [xs, z, p1]`` with the ``k = coef.shape[1]`` projected inputs
+    ``z`` summed as in :func:`scaled_proba_one` (``k`` = 0 without a projection), ``out =
+    P2``; argmax, or -1 if an input or ``z`` is non-finite."""
     d = xs.shape[0]
     for j in range(d):
         if not np.isfinite(xs[j]):
             return -1
         xe[j] = xs[j]
+    k = coef.shape[1]
+    if not _project_into(xs, d, coef, z0, xe, d):
+        return -1
     for j in range(p1.shape[0]):
         if not np.isfinite(p1[j]):
             return -1
-        xe[d + j] = p1[j]
+        xe[d + k + j] = p1[j]
     _proba_into(xe, roots, nodes, leaf_ptr, leaf_class, leaf_prob, out)
     return _argmax(out)
 

@@ -430,11 +430,22 @@ class _BundleMeta:
                                                                    self.n_features)
         self.n_projected = 0 if self.projection_coef is None else \
             int(self.projection_coef.shape[1])
+        # The compiled kernels' projection arguments; no projection = zero projected
+        # columns, so one compiled kernel serves both kinds of bundle.
+        self._projection_args = (
+            (self.projection_coef, self.projection_offset) if self.n_projected
+            else (np.zeros((self.n_features, 0)), np.zeros(0)))
 
     def forest_input(self, xs: np.ndarray) -> np.ndarray:
         """The forests' input from scaled features: ``[xs, z]`` with a projection, else ``xs``
-        (stage 2 appends ``P1`` to it)."""
-        return augment(xs, self.projection_coef, self.projection_offset)
+        (stage 2 appends ``P1`` to it). Raises ``ValueError`` if ``z`` is not finite (finite
+        but huge scaled features can overflow it, and a forest would route NaN as missing)."""
+        if not self.n_projected:
+            return np.asarray(xs, dtype=np.float64)
+        with np.errstate(over="ignore", invalid="ignore"):
+            xa = augment(xs, self.projection_coef, self.projection_offset)
+        _check_finite(xa[..., self.n_features:], "projected features")
+        return xa
 
 
 def _projection(path: Path, manifest: dict[str, Any],
@@ -450,9 +461,11 @@ def _projection(path: Path, manifest: dict[str, Any],
         if entry["type"] != "lda":
             raise BundleError(f"{where}: unknown type {entry['type']!r} (this hexfault knows "
                               "'lda')")
-        k = int(entry["components"])
-        coef = np.ascontiguousarray(entry["coef"], dtype=np.float64)
-        offset = np.ascontiguousarray(entry["offset"], dtype=np.float64)
+        k = entry["components"]
+        if not isinstance(k, int) or isinstance(k, bool):
+            raise BundleError(f"{where}: components must be an integer, got {k!r}")
+        coef = _number_array(entry["coef"])
+        offset = _number_array(entry["offset"])
     except (KeyError, TypeError, ValueError) as exc:
         raise BundleError(f"{where}: bad entry: {exc}") from None
     if k < 1 or coef.shape != (d, k) or offset.shape != (k,):
@@ -461,6 +474,15 @@ def _projection(path: Path, manifest: dict[str, Any],
     if not (np.all(np.isfinite(coef)) and np.all(np.isfinite(offset))):
         raise BundleError(f"{where}: non-finite values")
     return coef, offset
+
+
+def _number_array(value: Any) -> np.ndarray:
+    """A float64 array of JSON numbers; strings or booleans (which numpy would convert) are
+    refused with ``TypeError``."""
+    arr = np.asarray(value)
+    if arr.dtype.kind not in "iuf":
+        raise TypeError(f"expected numbers, got array of dtype {arr.dtype}")
+    return np.ascontiguousarray(arr, dtype=np.float64)
 
 
 @dataclass(slots=True)
@@ -506,10 +528,6 @@ class Stage1Model(_BundleMeta):
         self._row_shape = (self.n_features,)
         self._labels = [int(c) for c in self.classes]
         self._scale_args = (self.scale_, self.min_, lo, hi, self.clip)
-        # No projection = zero projected columns: the same compiled kernel either way.
-        self._projection_args = (
-            (self.projection_coef, self.projection_offset) if self.n_projected
-            else (np.zeros((self.n_features, 0)), np.zeros(0)))
         self._kernel_args = forest._kernel_args
         # Compile or load the kernels now (numba's cache), not on the first sample: either
         # takes far longer than one decision
@@ -604,13 +622,15 @@ class Stage2Model(_BundleMeta):
             raise ValueError(f"expected xs of shape ({self.n_features},) and p1 of shape "
                              f"({self.n_classes},), got {xs.shape} and {p1.shape}")
         if self._fast:
-            xs = as_kernel_row(self.forest_input(xs) if self.n_projected else xs)
+            xs = as_kernel_row(xs)
             p1 = as_kernel_row(p1)
-            xe = np.empty(xs.shape[0] + self.n_classes, dtype=np.float64)
+            xe = np.empty(self.n_features + self.n_projected + self.n_classes,
+                          dtype=np.float64)
             p2 = np.empty(self.n_classes, dtype=np.float64)
-            best = _nb.stacked_proba_one(xs, p1, *self.forest._kernel_args, xe, p2)
+            best = _nb.stacked_proba_one(xs, *self._projection_args, p1,
+                                         *self.forest._kernel_args, xe, p2)
             if best < 0:
-                raise ValueError("non-finite value in xs or p1")
+                raise ValueError("non-finite value in xs, p1 or the projected features")
         else:
             p2 = self.proba(xs, p1)
             best = int(np.argmax(p2))

@@ -49,6 +49,7 @@ from sklearn.ensemble import RandomForestClassifier
 from sklearn.model_selection import StratifiedGroupKFold, StratifiedKFold, train_test_split
 from sklearn.utils.multiclass import check_classification_targets
 from sklearn.utils.validation import check_is_fitted, validate_data
+from threadpoolctl import threadpool_limits
 
 from hexfault.inference.projection import augment, project
 
@@ -104,6 +105,33 @@ def kde_threshold(conf: np.ndarray, beta: float) -> tuple[float, Any]:
         if hi - lo < 1e-9:
             break
     return hi, kde
+
+
+def _lda_directions(x: np.ndarray, y: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(coef (d, k), offset (k,))``: the first ``k`` directions of a shrunk LDA of
+    ``(x, y)``, centred on ``x``'s mean, so ``project(x, coef, offset)`` has mean 0.
+
+    ``k`` is cut to what the LDA has (``n_classes(y) - 1``) when ``y`` lacks classes (an
+    out-of-fold split). Raises ``ValueError`` with the option's name when it cannot be fitted.
+    """
+    # Ledoit-Wolf shrinkage: with a few walks per class the within-class covariance of
+    # ~100 features is poorly estimated, and unshrunk directions fit the training walks.
+    lda = LinearDiscriminantAnalysis(solver="eigen", shrinkage="auto")
+    try:
+        # One BLAS thread: a threaded covariance or eigendecomposition sums in an order that
+        # depends on the thread count (measured: last-digit differences between 1 and 2
+        # threads), and the coefficients are part of the model's identity.
+        with threadpool_limits(limits=1):
+            lda.fit(x, y)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise ValueError(f"cannot fit the {k} discriminant directions "
+                         f"(lda_components): {exc}") from None
+    k = min(k, lda.scalings_.shape[1], int(np.unique(y).size) - 1)
+    coef = np.ascontiguousarray(lda.scalings_[:, :k], dtype=np.float64)
+    if not np.all(np.isfinite(coef)):
+        raise ValueError("the discriminant directions (lda_components) are not finite: "
+                         "a constant or duplicated feature column?")
+    return coef, -project(x.mean(axis=0), coef, np.zeros(k))
 
 
 def _group_validation(
@@ -251,8 +279,8 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
 
     def _fit_projection(self, x: np.ndarray, y: np.ndarray) -> None:
         """``projection_coef_`` / ``projection_offset_``: the first ``lda_components``
-        discriminant directions of ``(x, y)`` (shrunk LDA), centred on ``x``'s mean; None
-        for the paper's method (0)."""
+        discriminant directions of ``(x, y)`` (:func:`_lda_directions`); None for the paper's
+        method (0)."""
         k = int(self.lda_components)
         self.projection_coef_: np.ndarray | None = None
         self.projection_offset_: np.ndarray | None = None
@@ -262,20 +290,7 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
         if k > kmax:
             raise ValueError(f"lda_components must be at most min(n_classes - 1, n_features) "
                              f"= {kmax}, got {k}")
-        # Ledoit-Wolf shrinkage: with a few walks per class the within-class covariance of
-        # ~100 features is poorly estimated, and unshrunk directions fit the training walks.
-        lda = LinearDiscriminantAnalysis(solver="eigen", shrinkage="auto")
-        try:
-            lda.fit(x, y)
-        except (np.linalg.LinAlgError, ValueError) as exc:
-            raise ValueError(f"cannot fit the {k} discriminant directions "
-                             f"(lda_components): {exc}") from None
-        coef = np.ascontiguousarray(lda.scalings_[:, :k], dtype=np.float64)
-        if not np.all(np.isfinite(coef)):
-            raise ValueError("the discriminant directions (lda_components) are not finite: "
-                             "a constant or duplicated feature column?")
-        centre = project(x.mean(axis=0), coef, np.zeros(k))
-        self.projection_coef_, self.projection_offset_ = coef, -centre
+        self.projection_coef_, self.projection_offset_ = _lda_directions(x, y, k)
 
     def _augment(self, x: np.ndarray) -> np.ndarray:
         """The forests' input ``[x, z]`` (``x`` itself for the paper's method)."""
@@ -332,6 +347,7 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
         # The discriminant directions see the training split only, so theta and the
         # stage-2 round are still chosen on rows nothing was fitted on.
         self._fit_projection(x_tr, y_tr)
+        x_raw_tr = x_tr
         x_tr, x_va = self._augment(x_tr), self._augment(x_va)
 
         # Progress (verbose): a fit on tens of thousands of rows takes minutes on 2 cores.
@@ -349,8 +365,9 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
 
         say("TSRF: stage 1 fitted, theta %.3f (%.0f s); out-of-fold P1 for stage 2",
                  self.theta_, time.perf_counter() - t0)
-        # Out-of-fold P1 for stage 2's training set (stacking).
-        p1_tr = self._out_of_fold_p1(x_tr, y_tr, int(seeds[2]), g_tr)
+        # Out-of-fold P1 for stage 2's training set (stacking); each fold forest gets
+        # directions fitted on its own fold, so no row's P1 saw that row's label.
+        p1_tr = self._out_of_fold_p1(x_raw_tr, y_tr, int(seeds[2]), g_tr)
         w_tr = 1.0 + _entropy(p1_tr)
         xen_tr = np.hstack([x_tr, p1_tr])
         xen_va = np.hstack([x_va, p1_va])
@@ -413,9 +430,15 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
             folds = StratifiedKFold(n_splits=max(n_splits, 2), shuffle=True, random_state=seed)
             splits = folds.split(x, y)
         out = np.zeros((y.size, self.classes_.size))
+        n_dir = 0 if getattr(self, "projection_coef_", None) is None else \
+            self.projection_coef_.shape[1]
         for k, (fit_idx, oof_idx) in enumerate(splits):
-            forest = self._forest(seed + 1 + k).fit(x[fit_idx], y[fit_idx])
-            out[oof_idx] = _aligned_proba(forest, x[oof_idx], self.classes_)
+            x_fit, x_oof = x[fit_idx], x[oof_idx]
+            if n_dir:
+                coef, offset = _lda_directions(x_fit, y[fit_idx], n_dir)
+                x_fit, x_oof = augment(x_fit, coef, offset), augment(x_oof, coef, offset)
+            forest = self._forest(seed + 1 + k).fit(x_fit, y[fit_idx])
+            out[oof_idx] = _aligned_proba(forest, x_oof, self.classes_)
         return out
 
     def _oob_errors(

@@ -481,9 +481,32 @@ def test_projected_bundle_refuses_bad_projection_entries(projected, tmp_path: Pa
         load_stage1(edited("shape", projection={**proj, "coef": proj["coef"][:5]}))
     with pytest.raises(BundleError, match="unknown type"):
         load_stage2(edited("type", projection={**proj, "type": "pca"}))
-    with pytest.raises(BundleError, match="non-finite"):
-        # JSON has no NaN, but numpy reads the string "nan" as one.
-        load_stage1(edited("nan", projection={**proj, "offset": ["nan"] * 4}))
+    # Standard JSON has no NaN, but Python's json reads the NaN literal: refused as well.
+    nan = tmp_path / "nan"
+    shutil.copytree(path, nan)
+    (nan / "manifest.json").write_text(json.dumps({**m, "projection": {
+        **proj, "offset": [float("nan")] * 4}}))
+    with pytest.raises(BundleError, match="not plain JSON"):
+        load_stage1(nan)
+    # numpy would read the string "0.5" (or "nan") as a number: refused, not converted.
+    with pytest.raises(BundleError, match="expected numbers"):
+        load_stage1(edited("str", projection={**proj, "offset": ["0.5"] * 4}))
+    for bad in (4.0, True, "4"):
+        with pytest.raises(BundleError, match="components must be an integer"):
+            load_stage2(edited(f"k{bad}", projection={**proj, "components": bad}))
     # A projection dropped from the manifest leaves forests one projection too wide.
     with pytest.raises(BundleError, match="forest width"):
         load_stage1(edited("none", projection=None))
+
+
+def test_projected_features_that_overflow_are_refused_on_every_path(projected) -> None:
+    # Finite scaled features can still overflow z; a forest would route the NaN or inf as a
+    # missing value and answer, so every path must refuse instead.
+    _, path = projected
+    b = load_bundle(path)
+    huge = np.full(6, 1e308)
+    p1 = np.full(b.n_classes, 1.0 / b.n_classes)
+    for call in (lambda: b.stage1.proba(huge), lambda: b.stage1.proba(huge[None, :]),
+                 lambda: b.stage2.proba(huge, p1), lambda: b.stage2.decide_one(huge, p1)):
+        with pytest.raises(ValueError, match="non-finite"):
+            call()

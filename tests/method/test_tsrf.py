@@ -315,3 +315,49 @@ def test_lda_components_beyond_the_classes_are_refused() -> None:
     y = np.repeat([0, 1, 2, 3], 50)
     with pytest.raises(ValueError, match=r"at most min\(n_classes - 1, n_features\) = 3"):
         TwoStageRandomForest(n_estimators=5, lda_components=4).fit(X, y)
+
+
+def test_lda_out_of_fold_p1_uses_directions_fitted_without_the_scored_rows(monkeypatch) -> None:
+    # Stage 2 learns from out-of-fold P1; if the fold forests split on directions fitted with
+    # the held-out rows' labels, that P1 is more confident than P1 on new walks.
+    from hexfault.method import tsrf as tsrf_mod
+
+    calls: list[np.ndarray] = []
+    real = tsrf_mod._lda_directions
+
+    def spy(x: np.ndarray, y: np.ndarray, k: int):
+        calls.append(x.copy())
+        return real(x, y, k)
+
+    monkeypatch.setattr(tsrf_mod, "_lda_directions", spy)
+    rng = np.random.default_rng(2)
+    X = rng.normal(size=(600, 8))
+    y = np.repeat([0, 1, 2], 200)
+    TwoStageRandomForest(n_estimators=5, max_rounds=0, n_folds=3, random_state=0,
+                         lda_components=2).fit(X, y)
+    # One fit on the training split, then one per fold on that fold's rows only.
+    train, folds = calls[0], calls[1:]
+    assert len(folds) == 3
+    rows = {r.tobytes() for r in train}
+    held_out = 0
+    for f in folds:
+        assert f.shape[0] < train.shape[0] and {r.tobytes() for r in f} <= rows
+        held_out += train.shape[0] - f.shape[0]
+    assert held_out == train.shape[0]  # every training row scored by exactly one fold
+
+
+def test_lda_directions_do_not_depend_on_the_blas_thread_count() -> None:
+    # The directions are part of the model's identity (bundle model_id); a threaded BLAS sums
+    # in an order that depends on the thread count.
+    from threadpoolctl import threadpool_limits
+
+    from hexfault.method.tsrf import _lda_directions
+
+    rng = np.random.default_rng(3)
+    X = rng.normal(size=(6000, 100)) @ rng.normal(size=(100, 100))
+    y = rng.integers(0, 19, size=6000)
+    got = []
+    for n in (1, 2):
+        with threadpool_limits(limits=n):
+            got.append(_lda_directions(X, y, 18))
+    assert np.array_equal(got[0][0], got[1][0]) and np.array_equal(got[0][1], got[1][1])
