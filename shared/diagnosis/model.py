@@ -170,9 +170,13 @@ class DiagnosisModel:
                 raise BundleError(f"diagnosis model: {name} has non-finite values")
         if np.any(self.linear_scale <= 0):
             raise BundleError("diagnosis model: linear_scale must be positive")
-        # Folded once: logits = x @ W + b with the standardisation inside W and b.
-        self._lin_w = (self.linear_coef / self.linear_scale[None, :]).T
-        self._lin_b = self.linear_intercept - self._lin_w.T @ self.linear_mean
+        # Folded once: logits = x @ W + b with the standardisation inside W and b. Both in C
+        # order whatever the layout they came in (scikit-learn's coef_ or a loaded list): a
+        # BLAS product may sum in another order for another layout, and the fitted model
+        # and its round trip through the manifest must give the same bits.
+        w = np.ascontiguousarray(self.linear_coef / self.linear_scale[None, :])
+        self._lin_w = np.ascontiguousarray(w.T)
+        self._lin_b = self.linear_intercept - w @ self.linear_mean
 
     def _check_change(self, k: int) -> None:
         if self.change_precision is None:
