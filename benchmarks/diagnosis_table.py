@@ -1,6 +1,7 @@
 """Print the README's fault-state table from ``benchmarks/results/diagnosis.json``.
 
-Run: ``.venv/bin/python benchmarks/diagnosis_table.py [results.json]`` and paste the output;
+Run: ``.venv/bin/python benchmarks/diagnosis_table.py [results.json]`` and paste the output
+(``A.json --compare B.json``: the headline figures of the rows both files have, side by side);
 every figure comes from the results file, none is typed by hand (``diagnosis.json``: the
 defaults; ``diagnosis_linear.json``: with the linear evidence model;
 ``diagnosis_change.json``: with the change score; ``diagnosis_weak.json``: with weak walks
@@ -61,19 +62,14 @@ def _outcomes(c: dict[str, int]) -> str:
     return f"{n} walks: " + ", ".join(parts) if n else "no walks"
 
 
-def main() -> int:
-    path = Path(sys.argv[1] if len(sys.argv) > 1 else
-                Path(__file__).with_name("results") / "diagnosis.json")
-    doc = json.loads(path.read_text())
-    print("| model | episodes right | wrong joint | unknown / never | to declare: median / p90 "
-          "| false declarations | suspect episodes per h | per decision (faulty walks) "
-          "| unseen modes: unknown or right leg / wrong joint | stage-2 share (all walks) |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+def rows(doc: dict[str, Any]) -> list[tuple[str, dict[str, Any]]]:
+    """``(name, result)`` of every table row of a results file, in the table's order."""
     names = {"10": "TSRF, 10 runs/class", "4": "TSRF, 4 runs/class",
              "default": "default model of `hexfault up`"
              + (f" ({lda} discriminant directions)"
                 if (lda := doc["results"].get("default", {}).get("recipe", {})
                     .get("lda_components")) else "")}
+    out: list[tuple[str, dict[str, Any]]] = []
     for key, r in doc["results"].items():
         if "trained_modes" in r:  # "10+weak10": 10 walks per joint of another fault mode
             rpc, added = key.split("+")
@@ -87,12 +83,63 @@ def main() -> int:
             rpc, extra, *aug = key.split("+")
             names[key] = f"TSRF, {rpc} runs/class + {extra[:-1]} more healthy runs" + (
                 f", transplant onto {aug[0][3:]}" if aug else "")
-        print(row(names.get(key, key), r))
+        out.append((names.get(key, key), r))
         if "cautious_profile" in r:
-            print(row(f"{names.get(key, key)}, cautious profile", r["cautious_profile"]))
+            out.append((f"{names.get(key, key)}, cautious profile", r["cautious_profile"]))
         for model, o in r.get("other_models", {}).items():
             # One-stage models measured offline (a bundle holds TSRF): no stage-2 share.
-            print(row(f"{model}, {key} runs/class (offline)", o))
+            out.append((f"{model}, {key} runs/class (offline)", o))
+    return out
+
+
+def _machine(doc: dict[str, Any]) -> str:
+    m = doc["machine"]
+    return f"{m.get('cpu', m.get('processor', '?'))}, {m.get('cpus', m.get('cpu_count', '?'))} CPUs"
+
+
+def compare(a: dict[str, Any], b: dict[str, Any]) -> None:
+    """Rows present in both files, the headline figures side by side (``a / b``)."""
+    print(f"Figures as `{a['date_utc'][:16]} / {b['date_utc'][:16]}` UTC ({_machine(a)} / "
+          f"{_machine(b)}):\n")
+    print("| model | episodes right | wrong joint | never | median to declare "
+          "| false declarations in 10.2 h | per decision (faulty walks) "
+          "| unseen: unknown or right leg |")
+    print("|---|---|---|---|---|---|---|---|")
+    other = dict(rows(b))
+    for name, r in rows(a):
+        if name not in other:
+            continue
+        pair = (r, other[name])
+        e = [x["episodes"] for x in pair]
+        print(f"| {name} | {_pct(e[0]['right_share'])} / {_pct(e[1]['right_share'])} | "
+              f"{_pct(e[0]['wrong_joint_share'])} / {_pct(e[1]['wrong_joint_share'])} | "
+              f"{_pct(e[0]['never_share'])} / {_pct(e[1]['never_share'])} | "
+              f"{_s(e[0]['latency_median_s'])} / {_s(e[1]['latency_median_s'])} | "
+              f"{pair[0]['healthy']['false_declarations']} / "
+              f"{pair[1]['healthy']['false_declarations']} | "
+              f"{_pct(pair[0]['per_decision']['accuracy_fault_walks'])} / "
+              f"{_pct(pair[1]['per_decision']['accuracy_fault_walks'])} | "
+              f"{_pct(pair[0]['unseen']['unknown_or_right_leg_share'])} / "
+              f"{_pct(pair[1]['unseen']['unknown_or_right_leg_share'])} |")
+
+
+def main() -> int:
+    args = sys.argv[1:]
+    if len(args) == 3 and args[1] == "--compare":
+        compare(json.loads(Path(args[0]).read_text()), json.loads(Path(args[2]).read_text()))
+        return 0
+    if len(args) > 1 or (args and args[0].startswith("-")):
+        print("usage: diagnosis_table.py [results.json [--compare other.json]]",
+              file=sys.stderr)
+        return 2
+    path = Path(args[0] if args else Path(__file__).with_name("results") / "diagnosis.json")
+    doc = json.loads(path.read_text())
+    print("| model | episodes right | wrong joint | unknown / never | to declare: median / p90 "
+          "| false declarations | suspect episodes per h | per decision (faulty walks) "
+          "| unseen modes: unknown or right leg / wrong joint | stage-2 share (all walks) |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for name, r in rows(doc):
+        print(row(name, r))
     for key, r in doc["results"].items():
         if "row_split_theta" in r:
             rs = r["row_split_theta"]
@@ -107,9 +154,7 @@ def main() -> int:
             print(f"\n{mode} walks of the unseen-mode set ({mode} now in the training data): "
                   f"{_outcomes(r['unseen']['by_mode'].get(mode, {}))}; trained on locked "
                   f"walks only: {_outcomes(base.get('by_mode', {}).get(mode, {}))}.")
-    m = doc["machine"]
-    print(f"\n{doc['date_utc'][:10]}, {m.get('cpu', m.get('processor', '?'))}, "
-          f"{m.get('cpus', m.get('cpu_count', '?'))} CPUs; seeds {doc['seeds']}; unseen modes "
+    print(f"\n{doc['date_utc'][:10]}, {_machine(doc)}; seeds {doc['seeds']}; unseen modes "
           f"{', '.join(doc['unseen_modes'])}; cost per decision: tracker "
           f"{doc['cost']['tracker_update_us']:.0f} µs + novelty {doc['cost']['novelty_us']:.0f} µs"
           + (f" + evidence blend {doc['cost']['evidence_us']:.0f} µs"
