@@ -1,7 +1,8 @@
 """Print the README's fault-state table from ``benchmarks/results/diagnosis.json``.
 
 Run: ``.venv/bin/python benchmarks/diagnosis_table.py [results.json]`` and paste the output
-(``A.json --compare B.json``: the headline figures of the rows both files have, side by side);
+(``A.json --compare B.json``: the headline figures of the rows both files have, side by side;
+``A.json --intervals``: the headline shares and rates with their 95 % intervals);
 every figure comes from the results file, none is typed by hand (``diagnosis.json``: the
 defaults; ``diagnosis_linear.json``: with the linear evidence model;
 ``diagnosis_change.json``: with the change score; ``diagnosis_weak.json``: with weak walks
@@ -11,6 +12,7 @@ in the training data, and that mode's walks read apart).
 from __future__ import annotations
 
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -123,13 +125,59 @@ def compare(a: dict[str, Any], b: dict[str, Any]) -> None:
               f"{_pct(pair[1]['unseen']['unknown_or_right_leg_share'])} |")
 
 
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95 % Wilson score interval of a share ``k / n`` (fine at 0 and at n, unlike k/n +- 2 SE)."""
+    if n == 0:
+        return 0.0, 1.0
+    centre = (k + z * z / 2) / (n + z * z)
+    half = z * math.sqrt(k * (n - k) / n + z * z / 4) / (n + z * z)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def poisson(k: int) -> tuple[float, float]:
+    """Exact (Garwood) 95 % interval of a Poisson count ``k``."""
+    from scipy.stats import chi2
+
+    return (0.0 if k == 0 else float(chi2.ppf(0.025, 2 * k)) / 2,
+            float(chi2.ppf(0.975, 2 * k + 2)) / 2)
+
+
+def intervals(doc: dict[str, Any]) -> None:
+    """The headline shares and rates of every row with their 95 % intervals: what a set of this
+    size can and cannot show."""
+    def share(k: int, n: int) -> str:
+        lo, hi = wilson(k, n)
+        return f"{k} of {n} ({100 * lo:.1f}-{100 * hi:.1f} %)"
+
+    print("| model | episodes right | wrong joint | false declarations, per robot-hour "
+          "| unseen: unknown or right leg |")
+    print("|---|---|---|---|---|")
+    for name, r in rows(doc):
+        e, h, u = r["episodes"], r["healthy"], r["unseen"]
+        n, nu = e["n"], u["n"]
+        k_f, hours = h["false_declarations"], h["robot_hours"]
+        lo, hi = poisson(k_f)
+        print(f"| {name} | {share(round(e['right_share'] * n), n)} | "
+              f"{share(round(e['wrong_joint_share'] * n), n)} | {k_f} in {hours:.1f} h "
+              f"({lo / hours:.2f}-{hi / hours:.2f}) | "
+              f"{share(round(u['unknown_or_right_leg_share'] * nu), nu)} |")
+    n = next(r["episodes"]["n"] for _, r in rows(doc))
+    need = next(m for m in range(1, 100_000) if wilson(m, m)[0] >= 0.99)
+    print(f"\n95 % intervals (Wilson for shares, exact Poisson for counts). Even {n} of {n} "
+          f"right would give a lower bound of {100 * wilson(n, n)[0]:.1f} %: showing >= 99 % "
+          f"takes {need} walks without a miss.")
+
+
 def main() -> int:
     args = sys.argv[1:]
     if len(args) == 3 and args[1] == "--compare":
         compare(json.loads(Path(args[0]).read_text()), json.loads(Path(args[2]).read_text()))
         return 0
+    if len(args) == 2 and args[1] == "--intervals":
+        intervals(json.loads(Path(args[0]).read_text()))
+        return 0
     if len(args) > 1 or (args and args[0].startswith("-")):
-        print("usage: diagnosis_table.py [results.json [--compare other.json]]",
+        print("usage: diagnosis_table.py [results.json [--compare other.json | --intervals]]",
               file=sys.stderr)
         return 2
     path = Path(args[0] if args else Path(__file__).with_name("results") / "diagnosis.json")

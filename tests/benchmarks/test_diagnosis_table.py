@@ -1,0 +1,52 @@
+"""The README's fault-state tables are printed by ``benchmarks/diagnosis_table.py``; its
+interval arithmetic is checked against textbook values, and every mode runs on the committed
+results files."""
+
+from __future__ import annotations
+
+import importlib.util
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+SCRIPT = ROOT / "benchmarks" / "diagnosis_table.py"
+RESULTS = ROOT / "benchmarks" / "results"
+
+
+def _module():
+    spec = importlib.util.spec_from_file_location("diagnosis_table", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    assert spec.loader is not None
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_wilson_and_poisson_intervals_match_textbook_values() -> None:
+    t = _module()
+    # 0 of n: the Wilson upper bound is z^2 / (n + z^2).
+    assert t.wilson(0, 108) == pytest.approx((0.0, 1.96**2 / (108 + 1.96**2)))
+    lo, hi = t.wilson(108, 108)
+    assert hi == 1.0 and lo == pytest.approx(108 / (108 + 1.96**2))
+    # 8 of 10 (Newcombe 1998, Table I style check): 0.490-0.943.
+    assert t.wilson(8, 10) == pytest.approx((0.4902, 0.9433), abs=5e-4)
+    # Garwood: 0 -> (0, 3.689), 2 -> (0.242, 7.225).
+    assert t.poisson(0) == pytest.approx((0.0, 3.689), abs=1e-3)
+    assert t.poisson(2) == pytest.approx((0.2422, 7.2247), abs=1e-3)
+
+
+@pytest.mark.parametrize("extra", [[], ["--intervals"],
+                                   ["--compare", str(RESULTS / "diagnosis_epyc.json")]])
+def test_every_mode_prints_a_table_from_the_committed_results(extra: list[str]) -> None:
+    out = subprocess.run([sys.executable, str(SCRIPT), str(RESULTS / "diagnosis.json"), *extra],
+                         capture_output=True, text=True, timeout=60, check=True).stdout
+    assert out.startswith("| model |") or out.startswith("Figures as")
+    assert "TSRF, 10 runs/class" in out
+
+
+def test_bad_arguments_are_refused_with_usage() -> None:
+    r = subprocess.run([sys.executable, str(SCRIPT), "a.json", "--nonsense"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "usage:" in r.stderr
