@@ -44,6 +44,8 @@ lint: $(STAMP)
 # The runs of 2026-12-16/17 that compare against P1 alone trained the default model on its
 # recipe of then (12 runs per class, no discriminant directions) and had no TSRF rows with
 # discriminant directions; OLD_DEFAULT reproduces them.
+# diagnosis_epyc.json is kept as measured on the AMD EPYC VM (README section 7, two machines):
+# no line here makes it, as this machine cannot.
 OLD_DEFAULT := --default-runs-per-class 12 --default-healthy-runs 36 --default-lda-components 0 --lda-components 0
 bench: $(STAMP)
 	$(BIN)/python benchmarks/tune_default_recipe.py --variants 12x30s,16x30s,12x30s+transplant4,20x20s
@@ -57,6 +59,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_faults.py
 	$(BIN)/python benchmarks/bench_foxglove.py
 	$(BIN)/python benchmarks/bench_diagnosis.py --keep $(DIAG_KEEP)
+	$(BIN)/python benchmarks/bench_diagnosis.py --fault-runs 22 --unseen-runs 12 --models TSRF --extra-healthy 0 --augment 0 --out benchmarks/results/diagnosis_big.json
 	$(BIN)/python benchmarks/bench_diagnosis.py --linear-evidence 0 --keep $(DIAG_KEEP)-p1 $(OLD_DEFAULT) --out benchmarks/results/diagnosis_p1.json
 	$(BIN)/python benchmarks/bench_diagnosis_profiles.py $(DIAG_KEEP)-p1/tsrf-10+30h+aug8 $(DIAG_KEEP)-p1/tsrf-4+30h+aug8 --profile cautious=evidence_weight:1.0
 	$(BIN)/python benchmarks/bench_diagnosis_profiles.py $(DIAG_KEEP)-p1/tsrf-10 $(DIAG_KEEP)-p1/tsrf-4 $(DIAG_KEEP)-p1/default-model --profile weight-2.0=evidence_weight:2.0 --profile weight-2.25=evidence_weight:2.25 --out benchmarks/results/diagnosis_weight.json
