@@ -224,4 +224,3 @@ def stacked_proba_one(xs: Array, coef: Array, z0: Array, p1: Array, roots: Array
         xe[d + k + j] = p1[j]
     _proba_into(xe, roots, nodes, leaf_ptr, leaf_class, leaf_prob, out)
     return _argmax(out)
-

@@ -186,10 +186,8 @@ def save_bundle(
     coef = getattr(clf, "projection_coef_", None)
     offset = getattr(clf, "projection_offset_", None)
     k = 0 if coef is None else int(coef.shape[1])
-    if k and (coef.shape != (d, k) or np.shape(offset) != (k,)
-              or not (np.all(np.isfinite(coef)) and np.all(np.isfinite(offset)))):
-        raise BundleError(f"projection must be a finite ({d}, k) matrix and a (k,) offset, got "
-                          f"{coef.shape} and {np.shape(offset)}")
+    if k:
+        _check_projection(coef, offset, k, d, "projection of the model to save")
     if int(s1.n_features_in_) != d + k or int(s2.n_features_in_) != d + k + classes.shape[0]:
         raise BundleError("stage forests' input widths do not match [x, z] and [x, z, P1]")
     theta = float(clf.theta_)
@@ -468,12 +466,18 @@ def _projection(path: Path, manifest: dict[str, Any],
         offset = _number_array(entry["offset"])
     except (KeyError, TypeError, ValueError) as exc:
         raise BundleError(f"{where}: bad entry: {exc}") from None
-    if k < 1 or coef.shape != (d, k) or offset.shape != (k,):
+    _check_projection(coef, offset, k, d, where)
+    return coef, offset
+
+
+def _check_projection(coef: np.ndarray, offset: Any, k: int, d: int, where: str) -> None:
+    """The one rule for a projection, on save and on load: a finite ``(d, k)`` matrix and a
+    finite ``(k,)`` offset, ``k >= 1``; ``BundleError`` naming ``where`` otherwise."""
+    if k < 1 or coef.shape != (d, k) or np.shape(offset) != (k,):
         raise BundleError(f"{where}: expected {d} x components coefficients and components "
-                          f"offsets, got {coef.shape} and {offset.shape} for {k} components")
+                          f"offsets, got {coef.shape} and {np.shape(offset)} for {k} components")
     if not (np.all(np.isfinite(coef)) and np.all(np.isfinite(offset))):
         raise BundleError(f"{where}: non-finite values")
-    return coef, offset
 
 
 def _number_array(value: Any) -> np.ndarray:

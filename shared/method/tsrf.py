@@ -430,8 +430,8 @@ class TwoStageRandomForest(ClassifierMixin, BaseEstimator):
             folds = StratifiedKFold(n_splits=max(n_splits, 2), shuffle=True, random_state=seed)
             splits = folds.split(x, y)
         out = np.zeros((y.size, self.classes_.size))
-        n_dir = 0 if getattr(self, "projection_coef_", None) is None else \
-            self.projection_coef_.shape[1]
+        # Called from fit, after _fit_projection: the attribute is always set here.
+        n_dir = 0 if self.projection_coef_ is None else self.projection_coef_.shape[1]
         for k, (fit_idx, oof_idx) in enumerate(splits):
             x_fit, x_oof = x[fit_idx], x[oof_idx]
             if n_dir:
