@@ -15,7 +15,7 @@ candidate recipe as ``hexfault up`` does (``train_default_model``) and measures 
 The evaluation seeds of ``bench_diagnosis.py`` (9001-9003) and ``bench_default_live.py``
 (4200+, 4300) are not used here. Writes ``benchmarks/results/default_recipe.json``; the
 README and ``measurements.md#default-model-16`` quote it. Run: ``.venv/bin/python
-benchmarks/tune_default_recipe.py`` (about 35 min on 2 cores for the five recipes;
+benchmarks/tune_default_recipe.py`` (about 8-11 min per recipe on 2 cores;
 ``--quick`` is a smoke run, not for the README). ``--keep DIR`` keeps the trained bundles.
 """
 
@@ -53,11 +53,15 @@ VARIANTS: dict[str, dict[str, Any]] = {
                "lda_components": 0},
     "16x30s+lda18": {"runs_per_class": 16, "duration_s": 30.0, "healthy_runs": 48,
                      "lda_components": 18},
+    "20x30s+lda18": {"runs_per_class": 20, "duration_s": 30.0, "healthy_runs": 60,
+                     "lda_components": 18},
+    "24x30s+lda18": {"runs_per_class": 24, "duration_s": 30.0, "healthy_runs": 72,
+                     "lda_components": 18},
 }
 """Candidate recipes: each overrides ``RECIPE``. The 12-run one was the default until
 2026-12-17 14:30 UTC, the 16-run one until 17:30 UTC, then the 16-run one with 18
-discriminant directions (``16x30s+lda18``); the first four have none, as when they were
-measured."""
+discriminant directions (``16x30s+lda18``) until 2026-12-17 21:00 UTC, then
+``20x30s+lda18``; the first four have no directions, as when they were measured."""
 
 
 def tuning_streams(locked_per_joint: int, early_per_joint: int, healthy: int,

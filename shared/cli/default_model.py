@@ -37,9 +37,9 @@ log = logging.getLogger("hexfault.cli.default_model")
 
 RECIPE: dict[str, Any] = {
     "preset": "realistic",
-    "runs_per_class": 16,
+    "runs_per_class": 20,
     "duration_s": 30.0,
-    "healthy_runs": 48,
+    "healthy_runs": 60,
     "sample_interval_s": 0.5,
     "seed": 0,
     "fault_modes": ["locked"],
@@ -54,15 +54,17 @@ RECIPE: dict[str, Any] = {
 """What the default model is trained on and with (seeded: same recipe -> same model).
 
 Walks of 30 s rather than 60 s (for the same simulated time, more walks, each shorter,
-generalise better to new walks), 16 per class, and 32 more healthy walks of 30 s (healthy
-walking is the cheap data; it halves the raw false fault decisions). 16 rather than 12 runs per
-class since the training budget (3 min on 2 cores) allows it: more walks named, sooner, no
-false declaration (118 s instead of 86 s to train). The forests also see the 18 linear
-discriminant directions of the features: on the same tuning walks 229 instead of 227 of 234
-named right, sooner, all 54 walks with the fault at 5 s, still no false declaration, for about
-2 % more training time. Measured on the tuning seeds:
-benchmarks/results/measurements.md#default-model-recipe, #default-model-16 and
-#discriminant-directions."""
+generalise better to new walks), 20 per class, and 40 more healthy walks of 30 s (healthy
+walking is the cheap data; it halves the raw false fault decisions). The forests also see the
+18 linear discriminant directions of the features. Each step was chosen on the tuning seeds
+(never the evaluation seeds) within the training budget of 3 min on 2 cores: 16 rather than 12
+runs per class (more walks named, sooner, no false declaration), the directions (229 instead
+of 227 of 234 walks named right, sooner), then 20 rather than 16 runs per class (231 instead
+of 229, and 17 instead of 14 of the 18 joints right within 3 s on every walk with the fault at
+5 s, no false declaration in 9.8 h; 124 s instead of 102 s to train on the 2-core Intel Xeon
+VM). 24 runs per class took 172 s there and was no better. Measured:
+benchmarks/results/measurements.md#default-model-recipe, #default-model-16,
+#discriminant-directions and #default-model-20."""
 
 
 def cache_root() -> Path:
