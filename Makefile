@@ -50,6 +50,7 @@ OLD_DEFAULT := --default-runs-per-class 12 --default-healthy-runs 36 --default-l
 bench: $(STAMP)
 	$(BIN)/python benchmarks/tune_default_recipe.py --variants 12x30s,16x30s,12x30s+transplant4,20x20s
 	$(BIN)/python benchmarks/tune_default_recipe.py --variants 16x30s+lda18 --out benchmarks/results/default_recipe_lda.json
+	$(BIN)/python benchmarks/tune_default_recipe.py --variants 20x30s+lda18,24x30s+lda18 --out benchmarks/results/default_recipe_20.json
 	$(BIN)/python benchmarks/bench_inference.py
 	$(BIN)/python benchmarks/bench_sim.py
 	$(BIN)/python benchmarks/bench_method.py

@@ -118,9 +118,9 @@ def collector(endpoint: str, out: str, duration_s: float, mode: str = "client") 
         pong = session.declare_publisher(PONG, express=True)
         subs.append(session.declare_subscriber(PING, lambda s: pong.put(s.payload.to_bytes())))
         token = session.liveliness().declare_token(keys.alive("bench", "collector"))
-        import signal
+        from hexfault.runtime.service import install_signal_handlers
 
-        signal.signal(signal.SIGTERM, lambda *a: stop.set())
+        install_signal_handlers(stop)  # not Event.set in a handler: it can deadlock
         stop.wait(duration_s)
         token.undeclare()
         for s in subs:

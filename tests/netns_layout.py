@@ -98,9 +98,10 @@ class RobotNetns:
 # long. Writes JSON lists of receive times (ns) of features, of (time, seq, t, stage,
 # degraded) of decisions, and of fault-state times.
 ROBOT_WATCHER = textwrap.dedent("""
-    import json, signal, sys, threading, time
+    import json, sys, threading, time
+    from hexfault.runtime.service import install_signal_handlers
     stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    install_signal_handlers(stop)  # not Event.set in a handler: it can deadlock
     from hexfault.runtime import keys, messages, zconf
     a = json.loads(sys.argv[1])
     lock = threading.Lock()

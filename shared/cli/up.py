@@ -47,6 +47,7 @@ from hexfault.errors import ConfigError, HexfaultError, PayloadError
 from hexfault.programs import add_program
 from hexfault.runtime import keys, zconf
 from hexfault.runtime.messages import Decision, Status, Truth
+from hexfault.runtime.service import install_signal_handlers
 from hexfault.vocab import class_name
 
 log = logging.getLogger("hexfault.up")
@@ -484,12 +485,10 @@ def main(config: UpConfig) -> int:
 
     stop = threading.Event()
 
-    def on_signal(signum: int, frame: object) -> None:
-        log.info("received %s: stopping", signal.Signals(signum).name)
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    # stop is set on a helper thread, not in the handler (which can deadlock: see
+    # install_signal_handlers).
+    install_signal_handlers(
+        stop, lambda signum: log.info("received %s: stopping", signal.Signals(signum).name))
 
     ln = Launcher(config, model, log_dir)
     conn = ["--connect", ln.connect, "--connect-timeout", "10"]

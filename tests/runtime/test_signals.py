@@ -1,0 +1,54 @@
+"""SIGTERM stops a process whose main loop waits on its stop event, every time.
+
+Setting a ``threading.Event`` from inside a signal handler deadlocks when the signal lands
+while the main thread is in ``stop.wait()`` holding the event's lock: with the handler that
+did so, 16 of 30 such processes hung (measured on the 2-core Intel Xeon VM, 2026-12-17), so
+ten processes all stopping is a test that fails on that handler.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+# The tightest loop a service can have: the main thread is almost always inside stop.wait.
+CHILD = """
+import sys, threading
+from hexfault.runtime.service import install_signal_handlers
+stop = threading.Event()
+install_signal_handlers(stop, lambda signum: print("got", signum, flush=True))
+print("ready", flush=True)
+while not stop.is_set():
+    stop.wait(0)
+print("stopped", flush=True)
+"""
+
+
+def test_sigterm_always_stops_a_loop_on_stop_wait() -> None:
+    procs = [subprocess.Popen([sys.executable, "-c", CHILD], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for _ in range(10)]
+    try:
+        for p in procs:
+            assert p.stdout is not None
+            assert p.stdout.readline().strip() == "ready", p.stderr.read() if p.stderr else ""
+        time.sleep(0.2)  # every child deep in its loop
+        for p in procs:
+            p.send_signal(signal.SIGTERM)
+        hung = []
+        for p in procs:
+            try:
+                p.wait(10.0)
+            except subprocess.TimeoutExpired:
+                hung.append(p.pid)
+        assert not hung, f"{len(hung)} of {len(procs)} processes ignored SIGTERM (deadlocked)"
+        for p in procs:
+            out = p.stdout.read() if p.stdout else ""
+            assert p.returncode == 0
+            assert out.split() == ["got", str(int(signal.SIGTERM)), "stopped"], out
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
