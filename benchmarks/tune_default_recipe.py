@@ -60,7 +60,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
 }
 """Candidate recipes: each overrides ``RECIPE``. The 12-run one was the default until
 2026-12-17 14:30 UTC, the 16-run one until 17:30 UTC, then the 16-run one with 18
-discriminant directions (``16x30s+lda18``) until 2026-12-17 21:00 UTC, then
+discriminant directions (``16x30s+lda18``) until 2026-12-17 20:52 UTC, then
 ``20x30s+lda18``; the first four have no directions, as when they were measured."""
 
 
