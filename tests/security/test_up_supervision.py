@@ -9,6 +9,7 @@ import signal
 import subprocess
 import time
 from collections import Counter
+from pathlib import Path
 
 import pytest
 from support import PYTHON, free_port
@@ -20,10 +21,31 @@ pytestmark = pytest.mark.slow
 
 
 def _children(pid: int) -> dict[int, str]:
-    out = subprocess.run(["ps", "-o", "pid=,args=", "--ppid", str(pid)], capture_output=True,
-                         text=True).stdout
-    return {int(line.split(None, 1)[0]): line.split(None, 1)[1]
-            for line in out.strip().splitlines() if line.strip()}
+    """``pid``'s child processes and their command lines.
+
+    Read from ``/proc/<pid>/task/*/children`` and each child's ``cmdline`` only: ``ps --ppid``
+    reads every process's command line on the machine first, and once in a CI run (2 test
+    workers) it saw no simulator for the whole 16 s run (not reproduced since).
+    """
+    task = Path(f"/proc/{pid}/task")
+    if not task.is_dir() or not any((t / "children").exists() for t in task.iterdir()):
+        out = subprocess.run(["ps", "-o", "pid=,args=", "--ppid", str(pid)],
+                             capture_output=True, text=True).stdout
+        return {int(line.split(None, 1)[0]): line.split(None, 1)[1]
+                for line in out.strip().splitlines() if line.strip()}
+    kids: dict[int, str] = {}
+    for t in task.iterdir():
+        try:
+            pids = (t / "children").read_text().split()
+        except OSError:  # the thread ended meanwhile
+            continue
+        for c in pids:
+            try:
+                raw = Path(f"/proc/{c}/cmdline").read_bytes()
+            except OSError:  # the child ended meanwhile
+                continue
+            kids[int(c)] = raw.replace(b"\0", b" ").decode(errors="replace").strip()
+    return kids
 
 
 def test_a_killed_stage2_is_restarted_and_a_foreign_router_is_refused(tmp_path):
@@ -40,8 +62,11 @@ def test_a_killed_stage2_is_restarted_and_a_foreign_router_is_refused(tmp_path):
     try:
         deadline = time.monotonic() + 60
         stage2 = None
+        kids: dict[int, str] = {}
         while time.monotonic() < deadline and stage2 is None:
-            assert up.poll() is None, up.communicate()[1][-2000:]
+            assert up.poll() is None, (f"up ended before the test saw its simulator and stage 2; "
+                                       f"children seen last: {kids}\n"
+                                       + up.communicate()[1][-2000:])
             kids = _children(up.pid)
             if any("hexfault sim" in a or "-m hexfault --log-level WARNING sim" in a
                    for a in kids.values()):
