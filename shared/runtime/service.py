@@ -23,6 +23,7 @@ from __future__ import annotations
 import contextlib
 import gc
 import logging
+import os
 import queue
 import signal
 import threading
@@ -90,13 +91,20 @@ class _SignalRelay:
     a simulator of ``make demo`` (``stop.wait`` at 50 Hz) once had to be killed. The handler
     therefore only puts the signal number on a :class:`queue.SimpleQueue`, whose ``put`` is
     reentrant (safe in a signal handler, by its documentation), and this daemon thread sets
-    the event and logs. One relay per process; a later install replaces its target.
+    the event and logs. One relay per process (a forked child starts its own thread); a later
+    install replaces its target.
     """
 
     def __init__(self) -> None:
-        self._queue: queue.SimpleQueue[int] = queue.SimpleQueue()
         self._target: tuple[threading.Event, Callable[[int], None] | None] | None = None
-        self._thread = threading.Thread(target=self._run, name="hexfault-signals", daemon=True)
+        self._start()
+        # A forked child inherits the handlers but not the thread: give it its own.
+        os.register_at_fork(after_in_child=self._start)
+
+    def _start(self) -> None:
+        self._queue: queue.SimpleQueue[int] = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._run, args=(self._queue,),
+                                        name="hexfault-signals", daemon=True)
         self._thread.start()
 
     def target(self, stop: threading.Event, on_signal: Callable[[int], None] | None) -> None:
@@ -105,9 +113,9 @@ class _SignalRelay:
     def handler(self, signum: int, frame: FrameType | None) -> None:
         self._queue.put(signum)  # nothing else here: see the class docstring
 
-    def _run(self) -> None:
+    def _run(self, signals: queue.SimpleQueue[int]) -> None:
         while True:
-            signum = self._queue.get()
+            signum = signals.get()
             target = self._target
             if target is None:
                 continue

@@ -52,3 +52,23 @@ def test_sigterm_always_stops_a_loop_on_stop_wait() -> None:
             if p.poll() is None:
                 p.kill()
                 p.wait()
+
+
+FORKED = """
+import os, signal, sys, threading
+from hexfault.runtime.service import install_signal_handlers
+stop = threading.Event()
+install_signal_handlers(stop)
+pid = os.fork()
+if pid == 0:  # the child inherits the handler, not the parent's relay thread
+    os.kill(os.getpid(), signal.SIGTERM)
+    os._exit(0 if stop.wait(5.0) else 3)
+_, status = os.waitpid(pid, 0)
+sys.exit(os.waitstatus_to_exitcode(status))
+"""
+
+
+def test_a_forked_child_still_stops_on_sigterm() -> None:
+    proc = subprocess.run([sys.executable, "-c", FORKED], capture_output=True, text=True,
+                          timeout=30)
+    assert proc.returncode == 0, (proc.returncode, proc.stderr[-2000:])
