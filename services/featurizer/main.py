@@ -56,6 +56,7 @@ from hexfault.runtime.service import (
     ServiceRuntime,
     direct,
     freeze_startup_objects,
+    install_signal_handlers,
 )
 from hexfault.telemetry import TelemetrySample
 
@@ -352,12 +353,15 @@ def main(config: FeaturizerConfig) -> int:
     if not config.rate_hz > 0:
         raise ConfigError("--rate must be > 0 Hz")
     zc = config.zenoh.to_config()
+    stop = threading.Event()
+    # Before the runtime declares the liveliness token: whoever sees the token may send SIGTERM
+    # at once (a supervisor, a test), and that must drain, not kill (it did: exit -15).
+    install_signal_handlers(stop)
     with zconf.open_session(zc) as session:
         rt = ServiceRuntime(SERVICE, config.instance, session, config.health_period_s,
-                            cpu_dma_latency_us=config.cpu_dma_latency_us,
+                            stop=stop, cpu_dma_latency_us=config.cpu_dma_latency_us,
                             cpu_affinity=config.cpu_affinity)
         try:
-            rt.install_signal_handlers()
             if config.feature_set == "extended":
                 extended.warm_up()  # the first vector must not wait for the compiler
             fz = Featurizer(config, session, rt)
