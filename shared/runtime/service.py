@@ -2,8 +2,9 @@
 
 Typical use in a service's ``main(config)``::
 
-    with open_session(zconf) as session, ServiceRuntime("stage1", "r1", session) as rt:
-        rt.install_signal_handlers()          # SIGINT/SIGTERM set rt.stop
+    stop = threading.Event()
+    install_signal_handlers(stop)             # SIGINT/SIGTERM set stop: before the token exists
+    with open_session(zconf) as session, ServiceRuntime("stage1", "r1", session, stop=stop) as rt:
         rt.expect("features on hexfault/r1/features", within_s=5.0)
         sub = session.declare_subscriber(keys.features("r1"), on_sample)
         rt.track(sub)                         # undeclared by rt.close(), before the session
@@ -103,9 +104,8 @@ class _SignalRelay:
 
     def _start(self) -> None:
         self._queue: queue.SimpleQueue[int] = queue.SimpleQueue()
-        self._thread = threading.Thread(target=self._run, args=(self._queue,),
-                                        name="hexfault-signals", daemon=True)
-        self._thread.start()
+        threading.Thread(target=self._run, args=(self._queue,), name="hexfault-signals",
+                         daemon=True).start()
 
     def target(self, stop: threading.Event, on_signal: Callable[[int], None] | None) -> None:
         self._target = (stop, on_signal)
@@ -270,7 +270,9 @@ class ServiceRuntime(Closing):
         self.log.info("%s/%s started (health on %s)", self.service, self.instance, self.health_key)
 
     def install_signal_handlers(self) -> None:
-        """SIGINT/SIGTERM set :attr:`stop` (call from the main thread)."""
+        """SIGINT/SIGTERM set :attr:`stop` (call from the main thread, before :meth:`start`:
+        a runtime made with ``start=True`` has declared its liveliness token already, and a
+        SIGTERM sent as soon as it is seen would kill the process instead of draining it)."""
         install_signal_handlers(self.stop)
 
     def track(self, entity: Any) -> Any:
