@@ -105,7 +105,7 @@ def _streams(specs: list, jobs: int, label: str) -> list[dict[str, Any]]:
         out.append({"label": spec.label, "onset": -1.0 if f is None else f.onset_s,
                     "mode": "none" if f is None else f.mode, "t": r.t, "x": r.extended,
                     "y": r.labels, "joints": () if f is None else f.joints,
-                    "legs": () if f is None else f.legs})
+                    "legs": () if f is None else f.legs, "terrain": spec.config.terrain})
     return out
 
 

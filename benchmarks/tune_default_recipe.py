@@ -9,7 +9,9 @@ candidate recipe as ``hexfault up`` does (``train_default_model``) and measures 
   joint (54) with the fault at ``EARLY_ONSET_S`` = 5 s, as the README's ``hexfault up --fault
   7@5s`` and ``bench_default_live.py`` run it (run indices from ``EARLY_INDEX``, so they are
   other walks than the mid-walk ones);
-- ``TUNE_LOCKED_SEED``: 600 healthy walks of 60 s (9.8 robot-hours of decisions);
+- ``TUNE_LOCKED_SEED``: 600 healthy walks of 60 s (9.8 robot-hours of decisions;
+  ``--healthy-walks`` for more: at about one false declaration in 8-40 robot-hours, 9.8 h
+  cannot tell recipes apart on false alarms, ``bench_false_alarms.py``);
 - ``TUNE_UNSEEN_SEED`` = 8: 4 walks per joint of the fault modes never trained on.
 
 The evaluation seeds of ``bench_diagnosis.py`` (9001-9003) and ``bench_default_live.py``
@@ -116,6 +118,11 @@ def main() -> int:
     ap.add_argument("--jobs", type=int, default=2, help="simulation/training processes")
     ap.add_argument("--quick", action="store_true", help="small smoke run (not for the README)")
     ap.add_argument("--keep", default=None, help="keep the trained bundles here")
+    ap.add_argument("--healthy-walks", type=int, default=600,
+                    help="healthy walks of 60 s of the tuning seed (default 600 = 9.8 "
+                         "robot-hours, as every default_recipe*.json so far; 2400 = 39 h, "
+                         "about 8 min more: bench_false_alarms.py found 0-5 false "
+                         "declarations there where 600 walks showed none)")
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results"
                                           / "default_recipe.json"))
     args = ap.parse_args()
@@ -123,8 +130,8 @@ def main() -> int:
     for v in names:
         if v not in VARIANTS:
             ap.error(f"unknown recipe {v!r}; choose from {', '.join(VARIANTS)}")
-    if args.jobs < 1:
-        ap.error("--jobs must be >= 1")
+    if args.jobs < 1 or args.healthy_walks < 1:
+        ap.error("--jobs and --healthy-walks must be >= 1")
 
     from hexfault.cli.default_model import RECIPE, train_default_model
     from hexfault.provenance import machine_info
@@ -133,7 +140,7 @@ def main() -> int:
     if args.quick:
         streams = tuning_streams(1, 1, 4, 1, args.jobs)
     else:
-        streams = tuning_streams(13, 3, 600, 4, args.jobs)
+        streams = tuning_streams(13, 3, args.healthy_walks, 4, args.jobs)
     workdir = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="hexfault-recipe-"))
     results: dict[str, Any] = {}
     for name in names:
@@ -161,6 +168,7 @@ def main() -> int:
         "seeds": {"tune_locked_and_healthy": TUNE_LOCKED_SEED, "tune_unseen": TUNE_UNSEEN_SEED,
                   "train": int(RECIPE["seed"])},
         "early_onset_s": EARLY_ONSET_S,
+        "healthy_walks": 4 if args.quick else args.healthy_walks,
         "quick": bool(args.quick),
         "results": results,
         "total_s": time.perf_counter() - t_start,
