@@ -30,7 +30,8 @@ state           condition                                               level
 =============== ======================================================= ========
 ``ok``          ``1 - b(H) < suspect_p``                                OK
 ``suspect``     ``1 - b(H) >= suspect_p``, nothing declared yet         WARN
-``fault``       ``b(J_j) >= declare_p`` (latched: joint j, since t)     ERROR
+``fault``       ``b(J_j) >= declare_p`` (for ``declare_hold_s``;        ERROR
+                latched: joint j, since t)
 ``unknown-fault`` ``b(U) >= declare_p``, or faulty (``1 - b(H) >=        ERROR
                 declare_p``) for ``unknown_after_s`` with no joint
                 reaching ``declare_p`` (latched)
@@ -105,6 +106,13 @@ class TrackerParams:
     is not used; 4 chosen on the tuning seeds: benchmarks/bench_change_detector.py)."""
     declare_p: float = 0.99
     """Posterior at which a fault (or unknown fault) is declared and latched."""
+    declare_hold_s: float = 0.0
+    """How long the same hypothesis (one joint, or the unknown fault) must stay at or above
+    ``declare_p`` before it is declared, s (0: at once). Like PX4's ``FD_FAIL_R_TTRI``: a
+    burst of evidence shorter than this does not latch, and every declaration comes at least
+    this much later. The false declarations left are such bursts; on the tuning seeds 1.0 s
+    removed both of the default model's in 39 robot-hours, for a median time to declare of
+    1.8 instead of 0.8 s (benchmarks/results/measurements.md#false-alarms)."""
     suspect_p: float = 0.5
     """Posterior of "not healthy" at which the state becomes ``suspect``."""
     unknown_after_s: float = 3.0
@@ -132,7 +140,7 @@ class TrackerParams:
         if self.suspect_p >= self.declare_p:
             raise ConfigError("suspect_p must be below declare_p")
         for name in ("fault_rate_per_h", "recovery_per_s", "switch_per_s", "novelty_weight",
-                     "change_weight", "unknown_after_s", "auto_clear_s"):
+                     "change_weight", "unknown_after_s", "auto_clear_s", "declare_hold_s"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name} must be >= 0")
         if self.stale_after_s <= 0 or self.decision_interval_s <= 0:
@@ -263,6 +271,10 @@ class FaultTracker:
         self._chg = 0.0
         self._recent.clear()
         self._ph_hist.clear()
+        # The hypothesis at or above declare_p (a joint, or _U) and since when (robot time,
+        # s): what ``declare_hold_s`` waits on.
+        self._cand = -1
+        self._cand_since = 0.0
 
     def _log_transition(self, dt: float) -> np.ndarray:
         key = round(dt, 3)
@@ -350,11 +362,15 @@ class FaultTracker:
                 self._healthy_since = t
         if not self._latched:
             j = int(np.argmax(b[1:_U]))
-            if b[1 + j] >= p.declare_p:
+            cand = 1 + j if b[1 + j] >= p.declare_p else _U if b[_U] >= p.declare_p else -1
+            if cand != self._cand:
+                self._cand, self._cand_since = cand, t
+            held = cand >= 0 and t - self._cand_since >= p.declare_hold_s - 1e-9
+            if cand == 1 + j and held:
                 self._declare(FAULT, j, t, b, f"declared {_joint_text(j)}: posterior "
                               f"{b[1 + j]:.3f} after {self._since_text(t)}")
-            elif b[_U] >= p.declare_p or (
-                faulty >= p.declare_p and self._faulty_since is not None
+            elif (cand == _U and held) or (
+                cand != 1 + j and faulty >= p.declare_p and self._faulty_since is not None
                 and t - self._faulty_since >= p.unknown_after_s
             ):
                 self._declare(UNKNOWN_FAULT, -1, t, b, "declared an unknown fault: "
@@ -425,6 +441,7 @@ class FaultTracker:
 
     def _clear(self, reason: str) -> None:
         self._state = OK
+        self._cand = -1  # a new declaration waits its own hold
         self._latched = False
         self._acknowledged = False
         self._latched_joint = -1

@@ -66,6 +66,48 @@ def test_one_odd_decision_is_not_a_fault_but_persistence_is():
     assert snap.evidence.top_joints[0] == 5 and snap.evidence.leg == "L2"
 
 
+def _burst(n: int) -> list[np.ndarray]:
+    """Healthy, then ``n`` decisions for joint 9 (P 0.7), then healthy again."""
+    return [proba(-1)] * 50 + [proba(9, 0.7)] * n + [proba(-1, 0.95)] * 100
+
+
+def test_declare_hold_lets_a_short_burst_pass_and_delays_a_real_fault():
+    # The same burst (1.2 s) latches a fault without a hold (so the test can fail) ...
+    assert FAULT in feed(FaultTracker(CLASSES), _burst(12))
+    # ... and only goes through suspect with one: the posterior drops back before 1 s.
+    held = TrackerParams(declare_hold_s=1.0)
+    states = feed(FaultTracker(CLASSES, held), _burst(12))
+    assert FAULT not in states and UNKNOWN_FAULT not in states and SUSPECT in states
+    assert states[-1] == OK
+    # A fault that persists is declared, the same joint, at least the hold later.
+    seq = [proba(-1)] * 50 + [proba(9, 0.9)] * 60
+    at0 = feed(FaultTracker(CLASSES), seq).index(FAULT)
+    tr = FaultTracker(CLASSES, held)
+    at1 = feed(tr, seq).index(FAULT)
+    assert tr.snapshot().joint == 9
+    assert (at1 - at0) * DT >= 1.0 - 1e-9
+    # After an operator reset the hold starts again for the next declaration.
+    tr.reset("test")
+    again = feed(tr, [proba(9, 0.9)] * 60, t0=20.0)
+    assert again.index(FAULT) * DT >= 1.0
+
+
+def test_declare_hold_restarts_when_the_leading_joint_changes():
+    # Above declare_p for joint 9, then joint 10 takes over: neither held 1.5 s on its own.
+    seq = [proba(-1)] * 50 + [proba(9, 0.9)] * 12 + [proba(10, 0.97)] * 10 + [proba(-1, 0.95)] * 100
+    tr = FaultTracker(CLASSES, TrackerParams(declare_hold_s=1.5))
+    above: list[int] = []  # per decision, the joint at or above declare_p (-1: none)
+    for k, p in enumerate(seq):
+        tr.update(k * DT, p)
+        b = tr.posterior()[1:19]
+        above.append(int(np.argmax(b)) if b.max() >= 0.99 else -1)
+        assert tr.state != FAULT
+    # Some joint was above declare_p for longer than the hold, but neither one alone.
+    assert sum(a >= 0 for a in above) * DT > 1.5
+    assert max(above.count(9), above.count(10)) * DT < 1.5
+    assert FAULT in feed(FaultTracker(CLASSES), seq)
+
+
 def test_a_suspect_names_its_joint_but_sets_no_mask_bit():
     tr = FaultTracker(CLASSES)
     for k in range(200):
@@ -166,6 +208,8 @@ def test_bad_input_is_refused():
         FaultTracker([0, 1, 2])
     with pytest.raises(ConfigError):
         TrackerParams(declare_p=0.4, suspect_p=0.5)
+    with pytest.raises(ConfigError):
+        TrackerParams(declare_hold_s=-0.5)
     with pytest.raises(ConfigError):
         TrackerParams.from_dict({"no_such_thing": 1.0})
 
