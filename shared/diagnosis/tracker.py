@@ -32,9 +32,9 @@ state           condition                                               level
 ``suspect``     ``1 - b(H) >= suspect_p``, nothing declared yet         WARN
 ``fault``       ``b(J_j) >= declare_p`` (for ``declare_hold_s``;        ERROR
                 latched: joint j, since t)
-``unknown-fault`` ``b(U) >= declare_p``, or faulty (``1 - b(H) >=        ERROR
-                declare_p``) for ``unknown_after_s`` with no joint
-                reaching ``declare_p`` (latched)
+``unknown-fault`` ``b(U) >= declare_p`` (for ``declare_hold_s``), or     ERROR
+                faulty (``1 - b(H) >= declare_p``) for ``unknown_after_s``
+                with no hypothesis at ``declare_p`` (latched)
 ``stale``       no decision for ``stale_after_s`` (service clock)       STALE
 =============== ======================================================= ========
 
@@ -108,11 +108,13 @@ class TrackerParams:
     """Posterior at which a fault (or unknown fault) is declared and latched."""
     declare_hold_s: float = 0.0
     """How long the same hypothesis (one joint, or the unknown fault) must stay at or above
-    ``declare_p`` before it is declared, s (0: at once). Like PX4's ``FD_FAIL_R_TTRI``: a
-    burst of evidence shorter than this does not latch, and every declaration comes at least
-    this much later. The false declarations left are such bursts; on the tuning seeds 1.0 s
-    removed both of the default model's in 39 robot-hours, for a median time to declare of
-    1.8 instead of 0.8 s (benchmarks/results/measurements.md#false-alarms)."""
+    ``declare_p`` before it is declared, s of robot time (0: at once). Like PX4's
+    ``FD_FAIL_R_TTRI``: a burst of evidence shorter than this does not latch, and such a
+    declaration comes this much later. (A walk that stays faulty for ``unknown_after_s``
+    while no hypothesis is above ``declare_p`` is still declared ``unknown-fault`` then.)
+    The false declarations left are such bursts; on the tuning seeds 1.0 s removed both of
+    the default model's in 39 robot-hours, for a median time to declare of 1.8 instead of
+    0.8 s (benchmarks/results/measurements.md#false-alarms)."""
     suspect_p: float = 0.5
     """Posterior of "not healthy" at which the state becomes ``suspect``."""
     unknown_after_s: float = 3.0
@@ -370,7 +372,7 @@ class FaultTracker:
                 self._declare(FAULT, j, t, b, f"declared {_joint_text(j)}: posterior "
                               f"{b[1 + j]:.3f} after {self._since_text(t)}")
             elif (cand == _U and held) or (
-                cand != 1 + j and faulty >= p.declare_p and self._faulty_since is not None
+                cand < 0 and faulty >= p.declare_p and self._faulty_since is not None
                 and t - self._faulty_since >= p.unknown_after_s
             ):
                 self._declare(UNKNOWN_FAULT, -1, t, b, "declared an unknown fault: "

@@ -93,19 +93,41 @@ def test_declare_hold_lets_a_short_burst_pass_and_delays_a_real_fault():
 
 
 def test_declare_hold_restarts_when_the_leading_joint_changes():
-    # Above declare_p for joint 9, then joint 10 takes over: neither held 1.5 s on its own.
-    seq = [proba(-1)] * 50 + [proba(9, 0.9)] * 12 + [proba(10, 0.97)] * 10 + [proba(-1, 0.95)] * 100
-    tr = FaultTracker(CLASSES, TrackerParams(declare_hold_s=1.5))
+    # Joint 9 above declare_p, then joint 10 straight after it (no decision with neither:
+    # a heavier evidence weight makes the switch one step): together longer than the hold,
+    # each alone shorter. The timer must restart at the switch, so nothing is declared.
+    seq = [proba(-1)] * 50 + [proba(9, 0.999)] * 10 + [proba(10, 0.999)] * 10 \
+        + [proba(-1, 0.999)] * 50
+    params = TrackerParams(evidence_weight=3.0, declare_hold_s=1.5)
+    tr = FaultTracker(CLASSES, params)
     above: list[int] = []  # per decision, the joint at or above declare_p (-1: none)
     for k, p in enumerate(seq):
         tr.update(k * DT, p)
         b = tr.posterior()[1:19]
-        above.append(int(np.argmax(b)) if b.max() >= 0.99 else -1)
+        above.append(int(np.argmax(b)) if b.max() >= params.declare_p else -1)
         assert tr.state != FAULT
-    # Some joint was above declare_p for longer than the hold, but neither one alone.
-    assert sum(a >= 0 for a in above) * DT > 1.5
-    assert max(above.count(9), above.count(10)) * DT < 1.5
-    assert FAULT in feed(FaultTracker(CLASSES), seq)
+    run = above[above.index(9):]
+    run = run[:run.index(-1)]
+    assert set(run) == {9, 10} and len(run) * DT > 1.5  # one unbroken run, both joints
+    assert max(run.count(9), run.count(10)) * DT < 1.5
+    # Without the hold the same sequence is declared (joint 9).
+    assert FAULT in feed(FaultTracker(CLASSES, TrackerParams(evidence_weight=3.0)), seq)
+
+
+def test_declare_hold_applies_to_the_unknown_fault_too():
+    spread = np.full(19, 0.6 / 17)
+    spread[0] = 0.02
+    spread[[4, 5, 8]] = [0.15, 0.12, 0.11]
+    spread /= spread.sum()
+    seq = [proba(-1)] * 20 + [spread] * 100
+    t_unknown = []
+    # 4 s: longer than unknown_after_s (3 s), which must not cut the hold short.
+    for hold in (0.0, 4.0):
+        tr = FaultTracker(CLASSES, TrackerParams(declare_hold_s=hold))
+        states = feed(tr, seq)
+        assert UNKNOWN_FAULT in states and FAULT not in states
+        t_unknown.append(states.index(UNKNOWN_FAULT) * DT)
+    assert t_unknown[1] - t_unknown[0] >= 4.0 - 1e-9
 
 
 def test_a_suspect_names_its_joint_but_sets_no_mask_bit():
