@@ -84,11 +84,10 @@ def measure(path: Path, streams: list[dict[str, Any]]) -> dict[str, Any]:
         for c in changes:
             if c.state not in (FAULT, UNKNOWN_FAULT):
                 continue
-            k = int(np.searchsorted(t, c.t))
+            k = min(int(np.searchsorted(t, c.t)), len(t) - 1)  # the declaring decision
             back = (t >= c.t - LOOKBACK_S) & (t <= c.t)
             col = None if c.joint < 0 else int(np.flatnonzero(sc.classes == c.joint)[0])
-            r = None if reg is None or not np.isfinite(reg[min(k, len(t) - 1)]) \
-                else float(reg[min(k, len(t) - 1)])
+            r = None if reg is None or not np.isfinite(reg[k]) else float(reg[k])
             false.append({
                 "walk": i, "terrain": st.get("terrain", ""), "state": c.state,
                 "joint": int(c.joint), "t_s": round(float(c.t), 2),
