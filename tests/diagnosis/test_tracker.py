@@ -114,6 +114,30 @@ def test_declare_hold_restarts_when_the_leading_joint_changes():
     assert FAULT in feed(FaultTracker(CLASSES, TrackerParams(evidence_weight=3.0)), seq)
 
 
+def test_declare_hold_starts_again_after_an_auto_clear():
+    # The fault comes back on the very decision after the auto-clear. The hold timer of the
+    # first declaration must not carry over, or the second would be declared at once.
+    tr = FaultTracker(CLASSES, TrackerParams(evidence_weight=3.0, declare_hold_s=1.0,
+                                             auto_clear_s=1.0))
+    k = 0
+    for p in [proba(-1)] * 20 + [proba(9, 0.999)] * 30:
+        tr.update(k * DT, p)
+        k += 1
+    assert tr.state == FAULT
+    while tr.state == FAULT:
+        tr.update(k * DT, proba(-1, 0.999))
+        k += 1
+        assert k < 200, "never auto-cleared"
+    cleared = k
+    states = []
+    for _ in range(30):
+        tr.update(k * DT, proba(9, 0.999))
+        states.append(tr.state)
+        k += 1
+    assert tr.posterior()[10] >= 0.99 and FAULT in states
+    assert states.index(FAULT) * DT >= 1.0 - 1e-9, (cleared, states)
+
+
 def test_declare_hold_applies_to_the_unknown_fault_too():
     spread = np.full(19, 0.6 / 17)
     spread[0] = 0.02
