@@ -79,6 +79,7 @@ bench: $(STAMP)
 	for kib in 200 1024; do $(BIN)/python benchmarks/bench_isolation.py --router-only --blob-kib $$kib --label router-memory-$${kib}KiB-blobs || exit 1; done
 	$(BIN)/python benchmarks/bench_isolation.py --router-only --blob-kib 10240 --burst-mb 20 --label router-memory-10240KiB-blobs
 	$(BIN)/python benchmarks/bench_reorder.py
+	$(BIN)/python benchmarks/bench_router_burst.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

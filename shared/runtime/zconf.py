@@ -201,9 +201,21 @@ def make_config(
 ROUTER_MAX_MESSAGE_BYTES = 262144
 
 
+#: Batches in each link's transmit queue for data-priority messages on a hexfault router
+#: (Zenoh's ``transport/link/tx/queue/size/data``, default 2; 16 is the most Zenoh accepts).
+#: With egress DROP (:data:`ROUTER_EGRESS_QOS`), a message for a consumer is dropped when
+#: that link's queue has no free batch for 1 ms; batches close after 1 ms
+#: (``batching/time_limit``), so with 2 a router whose transmit task is descheduled for a few
+#: milliseconds during a burst dropped a run of samples for a recorder that was keeping up
+#: (a flaky CI test; ``benchmarks/bench_router_burst.py``: 5 of 20 bursts lost samples with
+#: 2, none with 16). The queue is allocated lazily, so the cost is at most 16 x 64 KiB per
+#: link while a consumer lags, and a consumer that stops reading is still dropped for.
+ROUTER_TX_DATA_BATCHES = 16
+
+
 def router_defaults() -> dict[str, object]:
     """hexfault's router settings (Zenoh config key -> value): :data:`ROUTER_EGRESS_QOS`,
-    :data:`ROUTER_MAX_MESSAGE_BYTES` and shared memory off.
+    :data:`ROUTER_MAX_MESSAGE_BYTES`, :data:`ROUTER_TX_DATA_BATCHES` and shared memory off.
 
     Shared memory (on in Zenoh by default) would let a client on the router's host put any
     payload of 3 KiB or more into shared memory and send only a reference, which the size
@@ -213,6 +225,7 @@ def router_defaults() -> dict[str, object]:
     """
     return {"qos/network": [dict(r) for r in ROUTER_EGRESS_QOS],
             "transport/link/rx/max_message_size": ROUTER_MAX_MESSAGE_BYTES,
+            "transport/link/tx/queue/size/data": ROUTER_TX_DATA_BATCHES,
             "transport/shared_memory/enabled": False}
 
 

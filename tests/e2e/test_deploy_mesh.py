@@ -60,14 +60,16 @@ def test_secure_profile_is_the_default_and_is_the_render_of_the_fleet(tmp_path):
                                   "insecure-lab/site-b-router.json5"])
 def test_router_files_carry_the_router_settings_themselves(name):
     """A router started from the shipped file alone (``zenohd -c FILE``, not ``hexfault
-    router``) still drops for a stalled consumer, refuses oversized messages and has shared
-    memory off: the settings are in the file, not only added by ``hexfault router``."""
+    router``) still drops for a stalled consumer, has room for a burst while its transmit task
+    lags, refuses oversized messages and has shared memory off: the settings are in the file, not only added by ``hexfault router``."""
     import zenoh
 
     cfg = zenoh.Config.from_file(str(DEPLOY / "zenoh" / name))
     assert (zconf.get_setting(cfg, "transport/link/rx/max_message_size")
             == zconf.ROUTER_MAX_MESSAGE_BYTES)
     assert zconf.get_setting(cfg, "transport/shared_memory/enabled") is False
+    assert (zconf.get_setting(cfg, "transport/link/tx/queue/size/data")
+            == zconf.ROUTER_TX_DATA_BATCHES)
     rules = zconf.get_setting(cfg, "qos/network")
     assert [(r["messages"], r["flows"], r["overwrite"]["congestion_control"]) for r in rules] == [
         (m["messages"], m["flows"], m["overwrite"]["congestion_control"])

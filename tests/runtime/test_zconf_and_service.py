@@ -186,8 +186,8 @@ def test_router_health_has_no_counters_that_are_always_zero(router, zsession):
 
 
 def test_router_defaults_apply_to_routers_only_and_yield_to_the_file(tmp_path):
-    """Routers get the egress DROP rule, the size limit and shared memory off; a file's own
-    value wins; clients get none of it."""
+    """Routers get the egress DROP rule, the size limit, a 16-batch data queue and shared
+    memory off; a file's own value wins; clients get none of it."""
     from hexfault.runtime import zconf
 
     r = zconf.make_config(mode="router")
@@ -196,7 +196,9 @@ def test_router_defaults_apply_to_routers_only_and_yield_to_the_file(tmp_path):
     assert (zconf.get_setting(r, "transport/link/rx/max_message_size")
             == zconf.ROUTER_MAX_MESSAGE_BYTES)
     assert zconf.get_setting(r, "transport/shared_memory/enabled") is False
+    assert zconf.get_setting(r, "transport/link/tx/queue/size/data") == 16
     c = zconf.make_config(mode="client")
+    assert zconf.get_setting(c, "transport/link/tx/queue/size/data") == 2
     assert zconf.get_setting(c, "qos/network") == []
     assert zconf.get_setting(c, "transport/link/rx/max_message_size") == 1 << 30
     f = tmp_path / "r.json5"

@@ -17,6 +17,7 @@ import zenoh
 from mcap.reader import make_reader
 from support import PYTHON, stop_process
 
+from hexfault.errors import DataFormatError
 from hexfault.recorder import info as mcap_info
 from hexfault.recorder import repair, writer
 from hexfault.runtime import keys, messages, recording
@@ -78,6 +79,7 @@ class Recorder:
         cmd = [PYTHON, "-m", "hexfault.recorder", "--connect", endpoint, "--out", str(out),
                "--name", "recorder", "--log-level", "WARNING",
                *extra]
+        self.out = out
         self.proc = subprocess.Popen(cmd, env=ENV)
         if not self._alive.wait(15):
             stop_process(self.proc)
@@ -87,12 +89,36 @@ class Recorder:
         return self.health[-1].counters.get(name, 0) if self.health else 0
 
     def wait_recorded(self, n: int, timeout: float = 15.0) -> None:
+        """Wait for the ``recorded`` counter (its own health messages included) to reach n."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if self.counter("recorded") >= n:
                 return
             time.sleep(0.05)
         raise TimeoutError(f"recorder recorded {self.counter('recorded')} < {n}")
+
+    def wait_in_files(self, n: int, timeout: float = 15.0) -> None:
+        """Wait until the recording's complete chunks hold ``n`` raw messages besides health
+        messages (so a stop right after loses nothing still in flight). The ``recorded``
+        counter also counts the recorder's own health, so reaching a count there can come
+        before the last samples arrive. On a timeout the message says how many holes the
+        recorder saw in the telemetry streams (samples a router dropped for it)."""
+        deadline = time.monotonic() + timeout
+        got = 0
+        while time.monotonic() < deadline:
+            try:
+                got = sum(1 for f in sorted(self.out.glob("*.mcap"))
+                          for _s, channel, _m in recording.iter_file(f)
+                          if channel.metadata.get(recording.META_KIND) == "raw"
+                          and keys.parse_service_key(channel.topic) is None)
+            except DataFormatError:
+                got = 0  # a file just opened: not even the magic bytes written yet
+            if got >= n:
+                return
+            time.sleep(0.1)
+        raise TimeoutError(f"the recording holds {got} of the {n} samples sent; the recorder "
+                           f"counted {self.counter('missed_telemetry')} telemetry sample(s) "
+                           "missing from the streams (dropped before they reached it)")
 
     def close(self) -> None:
         self._sub.undeclare()
@@ -158,7 +184,7 @@ def test_record_exact_bytes_json_copies_garbage_and_sigterm(router, zsession, tm
         put("hexfault/r1/whatever", b"x", zenoh.Encoding("text/plain"))
         put("hexfault/r1/fault", _decision("r1", 999).to_bytes(), messages.Decision.encoding())
         good.append(sent[-1])
-        rec.wait_recorded(len(good))
+        rec.wait_in_files(len(good))
         assert rec.proc.poll() is None, "recorder died on garbage"
         deadline = time.monotonic() + 5
         while rec.counter("rejected_undecodable") < len(garbage) + 2 and \
@@ -229,7 +255,7 @@ def test_split_by_size(router, zsession, tmp_path):
             t = _telemetry("r1", i)
             _put(session, keys.telemetry("r1"), t)
             sent.append(t.to_bytes())
-        rec.wait_recorded(len(sent))
+        rec.wait_in_files(len(sent))
         rec.proc.send_signal(signal.SIGINT)
         assert rec.proc.wait(15) == 0
     finally:
