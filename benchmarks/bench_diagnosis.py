@@ -232,9 +232,9 @@ def evaluate(scorer: Scorer | Path, streams: dict[str, list[dict[str, Any]]],
         p1 = sc.p1(stream["x"])
         # Computed once here, for the tracker and for the evidence accuracy below.
         nov = dm.novelty_batch(stream["x"])
-        # The regularity scores a per-robot meter gives (None: no gated linear evidence).
+        # The regularity scores a per-robot meter gives (None: the model has no meter).
         reg = (regularity_scores(dm.regularity_meter(), stream["t"], stream["x"])
-               if dm.gated else None)
+               if dm.measures_regularity else None)
         changes, tracker = replay(stream["t"], p1, sc.classes, params, dm, stream["x"],
                                   novelty=nov, regularity=reg)
         nonlocal escalated, rows

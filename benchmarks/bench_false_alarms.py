@@ -73,7 +73,8 @@ def measure(path: Path, streams: list[dict[str, Any]]) -> dict[str, Any]:
         t, x = st["t"], st["x"]
         p1 = sc.p1(x)
         nov = dm.novelty_batch(x)
-        reg = regularity_scores(dm.regularity_meter(), t, x) if dm.gated else None
+        reg = (regularity_scores(dm.regularity_meter(), t, x) if dm.measures_regularity
+               else None)
         ev = dm.evidence(p1, x, reg, nov)
         changes, _ = replay(t, p1, sc.classes, params, dm, x, novelty=nov, regularity=reg)
         named += np.bincount(np.argmax(ev, axis=1), minlength=len(sc.classes))

@@ -53,8 +53,10 @@ def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     g.add_argument("--stale-after", type=float, default=None, metavar="S",
                    help="state 'stale' after S s without a decision (default 2)")
     g.add_argument("--diagnosis", action="append", default=[], metavar="NAME=VALUE",
-                   help="any other fault-state parameter, e.g. declare_p=0.995, "
-                        "declare_hold_s=0.5 or evidence_weight=0.8 (repeatable)")
+                   help="any other fault-state parameter (docs/diagnosis.md), e.g. "
+                        "declare_p=0.995, unsteady_hold_s=0.5 (hold a declaration 0.5 s on "
+                        "rough ground and in a walk's first seconds), declare_hold_s=0.5 "
+                        "(always) or evidence_weight=0.8 (repeatable)")
     return parser
 
 

@@ -117,9 +117,10 @@ class StatusKeeper:
                 tr = self._tracker(robot)
                 self._last_update[robot] = time.monotonic()
                 # The evidence: P1 blended with the bundle's linear model (P1 without one),
-                # while the walk is steady if the bundle gates it.
+                # while the walk is steady if the bundle gates it; the steadiness also sets
+                # the declaration hold (unsteady_hold_s).
                 reg = None
-                if self.diag is not None and self.diag.gated:
+                if self.diag is not None and self.diag.measures_regularity:
                     meter = self._regularity.get(robot)
                     if meter is None:
                         meter = self._regularity[robot] = self.diag.regularity_meter()
@@ -132,7 +133,8 @@ class StatusKeeper:
                         assert self.diag is not None
                         det = self._change[robot] = ChangeDetector(self.diag)
                     change = det.update(t, x_raw)
-                changed = tr.update(t, ev, novelty, x_raw, change)
+                steady = self.diag is not None and self.diag.steady(reg)
+                changed = tr.update(t, ev, novelty, x_raw, change, steady)
                 msg = self._message(robot, tr, change=changed) if changed else None
         except Exception as exc:  # noqa: BLE001 - the fault state must never stop stage 1
             self.rt.incr("status_errors")

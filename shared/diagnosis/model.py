@@ -217,6 +217,18 @@ class DiagnosisModel:
         callers then keep a :meth:`regularity_meter` per robot)."""
         return self.linear_share > 0 and self._reg_index is not None
 
+    @property
+    def measures_regularity(self) -> bool:
+        """True when the model can score how steady the walk is (a regularity reference and
+        its columns): the callers then keep a :meth:`regularity_meter` per robot, for the
+        gate (:attr:`gated`) and for the fault state's ``unsteady_hold_s``."""
+        return self._reg_index is not None and self.regularity_ref is not None
+
+    def steady(self, regularity: float | None) -> bool:
+        """True if a regularity score says the walk is steady: defined and below
+        ``linear_gate`` (None or NaN, not known yet, is not steady)."""
+        return regularity is not None and bool(regularity < self.linear_gate)
+
     def regularity_meter(self) -> RegularityMeter:
         """A fresh per-robot :class:`~hexfault.diagnosis.regularity.RegularityMeter`."""
         if self._reg_index is None or self.regularity_ref is None:

@@ -38,17 +38,19 @@ def replay(
     tracker weighs :meth:`DiagnosisModel.evidence` (P1 blended with the linear evidence
     model, as stage 1 does), else ``proba`` as given. The change scores come from ``change``
     or, if None and ``params.change_weight`` > 0, from the model's change detector over
-    ``x_raw`` (zeros without one). With a gated linear evidence model the regularity scores
+    ``x_raw`` (zeros without one). With a model that measures regularity the scores
     come from ``regularity`` or, if None, from the model's meter over ``t`` and ``x_raw``, as
-    stage 1 keeps one per robot."""
+    stage 1 keeps one per robot; they also say when the walk is steady (``unsteady_hold_s``)."""
     tracker = FaultTracker(classes, params, explain=None if model is None else model.explain)
     if novelty is None:
         novelty = (model.novelty_batch(x_raw) if model is not None and x_raw is not None
                    else np.zeros(len(t)))
     if model is not None and x_raw is not None:
-        if regularity is None and model.gated:
+        if regularity is None and model.measures_regularity:
             regularity = regularity_scores(model.regularity_meter(), t, x_raw)
         proba = model.evidence(proba, x_raw, regularity, novelty)
+    steady = (np.zeros(len(t), dtype=bool) if model is None or regularity is None
+              else np.array([model.steady(float(r)) for r in regularity], dtype=bool))
     if change is None:
         change = (change_scores(model, t, x_raw) if params.change_weight > 0
                   and model is not None and model.change_precision is not None
@@ -56,7 +58,8 @@ def replay(
     out: list[Snapshot] = []
     for k in range(len(t)):
         x = None if x_raw is None else x_raw[k]
-        if tracker.update(float(t[k]), proba[k], float(novelty[k]), x, float(change[k])):
+        if tracker.update(float(t[k]), proba[k], float(novelty[k]), x, float(change[k]),
+                          bool(steady[k])):
             out.append(tracker.snapshot())
     return out, tracker
 

@@ -115,6 +115,16 @@ class TrackerParams:
     The false declarations left are such bursts; on the tuning seeds 1.0 s removed both of
     the default model's in 39 robot-hours, for a median time to declare of 1.8 instead of
     0.8 s (benchmarks/results/measurements.md#false-alarms)."""
+    unsteady_hold_s: float = 0.0
+    """The hold (as ``declare_hold_s``, the longer of the two applies) while the walk is not
+    known to be steady, s of robot time (0: none). Steady: the diagnosis model's regularity
+    score (:mod:`hexfault.diagnosis.regularity`) is defined and below its ``linear_gate``;
+    not known to be steady: rough ground, a walk's first ~10 s (no score yet), or a model
+    without a regularity gate (then the hold always applies). Of the false declarations of
+    TSRF with 10 runs per class in 39 robot-hours of the tuning seed, all five came on rough
+    ground or in a walk's first 6.4 s; 0.5 s here removed four of them, as ``declare_hold_s``
+    0.5 did, but held up the declarations of mid-walk faults by 0.17 s at the median instead
+    of 0.50 s (benchmarks/results/measurements.md#unsteady-hold)."""
     suspect_p: float = 0.5
     """Posterior of "not healthy" at which the state becomes ``suspect``."""
     unknown_after_s: float = 3.0
@@ -142,7 +152,8 @@ class TrackerParams:
         if self.suspect_p >= self.declare_p:
             raise ConfigError("suspect_p must be below declare_p")
         for name in ("fault_rate_per_h", "recovery_per_s", "switch_per_s", "novelty_weight",
-                     "change_weight", "unknown_after_s", "auto_clear_s", "declare_hold_s"):
+                     "change_weight", "unknown_after_s", "auto_clear_s", "declare_hold_s",
+                     "unsteady_hold_s"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name} must be >= 0")
         if self.stale_after_s <= 0 or self.decision_interval_s <= 0:
@@ -271,6 +282,7 @@ class FaultTracker:
         self._t_last: float | None = None
         self._nov = 0.0
         self._chg = 0.0
+        self._steady = False
         self._recent.clear()
         self._ph_hist.clear()
         # The hypothesis at or above declare_p (a joint, or _U) and since when (robot time,
@@ -294,11 +306,12 @@ class FaultTracker:
 
     def update(
         self, t: float, proba: np.ndarray, novelty: float = 0.0,
-        x_raw: np.ndarray | None = None, change: float = 0.0,
+        x_raw: np.ndarray | None = None, change: float = 0.0, steady: bool = False,
     ) -> bool:
         """Fold in one decision (robot time ``t`` s, class probabilities ``proba`` in
-        ``classes`` order, ``novelty`` and ``change`` scores); return True if the state
-        changed."""
+        ``classes`` order, ``novelty`` and ``change`` scores, ``steady``: the walk is known to
+        be steady, :meth:`hexfault.diagnosis.model.DiagnosisModel.steady`); return True if the
+        state changed."""
         p = self.params
         proba = np.asarray(proba, dtype=np.float64)
         if proba.shape != (N_JOINTS + 1,) or not np.all(np.isfinite(proba)):
@@ -333,6 +346,7 @@ class FaultTracker:
         self._log_b = lp
         self._nov = float(novelty)
         self._chg = float(change)
+        self._steady = bool(steady)
         self._ph_hist.append((t, p_healthy))
         self.decisions += 1
         if x_raw is not None:
@@ -367,7 +381,9 @@ class FaultTracker:
             cand = 1 + j if b[1 + j] >= p.declare_p else _U if b[_U] >= p.declare_p else -1
             if cand != self._cand:
                 self._cand, self._cand_since = cand, t
-            held = cand >= 0 and t - self._cand_since >= p.declare_hold_s - 1e-9
+            hold = p.declare_hold_s if self._steady else max(p.declare_hold_s,
+                                                              p.unsteady_hold_s)
+            held = cand >= 0 and t - self._cand_since >= hold - 1e-9
             if cand == 1 + j and held:
                 self._declare(FAULT, j, t, b, f"declared {_joint_text(j)}: posterior "
                               f"{b[1 + j]:.3f} after {self._since_text(t)}")

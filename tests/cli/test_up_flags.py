@@ -19,8 +19,9 @@ def _config(*argv: str):
 def test_diagnosis_parameters_reach_the_config():
     assert _config().diagnosis == []
     cfg = _config("--diagnosis", "change_weight=4", "--diagnosis", "declare_p=0.995",
-                  "--diagnosis", "declare_hold_s=0.5")
-    assert cfg.diagnosis == ["change_weight=4", "declare_p=0.995", "declare_hold_s=0.5"]
+                  "--diagnosis", "declare_hold_s=0.5", "--diagnosis", "unsteady_hold_s=1")
+    assert cfg.diagnosis == ["change_weight=4", "declare_p=0.995", "declare_hold_s=0.5",
+                             "unsteady_hold_s=1"]
 
 
 @pytest.mark.parametrize("bad, match", [
@@ -29,6 +30,7 @@ def test_diagnosis_parameters_reach_the_config():
     ("change_weight=-1", "change_weight must be >= 0"),
     ("declare_p=2", "declare_p must be in"),
     ("declare_hold_s=-0.5", "declare_hold_s must be >= 0"),
+    ("unsteady_hold_s=-1", "unsteady_hold_s must be >= 0"),
 ])
 def test_bad_diagnosis_parameters_are_refused_before_start(bad, match):
     with pytest.raises(ConfigError, match=match):

@@ -154,6 +154,68 @@ def test_declare_hold_applies_to_the_unknown_fault_too():
     assert t_unknown[1] - t_unknown[0] >= 4.0 - 1e-9
 
 
+def _feed_steady(tr: FaultTracker, seq: list[np.ndarray], steady: list[bool]) -> list[str]:
+    states = []
+    for k, (p, st) in enumerate(zip(seq, steady, strict=True)):
+        tr.update(k * DT, p, steady=st)
+        states.append(tr.state)
+    return states
+
+
+def test_unsteady_hold_applies_only_while_the_walk_is_not_steady():
+    params = TrackerParams(unsteady_hold_s=1.0)
+    burst = _burst(12)
+    # A burst on a walk not known to be steady (rough ground, or no score yet) waits the hold
+    # and passes; the same burst on a steady walk is declared at once, as without the hold.
+    unsteady = feed(FaultTracker(CLASSES, params), burst)  # steady defaults to False
+    assert FAULT not in unsteady and SUSPECT in unsteady and unsteady[-1] == OK
+    assert FAULT in _feed_steady(FaultTracker(CLASSES, params), burst, [True] * len(burst))
+    # A persisting fault: on a steady walk declared when the posterior gets there; unsteady,
+    # the hold later; and if the walk turns steady during the hold, at that decision.
+    seq = [proba(-1)] * 50 + [proba(9, 0.9)] * 60
+    at0 = feed(FaultTracker(CLASSES), seq).index(FAULT)
+    assert _feed_steady(FaultTracker(CLASSES, params), seq, [True] * len(seq)).index(FAULT) == at0
+    at1 = feed(FaultTracker(CLASSES, params), seq).index(FAULT)
+    assert (at1 - at0) * DT >= 1.0 - 1e-9
+    turns = [k >= at0 + 3 for k in range(len(seq))]
+    assert _feed_steady(FaultTracker(CLASSES, params), seq, turns).index(FAULT) == at0 + 3
+    # The longer of the two holds applies.
+    both = TrackerParams(declare_hold_s=1.5, unsteady_hold_s=0.5)
+    at2 = feed(FaultTracker(CLASSES, both), seq).index(FAULT)
+    assert (at2 - at0) * DT >= 1.5 - 1e-9
+    with pytest.raises(ConfigError):
+        TrackerParams(unsteady_hold_s=-0.1)
+
+
+def test_replay_passes_the_walks_steadiness_to_the_tracker():
+    """replay() says a decision is steady when the model's regularity score is below its gate."""
+
+    class Model:  # the part of DiagnosisModel replay() uses here
+        measures_regularity = True
+        gated = False
+        change_precision = None
+        explain = None
+
+        def novelty_batch(self, x: np.ndarray) -> np.ndarray:
+            return np.zeros(len(x))
+
+        def evidence(self, p1, x, reg, nov):
+            return p1
+
+        def steady(self, r: float) -> bool:
+            return bool(r < 1.0)
+
+    seq = [proba(-1)] * 50 + [proba(9, 0.7)] * 12 + [proba(-1, 0.95)] * 100
+    t = np.arange(len(seq)) * DT
+    x = np.zeros((len(seq), 3))
+    params = TrackerParams(unsteady_hold_s=1.0)
+    rough = np.full(len(seq), 2.0)
+    calm = np.full(len(seq), 0.5)
+    for reg, declared in ((rough, False), (calm, True)):
+        changes, _ = replay(t, np.vstack(seq), CLASSES, params, Model(), x, regularity=reg)
+        assert any(c.state == FAULT for c in changes) is declared
+
+
 def test_a_suspect_names_its_joint_but_sets_no_mask_bit():
     tr = FaultTracker(CLASSES)
     for k in range(200):

@@ -61,7 +61,8 @@ def test_secure_profile_is_the_default_and_is_the_render_of_the_fleet(tmp_path):
 def test_router_files_carry_the_router_settings_themselves(name):
     """A router started from the shipped file alone (``zenohd -c FILE``, not ``hexfault
     router``) still drops for a stalled consumer, has room for a burst while its transmit task
-    lags, refuses oversized messages and has shared memory off: the settings are in the file, not only added by ``hexfault router``."""
+    lags, refuses oversized messages and has shared memory off: the settings are in the file,
+    not only added by ``hexfault router``."""
     import zenoh
 
     cfg = zenoh.Config.from_file(str(DEPLOY / "zenoh" / name))

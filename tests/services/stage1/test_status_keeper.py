@@ -174,7 +174,8 @@ def test_keeper_weighs_the_change_score(tmp_path):
 def test_keeper_gates_the_linear_evidence(model_dir):
     """With a gated linear evidence model, stage 1's keeper keeps a regularity meter per robot
     and feeds its tracker the blend only on steady rows: the same posterior as a tracker fed
-    by hand through a meter, and not the one the ungated blend gives."""
+    by hand through a meter, and not the one the ungated blend gives; the tracker is told
+    which rows are steady."""
     import dataclasses
 
     from hexfault.diagnosis import FaultTracker, TrackerParams, fit_diagnosis
@@ -202,9 +203,10 @@ def test_keeper_gates_the_linear_evidence(model_dir):
     meter = diag.regularity_meter()
     by_hand = FaultTracker(model.classes, params)
     ungated = FaultTracker(model.classes, params)
-    opened = []
+    opened, told_steady = [], []
     for k, row in enumerate(rows):
         keeper.on_decision("r1", 0.1 * k, p1, row)
+        told_steady.append(keeper._trackers["r1"]._steady)
         reg = meter.update(0.1 * k, row)
         opened.append(reg < diag.linear_gate)
         nov = diag.novelty(row)
@@ -212,6 +214,8 @@ def test_keeper_gates_the_linear_evidence(model_dir):
         ungated.update(0.1 * k, dataclasses.replace(diag, regularity_ref=None).evidence(p1, row),
                        nov, row)
     assert any(opened[:120]) and not any(opened[-60:])
+    # The tracker is told the walk is steady exactly where the gate is open (unsteady_hold_s).
+    assert told_steady == [bool(o) for o in opened]
     got = keeper._trackers["r1"].posterior()
     np.testing.assert_allclose(got, by_hand.posterior(), rtol=1e-9, atol=1e-12)
     assert not np.allclose(got, ungated.posterior(), rtol=1e-6, atol=1e-9)
