@@ -179,6 +179,7 @@ def main() -> int:
     if any(not 1 <= b <= 16 for b in args.queue_batches):
         ap.error("--queue-batches values must be 1..16 (Zenoh's range)")
     started = time.monotonic()
+    load_start = load_average()
     hogs = [subprocess.Popen([PYTHON, "-c", "while True: pass"]) for _ in range(args.busy)]
     results: dict[str, Any] = {}
     try:
@@ -203,7 +204,7 @@ def main() -> int:
     doc = {
         "benchmark": "bench_router_burst",
         "date_utc": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
-        "machine": {**machine_info(), "loadavg_end": load_average()},
+        "machine": {**machine_info(), "loadavg_start": load_start, "loadavg_end": load_average()},
         "settings": {"bursts": args.bursts, "burst_per_robot": args.burst, "robots": len(ROBOTS),
                      "gap_s": args.gap, "busy_processes": args.busy, "router_nice": 19},
         "results": results,

@@ -119,12 +119,12 @@ class TrackerParams:
     """The hold (as ``declare_hold_s``, the longer of the two applies) while the walk is not
     known to be steady, s of robot time (0: none). Steady: the diagnosis model's regularity
     score (:mod:`hexfault.diagnosis.regularity`) is defined and below its ``linear_gate``;
-    not known to be steady: rough ground, a walk's first ~10 s (no score yet), or a model
-    without a regularity gate (then the hold always applies). Of the false declarations of
-    TSRF with 10 runs per class in 39 robot-hours of the tuning seed, all five came on rough
-    ground or in a walk's first 6.4 s; 0.5 s here removed four of them, as ``declare_hold_s``
-    0.5 did, but held up the declarations of mid-walk faults by 0.17 s at the median instead
-    of 0.50 s (benchmarks/results/measurements.md#unsteady-hold)."""
+    not known to be steady: rough ground, a walk's first ~10 s (no score yet), a model
+    without a regularity reference or no diagnosis model (then the hold always applies). Of
+    the false declarations of TSRF with 10 runs per class in 39 robot-hours of the tuning
+    seed, all five came on rough ground or in a walk's first 6.4 s; 0.5 s here removed four
+    of them, as ``declare_hold_s`` 0.5 did, but held up the declarations of mid-walk faults by
+    0.17 s at the median instead of 0.50 s (benchmarks/results/measurements.md#unsteady-hold)."""
     suspect_p: float = 0.5
     """Posterior of "not healthy" at which the state becomes ``suspect``."""
     unknown_after_s: float = 3.0

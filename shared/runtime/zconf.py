@@ -207,9 +207,10 @@ ROUTER_MAX_MESSAGE_BYTES = 262144
 #: that link's queue has no free batch for 1 ms; batches close after 1 ms
 #: (``batching/time_limit``), so with 2 a router whose transmit task is descheduled for a few
 #: milliseconds during a burst dropped a run of samples for a recorder that was keeping up
-#: (a flaky CI test; ``benchmarks/bench_router_burst.py``: 5 of 20 bursts lost samples with
-#: 2, none with 16). The queue is allocated lazily, so the cost is at most 16 x 64 KiB per
-#: link while a consumer lags, and a consumer that stops reading is still dropped for.
+#: (a flaky CI test; ``benchmarks/bench_router_burst.py``, a router starved on purpose: 6 of
+#: 20 trials lost samples with 2, 1 of 20 with 16). The queue is allocated lazily, so the
+#: cost is at most 16 x 64 KiB per link while a consumer lags, and a consumer that stops
+#: reading is still dropped for.
 ROUTER_TX_DATA_BATCHES = 16
 
 

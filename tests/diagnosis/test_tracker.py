@@ -179,10 +179,26 @@ def test_unsteady_hold_applies_only_while_the_walk_is_not_steady():
     assert (at1 - at0) * DT >= 1.0 - 1e-9
     turns = [k >= at0 + 3 for k in range(len(seq))]
     assert _feed_steady(FaultTracker(CLASSES, params), seq, turns).index(FAULT) == at0 + 3
-    # The longer of the two holds applies.
+    # The longer of the two holds applies, and declare_hold_s holds on steady walks too.
     both = TrackerParams(declare_hold_s=1.5, unsteady_hold_s=0.5)
     at2 = feed(FaultTracker(CLASSES, both), seq).index(FAULT)
     assert (at2 - at0) * DT >= 1.5 - 1e-9
+    always = TrackerParams(declare_hold_s=1.0)
+    assert FAULT not in _feed_steady(FaultTracker(CLASSES, always), burst, [True] * len(burst))
+    at3 = _feed_steady(FaultTracker(CLASSES, always), seq, [True] * len(seq)).index(FAULT)
+    assert (at3 - at0) * DT >= 1.0 - 1e-9
+    # The unknown fault waits the unsteady hold too, and not on a steady walk.
+    spread = np.full(19, 0.6 / 17)
+    spread[0] = 0.02
+    spread[[4, 5, 8]] = [0.15, 0.12, 0.11]
+    spread /= spread.sum()
+    useq = [proba(-1)] * 20 + [spread] * 100
+    u0 = feed(FaultTracker(CLASSES), useq).index(UNKNOWN_FAULT)
+    long_hold = TrackerParams(unsteady_hold_s=4.0)
+    u1 = feed(FaultTracker(CLASSES, long_hold), useq).index(UNKNOWN_FAULT)
+    assert (u1 - u0) * DT >= 4.0 - 1e-9
+    u2 = _feed_steady(FaultTracker(CLASSES, long_hold), useq, [True] * len(useq))
+    assert u2.index(UNKNOWN_FAULT) == u0
     with pytest.raises(ConfigError):
         TrackerParams(unsteady_hold_s=-0.1)
 
@@ -195,6 +211,13 @@ def test_replay_passes_the_walks_steadiness_to_the_tracker():
         gated = False
         change_precision = None
         explain = None
+
+        def __init__(self, score: float) -> None:
+            self.score = score
+
+        def regularity_meter(self):  # a meter that always gives the same score
+            score = self.score
+            return type("Meter", (), {"update": lambda self, t, x: score})()
 
         def novelty_batch(self, x: np.ndarray) -> np.ndarray:
             return np.zeros(len(x))
@@ -212,7 +235,11 @@ def test_replay_passes_the_walks_steadiness_to_the_tracker():
     rough = np.full(len(seq), 2.0)
     calm = np.full(len(seq), 0.5)
     for reg, declared in ((rough, False), (calm, True)):
-        changes, _ = replay(t, np.vstack(seq), CLASSES, params, Model(), x, regularity=reg)
+        changes, _ = replay(t, np.vstack(seq), CLASSES, params, Model(0.0), x, regularity=reg)
+        assert any(c.state == FAULT for c in changes) is declared
+        # Without the scores given, replay() takes them from the model's own meter (a model
+        # that measures regularity, gated or not).
+        changes, _ = replay(t, np.vstack(seq), CLASSES, params, Model(float(reg[0])), x)
         assert any(c.state == FAULT for c in changes) is declared
 
 

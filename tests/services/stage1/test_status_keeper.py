@@ -220,3 +220,13 @@ def test_keeper_gates_the_linear_evidence(model_dir):
     np.testing.assert_allclose(got, by_hand.posterior(), rtol=1e-9, atol=1e-12)
     assert not np.allclose(got, ungated.posterior(), rtol=1e-6, atol=1e-9)
     assert rt.counters.get("status_errors", 0) == 0
+    # A model that measures regularity without a linear model to gate: the keeper still keeps
+    # a meter, and tells the tracker where the walk is steady.
+    plain = dataclasses.replace(diag, linear_share=0.0)
+    assert plain.measures_regularity and not plain.gated
+    keeper2 = StatusKeeper(model, params, plain, lambda s: None, rt)
+    told2 = []
+    for k, row in enumerate(rows):
+        keeper2.on_decision("r1", 0.1 * k, p1, row)
+        told2.append(keeper2._trackers["r1"]._steady)
+    assert told2 == told_steady
