@@ -55,14 +55,16 @@ def healthy_streams(walks: int, jobs: int) -> list[dict[str, Any]]:
     return bd._streams(specs, jobs, f"healthy (seed {TUNE_SEED})")
 
 
-def measure(path: Path, streams: list[dict[str, Any]]) -> dict[str, Any]:
-    """Every false declaration of one bundle on ``streams``, and its per-class confusions."""
+def measure(path: Path, streams: list[dict[str, Any]],
+            overrides: dict[str, float] | None = None) -> dict[str, Any]:
+    """Every false declaration of one bundle on ``streams``, and its per-class confusions;
+    ``overrides``: fault-state parameters set over the bundle's own."""
     from hexfault.diagnosis import FAULT, SUSPECT, UNKNOWN_FAULT, TrackerParams, replay
     from hexfault.diagnosis.regularity import regularity_scores
 
     sc = bd.bundle_scorer(path)
     dm = sc.dm
-    params = TrackerParams.from_dict(dict(dm.params))
+    params = TrackerParams.from_dict({**dict(dm.params), **(overrides or {})})
     named = np.zeros(len(sc.classes), dtype=np.int64)
     p_sum = np.zeros(len(sc.classes))
     rows = 0
@@ -130,6 +132,9 @@ def main() -> int:
     ap.add_argument("--walks", type=int, default=2400,
                     help="healthy walks of 60 s (default 2400 = 39 robot-hours)")
     ap.add_argument("--jobs", type=int, default=2, help="simulation processes")
+    ap.add_argument("--diagnosis", action="append", default=[], metavar="NAME=VALUE",
+                    help="a fault-state parameter set over each bundle's own, e.g. "
+                         "unsteady_hold_s=0.5 (repeatable; docs/diagnosis.md)")
     ap.add_argument("--quick", action="store_true", help="small smoke run (not for the README)")
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results"
                                           / "false_alarms.json"),
@@ -137,6 +142,22 @@ def main() -> int:
     args = ap.parse_args()
     if args.walks < 1 or args.jobs < 1:
         ap.error("--walks and --jobs must be >= 1")
+    from hexfault.diagnosis import TrackerParams
+    from hexfault.errors import ConfigError
+
+    overrides: dict[str, float] = {}
+    for item in args.diagnosis:
+        name, sep, value = item.partition("=")
+        try:
+            overrides[name] = float(value)
+            if not sep:
+                raise ValueError
+        except ValueError:
+            ap.error(f"--diagnosis wants NAME=NUMBER, got {item!r}")
+    try:
+        TrackerParams.from_dict(overrides)
+    except ConfigError as exc:
+        ap.error(f"--diagnosis: {exc}")
     bundles: dict[str, Path] = {}
     for b in args.bundle:
         name, sep, p = b.partition("=")
@@ -159,7 +180,7 @@ def main() -> int:
     results: dict[str, Any] = {}
     for name, path in bundles.items():
         t0 = time.perf_counter()
-        r = measure(path, streams)
+        r = measure(path, streams, overrides)
         r["path"] = str(path)
         results[name] = r
         print(f"  {name}: {r['false_declarations']} false declarations in "
@@ -180,6 +201,7 @@ def main() -> int:
         "walks": walks,
         "duration_s": DURATION_S,
         "quick": bool(args.quick),
+        "diagnosis_overrides": overrides,
         "results": results,
         "total_s": time.perf_counter() - t_start,
     }
