@@ -32,6 +32,9 @@ from hexfault.runtime.recording import (
 log = logging.getLogger("hexfault.recorder")
 
 JSON_TOPICS_DEFAULT = recording.JSON_TOPICS_DEFAULT
+MISSED_LOG_INTERVAL_S = 10.0
+"""At most one warning per stream this often about samples missing from it, s (the count of
+the ones in between goes into the next warning; every one is in ``WriterStats.missed``)."""
 #: ``hexfault_kind`` metadata of the channels of the Foxglove views (not replayed).
 FOXGLOVE_KIND = "foxglove"
 _WALL_FIELDS = ("t_decided_ns", "t_ingest_ns", "t_ns")
@@ -109,6 +112,8 @@ class RecordingWriter:
         self._closed = False
         self._view = foxglove_view.FoxgloveView() if foxglove else None
         self._derived: dict[str, int] = {}
+        self._missed_unlogged: Counter[str] = Counter()
+        self._missed_logged_at: dict[str, float] = {}
 
     # -- files -----------------------------------------------------------------------------
     @property
@@ -209,9 +214,11 @@ class RecordingWriter:
                     break
         if isinstance(decoded, (messages.Telemetry, messages.Features)):
             topic = keys.TELEMETRY if isinstance(decoded, messages.Telemetry) else keys.FEATURES
-            missing = self._gaps.observe(f"{decoded.robot}/{topic}", decoded.t)
+            stream = f"{decoded.robot}/{topic}"
+            missing = self._gaps.observe(stream, decoded.t)
             if missing:
                 self.stats.missed[topic] += missing
+                self._warn_missing(stream, missing, decoded.t)
         self._add(raw_id, log_time_ns, payload, publish_time)
         self.stats.messages += 1
         if json_id is not None and decoded is not None:
@@ -223,6 +230,22 @@ class RecordingWriter:
         self._unflushed += 1
         self.tick()
         return True
+
+    def _warn_missing(self, stream: str, n: int, t: float) -> None:
+        """Say that ``n`` samples are missing before sample time ``t`` (s) of ``stream``, at
+        most once per :data:`MISSED_LOG_INTERVAL_S` per stream (a lagging recorder misses many
+        in a row)."""
+        self._missed_unlogged[stream] += n
+        now = time.monotonic()
+        if now - self._missed_logged_at.get(stream, -MISSED_LOG_INTERVAL_S) < MISSED_LOG_INTERVAL_S:
+            return
+        topic = stream.rpartition("/")[2]
+        log.warning("%s: %d sample(s) missing from the stream (the latest hole ends at t=%.2f "
+                    "s): not received, so not recorded (a router drops for a consumer that "
+                    "falls behind; an outage at the source looks the same); missed_%s %d",
+                    stream, self._missed_unlogged[stream], t, topic, self.stats.missed[topic])
+        self._missed_logged_at[stream] = now
+        self._missed_unlogged[stream] = 0
 
     def _write_views(self, key: str, schema: str | None, decoded: messages.Message | None,
                      payload: bytes, log_time_ns: int) -> None:

@@ -473,3 +473,37 @@ def test_recording_has_the_foxglove_scene_and_fault_log(router, zsession, tmp_pa
     # The raw status bytes are recorded as they came, like any sample.
     # The four states are recorded; the junk one is counted (rejected_undecodable), not kept.
     assert sum(t == "hexfault/r1/status" for t, _e, _d in _raw_messages(path)) == 4
+
+
+def test_writer_counts_and_reports_holes_in_a_stream(tmp_path, caplog, monkeypatch):
+    """Samples missing from a robot's regular telemetry are counted by robot-time holes and
+    said in a warning (rate-limited per stream); jitter and a restarted source are not."""
+    w = writer.RecordingWriter(tmp_path, foxglove=False, json_topics=())
+    clock = [1000.0]
+    monkeypatch.setattr(writer.time, "monotonic", lambda: clock[0])
+
+    def put(robot: str, seq: int) -> None:
+        t = _telemetry(robot, seq)
+        assert w.write(keys.telemetry(robot), str(t.encoding()), t.to_bytes(), time.time_ns())
+
+    with caplog.at_level("WARNING", logger="hexfault.recorder"):
+        for seq in [*range(0, 10), *range(22, 30)]:  # 12 samples of r1 never arrive
+            put("r1", seq)
+        for seq in range(0, 30):
+            put("r2", seq)  # r2 complete
+        assert w.stats.missed["telemetry"] == 12
+        warned = [r.getMessage() for r in caplog.records]
+        assert len(warned) == 1 and "r1/telemetry: 12 sample(s) missing" in warned[0]
+        for seq in [*range(30, 35), *range(39, 44)]:  # 4 more, within the interval: counted
+            put("r1", seq)
+        assert w.stats.missed["telemetry"] == 16 and len(caplog.records) == 1
+        clock[0] += writer.MISSED_LOG_INTERVAL_S
+        for seq in range(48, 50):  # 4 more, after the interval: one warning with 8
+            put("r1", seq)
+        assert w.stats.missed["telemetry"] == 20
+        assert len(caplog.records) == 2
+        assert "r1/telemetry: 8 sample(s)" in caplog.records[-1].getMessage()
+        for seq in range(0, 5):  # the source restarted: time goes back, nothing missing
+            put("r1", seq)
+        assert w.stats.missed["telemetry"] == 20
+    w.close()
