@@ -61,7 +61,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_foxglove.py
 	$(BIN)/python benchmarks/bench_diagnosis.py --keep $(DIAG_KEEP)
 	$(BIN)/python benchmarks/bench_diagnosis_profiles.py $(DIAG_KEEP)/default-model $(DIAG_KEEP)/tsrf-10 --profile hold-0.5=declare_hold_s:0.5 --profile hold-1.0=declare_hold_s:1.0 --out benchmarks/results/diagnosis_hold.json
-	$(BIN)/python benchmarks/bench_diagnosis_profiles.py $(DIAG_KEEP)/default-model $(DIAG_KEEP)/tsrf-10 --profile unsteady-0.5=unsteady_hold_s:0.5 --profile unsteady-1.0=unsteady_hold_s:1.0 --out benchmarks/results/diagnosis_unsteady_hold.json
+	$(BIN)/python benchmarks/bench_diagnosis_profiles.py $(DIAG_KEEP)/default-model $(DIAG_KEEP)/tsrf-10 $(DIAG_KEEP)/tsrf-4 --profile unsteady-0.5=unsteady_hold_s:0.5 --profile unsteady-1.0=unsteady_hold_s:1.0 --out benchmarks/results/diagnosis_unsteady_hold.json
 	$(BIN)/python benchmarks/bench_false_alarms.py --bundle default-model=$(DIAG_KEEP)/default-model --bundle default-model-16=$(DIAG_KEEP)-recipe/16x30s+lda18 $(foreach m,tsrf-10 tsrf-10+lda18 tsrf-4 tsrf-4+lda18,--bundle $(m)=$(DIAG_KEEP)/$(m))
 	$(BIN)/python benchmarks/bench_false_alarms.py --bundle default-model=$(DIAG_KEEP)/default-model --bundle tsrf-10=$(DIAG_KEEP)/tsrf-10 --diagnosis unsteady_hold_s=0.5 --out benchmarks/results/false_alarms_unsteady_hold.json
 	$(BIN)/python benchmarks/bench_diagnosis.py --fault-runs 22 --unseen-runs 12 --models TSRF --extra-healthy 0 --augment 0 --out benchmarks/results/diagnosis_big.json
