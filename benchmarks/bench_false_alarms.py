@@ -142,22 +142,13 @@ def main() -> int:
     args = ap.parse_args()
     if args.walks < 1 or args.jobs < 1:
         ap.error("--walks and --jobs must be >= 1")
-    from hexfault.diagnosis import TrackerParams
     from hexfault.errors import ConfigError
+    from hexfault.stage1.cli import diagnosis_overrides  # the parser of stage 1's own flag
 
-    overrides: dict[str, float] = {}
-    for item in args.diagnosis:
-        name, sep, value = item.partition("=")
-        try:
-            overrides[name] = float(value)
-            if not sep:
-                raise ValueError
-        except ValueError:
-            ap.error(f"--diagnosis wants NAME=NUMBER, got {item!r}")
     try:
-        TrackerParams.from_dict(overrides)
+        overrides = diagnosis_overrides(args)
     except ConfigError as exc:
-        ap.error(f"--diagnosis: {exc}")
+        ap.error(str(exc))
     bundles: dict[str, Path] = {}
     for b in args.bundle:
         name, sep, p = b.partition("=")

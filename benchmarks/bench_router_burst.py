@@ -29,8 +29,6 @@ import argparse
 import datetime as dt
 import json
 import os
-import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -41,6 +39,9 @@ from typing import Any
 
 import zenoh
 from mcap.reader import make_reader
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from support import free_port, stop_process, wait_port  # noqa: E402
 
 from hexfault.provenance import load_average, machine_info
 from hexfault.runtime import keys, messages, recording, zconf
@@ -60,35 +61,6 @@ ROUTER_LAUNCH = (
     "from hexfault.cli import main\n"
     "sys.exit(main(['router', *sys.argv[2:]]))\n"
 )
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _wait_port(port: int, proc: subprocess.Popen, timeout: float = 60.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise RuntimeError(f"the router exited with {proc.returncode} before listening")
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.05)
-    raise TimeoutError(f"nothing listening on 127.0.0.1:{port} after {timeout} s")
-
-
-def _stop(proc: subprocess.Popen, timeout: float = 15.0) -> int:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
-    return int(proc.returncode)
 
 
 def _renice_all(pid: int, niceness: int = 19) -> None:
@@ -115,14 +87,14 @@ def _recorded_telemetry(path: Path) -> int:
 
 def trial(batches: int, work: Path, args: argparse.Namespace) -> dict[str, Any]:
     """One router + recorder; the telemetry samples sent and recorded."""
-    port = _free_port()
+    port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     router = subprocess.Popen([PYTHON, "-c", ROUTER_LAUNCH, str(batches), "--listen", ep,
                                "--name", "burst", "--log-level", "WARNING"])
     recorder: subprocess.Popen | None = None
     sent = 0
     try:
-        _wait_port(port, router)
+        wait_port(port, timeout=60.0, proc=router)
         _renice_all(router.pid)
         out = work / "rec"
         with zconf.open_session(zconf.make_config(mode="client", connect=[ep])) as session:
@@ -148,13 +120,13 @@ def trial(batches: int, work: Path, args: argparse.Namespace) -> dict[str, Any]:
                     seq += 1
                 time.sleep(args.gap)
             time.sleep(1.0)  # what is in flight arrives
-            code = _stop(recorder)
+            code = stop_process(recorder, timeout=15.0)
             if code != 0:
                 raise RuntimeError(f"the recorder exited with {code}")
     finally:
         if recorder is not None:
-            _stop(recorder)
-        _stop(router)
+            stop_process(recorder, timeout=15.0)
+        stop_process(router, timeout=15.0)
     files = sorted((work / "rec").glob("*.mcap"))
     recorded = sum(_recorded_telemetry(f) for f in files)
     return {"sent": sent, "recorded": recorded, "lost": sent - recorded}
