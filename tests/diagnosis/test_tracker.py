@@ -30,10 +30,13 @@ def proba(label: int, p: float = 0.8) -> np.ndarray:
     return v
 
 
-def feed(tr: FaultTracker, seq: list[np.ndarray], t0: float = 0.0) -> list[str]:
+def feed(tr: FaultTracker, seq: list[np.ndarray], t0: float = 0.0,
+         steady: list[bool] | None = None) -> list[str]:
+    """The state after each decision; ``steady``: per decision, the walk is known to be steady
+    (None: never, the tracker's default)."""
     states = []
     for k, p in enumerate(seq):
-        tr.update(t0 + k * DT, p)
+        tr.update(t0 + k * DT, p, steady=False if steady is None else steady[k])
         states.append(tr.state)
     return states
 
@@ -154,14 +157,6 @@ def test_declare_hold_applies_to_the_unknown_fault_too():
     assert t_unknown[1] - t_unknown[0] >= 4.0 - 1e-9
 
 
-def _feed_steady(tr: FaultTracker, seq: list[np.ndarray], steady: list[bool]) -> list[str]:
-    states = []
-    for k, (p, st) in enumerate(zip(seq, steady, strict=True)):
-        tr.update(k * DT, p, steady=st)
-        states.append(tr.state)
-    return states
-
-
 def test_unsteady_hold_applies_only_while_the_walk_is_not_steady():
     params = TrackerParams(unsteady_hold_s=1.0)
     burst = _burst(12)
@@ -169,23 +164,23 @@ def test_unsteady_hold_applies_only_while_the_walk_is_not_steady():
     # and passes; the same burst on a steady walk is declared at once, as without the hold.
     unsteady = feed(FaultTracker(CLASSES, params), burst)  # steady defaults to False
     assert FAULT not in unsteady and SUSPECT in unsteady and unsteady[-1] == OK
-    assert FAULT in _feed_steady(FaultTracker(CLASSES, params), burst, [True] * len(burst))
+    assert FAULT in feed(FaultTracker(CLASSES, params), burst, steady=[True] * len(burst))
     # A persisting fault: on a steady walk declared when the posterior gets there; unsteady,
     # the hold later; and if the walk turns steady during the hold, at that decision.
     seq = [proba(-1)] * 50 + [proba(9, 0.9)] * 60
     at0 = feed(FaultTracker(CLASSES), seq).index(FAULT)
-    assert _feed_steady(FaultTracker(CLASSES, params), seq, [True] * len(seq)).index(FAULT) == at0
+    assert feed(FaultTracker(CLASSES, params), seq, steady=[True] * len(seq)).index(FAULT) == at0
     at1 = feed(FaultTracker(CLASSES, params), seq).index(FAULT)
     assert (at1 - at0) * DT >= 1.0 - 1e-9
     turns = [k >= at0 + 3 for k in range(len(seq))]
-    assert _feed_steady(FaultTracker(CLASSES, params), seq, turns).index(FAULT) == at0 + 3
+    assert feed(FaultTracker(CLASSES, params), seq, steady=turns).index(FAULT) == at0 + 3
     # The longer of the two holds applies, and declare_hold_s holds on steady walks too.
     both = TrackerParams(declare_hold_s=1.5, unsteady_hold_s=0.5)
     at2 = feed(FaultTracker(CLASSES, both), seq).index(FAULT)
     assert (at2 - at0) * DT >= 1.5 - 1e-9
     always = TrackerParams(declare_hold_s=1.0)
-    assert FAULT not in _feed_steady(FaultTracker(CLASSES, always), burst, [True] * len(burst))
-    at3 = _feed_steady(FaultTracker(CLASSES, always), seq, [True] * len(seq)).index(FAULT)
+    assert FAULT not in feed(FaultTracker(CLASSES, always), burst, steady=[True] * len(burst))
+    at3 = feed(FaultTracker(CLASSES, always), seq, steady=[True] * len(seq)).index(FAULT)
     assert (at3 - at0) * DT >= 1.0 - 1e-9
     # The unknown fault waits the unsteady hold too, and not on a steady walk.
     spread = np.full(19, 0.6 / 17)
@@ -197,7 +192,7 @@ def test_unsteady_hold_applies_only_while_the_walk_is_not_steady():
     long_hold = TrackerParams(unsteady_hold_s=4.0)
     u1 = feed(FaultTracker(CLASSES, long_hold), useq).index(UNKNOWN_FAULT)
     assert (u1 - u0) * DT >= 4.0 - 1e-9
-    u2 = _feed_steady(FaultTracker(CLASSES, long_hold), useq, [True] * len(useq))
+    u2 = feed(FaultTracker(CLASSES, long_hold), useq, steady=[True] * len(useq))
     assert u2.index(UNKNOWN_FAULT) == u0
     with pytest.raises(ConfigError):
         TrackerParams(unsteady_hold_s=-0.1)
