@@ -51,6 +51,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/tune_default_recipe.py --variants 12x30s,16x30s,12x30s+transplant4,20x20s
 	$(BIN)/python benchmarks/tune_default_recipe.py --variants 16x30s+lda18 --keep $(DIAG_KEEP)-recipe --out benchmarks/results/default_recipe_lda.json
 	$(BIN)/python benchmarks/tune_default_recipe.py --variants 20x30s+lda18,24x30s+lda18 --out benchmarks/results/default_recipe_20.json
+	$(BIN)/python benchmarks/tune_default_recipe.py --variants 12x30s+lda18+mirror,16x30s+lda18+mirror,20x30s+lda18+mirror --out benchmarks/results/default_recipe_mirror.json
 	$(BIN)/python benchmarks/bench_inference.py
 	$(BIN)/python benchmarks/bench_sim.py
 	$(BIN)/python benchmarks/bench_method.py
@@ -65,6 +66,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_false_alarms.py --bundle default-model=$(DIAG_KEEP)/default-model --bundle default-model-16=$(DIAG_KEEP)-recipe/16x30s+lda18 $(foreach m,tsrf-10 tsrf-10+lda18 tsrf-4 tsrf-4+lda18,--bundle $(m)=$(DIAG_KEEP)/$(m))
 	$(BIN)/python benchmarks/bench_false_alarms.py --bundle default-model=$(DIAG_KEEP)/default-model --bundle tsrf-10=$(DIAG_KEEP)/tsrf-10 --diagnosis unsteady_hold_s=0.5 --out benchmarks/results/false_alarms_unsteady_hold.json
 	$(BIN)/python benchmarks/bench_diagnosis.py --fault-runs 22 --unseen-runs 12 --models TSRF --extra-healthy 0 --augment 0 --out benchmarks/results/diagnosis_big.json
+	$(BIN)/python benchmarks/bench_diagnosis.py --models TSRF --extra-healthy 0 --augment 0 --no-default-model --mirror --lda-components 18 --out benchmarks/results/diagnosis_mirror.json
 	$(BIN)/python benchmarks/bench_diagnosis.py --linear-evidence 0 --keep $(DIAG_KEEP)-p1 $(OLD_DEFAULT) --out benchmarks/results/diagnosis_p1.json
 	$(BIN)/python benchmarks/bench_diagnosis_profiles.py $(DIAG_KEEP)-p1/tsrf-10+30h+aug8 $(DIAG_KEEP)-p1/tsrf-4+30h+aug8 --profile cautious=evidence_weight:1.0
 	$(BIN)/python benchmarks/bench_diagnosis_profiles.py $(DIAG_KEEP)-p1/tsrf-10 $(DIAG_KEEP)-p1/tsrf-4 $(DIAG_KEEP)-p1/default-model --profile weight-2.0=evidence_weight:2.0 --profile weight-2.25=evidence_weight:2.25 --out benchmarks/results/diagnosis_weight.json

@@ -56,6 +56,13 @@ LR rows keep it off. ``results/diagnosis_change.json`` is the run with ``--chang
 overrides the default model's recipe value (0 reproduces the runs before 2026-12-17 17:00 UTC,
 whose default model had none).
 
+``--mirror`` also trains TSRF with the left-right mirror images (``hexfault train --mirror``,
+``hexfault.method.mirror``) on every ``--runs-per-class`` set: rows ``<n>+mirror`` and, with
+``--lda-components K``, ``<n>+mirror+lda<K>``; ``--default-mirror on|off`` overrides the
+default model's recipe. ``results/diagnosis_mirror.json`` is ``--models TSRF --extra-healthy
+0 --augment 0 --no-default-model --mirror --lda-components 18 --out
+benchmarks/results/diagnosis_mirror.json``.
+
 ``--add-mode MODE`` also trains TSRF on the largest locked set plus ``--add-runs`` walks per
 joint of another fault mode (new walks of the training seed): that mode's walks of the
 unseen set are then seen, so read its ``by_mode`` figures. ``results/diagnosis_weak.json`` is
@@ -457,6 +464,12 @@ def main() -> int:
     ap.add_argument("--lda-components", type=int, default=18, metavar="K",
                     help="also train TSRF with K discriminant directions on every "
                          "--runs-per-class set (rows '<n>+lda<K>'; default 18, 0 = not)")
+    ap.add_argument("--mirror", action="store_true",
+                    help="also train TSRF with the left-right mirror augmentation on every "
+                         "--runs-per-class set (hexfault train --mirror): rows '<n>+mirror', "
+                         "and '<n>+mirror+lda<K>' with --lda-components K")
+    ap.add_argument("--default-mirror", choices=("on", "off"), default=None,
+                    help="the default model's mirror augmentation instead of its recipe's")
     ap.add_argument("--default-lda-components", type=int, default=None, metavar="K",
                     help="the default model's discriminant directions instead of its "
                          "recipe's (0 before 2026-12-17 17:00 UTC)")
@@ -532,7 +545,8 @@ def main() -> int:
         return simulate_runs(more, TRAIN_INTERVAL_S, jobs=args.jobs, progress=True)
 
     def fit_and_measure(key: str, runs: list[Any], source: str, augment: int = 0,
-                        lda: int = 0) -> tuple[dict[str, Any], dict[str, Any], Any, Path]:
+                        lda: int = 0, mirror: bool = False
+                        ) -> tuple[dict[str, Any], dict[str, Any], Any, Path]:
         """Train the TSRF bundle ``tsrf-<key>`` on ``runs`` as hexfault train does, measure
         it on the evaluation streams and store the result under ``key``: ``(result, training
         metrics, data set, bundle path)``."""
@@ -542,13 +556,14 @@ def main() -> int:
         m = train_bundle(ds, path, feature_set="extended", seed=0, n_estimators=args.trees,
                          sample_interval_s=TRAIN_INTERVAL_S, n_jobs=args.jobs, augment=augment,
                          linear_share=args.linear_evidence, linear_gate=args.linear_gate,
-                         lda_components=lda)
+                         lda_components=lda, mirror=mirror)
         fit_s = time.perf_counter() - t0
         print(f"trained TSRF on {source} ({len(ds)} rows) in {fit_s:.0f} s", flush=True)
         r = evaluate(path, streams, tracker)
         r["train_s"] = fit_s
         r["theta"] = m["theta"]
         r["lda_components"] = lda
+        r["mirror"] = m["mirror"]
         results[key] = r
         return r, m, ds, path
 
@@ -599,6 +614,21 @@ def main() -> int:
                   f"decision {r['per_decision']['accuracy_fault_walks']:.3f}; unseen good "
                   f"{un['unknown_or_right_leg_share']:.3f} wrong "
                   f"{un['confident_wrong_joint_share']:.3f}", flush=True)
+    if args.mirror:
+        for rpc in args.runs_per_class:
+            for lda in sorted({0, args.lda_components}):
+                key = f"{rpc}+mirror" + (f"+lda{lda}" if lda else "")
+                r, _, _, _ = fit_and_measure(key, locked_runs(rpc),
+                                             f"simulator realistic seed={TRAIN_SEED} rpc={rpc}",
+                                             lda=lda, mirror=True)
+                ep, h, un = r["episodes"], r["healthy"], r["unseen"]
+                print(f"  {key}: episodes right {ep['right_share']:.3f}, wrong "
+                      f"{ep['wrong_joint_share']:.3f}, never {ep['never_share']:.3f}; latency "
+                      f"median {ep['latency_median_s']} s p90 {ep['latency_p90_s']} s; false "
+                      f"declarations {h['false_declarations']} in {h['robot_hours']:.1f} h; per "
+                      f"decision {r['per_decision']['accuracy_fault_walks']:.3f}; unseen good "
+                      f"{un['unknown_or_right_leg_share']:.3f} wrong "
+                      f"{un['confident_wrong_joint_share']:.3f}", flush=True)
     if args.row_split_check:
         # The stage-2 share on new walks with theta calibrated the old way (a stratified 20 %
         # of the rows of the training runs), beside the whole-run default above.
@@ -660,6 +690,8 @@ def main() -> int:
             recipe["healthy_runs"] = args.default_healthy_runs
         if args.default_lda_components is not None:
             recipe["lda_components"] = args.default_lda_components
+        if args.default_mirror is not None:
+            recipe["mirror"] = args.default_mirror == "on"
         train_default_model(path, recipe, progress=True, jobs=args.jobs)
         fit_s = time.perf_counter() - t0
         print(f"default model (recipe {recipe}) trained in {fit_s:.0f} s", flush=True)

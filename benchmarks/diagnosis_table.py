@@ -6,7 +6,8 @@ Run: ``.venv/bin/python benchmarks/diagnosis_table.py [results.json]`` and paste
 every figure comes from the results file, none is typed by hand (``diagnosis.json``: the
 defaults; ``diagnosis_linear.json``: with the linear evidence model;
 ``diagnosis_change.json``: with the change score; ``diagnosis_weak.json``: with weak walks
-in the training data, and that mode's walks read apart).
+in the training data, and that mode's walks read apart; ``diagnosis_mirror.json``: with the
+left-right mirror images).
 """
 
 from __future__ import annotations
@@ -78,6 +79,10 @@ def rows(doc: dict[str, Any]) -> list[tuple[str, dict[str, Any]]]:
             mode = added.rstrip("0123456789")
             names[key] = (f"TSRF, {rpc} runs/class + {added[len(mode):]} {mode} walks per "
                           "joint")
+        elif "+mirror" in key:  # "4+mirror", "4+mirror+lda18": the left-right mirror images
+            rpc, _, lda = key.partition("+mirror")
+            names[key] = ("TSRF" + (f" + {lda[4:]} discriminant directions" if lda else "")
+                          + f" + mirror, {rpc} runs/class")
         elif "+lda" in key:  # "10+lda18": TSRF with 18 discriminant directions
             rpc, lda = key.split("+lda")
             names[key] = f"TSRF + {lda} discriminant directions, {rpc} runs/class"

@@ -59,11 +59,18 @@ VARIANTS: dict[str, dict[str, Any]] = {
                      "lda_components": 18},
     "24x30s+lda18": {"runs_per_class": 24, "duration_s": 30.0, "healthy_runs": 72,
                      "lda_components": 18},
+    "12x30s+lda18+mirror": {"runs_per_class": 12, "duration_s": 30.0, "healthy_runs": 36,
+                            "lda_components": 18, "mirror": True},
+    "16x30s+lda18+mirror": {"runs_per_class": 16, "duration_s": 30.0, "healthy_runs": 48,
+                            "lda_components": 18, "mirror": True},
+    "20x30s+lda18+mirror": {"runs_per_class": 20, "duration_s": 30.0, "healthy_runs": 60,
+                            "lda_components": 18, "mirror": True},
 }
 """Candidate recipes: each overrides ``RECIPE``. The 12-run one was the default until
 2026-12-17 14:30 UTC, the 16-run one until 17:30 UTC, then the 16-run one with 18
 discriminant directions (``16x30s+lda18``) until 2026-12-17 20:52 UTC, then
-``20x30s+lda18``; the first four have no directions, as when they were measured."""
+``20x30s+lda18``; the first four have no directions, as when they were measured. The
+``+mirror`` ones add the left-right mirror images (``hexfault train --mirror``)."""
 
 
 def tuning_streams(locked_per_joint: int, early_per_joint: int, healthy: int,

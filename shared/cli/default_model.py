@@ -168,6 +168,7 @@ def train_default_model(
         n_jobs=jobs, augment=int(r.get("augment", 0)),
         linear_share=float(r.get("linear_share", 0.0)),
         lda_components=int(r.get("lda_components", 0)),
+        mirror=bool(r.get("mirror", False)),
     )
     log.info("default model trained in %.1f s total (validation gated accuracy %.3f)",
              time.monotonic() - t0, metrics["validation"]["gated_accuracy"])

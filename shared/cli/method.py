@@ -198,6 +198,7 @@ def train_bundle(
     n_jobs: int | None = None,
     group_validation: bool | None = None,
     augment: int = 0,
+    mirror: bool = False,
     linear_share: float | None = None,
     linear_gate: float | None = LINEAR_GATE,
     lda_components: int = 0,
@@ -223,6 +224,14 @@ def train_bundle(
     data set's healthy runs before fitting (``hexfault.method.augment``; ``extended`` features
     only). The added rows train the forests only: the training metrics, the healthy reference
     and the novelty score are computed on the rows of ``ds``.
+
+    ``mirror`` adds the left-right mirror image of every training row (after the transplant,
+    so its rows are mirrored too; :mod:`hexfault.method.mirror`; ``extended`` features only):
+    joint ``j``'s rows also train joint ``(j + 9) mod 18``. The mirrored rows train the forests
+    and the linear evidence model, not the healthy reference, novelty or change scales
+    (calibrated on held-out healthy runs, whose mirror images must stay out of the fit); each
+    keeps its source run's id, so a whole-run split keeps a walk and its mirror image on the
+    same side.
 
     The metrics are the training-set metrics plus TSRF's internal validation split (20 % that
     stage 1 never fitted on and that chose theta and the feedback round). That split (and the
@@ -253,6 +262,9 @@ def train_bundle(
     x_fit, y_fit, run_fit, transplant = x, ds.labels, ds.run, None
     if augment:
         x_fit, y_fit, run_fit, transplant = _transplanted(ds, x, feature_set, augment, seed)
+    mirrored = None
+    if mirror:
+        x_fit, y_fit, run_fit, mirrored = _mirrored(x_fit, y_fit, run_fit, feature_set)
     fit_params: dict[str, Any] = {}
     if group_validation and ds.run is None:
         raise DataFormatError(f"{ds.source}: --group-validation needs a run column")
@@ -304,12 +316,23 @@ def train_bundle(
                         if k not in ("n_jobs", "verbose")},
         # How many rows the fault transplant added (None: trained on the data set's rows only).
         "augmentation": None if transplant is None else transplant.as_dict(),
+        # How many mirrored rows trained the forests (None: no mirror).
+        "mirror": mirrored,
     }
     result["augmentation"] = extra["augmentation"]
+    result["mirror"] = mirrored
     if progress:
         log.info("fitting the fault-state model (novelty, change score%s)",
                  ", linear evidence" if linear_share > 0 else "")
-    diag = _fit_diagnosis(ds, x, feature_columns(feature_set), seed, linear_share, linear_gate)
+    # The linear evidence model learns from the mirror images too (not the transplant's rows,
+    # as before); the novelty and change scales stay on the data's own rows.
+    linear_extra = None
+    if mirror:
+        from hexfault.method.mirror import mirror_rows
+
+        linear_extra = mirror_rows(x, ds.labels, feature_columns(feature_set))
+    diag = _fit_diagnosis(ds, x, feature_columns(feature_set), seed, linear_share, linear_gate,
+                          linear_extra)
     if diag is not None:
         extra["diagnosis"] = diag
     save_bundle(
@@ -352,6 +375,24 @@ def _transplanted(ds: Dataset, x: np.ndarray, feature_set: str, copies: int,
             np.concatenate([ds.run, ra]), report)
 
 
+def _mirrored(x: np.ndarray, y: np.ndarray, run: np.ndarray | None, feature_set: str
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, dict[str, int]]:
+    """``x``'s rows plus their left-right mirror images: ``(x, labels, run, report)``."""
+    from hexfault.method.mirror import mirror_rows
+
+    if feature_set != "extended":
+        raise ConfigError(
+            f"--mirror needs the extended features (gait statistics in the robot's own frame); "
+            f"the {feature_set!r} columns hold absolute positions, and a mirrored position is "
+            "another place, not another walk"
+        )
+    xm, ym = mirror_rows(x, y, feature_columns(feature_set))
+    log.info("left-right mirror: +%d rows (joint j's rows also train joint (j + 9) mod 18)",
+             len(ym))
+    return (np.vstack([x, xm]), np.concatenate([y, ym]),
+            None if run is None else np.concatenate([run, run]), {"rows_added": int(len(ym))})
+
+
 def default_linear_share(feature_set: str) -> float:
     """The linear evidence weight ``hexfault train`` uses when none is given: the measured
     :data:`~hexfault.diagnosis.model.LINEAR_SHARE` for ``extended``, 0 (off) otherwise."""
@@ -362,7 +403,9 @@ def default_linear_share(feature_set: str) -> float:
 
 def _fit_diagnosis(ds: Dataset, x: np.ndarray, columns: list[str], seed: int,
                    linear_share: float = 0.0,
-                   linear_gate: float | None = LINEAR_GATE) -> dict[str, Any] | None:
+                   linear_gate: float | None = LINEAR_GATE,
+                   linear_extra: tuple[np.ndarray, np.ndarray] | None = None
+                   ) -> dict[str, Any] | None:
     """The fault-state layer's model (``extra.diagnosis``), or None if the data cannot give
     one (a class with no rows): the bundle then works without novelty and evidence."""
     from hexfault.diagnosis import TrackerParams, fit_diagnosis
@@ -370,7 +413,8 @@ def _fit_diagnosis(ds: Dataset, x: np.ndarray, columns: list[str], seed: int,
     try:
         dm = fit_diagnosis(x, ds.labels, ds.run, list(columns),
                            params=TrackerParams().to_dict(), seed=seed,
-                           linear_share=linear_share, t=ds.t, linear_gate=linear_gate)
+                           linear_share=linear_share, t=ds.t, linear_gate=linear_gate,
+                           linear_extra=linear_extra)
     except ConfigError as exc:
         log.warning("no diagnosis model in this bundle: %s", exc)
         return None
@@ -424,6 +468,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         n_jobs=args.n_jobs,
         group_validation=args.group_validation,
         augment=args.augment,
+        mirror=args.mirror,
         linear_share=args.linear_evidence,
         linear_gate=args.linear_gate,
         lda_components=args.lda_components,
@@ -435,6 +480,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
         print(f"fault transplant: {aug['fault_runs']} fault runs onto {each} healthy runs each "
               f"(of {aug['donor_runs']}), {aug['rows_added']} rows added; "
               f"{aug['skipped_runs']} fault runs had no healthy rows before onset")
+    if res["mirror"] is not None:
+        print(f"left-right mirror: {res['mirror']['rows_added']} rows added (joint j's rows "
+              "also train joint (j + 9) mod 18)")
     print(
         f"trained TSRF on {res['n_rows']} rows ({args.features}) in {res['fit_s']:.1f} s: "
         f"train accuracy {res['train']['accuracy']:.4f}, validation gated accuracy "
@@ -671,6 +719,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "copy, rows within 1.5 s of onset left out. Needs --features extended and run and t "
         "columns. 0 = off. More walks declared and sooner, but more false declarations "
         "(README section 7); see docs/method.md#fault-transplant",
+    )
+    p.add_argument(
+        "--mirror", action="store_true",
+        help="also train the forests and the linear evidence model on the left-right mirror "
+        "image of every row: the robot is symmetric, so a walk with joint j paused, mirrored, "
+        "is a walk with joint (j + 9) mod 18 paused (L1<->R1, L2<->R2, L3<->R3). Doubles the "
+        "fault data without a new run, for about twice the fit time. Off by default: use it "
+        "for a robot whose two sides are built alike. Needs --features extended "
+        "(docs/method.md#mirror)",
     )
     p.add_argument(
         "--lda-components", type=non_negative_int, default=0, metavar="K",

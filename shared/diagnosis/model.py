@@ -440,6 +440,7 @@ def fit_diagnosis(
     linear_share: float = 0.0,
     t: np.ndarray | None = None,
     linear_gate: float | None = LINEAR_GATE,
+    linear_extra: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> DiagnosisModel:
     """Fit the healthy reference, the novelty detector, the prior, if ``linear_share`` >
     0 the linear evidence model (logistic regression, L2 ``C`` = 1, on every row) and, given
@@ -453,6 +454,11 @@ def fit_diagnosis(
     never saw: a seeded ``holdout`` share of the healthy runs is left out of the fit and its
     distances give the scale. Without groups, every 5th healthy row is held out instead
     (optimistic: neighbouring rows are alike).
+
+    ``linear_extra`` = ``(x, y)``: more rows for the linear evidence model only (the trainer's
+    left-right mirror images, :mod:`hexfault.method.mirror`). The healthy reference, the
+    novelty score and the change detector stay on the data's own rows: their scales are
+    calibrated on held-out healthy runs, whose mirror images must not be in the fit.
     """
     x = np.asarray(x_raw, dtype=np.float64)
     y = np.asarray(y).astype(np.int64)
@@ -496,7 +502,17 @@ def fit_diagnosis(
     if linear_share > 1.0:
         raise ConfigError(f"linear evidence share must be in [0, 1], got {linear_share}")
     use_linear = linear_share > 0
-    mean, scale, coef, intercept = _fit_linear(x, y) if use_linear else (None,) * 4
+    if use_linear and linear_extra is not None:
+        xe, ye = np.asarray(linear_extra[0], dtype=np.float64), np.asarray(linear_extra[1])
+        if xe.ndim != 2 or xe.shape[1] != x.shape[1] or xe.shape[0] != ye.shape[0]:
+            raise ConfigError(f"diagnosis fit: extra linear rows {xe.shape} do not match "
+                              f"{ye.shape[0]} labels and {x.shape[1]} columns")
+        mean, scale, coef, intercept = _fit_linear(np.vstack([x, xe]),
+                                                   np.concatenate([y, ye.astype(np.int64)]))
+    elif use_linear:
+        mean, scale, coef, intercept = _fit_linear(x, y)
+    else:
+        mean, scale, coef, intercept = (None,) * 4
     ref = None
     if use_linear and linear_gate is not None:
         if not (math.isfinite(linear_gate) and linear_gate > 0):

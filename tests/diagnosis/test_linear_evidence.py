@@ -123,3 +123,25 @@ def test_train_turns_it_on_for_extended_features_only(tmp_path):
     m = json.loads((tmp_path / "on" / "manifest.json").read_text())
     lin = m["extra"]["diagnosis"]["linear"]
     assert lin["share"] == 0.5 and len(lin["coef"]) == 19
+
+
+def test_extra_rows_train_the_linear_model_only(dm):
+    """``linear_extra`` (the trainer's mirror images) joins the logistic regression's rows; the
+    novelty reference and its scale stay those of the data's own rows."""
+    from sklearn.linear_model import LogisticRegression
+
+    x, y, runs = _data()
+    xe, ye = _data(seed=1)[:2]
+    more = fit_diagnosis(x, y, runs, COLS, n_components=3, linear_share=0.3,
+                         linear_extra=(xe, ye))
+    xa, ya = np.vstack([x, xe]), np.concatenate([y, ye])
+    mean, scale = xa.mean(axis=0), xa.std(axis=0)
+    ref = LogisticRegression(C=1.0, max_iter=2000).fit((xa - mean) / scale, ya)
+    np.testing.assert_allclose(more.linear_proba(x), ref.predict_proba((x - mean) / scale),
+                               atol=1e-9)
+    assert not np.allclose(more.linear_proba(x), dm.linear_proba(x), atol=1e-3)
+    np.testing.assert_array_equal(more.novelty_batch(x), dm.novelty_batch(x))
+    assert more.distance_scale == dm.distance_scale
+    with pytest.raises(ConfigError, match="extra linear rows"):
+        fit_diagnosis(x, y, runs, COLS, n_components=3, linear_share=0.3,
+                      linear_extra=(xe[:, :2], ye))
