@@ -327,7 +327,7 @@ def train_bundle(
     # The linear evidence model learns from the mirror images too (not the transplant's rows,
     # as before); the novelty and change scales stay on the data's own rows.
     linear_extra = None
-    if mirror:
+    if mirror and linear_share > 0:
         from hexfault.method.mirror import mirror_rows
 
         linear_extra = mirror_rows(x, ds.labels, feature_columns(feature_set))

@@ -138,6 +138,9 @@ def mirror_rows(x: np.ndarray, labels: np.ndarray,
     """The mirror images ``(x_mirrored, labels_mirrored)`` of feature rows ``x`` (``(n, d)``,
     columns ``columns`` of the extended set) and their labels (to append to the data)."""
     x = np.asarray(x, dtype=np.float64)
+    labels = np.asarray(labels)
     if x.ndim != 2 or x.shape[1] != len(columns):
         raise ConfigError(f"rows must have shape (n, {len(columns)}), got {x.shape}")
+    if labels.shape != (x.shape[0],):
+        raise ConfigError(f"{x.shape[0]} rows need {x.shape[0]} labels, got shape {labels.shape}")
     return x * mirror_signs(columns), mirror_labels(labels)

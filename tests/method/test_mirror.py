@@ -65,11 +65,13 @@ def test_sign_map_equals_the_featurizer_on_mirrored_telemetry() -> None:
     assert np.max(np.abs(rows - mrows) / scale) > 0.1
 
 
-def test_mujoco_walk_mirrored_is_the_mirrored_joints_walk() -> None:
+@pytest.mark.parametrize("joint", [0, 4, 17])  # L1 coxa, L2 femur, R3 tibia: front, middle, rear
+def test_mujoco_walk_mirrored_is_the_mirrored_joints_walk(joint: int) -> None:
     """The premise, in MuJoCo: flat ground, no noise; the run mirrored in the north axis
     (heading, start point, gait phase + 0.5 cycles, the fault on the mirrored joint) gives the
     mirror image of the original telemetry."""
-    cfg = dataclasses.replace(run_config("realistic", 4, 1, seed=0, duration_s=8.0, onset_s=3.0),
+    cfg = dataclasses.replace(run_config("realistic", joint, 1, seed=0, duration_s=8.0,
+                                         onset_s=3.0),
                               terrain="flat", noise=NoiseParams(0.0, 0.0, 0.0, 0.0))
     assert cfg.fault is not None
 
@@ -80,11 +82,15 @@ def test_mujoco_walk_mirrored_is_the_mirrored_joints_walk() -> None:
             fault=dataclasses.replace(cfg.fault, joint=joint))
 
     a = mirror_telemetry(telemetry_block(simulate_run(cfg, 8.0)))
-    b = telemetry_block(simulate_run(mirrored(mirror_joint(4)), 8.0))
+    b = telemetry_block(simulate_run(mirrored(mirror_joint(joint)), 8.0))
     assert a.shape == b.shape and a.shape[0] >= 350
     assert np.max(np.abs(a - b)) < 1e-5  # float32 telemetry
-    # The same walk with the fault left on joint 4 is another walk after onset.
-    c = telemetry_block(simulate_run(mirrored(4), 8.0))
+    # A wrong joint map gives another walk after onset: front and rear swapped (leg k <-> leg
+    # 5 - k), or for a middle leg, where that swap is the mirror, the joint not mirrored.
+    leg, segment = divmod(joint, 3)
+    wrong = 3 * (5 - leg) + segment
+    c = telemetry_block(simulate_run(mirrored(joint if wrong == mirror_joint(joint) else wrong),
+                                     8.0))
     after = a[:, 0] > 5.0
     assert np.max(np.abs(a[after] - c[after])) > 1e-3
 
@@ -130,6 +136,42 @@ def test_train_bundle_mirror(tmp_path) -> None:  # noqa: ANN001
     assert bundle.predict(row)[0][0] == 13
     with pytest.raises(ConfigError, match="--mirror needs the extended features"):
         train_bundle(ds, tmp_path / "p", feature_set="paper", n_estimators=3, mirror=True)
+    with pytest.raises(ConfigError, match="need 3 labels"):
+        mirror_rows(np.zeros((3, len(EXTENDED_COLUMNS))), np.zeros(2), EXTENDED_COLUMNS)
+
+
+def test_train_bundle_mirror_trains_the_linear_evidence_too(tmp_path) -> None:  # noqa: ANN001
+    """With every class present the bundle has its fault-state model; its linear evidence is
+    fitted on the rows plus their mirror images, the novelty on the rows alone."""
+    import importlib.util
+    from pathlib import Path
+
+    # The 19-class table of the transplant's tests (a sibling file, not a package module).
+    spec = importlib.util.spec_from_file_location(
+        "_augment_tests", Path(__file__).with_name("test_augment.py"))
+    assert spec is not None and spec.loader is not None
+    sibling = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(sibling)
+
+    from hexfault.cli.method import train_bundle
+    from hexfault.diagnosis import TrackerParams, fit_diagnosis
+    from hexfault.diagnosis.model import DiagnosisModel
+    from hexfault.method.dataset import feature_matrix
+
+    ds = sibling._extended_dataset()
+    maps = {}
+    for name, mirror in (("plain", False), ("m", True)):
+        train_bundle(ds, tmp_path / name, feature_set="extended", n_estimators=3,
+                     linear_share=0.5, mirror=mirror)
+        manifest = json.loads((tmp_path / name / "manifest.json").read_text())
+        maps[name] = DiagnosisModel.from_dict(manifest["extra"]["diagnosis"])
+    x = feature_matrix(ds, "extended")
+    want = fit_diagnosis(x, ds.labels, ds.run, list(EXTENDED_COLUMNS),
+                         params=TrackerParams().to_dict(), seed=0, linear_share=0.5, t=ds.t,
+                         linear_extra=mirror_rows(x, ds.labels, EXTENDED_COLUMNS))
+    np.testing.assert_allclose(maps["m"].linear_coef, want.linear_coef, atol=1e-9)
+    assert not np.allclose(maps["m"].linear_coef, maps["plain"].linear_coef, atol=1e-3)
+    np.testing.assert_array_equal(maps["m"].novelty_batch(x), maps["plain"].novelty_batch(x))
 
 
 def test_train_cli_mirror(tmp_path) -> None:  # noqa: ANN001
