@@ -58,10 +58,13 @@ whose default model had none).
 
 ``--mirror`` also trains TSRF with the left-right mirror images (``hexfault train --mirror``,
 ``hexfault.method.mirror``) on every ``--runs-per-class`` set: rows ``<n>+mirror`` and, with
-``--lda-components K``, ``<n>+mirror+lda<K>``; ``--default-mirror on|off`` overrides the
-default model's recipe. ``results/diagnosis_mirror.json`` is ``--models TSRF --extra-healthy
-0 --augment 0 --no-default-model --mirror --lda-components 18 --out
-benchmarks/results/diagnosis_mirror.json``.
+``--lda-components K``, ``<n>+mirror+lda<K>``; with ``--augment`` also every transplant row
+with the mirror and the K directions (``<n>+30h+aug8+mirror+lda<K>``); ``--default-mirror
+on|off`` overrides the default model's recipe. ``results/diagnosis_mirror.json`` is
+``--models TSRF --extra-healthy 0 --augment 0 --no-default-model --mirror --lda-components 18
+--out benchmarks/results/diagnosis_mirror.json``; ``results/diagnosis_mirror_aug.json`` is
+``--runs-per-class 4 --models TSRF --no-default-model --mirror --lda-components 18 --out
+benchmarks/results/diagnosis_mirror_aug.json``.
 
 ``--add-mode MODE`` also trains TSRF on the largest locked set plus ``--add-runs`` walks per
 joint of another fault mode (new walks of the training seed): that mode's walks of the
@@ -600,20 +603,24 @@ def main() -> int:
                       f"{o['episodes']['wrong_joint_share']:.3f}, latency median "
                       f"{o['episodes']['latency_median_s']} s; false declarations "
                       f"{o['healthy']['false_declarations']}", flush=True)
+    def print_variant(key: str, r: dict[str, Any]) -> None:
+        """One progress line with a variant's headline figures."""
+        ep, h, un = r["episodes"], r["healthy"], r["unseen"]
+        print(f"  {key}: episodes right {ep['right_share']:.3f}, wrong "
+              f"{ep['wrong_joint_share']:.3f}, never {ep['never_share']:.3f}; latency "
+              f"median {ep['latency_median_s']} s p90 {ep['latency_p90_s']} s; false "
+              f"declarations {h['false_declarations']} in {h['robot_hours']:.1f} h; per "
+              f"decision {r['per_decision']['accuracy_fault_walks']:.3f}; unseen good "
+              f"{un['unknown_or_right_leg_share']:.3f} wrong "
+              f"{un['confident_wrong_joint_share']:.3f}", flush=True)
+
     if args.lda_components:
         for rpc in args.runs_per_class:
             key = f"{rpc}+lda{args.lda_components}"
             r, _, _, _ = fit_and_measure(key, locked_runs(rpc),
                                          f"simulator realistic seed={TRAIN_SEED} rpc={rpc}",
                                          lda=args.lda_components)
-            ep, h, un = r["episodes"], r["healthy"], r["unseen"]
-            print(f"  {key}: episodes right {ep['right_share']:.3f}, wrong "
-                  f"{ep['wrong_joint_share']:.3f}, never {ep['never_share']:.3f}; latency "
-                  f"median {ep['latency_median_s']} s p90 {ep['latency_p90_s']} s; false "
-                  f"declarations {h['false_declarations']} in {h['robot_hours']:.1f} h; per "
-                  f"decision {r['per_decision']['accuracy_fault_walks']:.3f}; unseen good "
-                  f"{un['unknown_or_right_leg_share']:.3f} wrong "
-                  f"{un['confident_wrong_joint_share']:.3f}", flush=True)
+            print_variant(key, r)
     if args.mirror:
         for rpc in args.runs_per_class:
             for lda in sorted({0, args.lda_components}):
@@ -621,14 +628,7 @@ def main() -> int:
                 r, _, _, _ = fit_and_measure(key, locked_runs(rpc),
                                              f"simulator realistic seed={TRAIN_SEED} rpc={rpc}",
                                              lda=lda, mirror=True)
-                ep, h, un = r["episodes"], r["healthy"], r["unseen"]
-                print(f"  {key}: episodes right {ep['right_share']:.3f}, wrong "
-                      f"{ep['wrong_joint_share']:.3f}, never {ep['never_share']:.3f}; latency "
-                      f"median {ep['latency_median_s']} s p90 {ep['latency_p90_s']} s; false "
-                      f"declarations {h['false_declarations']} in {h['robot_hours']:.1f} h; per "
-                      f"decision {r['per_decision']['accuracy_fault_walks']:.3f}; unseen good "
-                      f"{un['unknown_or_right_leg_share']:.3f} wrong "
-                      f"{un['confident_wrong_joint_share']:.3f}", flush=True)
+                print_variant(key, r)
     if args.row_split_check:
         # The stage-2 share on new walks with theta calibrated the old way (a stratified 20 %
         # of the rows of the training runs), beside the whole-run default above.
@@ -652,11 +652,16 @@ def main() -> int:
     variants = [(max_rpc, 0)] if extra_runs else []
     if args.augment:
         variants += [(rpc, args.augment) for rpc in args.runs_per_class]
-    for rpc, k in variants:
-        key = f"{rpc}+{len(extra_runs)}h" + (f"+aug{k}" if k else "")
+    # With --mirror, every transplant variant also with the mirror (and the directions).
+    mirrored = [(rpc, k, True) for rpc, k in variants if k] if args.mirror else []
+    for rpc, k, mir in [(rpc, k, False) for rpc, k in variants] + mirrored:
+        lda = args.lda_components if mir else 0
+        key = f"{rpc}+{len(extra_runs)}h" + (f"+aug{k}" if k else "") + (
+            "+mirror" if mir else "") + (f"+lda{lda}" if lda else "")
         r, m, _, _ = fit_and_measure(key, locked_runs(rpc) + extra_runs,
                                      f"simulator realistic seed={TRAIN_SEED} rpc={rpc} + "
-                                     f"{len(extra_runs)} healthy", augment=k)
+                                     f"{len(extra_runs)} healthy", augment=k, lda=lda,
+                                     mirror=mir)
         r["augmentation"] = m["augmentation"]
         print(f"  {key}: episodes right {r['episodes']['right_share']:.3f}, never "
               f"{r['episodes']['never_share']:.3f}; false declarations "

@@ -79,17 +79,18 @@ def rows(doc: dict[str, Any]) -> list[tuple[str, dict[str, Any]]]:
             mode = added.rstrip("0123456789")
             names[key] = (f"TSRF, {rpc} runs/class + {added[len(mode):]} {mode} walks per "
                           "joint")
-        elif "+mirror" in key:  # "4+mirror", "4+mirror+lda18": the left-right mirror images
-            rpc, _, lda = key.partition("+mirror")
-            names[key] = ("TSRF" + (f" + {lda[4:]} discriminant directions" if lda else "")
-                          + f" + mirror, {rpc} runs/class")
-        elif "+lda" in key:  # "10+lda18": TSRF with 18 discriminant directions
-            rpc, lda = key.split("+lda")
-            names[key] = f"TSRF + {lda} discriminant directions, {rpc} runs/class"
-        elif "+" in key:  # "10+30h": extra healthy training runs; "+aug8": fault transplant
-            rpc, extra, *aug = key.split("+")
-            names[key] = f"TSRF, {rpc} runs/class + {extra[:-1]} more healthy runs" + (
-                f", transplant onto {aug[0][3:]}" if aug else "")
+        elif "+" in key:
+            # "10+lda18", "10+30h+aug8", "4+mirror+lda18", "4+30h+aug8+mirror+lda18": the
+            # discriminant directions, more healthy runs, the transplant, the mirror.
+            rpc, *parts = key.split("+")
+            opts = {p.rstrip("0123456789"): p[len(p.rstrip("0123456789")):] for p in parts}
+            healthy = next((p[:-1] for p in parts if p.endswith("h") and p[:-1].isdigit()),
+                           None)
+            names[key] = ("TSRF" + (f" + {opts['lda']} discriminant directions"
+                                    if "lda" in opts else "")
+                          + (" + mirror" if "mirror" in opts else "") + f", {rpc} runs/class"
+                          + (f" + {healthy} more healthy runs" if healthy else "")
+                          + (f", transplant onto {opts['aug']}" if "aug" in opts else ""))
         out.append((names.get(key, key), r))
         if "cautious_profile" in r:
             out.append((f"{names.get(key, key)}, cautious profile", r["cautious_profile"]))

@@ -54,9 +54,12 @@ def test_bad_arguments_are_refused_with_usage() -> None:
 
 def test_row_names_of_every_kind_of_key() -> None:
     doc = {"results": {k: {} for k in ("10", "4+lda18", "10+30h+aug8", "4+mirror",
-                                       "10+mirror+lda18")}}
+                                       "10+mirror+lda18", "10+30h", "4+30h+aug8+mirror+lda18")}}
     assert [n for n, _ in _module().rows(doc)] == [
         "TSRF, 10 runs/class", "TSRF + 18 discriminant directions, 4 runs/class",
         "TSRF, 10 runs/class + 30 more healthy runs, transplant onto 8",
         "TSRF + mirror, 4 runs/class",
-        "TSRF + 18 discriminant directions + mirror, 10 runs/class"]
+        "TSRF + 18 discriminant directions + mirror, 10 runs/class",
+        "TSRF, 10 runs/class + 30 more healthy runs",
+        "TSRF + 18 discriminant directions + mirror, 4 runs/class + 30 more healthy runs, "
+        "transplant onto 8"]
