@@ -67,7 +67,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_false_alarms.py --bundle default-model=$(DIAG_KEEP)/default-model --bundle tsrf-10=$(DIAG_KEEP)/tsrf-10 --diagnosis unsteady_hold_s=0.5 --out benchmarks/results/false_alarms_unsteady_hold.json
 	$(BIN)/python benchmarks/bench_diagnosis.py --fault-runs 22 --unseen-runs 12 --models TSRF --extra-healthy 0 --augment 0 --out benchmarks/results/diagnosis_big.json
 	$(BIN)/python benchmarks/bench_diagnosis.py --models TSRF --extra-healthy 0 --augment 0 --no-default-model --mirror --lda-components 18 --out benchmarks/results/diagnosis_mirror.json
-	$(BIN)/python benchmarks/bench_diagnosis.py --runs-per-class 4 --models TSRF --no-default-model --mirror --lda-components 18 --out benchmarks/results/diagnosis_mirror_aug.json
+	$(BIN)/python benchmarks/bench_diagnosis.py --runs-per-class 4 --models TSRF --no-default-model --mirror --lda-components 18 --mirrored-transplant-only --out benchmarks/results/diagnosis_mirror_aug.json
 	$(BIN)/python benchmarks/bench_diagnosis.py --linear-evidence 0 --keep $(DIAG_KEEP)-p1 $(OLD_DEFAULT) --out benchmarks/results/diagnosis_p1.json
 	$(BIN)/python benchmarks/bench_diagnosis_profiles.py $(DIAG_KEEP)-p1/tsrf-10+30h+aug8 $(DIAG_KEEP)-p1/tsrf-4+30h+aug8 --profile cautious=evidence_weight:1.0
 	$(BIN)/python benchmarks/bench_diagnosis_profiles.py $(DIAG_KEEP)-p1/tsrf-10 $(DIAG_KEEP)-p1/tsrf-4 $(DIAG_KEEP)-p1/default-model --profile weight-2.0=evidence_weight:2.0 --profile weight-2.25=evidence_weight:2.25 --out benchmarks/results/diagnosis_weight.json

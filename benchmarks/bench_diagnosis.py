@@ -63,8 +63,9 @@ with the mirror and the K directions (``<n>+30h+aug8+mirror+lda<K>``); ``--defau
 on|off`` overrides the default model's recipe. ``results/diagnosis_mirror.json`` is
 ``--models TSRF --extra-healthy 0 --augment 0 --no-default-model --mirror --lda-components 18
 --out benchmarks/results/diagnosis_mirror.json``; ``results/diagnosis_mirror_aug.json`` is
-``--runs-per-class 4 --models TSRF --no-default-model --mirror --lda-components 18 --out
-benchmarks/results/diagnosis_mirror_aug.json``.
+``--runs-per-class 4 --models TSRF --no-default-model --mirror --lda-components 18
+--mirrored-transplant-only --out benchmarks/results/diagnosis_mirror_aug.json`` (its
+unmirrored row ``4+30h+aug8`` is in ``diagnosis.json``).
 
 ``--add-mode MODE`` also trains TSRF on the largest locked set plus ``--add-runs`` walks per
 joint of another fault mode (new walks of the training seed): that mode's walks of the
@@ -471,6 +472,9 @@ def main() -> int:
                     help="also train TSRF with the left-right mirror augmentation on every "
                          "--runs-per-class set (hexfault train --mirror): rows '<n>+mirror', "
                          "and '<n>+mirror+lda<K>' with --lda-components K")
+    ap.add_argument("--mirrored-transplant-only", action="store_true",
+                    help="with --mirror and --augment: train and measure only the mirrored "
+                         "transplant rows (the others are in an earlier results file)")
     ap.add_argument("--default-mirror", choices=("on", "off"), default=None,
                     help="the default model's mirror augmentation instead of its recipe's")
     ap.add_argument("--default-lda-components", type=int, default=None, metavar="K",
@@ -570,7 +574,10 @@ def main() -> int:
         results[key] = r
         return r, m, ds, path
 
-    for rpc in args.runs_per_class:
+    only = args.mirrored_transplant_only
+    if only and not (args.mirror and args.augment and args.extra_healthy):
+        ap.error("--mirrored-transplant-only needs --mirror, --augment K and --extra-healthy N")
+    for rpc in [] if only else args.runs_per_class:
         r, _, ds, path = fit_and_measure(
             str(rpc), locked_runs(rpc), f"simulator realistic seed={TRAIN_SEED} rpc={rpc}")
         r["cautious_profile"] = evaluate(path, streams, {**ALT_PROFILE, **tracker})
@@ -614,14 +621,14 @@ def main() -> int:
               f"{un['unknown_or_right_leg_share']:.3f} wrong "
               f"{un['confident_wrong_joint_share']:.3f}", flush=True)
 
-    if args.lda_components:
+    if args.lda_components and not only:
         for rpc in args.runs_per_class:
             key = f"{rpc}+lda{args.lda_components}"
             r, _, _, _ = fit_and_measure(key, locked_runs(rpc),
                                          f"simulator realistic seed={TRAIN_SEED} rpc={rpc}",
                                          lda=args.lda_components)
             print_variant(key, r)
-    if args.mirror:
+    if args.mirror and not only:
         for rpc in args.runs_per_class:
             for lda in sorted({0, args.lda_components}):
                 key = f"{rpc}+mirror" + (f"+lda{lda}" if lda else "")
@@ -654,7 +661,7 @@ def main() -> int:
         variants += [(rpc, args.augment) for rpc in args.runs_per_class]
     # With --mirror, every transplant variant also with the mirror (and the directions).
     mirrored = [(rpc, k, True) for rpc, k in variants if k] if args.mirror else []
-    for rpc, k, mir in [(rpc, k, False) for rpc, k in variants] + mirrored:
+    for rpc, k, mir in ([] if only else [(rpc, k, False) for rpc, k in variants]) + mirrored:
         lda = args.lda_components if mir else 0
         key = f"{rpc}+{len(extra_runs)}h" + (f"+aug{k}" if k else "") + (
             "+mirror" if mir else "") + (f"+lda{lda}" if lda else "")

@@ -208,15 +208,17 @@ def main() -> int:
             print(f"\n{mode} walks of the unseen-mode set ({mode} now in the training data): "
                   f"{_outcomes(r['unseen']['by_mode'].get(mode, {}))}; trained on locked "
                   f"walks only: {_outcomes(base.get('by_mode', {}).get(mode, {}))}.")
+    cost = doc.get("cost") or {}  # None when the run measured no plain TSRF row
     print(f"\n{doc['date_utc'][:10]}, {_machine(doc)}; seeds {doc['seeds']}; unseen modes "
-          f"{', '.join(doc['unseen_modes'])}; cost per decision: tracker "
-          f"{doc['cost']['tracker_update_us']:.0f} µs + novelty {doc['cost']['novelty_us']:.0f} µs"
-          + (f" + evidence blend {doc['cost']['evidence_us']:.0f} µs"
-             if doc["cost"].get("linear_share") else "")
-          + (f" + change score (when on) {doc['cost']['change_us']:.0f} µs"
-             if doc["cost"].get("change_us") else "")
-          + (f" + regularity {doc['cost']['regularity_us']:.0f} µs"
-             if doc["cost"].get("regularity_us") else "")
+          f"{', '.join(doc['unseen_modes'])}"
+          + (f"; cost per decision: tracker {cost['tracker_update_us']:.0f} µs + novelty "
+             f"{cost['novelty_us']:.0f} µs" if cost else "")
+          + (f" + evidence blend {cost['evidence_us']:.0f} µs"
+             if cost.get("linear_share") else "")
+          + (f" + change score (when on) {cost['change_us']:.0f} µs"
+             if cost.get("change_us") else "")
+          + (f" + regularity {cost['regularity_us']:.0f} µs"
+             if cost.get("regularity_us") else "")
           + (f"; tracker overrides {doc['tracker_overrides']}"
              if doc.get("tracker_overrides") else ""))
     return 0

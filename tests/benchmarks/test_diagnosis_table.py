@@ -63,3 +63,11 @@ def test_row_names_of_every_kind_of_key() -> None:
         "TSRF, 10 runs/class + 30 more healthy runs",
         "TSRF + 18 discriminant directions + mirror, 4 runs/class + 30 more healthy runs, "
         "transplant onto 8"]
+
+
+def test_a_results_file_without_a_cost_entry_prints() -> None:
+    """``--mirrored-transplant-only`` runs measure no plain TSRF row, so no tracker cost."""
+    out = subprocess.run([sys.executable, str(SCRIPT),
+                          str(RESULTS / "diagnosis_mirror_aug.json")],
+                         capture_output=True, text=True, timeout=60, check=True).stdout
+    assert "transplant onto 8" in out and "cost per decision" not in out
