@@ -502,17 +502,14 @@ def fit_diagnosis(
     if linear_share > 1.0:
         raise ConfigError(f"linear evidence share must be in [0, 1], got {linear_share}")
     use_linear = linear_share > 0
+    x_lin, y_lin = x, y
     if use_linear and linear_extra is not None:
         xe, ye = np.asarray(linear_extra[0], dtype=np.float64), np.asarray(linear_extra[1])
         if xe.ndim != 2 or xe.shape[1] != x.shape[1] or xe.shape[0] != ye.shape[0]:
             raise ConfigError(f"diagnosis fit: extra linear rows {xe.shape} do not match "
                               f"{ye.shape[0]} labels and {x.shape[1]} columns")
-        mean, scale, coef, intercept = _fit_linear(np.vstack([x, xe]),
-                                                   np.concatenate([y, ye.astype(np.int64)]))
-    elif use_linear:
-        mean, scale, coef, intercept = _fit_linear(x, y)
-    else:
-        mean, scale, coef, intercept = (None,) * 4
+        x_lin, y_lin = np.vstack([x, xe]), np.concatenate([y, ye.astype(np.int64)])
+    mean, scale, coef, intercept = _fit_linear(x_lin, y_lin) if use_linear else (None,) * 4
     ref = None
     if use_linear and linear_gate is not None:
         if not (math.isfinite(linear_gate) and linear_gate > 0):

@@ -65,13 +65,18 @@ if not (ODD_SIGNALS <= set(SIGNALS)
     raise ImportError("hexfault.method.mirror names signals the extended features do not have")
 
 
+def _mirrored_joints(joints: np.ndarray) -> np.ndarray:
+    """The same segment of the mirrored leg, for joints 0..17 (already checked)."""
+    leg, segment = np.divmod(joints, JOINTS_PER_LEG)
+    return ((leg + N_LEGS // 2) % N_LEGS) * JOINTS_PER_LEG + segment
+
+
 def mirror_joint(joint: int) -> int:
     """The joint that plays ``joint``'s part in the mirrored walk: the same segment of the
     mirrored leg, ``(joint + 9) mod 18``."""
     if not 0 <= joint < N_JOINTS:
         raise ConfigError(f"joint must be 0..{N_JOINTS - 1}, got {joint}")
-    leg, segment = divmod(joint, JOINTS_PER_LEG)
-    return ((leg + N_LEGS // 2) % N_LEGS) * JOINTS_PER_LEG + segment
+    return int(_mirrored_joints(np.asarray(joint)))
 
 
 def mirror_labels(labels: np.ndarray) -> np.ndarray:
@@ -87,8 +92,7 @@ def mirror_labels(labels: np.ndarray) -> np.ndarray:
         raise ConfigError(f"cannot mirror label {y[bad][0]}: labels must be -1..{N_JOINTS - 1}")
     out = y.copy()
     fault = y != HEALTHY
-    leg, segment = np.divmod(y[fault], JOINTS_PER_LEG)
-    out[fault] = ((leg + N_LEGS // 2) % N_LEGS) * JOINTS_PER_LEG + segment
+    out[fault] = _mirrored_joints(y[fault])
     return out
 
 
