@@ -1,6 +1,6 @@
 """Helpers every area's tests import (``from support import ...``): free loopback ports, a
-real router subprocess, process stop, the router-outage profiles. The fixtures built on them
-are in ``conftest.py``.
+real router subprocess, process stop, the router-outage profiles, hand-made extended-feature
+data sets. The fixtures built on them are in ``conftest.py``.
 """
 
 from __future__ import annotations
@@ -214,3 +214,50 @@ LOAD_PUBLISHER = textwrap.dedent("""
             pass
         pub.undeclare()
 """)
+
+
+def extended_dataset(runs: list, t: object):  # noqa: ANN201 (a Dataset; numpy imported late)
+    """A data set of the ``extended`` columns from hand-made runs: ``runs`` is a list of
+    ``(rows (len(t), 95), labels (len(t),))``, run ids 0, 1, ... in that order, every run at
+    the row times ``t`` (s); the paper's columns are zeros."""
+    import numpy as np
+
+    from hexfault.features.extended import EXTENDED_COLUMNS
+    from hexfault.method.dataset import Dataset
+
+    t = np.asarray(t, dtype=np.float64)
+    x = np.vstack([rows for rows, _ in runs])
+    return Dataset(labels=np.concatenate([y for _, y in runs]), paper=np.zeros((len(x), 9)),
+                   run=np.repeat(np.arange(len(runs)), len(t)), t=np.tile(t, len(runs)),
+                   extra={c: x[:, j] for j, c in enumerate(EXTENDED_COLUMNS)})
+
+
+def extended_table(seed: int = 0):  # noqa: ANN201 (a Dataset)
+    """19 classes x 3 runs of 20 rows at 0.5 s; each fault run faulty from t = 4 s, its class
+    an offset on one column, every run its own walk offset."""
+    import numpy as np
+
+    from hexfault.features.extended import EXTENDED_COLUMNS
+
+    rng = np.random.default_rng(seed)
+    t = np.arange(20) * 0.5
+    runs = []
+    for label in range(-1, 18):
+        for _ in range(3):
+            walk = rng.normal(0.0, 1.0, len(EXTENDED_COLUMNS))
+            x = walk + rng.normal(0.0, 0.1, (len(t), len(EXTENDED_COLUMNS)))
+            y = np.full(len(t), -1)
+            if label >= 0:
+                y[t >= 4.0] = label
+                x[t >= 4.0, label] += 3.0
+            runs.append((x, y))
+    return extended_dataset(runs, t)
+
+
+def train_cli(data: Path, out: Path, *flags: str) -> subprocess.CompletedProcess[str]:
+    """``hexfault train --data DATA --out OUT --n-estimators 3 FLAGS`` as a real process
+    (warnings and errors only on stderr)."""
+    return subprocess.run(
+        [PYTHON, "-m", "hexfault", "--log-level", "WARNING", "train", "--data", str(data),
+         "--out", str(out), "--n-estimators", "3", *flags],
+        capture_output=True, text=True, timeout=120)

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import subprocess
+
 import numpy as np
 import pytest
+from support import extended_table, train_cli
 
 from hexfault.errors import DataFormatError
 from hexfault.method.augment import transplant_faults
@@ -63,40 +66,13 @@ def test_refusals() -> None:
         transplant_faults(x[only_faulty], y[only_faulty], run[only_faulty], t[only_faulty])
 
 
-def _extended_dataset(seed: int = 0):  # noqa: ANN202 (a Dataset)
-    """19 classes x 3 runs of 20 rows at 0.5 s; each fault run faulty from t = 4 s, its class
-    an offset on one column, every run its own walk offset."""
-    from hexfault.features.extended import EXTENDED_COLUMNS
-    from hexfault.method.dataset import Dataset
-
-    rng = np.random.default_rng(seed)
-    t = np.arange(20) * 0.5
-    labels, runs, ts, rows = [], [], [], []
-    for label in range(-1, 18):
-        for index in range(3):
-            walk = rng.normal(0.0, 1.0, len(EXTENDED_COLUMNS))
-            x = walk + rng.normal(0.0, 0.1, (len(t), len(EXTENDED_COLUMNS)))
-            y = np.full(len(t), -1)
-            if label >= 0:
-                y[t >= 4.0] = label
-                x[t >= 4.0, label] += 3.0
-            labels.append(y)
-            runs.append(np.full(len(t), (label + 1) * 3 + index))
-            ts.append(t)
-            rows.append(x)
-    x = np.vstack(rows)
-    return Dataset(labels=np.concatenate(labels), paper=np.zeros((len(x), 9)),
-                   run=np.concatenate(runs), t=np.concatenate(ts),
-                   extra={c: x[:, j] for j, c in enumerate(EXTENDED_COLUMNS)})
-
-
 def test_train_bundle_records_the_transplant(tmp_path) -> None:  # noqa: ANN001
     import json
 
     from hexfault.cli.method import train_bundle
     from hexfault.errors import ConfigError
 
-    ds = _extended_dataset()
+    ds = extended_table()
     res = train_bundle(ds, tmp_path / "m", feature_set="extended", n_estimators=3, augment=2)
     aug = json.loads((tmp_path / "m" / "manifest.json").read_text())["extra"]["augmentation"]
     # 54 fault runs, each onto 2 of the 3 healthy runs, rows from t >= 5.5 s thinned by 3.
@@ -109,18 +85,12 @@ def test_train_bundle_records_the_transplant(tmp_path) -> None:  # noqa: ANN001
 
 
 def test_train_cli_augment(tmp_path) -> None:  # noqa: ANN001
-    import subprocess
-    import sys
-
     from hexfault.method.dataset import write_csv
 
-    data = write_csv(tmp_path / "runs.csv", _extended_dataset())
+    data = write_csv(tmp_path / "runs.csv", extended_table())
 
     def train(*flags: str) -> subprocess.CompletedProcess[str]:
-        return subprocess.run(
-            [sys.executable, "-m", "hexfault", "--log-level", "WARNING", "train", "--data",
-             str(data), "--out", str(tmp_path / "m"), "--n-estimators", "3", *flags],
-            capture_output=True, text=True, timeout=120)
+        return train_cli(data, tmp_path / "m", *flags)
 
     ok = train("--features", "extended", "--augment", "5")
     assert ok.returncode == 0, ok.stderr

@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import subprocess
 
 import numpy as np
 import pytest
+from support import extended_dataset, extended_table, train_cli
 
 from hexfault.errors import ConfigError
 from hexfault.features.extended import EXTENDED_COLUMNS
@@ -97,24 +99,15 @@ def test_mujoco_walk_mirrored_is_the_mirrored_joints_walk(joint: int) -> None:
 
 def _one_joint_dataset():  # noqa: ANN202 (a Dataset)
     """Healthy runs and joint-4 runs only; joint 4 raises every column the mirror negates."""
-    from hexfault.method.dataset import Dataset
-
     rng = np.random.default_rng(0)
     t = np.arange(20) * 0.5
     odd = mirror_signs(EXTENDED_COLUMNS) < 0
-    labels, runs, ts, rows = [], [], [], []
-    for run, label in enumerate([-1] * 4 + [4] * 4):
+    runs = []
+    for label in [-1] * 4 + [4] * 4:
         x = rng.normal(0.0, 0.1, (len(t), len(EXTENDED_COLUMNS)))
-        y = np.full(len(t), label)
         x[:, odd] += 3.0 * (label == 4)
-        labels.append(y)
-        runs.append(np.full(len(t), run))
-        ts.append(t)
-        rows.append(x)
-    x = np.vstack(rows)
-    return Dataset(labels=np.concatenate(labels), paper=np.zeros((len(x), 9)),
-                   run=np.concatenate(runs), t=np.concatenate(ts),
-                   extra={c: x[:, j] for j, c in enumerate(EXTENDED_COLUMNS)})
+        runs.append((x, np.full(len(t), label)))
+    return extended_dataset(runs, t)
 
 
 def test_train_bundle_mirror(tmp_path) -> None:  # noqa: ANN001
@@ -143,22 +136,12 @@ def test_train_bundle_mirror(tmp_path) -> None:  # noqa: ANN001
 def test_train_bundle_mirror_trains_the_linear_evidence_too(tmp_path) -> None:  # noqa: ANN001
     """With every class present the bundle has its fault-state model; its linear evidence is
     fitted on the rows plus their mirror images, the novelty on the rows alone."""
-    import importlib.util
-    from pathlib import Path
-
-    # The 19-class table of the transplant's tests (a sibling file, not a package module).
-    spec = importlib.util.spec_from_file_location(
-        "_augment_tests", Path(__file__).with_name("test_augment.py"))
-    assert spec is not None and spec.loader is not None
-    sibling = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(sibling)
-
     from hexfault.cli.method import train_bundle
     from hexfault.diagnosis import TrackerParams, fit_diagnosis
     from hexfault.diagnosis.model import DiagnosisModel
     from hexfault.method.dataset import feature_matrix
 
-    ds = sibling._extended_dataset()
+    ds = extended_table()
     maps = {}
     for name, mirror in (("plain", False), ("m", True)):
         train_bundle(ds, tmp_path / name, feature_set="extended", n_estimators=3,
@@ -175,18 +158,12 @@ def test_train_bundle_mirror_trains_the_linear_evidence_too(tmp_path) -> None:  
 
 
 def test_train_cli_mirror(tmp_path) -> None:  # noqa: ANN001
-    import subprocess
-    import sys
-
     from hexfault.method.dataset import write_csv
 
     data = write_csv(tmp_path / "runs.csv", _one_joint_dataset())
 
     def train(*flags: str) -> subprocess.CompletedProcess[str]:
-        return subprocess.run(
-            [sys.executable, "-m", "hexfault", "--log-level", "WARNING", "train", "--data",
-             str(data), "--out", str(tmp_path / "m"), "--n-estimators", "3", *flags],
-            capture_output=True, text=True, timeout=120)
+        return train_cli(data, tmp_path / "m", *flags)
 
     ok = train("--features", "extended", "--mirror")
     assert ok.returncode == 0, ok.stderr
