@@ -13,7 +13,9 @@ give the time from onset to declaration per robot.
   ``LIVE_SEED + group`` (robots get base + 1, + 2, ...; the default model trains on seed 0's
   data set, whose walks come from other seed sequences);
 - healthy: ``--healthy-robots`` robots walk ``--healthy-minutes`` simulated minutes each at
-  ``--speed`` simulated seconds per wall second, base seed ``HEALTHY_SEED``.
+  ``--speed`` simulated seconds per wall second, base seed ``HEALTHY_SEED``, on
+  ``--healthy-terrain`` (flat, as the README's example, or the endless rough ground where
+  healthy walks look most like faults). ``--joints`` with no joint runs the healthy part only.
 
 Writes ``benchmarks/results/default_live.json``. Run: ``.venv/bin/python
 benchmarks/bench_default_live.py`` (about 6 min on 2 cores once the default model is cached;
@@ -65,7 +67,11 @@ def main() -> int:
                     help="simulated minutes per healthy robot (default 10)")
     ap.add_argument("--speed", type=float, default=4.0,
                     help="simulated s per wall s of the healthy run (default 4)")
-    ap.add_argument("--joints", type=int, nargs="*", default=list(range(N_JOINTS)))
+    ap.add_argument("--healthy-terrain", choices=("flat", "rough"), default="flat",
+                    help="ground of the healthy run (default flat; rough: hexfault up "
+                    "--terrain rough, endless 2-3 cm bumps)")
+    ap.add_argument("--joints", type=int, nargs="*", default=list(range(N_JOINTS)),
+                    help="joints of the fault runs (default all 18; none: healthy run only)")
     ap.add_argument("--out", type=Path,
                     default=Path(__file__).parent / "results" / "default_live.json")
     a = ap.parse_args()
@@ -98,7 +104,7 @@ def main() -> int:
         hrec = Path(tmp) / "healthy"
         wall = a.healthy_minutes * 60.0 / a.speed + 15.0  # + start-up
         hev = _up(["--robots", str(a.healthy_robots), "--seed", str(HEALTHY_SEED),
-                   "--speed", f"{a.speed:g}"], hrec, wall)
+                   "--speed", f"{a.speed:g}", "--terrain", a.healthy_terrain], hrec, wall)
     ok = [r for r in joints if r["declared"] == "right" and r["time_to_declare_s"] is not None
           and r["time_to_declare_s"] <= TARGET_S]
     lat = sorted(r["time_to_declare_s"] for r in joints if r["time_to_declare_s"] is not None)
@@ -106,7 +112,8 @@ def main() -> int:
                "false_declarations": hev["false_declarations"],
                "false_alarm_episodes": hev["false_alarm_episodes"],
                "suspect_episodes": sum(r["suspect_episodes"] for r in hev["robots"]),
-               "specificity": hev["specificity"], "speed": a.speed}
+               "specificity": hev["specificity"], "speed": a.speed,
+               "terrain": a.healthy_terrain}
     res = {
         "benchmark": "bench_default_live",
         "date_utc": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),

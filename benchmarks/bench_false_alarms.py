@@ -19,6 +19,13 @@ walks are the first 600 here). Never the evaluation seeds. Bundles must be train
 seeds (``bench_diagnosis.py --keep DIR`` keeps the ones it trains on seed 0; the default
 model of ``hexfault up`` is trained on seed 0 too, and is used when no ``--bundle`` is given).
 
+**Long walks on rough ground** (``--minutes M --terrain rough``): a robot that is healthy
+for hours does not restart its walk every minute, and the false declarations above come on
+rough ground or in a walk's first seconds. With ``--terrain rough`` every walk is on the
+endless rough field (``RunConfig.endless``, as ``hexfault up --terrain rough``), ``--minutes``
+long. Such walks are new walks, not the 60-s ones lengthened (the endless field has other
+bumps), so ``--seed`` may name a seed no tuning used (the README's figure: ``ROUGH_SEED``).
+
 Writes ``benchmarks/results/false_alarms.json``. Run (about 10 min of simulation, then
 2-4 min per bundle on 2 cores): ``.venv/bin/python benchmarks/bench_false_alarms.py
 --bundle default=~/.cache/hexfault/default-model-<id> --bundle tsrf-10=DIR/tsrf-10``.
@@ -42,17 +49,29 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_diagnosis as bd  # noqa: E402  (the sibling script: same streams and scorer)
 
 TUNE_SEED = 7
+ROUGH_SEED = 9004
+"""The long rough walks' seed in the README: used by no training, tuning or other evaluation
+(the evaluation seeds of ``bench_diagnosis.py`` are 9001-9003)."""
 DURATION_S = 60.0
 LOOKBACK_S = 3.0
 """Seconds of evidence summarised before each false declaration."""
 
 
-def healthy_streams(walks: int, jobs: int) -> list[dict[str, Any]]:
-    """``walks`` healthy walks of the tuning seed, featurised at 10 Hz."""
+def healthy_streams(walks: int, jobs: int, seed: int = TUNE_SEED,
+                    duration_s: float = DURATION_S, terrain: str = "mixed"
+                    ) -> list[dict[str, Any]]:
+    """``walks`` healthy walks of ``seed``, ``duration_s`` (s) each, featurised at 10 Hz;
+    ``terrain`` ``mixed`` is the realistic preset's (rough in 35 % of the walks, on the fixed
+    24-m field), ``rough`` every walk on the endless rough field."""
+    import dataclasses
+
     from hexfault.simulator.presets import run_specs
 
-    specs = run_specs("realistic", walks, DURATION_S, TUNE_SEED, labels=(-1,))
-    return bd._streams(specs, jobs, f"healthy (seed {TUNE_SEED})")
+    specs = run_specs("realistic", walks, duration_s, seed, labels=(-1,))
+    if terrain == "rough":
+        specs = [dataclasses.replace(s, config=dataclasses.replace(
+            s.config, terrain="rough", endless=True)) for s in specs]
+    return bd._streams(specs, jobs, f"healthy (seed {seed}, {duration_s:g} s, {terrain})")
 
 
 def measure(path: Path, streams: list[dict[str, Any]],
@@ -130,7 +149,15 @@ def main() -> int:
                     help="a bundle to measure (repeatable; default: hexfault up's default "
                          "model, trained first if it is not cached)")
     ap.add_argument("--walks", type=int, default=2400,
-                    help="healthy walks of 60 s (default 2400 = 39 robot-hours)")
+                    help="healthy walks (default 2400 of 60 s = 39 robot-hours)")
+    ap.add_argument("--minutes", type=float, default=DURATION_S / 60.0,
+                    help="length of each walk, simulated minutes (default 1)")
+    ap.add_argument("--terrain", choices=("mixed", "rough"), default="mixed",
+                    help="mixed: the realistic preset's (rough in 35 %% of the walks; "
+                         "default); rough: every walk on the endless rough field")
+    ap.add_argument("--seed", type=int, default=TUNE_SEED,
+                    help=f"seed of the walks (default {TUNE_SEED}, the tuning seed; the "
+                         f"README's long rough walks: {ROUGH_SEED}, never used elsewhere)")
     ap.add_argument("--jobs", type=int, default=2, help="simulation processes")
     ap.add_argument("--diagnosis", action="append", default=[], metavar="NAME=VALUE",
                     help="a fault-state parameter set over each bundle's own, e.g. "
@@ -142,6 +169,10 @@ def main() -> int:
     args = ap.parse_args()
     if args.walks < 1 or args.jobs < 1:
         ap.error("--walks and --jobs must be >= 1")
+    if not args.minutes > 0:
+        ap.error("--minutes must be > 0")
+    if args.seed in (bd.EVAL_FAULT_SEED, bd.EVAL_HEALTHY_SEED, bd.EVAL_UNSEEN_SEED, bd.TRAIN_SEED):
+        ap.error(f"--seed {args.seed} is bench_diagnosis.py's training or evaluation seed")
     from hexfault.errors import ConfigError
     from hexfault.stage1.cli import diagnosis_overrides  # the parser of stage 1's own flag
 
@@ -167,7 +198,8 @@ def main() -> int:
 
         bundles["default-model"] = ensure_default_model(progress=True)
     walks = 4 if args.quick else args.walks
-    streams = healthy_streams(walks, args.jobs)
+    duration_s = 60.0 * args.minutes
+    streams = healthy_streams(walks, args.jobs, args.seed, duration_s, args.terrain)
     results: dict[str, Any] = {}
     for name, path in bundles.items():
         t0 = time.perf_counter()
@@ -188,9 +220,10 @@ def main() -> int:
         "benchmark": "bench_false_alarms",
         "date_utc": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
         "machine": machine_info(),
-        "seed": TUNE_SEED,
+        "seed": args.seed,
         "walks": walks,
-        "duration_s": DURATION_S,
+        "duration_s": duration_s,
+        "terrain": args.terrain,
         "quick": bool(args.quick),
         "diagnosis_overrides": overrides,
         "results": results,

@@ -224,7 +224,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     s.add_argument(
         "--terrain", choices=["flat", "rough"], default="flat",
-        help="ground (default flat: the rough height field is 24 m wide, for runs < ~90 s)",
+        help="ground (default flat). rough: smooth 2-3 cm bumps on a height field that "
+        "repeats every 12 m and moves with the robot, so a run of any length stays on it",
     )  # fmt: skip
     s.set_defaults(func=_cmd_sim)
 
@@ -282,7 +283,8 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         fault = fault_spec(args.fault, args.fault_mode)
         label = fault.joint
     run = run_config(args.preset, label, 0, args.seed, args.duration or 60.0)
-    run = replace(run, fault=fault, terrain=args.terrain)
+    run = replace(run, fault=fault, terrain=args.terrain,
+                  endless=args.terrain == "rough")  # a live run has no set end
     live = LiveSimConfig(
         run=run, robot=args.robot or f"robot{args.robot_id}", rate_hz=args.rate,
         speed=args.speed, duration_s=args.duration,

@@ -129,6 +129,9 @@ class RunConfig:
         heading_rad: initial heading, rad, counter-clockwise from north (world x).
         start_xy: initial (north, west) position, m.
         terrain: ``flat`` or ``rough``.
+        endless: with ``rough``, a periodic height field that moves a period ahead of the
+            robot, so a run of any length stays on rough ground (live runs). False (the
+            data sets): the fixed 24 x 24 m field, the same bumps as before for a seed.
         bump_height_m: peak-to-peak height of rough terrain, m.
         friction: sliding friction coefficient of feet and ground.
         payload_kg: extra mass on the body, kg.
@@ -144,6 +147,7 @@ class RunConfig:
     heading_rad: float = 0.0
     start_xy: tuple[float, float] = (0.0, 0.0)
     terrain: str = "flat"
+    endless: bool = False
     bump_height_m: float = 0.03
     friction: float = 1.0
     payload_kg: float = 0.0
@@ -155,6 +159,8 @@ class RunConfig:
     def __post_init__(self) -> None:
         if self.terrain not in ("flat", "rough"):
             raise ConfigError(f"terrain must be 'flat' or 'rough', got {self.terrain!r}")
+        if self.endless and self.terrain != "rough":
+            raise ConfigError("endless applies to rough terrain only (flat ground has no edge)")
         if self.telemetry_period_ms <= 0 or (self.telemetry_period_ms * 1000) % 2000:
             raise ConfigError(
                 "telemetry period must be a positive multiple of 2 ms (the physics step), "
@@ -173,13 +179,35 @@ class RawTick:
     label: int
 
 
-def _terrain(rng: np.random.Generator, nrow: int, ncol: int) -> np.ndarray:
-    """Random smooth bumps in [0, 1] on an ``nrow x ncol`` grid (about 0.3 m wide)."""
+TERRAIN_COARSE_CELLS = 8
+"""Fine height-field cells per random coarse cell (about 0.48 m at 6 cm cells)."""
+ENDLESS_PERIOD_CELLS = 200
+"""Period of the endless field, cells (12 m at 6 cm; the 401-sample field holds two)."""
+
+
+def _terrain(rng: np.random.Generator, nrow: int, ncol: int,
+             period: int | None = None) -> np.ndarray:
+    """Random smooth bumps in [0, 1] on an ``nrow x ncol`` grid (about 0.3 m wide).
+
+    ``period`` (cells): the bumps repeat every ``period`` samples along both axes (drawn on a
+    ``period x period`` tile with wrap-around smoothing, then tiled), which lets the field move
+    by whole periods under a walking robot without changing the ground under its feet.
+    """
     from scipy.ndimage import gaussian_filter, zoom
 
-    coarse = rng.random((nrow // 8 + 2, ncol // 8 + 2))
-    fine = zoom(coarse, 8, order=3)[:nrow, :ncol]
-    fine = gaussian_filter(fine, 1.5)
+    if period is None:
+        coarse = rng.random((nrow // TERRAIN_COARSE_CELLS + 2, ncol // TERRAIN_COARSE_CELLS + 2))
+        fine = zoom(coarse, TERRAIN_COARSE_CELLS, order=3)[:nrow, :ncol]
+        fine = gaussian_filter(fine, 1.5)
+    else:
+        if period % TERRAIN_COARSE_CELLS or period < 2 * TERRAIN_COARSE_CELLS:
+            raise ConfigError(f"terrain period must be a multiple of {TERRAIN_COARSE_CELLS} "
+                              f"cells, at least {2 * TERRAIN_COARSE_CELLS}; got {period}")
+        n = period // TERRAIN_COARSE_CELLS
+        tile = zoom(rng.random((n, n)), TERRAIN_COARSE_CELLS, order=3, mode="grid-wrap",
+                    grid_mode=True)
+        tile = gaussian_filter(tile, 1.5, mode="wrap")
+        fine = tile[np.ix_(np.arange(nrow) % period, np.arange(ncol) % period)]
     fine -= fine.min()
     peak = fine.max()
     return fine / peak if peak > 0 else fine
@@ -247,6 +275,17 @@ class HexapodSim:
         self._tcache_first = 0
         self._tick_index = 0  # telemetry ticks emitted
         self.fault_active = False
+        self.terrain_shifts = 0  # times the endless field moved a period (see _follow_terrain)
+        self._rough = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "rough")
+        self._period_m: tuple[float, float] | None = None
+        if config.endless:
+            # One period along x (columns) and y (rows), m; the field must hold two periods.
+            nrow, ncol = int(m.hfield_nrow[0]), int(m.hfield_ncol[0])
+            if min(nrow, ncol) < 2 * ENDLESS_PERIOD_CELLS + 1:
+                raise ConfigError(f"the height field ({nrow} x {ncol}) is too small for an "
+                                  f"endless terrain of {ENDLESS_PERIOD_CELLS}-cell periods")
+            self._period_m = (2 * float(m.hfield_size[0, 0]) * ENDLESS_PERIOD_CELLS / (ncol - 1),
+                              2 * float(m.hfield_size[0, 1]) * ENDLESS_PERIOD_CELLS / (nrow - 1))
         self._place_robot()
         # Stand and ramp the gait up before telemetry time 0.
         settle_ctrl = round(config.settle_s / self._ctrl_dt)
@@ -261,7 +300,8 @@ class HexapodSim:
         terrain_rng = np.random.default_rng([c.seed, 1])
         if c.terrain == "rough":
             nrow, ncol = int(m.hfield_nrow[0]), int(m.hfield_ncol[0])
-            m.hfield_data[:] = _terrain(terrain_rng, nrow, ncol).ravel()
+            period = ENDLESS_PERIOD_CELLS if c.endless else None
+            m.hfield_data[:] = _terrain(terrain_rng, nrow, ncol, period).ravel()
             m.hfield_size[0, 2] = c.bump_height_m
             m.geom_pos[rough, 2] = -c.bump_height_m / 2  # mean ground level near z = 0
         # Which ground collides was fixed when compiling (see _load_model); check it.
@@ -280,11 +320,29 @@ class HexapodSim:
             return 0.0
         sx, sy = m.hfield_size[0, 0], m.hfield_size[0, 1]
         nrow, ncol = int(m.hfield_nrow[0]), int(m.hfield_ncol[0])
-        col = int(round((x + sx) / (2 * sx) * (ncol - 1)))
-        row = int(round((y + sy) / (2 * sy) * (nrow - 1)))
+        gx, gy, gz = m.geom_pos[self._rough]
+        col = int(round((x - gx + sx) / (2 * sx) * (ncol - 1)))
+        row = int(round((y - gy + sy) / (2 * sy) * (nrow - 1)))
         col, row = min(max(col, 0), ncol - 1), min(max(row, 0), nrow - 1)
-        rough = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "rough")
-        return float(m.hfield_data[row * ncol + col] * c.bump_height_m + m.geom_pos[rough, 2])
+        return float(m.hfield_data[row * ncol + col] * c.bump_height_m + gz)
+
+    def _follow_terrain(self) -> None:
+        """Move the endless field by whole periods so the robot stays near its middle.
+
+        The field holds two periods along each axis; once the body is more than half a period
+        from the field's centre, the field moves one period that way. The bumps repeat every
+        period, so the ground within half a period of the robot is the same before and after
+        (the robot feels nothing: tested), and the field's edge stays at least half a period
+        (6 m) away. MuJoCo places world geoms from ``geom_pos`` at every step.
+        """
+        assert self._period_m is not None
+        m, d = self.model, self.data
+        for axis in (0, 1):
+            p = self._period_m[axis]
+            off = d.qpos[axis] - m.geom_pos[self._rough, axis]
+            if abs(off) > p / 2:
+                m.geom_pos[self._rough, axis] += math.copysign(p, off)
+                self.terrain_shifts += 1
 
     def _place_robot(self) -> None:
         c, d = self.config, self.data
@@ -374,6 +432,8 @@ class HexapodSim:
                 self._apply_fault()
             d.ctrl[:] = targets[i]
             mujoco.mj_step(m, d, self._steps_per_ctrl)
+            if self._period_m is not None:
+                self._follow_terrain()
         self._ctrl_index += n
 
     @property

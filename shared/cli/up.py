@@ -83,6 +83,8 @@ class UpConfig:
         features_rate_hz: feature vectors (hence decisions) per robot per second, Hz.
         stage2_timeout_s: stage-1 escalation deadline, s.
         seed: base seed; robot ``k`` walks with seed ``seed + k``.
+        terrain: every robot's ground, ``flat`` (default) or ``rough`` (``hexfault sim
+            --terrain``: endless smooth bumps, 2-3 cm).
         view: show the live terminal view.
         log_dir: where each child's stderr goes (default: ``<record>/logs`` or a temp dir).
         low_latency: run featurizer, stage 1 and stage 2 as Zenoh peers (direct links on
@@ -110,6 +112,7 @@ class UpConfig:
     features_rate_hz: float = 10.0
     stage2_timeout_s: float = 0.05
     seed: int = 0
+    terrain: str = "flat"
     view: bool = True
     log_dir: str | Path | None = None
     low_latency: bool = False
@@ -560,7 +563,7 @@ def main(config: UpConfig) -> int:
                         "--mavlink", f"udpout:127.0.0.1:{ports[r]}", "--robot", r,
                         "--robot-id", str(k + 1), "--seed", str(config.seed + k + 1),
                         "--rate", str(config.rate_hz), "--speed", str(config.speed),
-                        "--truth", str(truth_path), *mav_key(r)]
+                        "--terrain", config.terrain, "--truth", str(truth_path), *mav_key(r)]
                 if k < len(config.faults):
                     argv += ["--fault", config.faults[k], "--fault-mode", config.fault_mode]
                 ln.spawn(f"sim-{r}", argv)
@@ -705,6 +708,10 @@ def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         help="stage-1 escalation deadline, s (default 0.05)")
     parser.add_argument("--seed", type=non_negative_int, default=0,
                         help="base seed: robot k walks with seed SEED+k (default 0)")
+    parser.add_argument("--terrain", choices=("flat", "rough"), default="flat",
+                        help="every robot's ground (default flat). rough: smooth 2-3 cm bumps "
+                        "that never end (hexfault sim --terrain rough), where healthy walks "
+                        "look most like faults")
     parser.add_argument("--no-view", action="store_true", help="no live terminal view")
     parser.add_argument("--low-latency", action="store_true",
                         help="featurizer, stage 1 and stage 2 as Zenoh peers linked directly "
@@ -751,7 +758,7 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         fault_mode=args.fault_mode, model=args.model, record=args.record,
         duration_s=args.duration, speed=args.speed, rate_hz=args.rate,
         features_rate_hz=args.features_rate, stage2_timeout_s=args.stage2_timeout,
-        seed=args.seed, view=not args.no_view, log_dir=args.log_dir,
+        seed=args.seed, terrain=args.terrain, view=not args.no_view, log_dir=args.log_dir,
         low_latency=args.low_latency, secure=args.secure, pki=args.pki,
         foxglove_port=args.foxglove, diagnosis=list(args.diagnosis),
         sample_interval_s=args.sample_interval,

@@ -35,3 +35,21 @@ def test_diagnosis_parameters_reach_the_config():
 def test_bad_diagnosis_parameters_are_refused_before_start(bad, match):
     with pytest.raises(ConfigError, match=match):
         _config("--diagnosis", bad)
+
+
+def test_terrain_reaches_the_config_and_the_robots_runs():
+    from hexfault.simulator.cli import config_from_args as sim_config
+    from hexfault.simulator.cli import register
+
+    assert _config().terrain == "flat"
+    assert _config("--terrain", "rough").terrain == "rough"
+    with pytest.raises(SystemExit):
+        _config("--terrain", "lava")
+    # What each robot of `hexfault up --terrain rough` runs: `hexfault sim --terrain rough`,
+    # the endless height field (a live run has no set end); flat ground stays flat.
+    top = argparse.ArgumentParser()
+    register(top.add_subparsers())
+    rough = sim_config(top.parse_args(["sim", "--terrain", "rough"])).live.run
+    assert rough.terrain == "rough" and rough.endless
+    flat = sim_config(top.parse_args(["sim"])).live.run
+    assert flat.terrain == "flat" and not flat.endless

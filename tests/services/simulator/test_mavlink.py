@@ -204,3 +204,25 @@ def test_sim_publishes_truth_to_zenoh_for_hand_made_pipelines(tmp_path, router, 
     assert got and got[0].label == -1 and got[0].onset == 1.0
     assert any(t.label == 5 and t.fault_mode == "locked" for t in got)
     assert {t.robot for t in got} == {"hand1"}
+
+
+def test_sim_walks_rough_ground_for_as_long_as_it_runs(tmp_path) -> None:
+    """``hexfault sim --terrain rough`` (the live robots of ``hexfault up --terrain rough``):
+    200 s of walking takes the robot 22 m from where it started, far past the 12 m half-width
+    of the data sets' height field, off which a robot falls. The endless field carries it."""
+    tlog = tmp_path / "rough.tlog"
+    proc = subprocess.run(
+        [sys.executable, "-m", "hexfault", "sim", "--tlog", str(tlog), "--terrain", "rough",
+         "--duration", "200", "--speed", "0", "--seed", "2"],
+        capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    with TelemetryReader(str(tlog)) as reader:
+        samples = list(reader)
+    assert len(samples) == 10001
+    north = np.array([s.x for s in samples])
+    east = np.array([s.y for s in samples])
+    down = np.array([s.z for s in samples])
+    assert max(np.abs(north).max(), np.abs(east).max()) > 15.0
+    # NED z: the body 9-15 cm above the ground the whole way (it falls through without it).
+    assert -0.16 < down.min() and down.max() < -0.08
+    assert np.ptp(down[-2500:]) > 0.01  # and still on bumps at the end

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import subprocess
 import sys
@@ -14,7 +15,16 @@ from hexfault.errors import ConfigError
 from hexfault.features.extended import EXTENDED_COLUMNS
 from hexfault.method.dataset import load_csv, write_csv
 from hexfault.simulator.dataset import simulate_dataset
-from hexfault.simulator.sim import MODEL_PATH, FaultSpec, HexapodSim, RunConfig, simulate_run
+from hexfault.simulator.sim import (
+    ENDLESS_PERIOD_CELLS,
+    MODEL_PATH,
+    FaultSpec,
+    HexapodSim,
+    NoiseParams,
+    RunConfig,
+    _terrain,
+    simulate_run,
+)
 
 
 def test_model_loads_with_18_actuated_joints() -> None:
@@ -70,6 +80,61 @@ def test_rough_terrain_carries_the_robot() -> None:
     assert np.hypot(*(pos[-1, :2] - pos[0, :2])) > 0.4
     # and the ground is not flat under it
     assert np.ptp(ground) > 0.005
+
+
+def test_endless_terrain_repeats_every_period() -> None:
+    p = ENDLESS_PERIOD_CELLS
+    f = _terrain(np.random.default_rng(3), 401, 401, p)
+    assert np.array_equal(f[:, : 401 - p], f[:, p:]) and np.array_equal(f[: 401 - p], f[p:])
+    assert f.min() == 0.0 and f.max() == 1.0 and np.ptp(f[:p, :p]) == 1.0
+    fixed = _terrain(np.random.default_rng(3), 401, 401)  # the data sets' field: no repeats
+    assert not np.allclose(fixed[:, : 401 - p], fixed[:, p:], atol=0.05)
+    with pytest.raises(ConfigError, match="multiple of 8"):
+        _terrain(np.random.default_rng(3), 401, 401, 100)
+    with pytest.raises(ConfigError, match="rough terrain only"):
+        RunConfig(endless=True)
+
+
+def _body_path(cfg: RunConfig, seconds: float, shift_m: float | None = None,
+               follow: bool = True) -> tuple[HexapodSim, np.ndarray]:
+    """Body positions (m) of a walk; ``shift_m`` replaces the endless field's move, and
+    ``follow=False`` never moves it."""
+    sim = HexapodSim(cfg)
+    if not follow:
+        sim._period_m = None
+    elif shift_m is not None:
+        sim._period_m = (shift_m, shift_m)
+    return sim, np.array([t.qpos7[:3] for t in sim.ticks(seconds)])
+
+
+def test_endless_terrain_moves_without_the_robot_feeling_it() -> None:
+    # Starting 5 m north of the field's centre, heading north, the body passes 6 m (half a
+    # period) within the walk, and the field moves a period north under it. The ground near
+    # the robot is the same, so the walk is the one on the unmoved field (to float rounding).
+    cfg = RunConfig(seed=5, terrain="rough", endless=True, start_xy=(5.0, 0.0),
+                    noise=NoiseParams(0.0, 0.0, 0.0, 0.0))
+    sim, moved = _body_path(cfg, 12.0)
+    assert sim.terrain_shifts == 1 and moved[-1, 0] > 6.5
+    assert sim.model.geom_pos[sim._rough, 0] == pytest.approx(12.0)
+    _, still = _body_path(cfg, 12.0, follow=False)
+    assert np.abs(moved - still).max() < 1e-8
+    # A move by one cell more than the period puts other bumps under the feet: it can fail.
+    _, wrong = _body_path(cfg, 12.0, shift_m=12.06)
+    assert np.abs(wrong - still).max() > 1e-3
+
+
+def test_endless_terrain_keeps_a_long_walk_on_rough_ground() -> None:
+    # 1.5 m from the fixed field's edge, heading out: on the data sets' field the robot
+    # walks off it and falls; on the endless one it walks on, over bumps, past the edge.
+    cfg = RunConfig(seed=5, terrain="rough", start_xy=(10.5, 0.0))
+    _, fixed = _body_path(cfg, 30.0)
+    assert fixed[:, 2].min() < -0.1  # fell off the world
+    sim, path = _body_path(dataclasses.replace(cfg, endless=True), 30.0)
+    assert path[-1, 0] > 13.0 and sim.terrain_shifts >= 1
+    ground = np.array([sim._ground_height(x, y) for x, y in path[-500:, :2]])
+    clearance = path[-500:, 2] - ground
+    assert clearance.min() > 0.07 and clearance.max() < 0.2
+    assert np.ptp(ground) > 0.005  # still bumps under it
 
 
 @pytest.mark.parametrize("joint", [1, 9, 17])
