@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -216,6 +217,8 @@ def test_sim_walks_rough_ground_for_as_long_as_it_runs(tmp_path) -> None:
          "--duration", "200", "--speed", "0", "--seed", "2"],
         capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr[-2000:]
+    moves = re.search(r"rough field moved (\d+)x", proc.stderr)
+    assert moves and int(moves.group(1)) >= 2, proc.stderr[-500:]
     with TelemetryReader(str(tlog)) as reader:
         samples = list(reader)
     assert len(samples) == 10001
