@@ -66,7 +66,11 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_false_alarms.py --bundle default-model=$(DIAG_KEEP)/default-model --bundle default-model-16=$(DIAG_KEEP)-recipe/16x30s+lda18 $(foreach m,tsrf-10 tsrf-10+lda18 tsrf-4 tsrf-4+lda18,--bundle $(m)=$(DIAG_KEEP)/$(m))
 	$(BIN)/python benchmarks/bench_false_alarms.py --bundle default-model=$(DIAG_KEEP)/default-model --bundle tsrf-10=$(DIAG_KEEP)/tsrf-10 --diagnosis unsteady_hold_s=0.5 --out benchmarks/results/false_alarms_unsteady_hold.json
 	$(BIN)/python benchmarks/bench_diagnosis.py --fault-runs 22 --unseen-runs 12 --models TSRF --extra-healthy 0 --augment 0 --out benchmarks/results/diagnosis_big.json
-	$(BIN)/python benchmarks/bench_diagnosis.py --models TSRF --extra-healthy 0 --augment 0 --no-default-model --mirror --lda-components 18 --out benchmarks/results/diagnosis_mirror.json
+	$(BIN)/python benchmarks/bench_diagnosis.py --models TSRF --extra-healthy 0 --augment 0 --no-default-model --mirror --lda-components 18 --keep $(DIAG_KEEP)-mirror --out benchmarks/results/diagnosis_mirror.json
+	$(BIN)/python benchmarks/bench_diagnosis_profiles.py $(DIAG_KEEP)-mirror/tsrf-10+mirror+lda18 $(DIAG_KEEP)-mirror/tsrf-4+mirror+lda18 --profile unsteady-0.5=unsteady_hold_s:0.5 --profile unsteady-1.0=unsteady_hold_s:1.0 --out benchmarks/results/diagnosis_mirror_unsteady_hold.json
+	$(BIN)/python benchmarks/bench_diagnosis.py --runs-per-class 10 4 --fault-runs 22 --unseen-runs 12 --models TSRF --extra-healthy 0 --augment 0 --no-default-model --mirror --lda-components 18 --out benchmarks/results/diagnosis_big_mirror.json
+	$(BIN)/python benchmarks/bench_false_alarms.py --walks 120 --minutes 10 --terrain rough --seed 9004 --bundle default-model=$(DIAG_KEEP)/default-model $(foreach m,tsrf-10 tsrf-10+lda18,--bundle $(m)=$(DIAG_KEEP)/$(m)) --bundle tsrf-10+mirror+lda18=$(DIAG_KEEP)-mirror/tsrf-10+mirror+lda18 --out benchmarks/results/false_alarms_rough.json
+	$(BIN)/python benchmarks/bench_false_alarms.py --walks 120 --minutes 10 --terrain rough --seed 9004 --bundle default-model=$(DIAG_KEEP)/default-model --bundle tsrf-10+mirror+lda18=$(DIAG_KEEP)-mirror/tsrf-10+mirror+lda18 --profile unsteady-hold-0.5:unsteady_hold_s=0.5 --profile unsteady-hold-1:unsteady_hold_s=1.0 --profile declare-hold-0.5:declare_hold_s=0.5 --out benchmarks/results/false_alarms_rough_holds.json
 	$(BIN)/python benchmarks/bench_diagnosis.py --runs-per-class 4 --models TSRF --no-default-model --mirror --lda-components 18 --mirrored-transplant-only --out benchmarks/results/diagnosis_mirror_aug.json
 	$(BIN)/python benchmarks/bench_diagnosis.py --linear-evidence 0 --keep $(DIAG_KEEP)-p1 $(OLD_DEFAULT) --out benchmarks/results/diagnosis_p1.json
 	$(BIN)/python benchmarks/bench_diagnosis_profiles.py $(DIAG_KEEP)-p1/tsrf-10+30h+aug8 $(DIAG_KEEP)-p1/tsrf-4+30h+aug8 --profile cautious=evidence_weight:1.0
@@ -78,6 +82,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_change_detector.py --runs-per-class 4 --min-healthy-runs 2 --weights 0,4 --quantiles bundle --out benchmarks/results/change_detector_4.json
 	$(BIN)/python benchmarks/bench_stage2_evidence.py
 	$(BIN)/python benchmarks/bench_default_live.py
+	$(BIN)/python benchmarks/bench_default_live.py --joints --healthy-terrain rough --healthy-minutes 30 --out benchmarks/results/default_live_rough.json
 	$(BIN)/python benchmarks/bench_isolation.py --load-kbps 500 --blob-kib 200 --label lab-stall-hexfault-all
 	$(BIN)/python benchmarks/bench_isolation.py --stall-recorder --load-kbps 500 --burst-rounds 0 --label lab-stall-recorder
 	$(BIN)/python benchmarks/bench_isolation.py --secure --stall-key 'hexfault/*/fault' --burst-rounds 0 --label secure-stall-viewer

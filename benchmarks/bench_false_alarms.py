@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
+import itertools
 import json
 import sys
 import time
@@ -162,6 +163,10 @@ def main() -> int:
     ap.add_argument("--diagnosis", action="append", default=[], metavar="NAME=VALUE",
                     help="a fault-state parameter set over each bundle's own, e.g. "
                          "unsteady_hold_s=0.5 (repeatable; docs/diagnosis.md)")
+    ap.add_argument("--profile", action="append", default=[], metavar="NAME:K=V[,K=V]",
+                    help="also measure every bundle with these fault-state parameters over "
+                         "its own (and --diagnosis), on the same walks, as '<bundle> NAME' "
+                         "(repeatable), e.g. hold1:unsteady_hold_s=1.0")
     ap.add_argument("--quick", action="store_true", help="small smoke run (not for the README)")
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results"
                                           / "false_alarms.json"),
@@ -178,6 +183,15 @@ def main() -> int:
 
     try:
         overrides = diagnosis_overrides(args)
+        profiles: dict[str, dict[str, float]] = {"": overrides}
+        for spec in args.profile:
+            name, sep, kv = spec.partition(":")
+            if not sep or not name.strip() or not kv or " " in name:
+                raise ConfigError(f"--profile wants NAME:K=V[,K=V], got {spec!r}")
+            if name in profiles:
+                raise ConfigError(f"--profile {name} given twice")
+            one = argparse.Namespace(diagnosis=kv.split(","))
+            profiles[name] = {**overrides, **diagnosis_overrides(one)}
     except ConfigError as exc:
         ap.error(str(exc))
     bundles: dict[str, Path] = {}
@@ -201,10 +215,12 @@ def main() -> int:
     duration_s = 60.0 * args.minutes
     streams = healthy_streams(walks, args.jobs, args.seed, duration_s, args.terrain)
     results: dict[str, Any] = {}
-    for name, path in bundles.items():
+    for (bname, path), (pname, params) in itertools.product(bundles.items(), profiles.items()):
+        name = f"{bname} {pname}" if pname else bname
         t0 = time.perf_counter()
-        r = measure(path, streams, overrides)
+        r = measure(path, streams, params)
         r["path"] = str(path)
+        r["diagnosis_overrides"] = params
         results[name] = r
         print(f"  {name}: {r['false_declarations']} false declarations in "
               f"{r['robot_hours']:.1f} h (joints {r['by_joint']}; {r['in_first_10s']} in a "
@@ -226,6 +242,7 @@ def main() -> int:
         "terrain": args.terrain,
         "quick": bool(args.quick),
         "diagnosis_overrides": overrides,
+        "profiles": {k: v for k, v in profiles.items() if k},
         "results": results,
         "total_s": time.perf_counter() - t_start,
     }
