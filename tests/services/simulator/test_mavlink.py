@@ -209,8 +209,9 @@ def test_sim_publishes_truth_to_zenoh_for_hand_made_pipelines(tmp_path, router, 
 
 def test_sim_walks_rough_ground_for_as_long_as_it_runs(tmp_path) -> None:
     """``hexfault sim --terrain rough`` (the live robots of ``hexfault up --terrain rough``):
-    200 s of walking takes the robot 22 m from where it started, far past the 12 m half-width
-    of the data sets' height field, off which a robot falls. The endless field carries it."""
+    200 s of walking takes the robot about 30 m from where it started and 22 m from the
+    field's centre, far past the 12 m half-width of the data sets' height field, off which a
+    robot falls. The endless field carries it."""
     tlog = tmp_path / "rough.tlog"
     proc = subprocess.run(
         [sys.executable, "-m", "hexfault", "sim", "--tlog", str(tlog), "--terrain", "rough",
