@@ -83,6 +83,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_stage2_evidence.py
 	$(BIN)/python benchmarks/bench_default_live.py
 	$(BIN)/python benchmarks/bench_default_live.py --joints --healthy-terrain rough --healthy-minutes 30 --out benchmarks/results/default_live_rough.json
+	$(BIN)/python benchmarks/bench_default_live.py --fault-terrain rough --healthy-minutes 0 --out benchmarks/results/default_live_rough_faults.json
 	$(BIN)/python benchmarks/bench_isolation.py --load-kbps 500 --blob-kib 200 --label lab-stall-hexfault-all
 	$(BIN)/python benchmarks/bench_isolation.py --stall-recorder --load-kbps 500 --burst-rounds 0 --label lab-stall-recorder
 	$(BIN)/python benchmarks/bench_isolation.py --secure --stall-key 'hexfault/*/fault' --burst-rounds 0 --label secure-stall-viewer

@@ -15,7 +15,8 @@ give the time from onset to declaration per robot.
 - healthy: ``--healthy-robots`` robots walk ``--healthy-minutes`` simulated minutes each at
   ``--speed`` simulated seconds per wall second, base seed ``HEALTHY_SEED``, on
   ``--healthy-terrain`` (flat, as the README's example, or the endless rough ground where
-  healthy walks look most like faults). ``--joints`` with no joint runs the healthy part only.
+  healthy walks look most like faults). ``--joints`` with no joint runs the healthy part only,
+  ``--healthy-minutes 0`` the fault runs only; ``--fault-terrain`` is the fault runs' ground.
 
 Writes ``benchmarks/results/default_live.json``. Run: ``.venv/bin/python
 benchmarks/bench_default_live.py`` (about 6 min on 2 cores once the default model is cached;
@@ -64,9 +65,11 @@ def main() -> int:
                     help="wall seconds per faulty run, start-up included (default 25)")
     ap.add_argument("--healthy-robots", type=int, default=2)
     ap.add_argument("--healthy-minutes", type=float, default=10.0,
-                    help="simulated minutes per healthy robot (default 10)")
+                    help="simulated minutes per healthy robot (default 10; 0: no healthy run)")
     ap.add_argument("--speed", type=float, default=4.0,
                     help="simulated s per wall s of the healthy run (default 4)")
+    ap.add_argument("--fault-terrain", choices=("flat", "rough"), default="flat",
+                    help="ground of the fault runs (default flat, as the README's example)")
     ap.add_argument("--healthy-terrain", choices=("flat", "rough"), default="flat",
                     help="ground of the healthy run (default flat; rough: hexfault up "
                     "--terrain rough, endless 2-3 cm bumps)")
@@ -75,6 +78,10 @@ def main() -> int:
     ap.add_argument("--out", type=Path,
                     default=Path(__file__).parent / "results" / "default_live.json")
     a = ap.parse_args()
+    if a.healthy_minutes < 0:
+        ap.error("--healthy-minutes must be >= 0")
+    if not a.joints and a.healthy_minutes == 0:
+        ap.error("nothing to run: no --joints and --healthy-minutes 0")
 
     from hexfault.cli.default_model import RECIPE, ensure_default_model
     from hexfault.provenance import machine_info
@@ -88,8 +95,8 @@ def main() -> int:
         for g, js in enumerate(groups):
             faults = [x for j in js for x in ("--fault", f"{j}@{ONSET_S:g}s")]
             rec = Path(tmp) / f"faults-{g}"
-            ev = _up(["--robots", str(len(js)), "--seed", str(LIVE_SEED + g), *faults], rec,
-                     a.fault_duration)
+            ev = _up(["--robots", str(len(js)), "--seed", str(LIVE_SEED + g),
+                      "--terrain", a.fault_terrain, *faults], rec, a.fault_duration)
             for j, rb in zip(js, ev["robots"], strict=True):
                 on = rb["onsets"][0] if rb["onsets"] else {}
                 row = {"joint": j, "robot": rb["robot"], "seed": LIVE_SEED + g,
@@ -101,24 +108,27 @@ def main() -> int:
                 joints.append(row)
                 print(f"  J{j:<2} {rb['robot']}: {row['declared']} "
                       f"{row['time_to_declare_s']} s", flush=True)
-        hrec = Path(tmp) / "healthy"
-        wall = a.healthy_minutes * 60.0 / a.speed + 15.0  # + start-up
-        hev = _up(["--robots", str(a.healthy_robots), "--seed", str(HEALTHY_SEED),
-                   "--speed", f"{a.speed:g}", "--terrain", a.healthy_terrain], hrec, wall)
+        hev = None
+        if a.healthy_minutes > 0:
+            hrec = Path(tmp) / "healthy"
+            wall = a.healthy_minutes * 60.0 / a.speed + 15.0  # + start-up
+            hev = _up(["--robots", str(a.healthy_robots), "--seed", str(HEALTHY_SEED),
+                       "--speed", f"{a.speed:g}", "--terrain", a.healthy_terrain], hrec, wall)
     ok = [r for r in joints if r["declared"] == "right" and r["time_to_declare_s"] is not None
           and r["time_to_declare_s"] <= TARGET_S]
     lat = sorted(r["time_to_declare_s"] for r in joints if r["time_to_declare_s"] is not None)
-    healthy = {"robots": a.healthy_robots, "simulated_s": hev["healthy_time_s"],
-               "false_declarations": hev["false_declarations"],
-               "false_alarm_episodes": hev["false_alarm_episodes"],
-               "suspect_episodes": sum(r["suspect_episodes"] for r in hev["robots"]),
-               "specificity": hev["specificity"], "speed": a.speed,
-               "terrain": a.healthy_terrain}
+    healthy = None if hev is None else {
+        "robots": a.healthy_robots, "simulated_s": hev["healthy_time_s"],
+        "false_declarations": hev["false_declarations"],
+        "false_alarm_episodes": hev["false_alarm_episodes"],
+        "suspect_episodes": sum(r["suspect_episodes"] for r in hev["robots"]),
+        "specificity": hev["specificity"], "speed": a.speed, "terrain": a.healthy_terrain}
     res = {
         "benchmark": "bench_default_live",
         "date_utc": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
         "machine": machine_info(), "recipe": RECIPE, "onset_s": ONSET_S, "target_s": TARGET_S,
         "seeds": {"live": LIVE_SEED, "healthy": HEALTHY_SEED},
+        "fault_terrain": a.fault_terrain,
         "joints": joints,
         "joints_right_within_target": len(ok), "joints_measured": len(joints),
         "time_to_declare_s": lat,
@@ -126,9 +136,11 @@ def main() -> int:
     }
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps(res, indent=2) + "\n")
-    print(f"{len(ok)} of {len(joints)} joints declared right within {TARGET_S:g} s; healthy: "
-          f"{healthy['false_declarations']} false declarations in "
-          f"{healthy['simulated_s'] / 60:.1f} robot-min; wrote {a.out}")
+    h = ("no healthy run" if healthy is None else
+         f"healthy: {healthy['false_declarations']} false declarations in "
+         f"{healthy['simulated_s'] / 60:.1f} robot-min")
+    print(f"{len(ok)} of {len(joints)} joints declared right within {TARGET_S:g} s; {h}; "
+          f"wrote {a.out}")
     return 0
 
 
