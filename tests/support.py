@@ -13,12 +13,56 @@ import socket
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 PYTHON = sys.executable
 REPO = Path(__file__).resolve().parents[1]
+
+
+class StallMeter:
+    """Notices when this test process itself could not run: a thread wakes every 10 ms and
+    records each wake-up that came more than ``min_s`` (s) late as a frozen interval.
+
+    On a shared VM the whole machine sometimes stops for about 2 s (host CPU steal: a plain
+    ``sleep(0.01)`` loop overslept 1.8-1.9 s twice in 25 s here). A test that measures another
+    process's silence from wall-clock arrival times subtracts the time the observer itself was
+    frozen (:meth:`frozen_s`): that silence says nothing about the process under test. A
+    silence while this process runs still counts, so such a test can still fail.
+    """
+
+    def __init__(self, min_s: float = 0.2, tick_s: float = 0.01) -> None:
+        self.min_s = min_s
+        self.tick_s = tick_s
+        self.frozen: list[tuple[float, float]] = []  # (start, end), monotonic s
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="stall-meter", daemon=True)
+
+    def _run(self) -> None:
+        last = time.monotonic()
+        while not self._stop.wait(self.tick_s):
+            now = time.monotonic()
+            if now - last > self.tick_s + self.min_s:
+                self.frozen.append((last + self.tick_s, now))
+            last = now
+
+    def __enter__(self) -> StallMeter:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+
+    def frozen_s(self, a: float, b: float) -> float:
+        """Seconds of ``[a, b]`` (monotonic s) during which this process was frozen."""
+        return sum(max(0.0, min(b, e) - max(a, s)) for s, e in list(self.frozen))
+
+    def gap_s(self, a: float, b: float) -> float:
+        """The silence between arrivals at ``a`` and ``b`` less the time frozen in it, s."""
+        return (b - a) - self.frozen_s(a, b)
 
 
 def free_port() -> int:

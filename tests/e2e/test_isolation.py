@@ -25,6 +25,7 @@ from support import (
     LOAD_PUBLISHER,
     PYTHON,
     STALLED_CONSUMER,
+    StallMeter,
     free_port,
     stop_process,
     wait_port,
@@ -102,18 +103,19 @@ def test_stalled_consumer_is_isolated_and_oversize_is_refused(tmp_path: Path) ->
         for stalled, _pub in sessions.values():
             stalled.send_signal(signal.SIGSTOP)
         t_stop = time.monotonic()
-        while time.monotonic() - t_stop < STALL_S:
-            for _stalled, pub in sessions.values():
-                pub.put(b"f" * 300)  # a feature vector's size
-            time.sleep(0.05)
-        t_cont = time.monotonic()
+        with StallMeter() as meter:  # a frozen VM is not a frozen stream
+            while time.monotonic() - t_stop < STALL_S:
+                for _stalled, pub in sessions.values():
+                    pub.put(b"f" * 300)  # a feature vector's size
+                time.sleep(0.05)
+            t_cont = time.monotonic()
         for stalled, _pub in sessions.values():
             stalled.send_signal(signal.SIGCONT)
 
         def longest_gap(name: str) -> float:
             with lock:
                 ts = [t for t in arrivals[name] if t_stop <= t <= t_cont] + [t_cont]
-            return max(b - a for a, b in zip([t_stop, *ts], ts, strict=False))
+            return max(meter.gap_s(a, b) for a, b in zip([t_stop, *ts], ts, strict=False))
 
         # Shipped: the stream keeps its 20 Hz while the other consumer is stopped.
         assert longest_gap("shipped") < 1.0, arrivals["shipped"][-5:]

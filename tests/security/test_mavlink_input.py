@@ -13,7 +13,7 @@ import threading
 import time
 
 import zenoh
-from support import PYTHON, free_port, start_router, stop_process
+from support import PYTHON, StallMeter, free_port, start_router, stop_process
 
 from hexfault.runtime import keys, messages, zconf
 from hexfault.runtime.mavlink import write_signing_key
@@ -102,21 +102,23 @@ def test_featurizer_rejects_and_counts_hostile_mavlink(tmp_path):
                                            signing_key=key)}
         hostile = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         rng = random.Random(7)
-        t0 = time.monotonic()
-        n, sent_bad = 0, 0
-        attack_from = t0 + 1.0
-        while time.monotonic() - t0 < RUN_S:
-            t = n / RATE_HZ
-            for s in senders.values():
-                s.send_sample(_sample(t))
-            if time.monotonic() > attack_from:
-                for pkt in _attack_packets(rng, t, wrong_key):
-                    for port in ports.values():
-                        hostile.sendto(pkt, ("127.0.0.1", port))
-                        sent_bad += 1
-            n += 1
-            time.sleep(1.0 / RATE_HZ)
-        time.sleep(1.0)
+        with StallMeter() as meter:  # a frozen VM is not a silent featurizer
+            t0 = time.monotonic()
+            n, sent_bad = 0, 0
+            attack_from = t0 + 1.0
+            while time.monotonic() - t0 < RUN_S:
+                t = n / RATE_HZ
+                for s in senders.values():
+                    s.send_sample(_sample(t))
+                if time.monotonic() > attack_from:
+                    for pkt in _attack_packets(rng, t, wrong_key):
+                        for port in ports.values():
+                            hostile.sendto(pkt, ("127.0.0.1", port))
+                            sent_bad += 1
+                n += 1
+                time.sleep(1.0 / RATE_HZ)
+            time.sleep(1.0)
+            t_end = time.monotonic()
         for s in senders.values():
             s.close()
         hostile.close()
@@ -132,10 +134,14 @@ def test_featurizer_rejects_and_counts_hostile_mavlink(tmp_path):
         for fh in logs:
             fh.close()
         stop_process(router.proc)
+    # Time this process was frozen (the sender and the observer both): samples it did not
+    # send, silences it could not see.
+    frozen = meter.frozen_s(attack_from, t_end)
     for robot in ("r1", "r2"):
         ts = [x for x in got[robot] if x > attack_from]
-        assert len(ts) >= 20, (robot, len(ts))  # ~30 expected: 10 Hz for 3 s of attack
-        gaps = [b - a for a, b in zip(ts, ts[1:], strict=False)]
+        # ~30 expected: 10 Hz for 3 s of attack, less 10 per second frozen.
+        assert len(ts) >= 20 - 10 * frozen, (robot, len(ts), frozen)
+        gaps = [meter.gap_s(a, b) for a, b in zip(ts, ts[1:], strict=False)]
         assert max(gaps) < 0.6, f"{robot} went silent for {max(gaps):.1f} s under attack"
     plain, signed = h["r1"].counters, h["r2"].counters
     for c in (plain, signed):
