@@ -101,7 +101,7 @@ class LiveStats:
     sim_time_s: float = 0.0
     wall_time_s: float = 0.0
     late_ticks: int = 0
-    terrain_moves: int = 0  # times the endless rough field moved a period under the robot
+    terrain_shifts: int = 0  # times the endless rough field moved a period under the robot
 
 
 _AHEAD = 5  # ticks simulated ahead of emission (100 ms at 50 Hz)
@@ -186,7 +186,7 @@ def run_live(
         stats.sim_time_s = t
         k += 1
     stats.wall_time_s = time.monotonic() - wall0
-    stats.terrain_moves = sim.terrain_shifts
+    stats.terrain_shifts = sim.terrain_shifts
     if last_label is not None and last_label != HEALTHY:
         log.info("robot %s ended with joint %d faulty (%s)", config.robot, last_label, mode)
     return stats

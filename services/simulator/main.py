@@ -83,7 +83,7 @@ def main(config: SimConfig) -> int:
         f"sim {cfg.robot}: {stats.samples} samples, {stats.sim_time_s:.2f} s simulated in "
         f"{stats.wall_time_s:.2f} s, {sent} packets ({errors} send errors), "
         f"{stats.late_ticks} late ticks"
-        + (f", rough field moved {stats.terrain_moves}x" if cfg.run.endless else ""),
+        + (f", rough field moved {stats.terrain_shifts}x" if cfg.run.endless else ""),
         file=sys.stderr,
     )
     return 0

@@ -258,6 +258,7 @@ class HexapodSim:
             raise ConfigError(f"model has {m.nu} actuators, expected {N_JOINTS}")
         m.opt.timestep = PHYSICS_DT_S
         self.rng = np.random.default_rng(config.seed)
+        self._rough = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "rough")
         self._setup_world()
         self.gait = Gait(config.gait, config.gait_phase0)
         self._qadr = np.array([m.jnt_qposadr[m.actuator_trnid[j, 0]] for j in range(N_JOINTS)])
@@ -276,7 +277,6 @@ class HexapodSim:
         self._tick_index = 0  # telemetry ticks emitted
         self.fault_active = False
         self.terrain_shifts = 0  # times the endless field moved a period (see _follow_terrain)
-        self._rough = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "rough")
         self._period_m: tuple[float, float] | None = None
         if config.endless:
             # One period along x (columns) and y (rows), m; the field must hold two periods.
@@ -295,7 +295,7 @@ class HexapodSim:
     def _setup_world(self) -> None:
         m, c = self.model, self.config
         floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
-        rough = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "rough")
+        rough = self._rough
         torso = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "torso")
         terrain_rng = np.random.default_rng([c.seed, 1])
         if c.terrain == "rough":
