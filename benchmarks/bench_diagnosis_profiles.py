@@ -34,8 +34,9 @@ from bench_diagnosis import (  # noqa: E402
 )
 
 
-def _profile(text: str) -> tuple[str, dict[str, float]]:
-    """``name=param:value,param:value`` -> (name, overrides)."""
+def profile_arg(text: str) -> tuple[str, dict[str, float]]:
+    """``name=param:value,param:value`` -> (name, overrides): the ``--profile`` of this
+    script and of ``bench_false_alarms.py``."""
     name, _, body = text.partition("=")
     if not name or not body:
         raise argparse.ArgumentTypeError(f"--profile wants name=param:value[,...], got {text!r}")
@@ -54,7 +55,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("bundles", nargs="+", type=Path, help="bundle folders kept by "
                     "bench_diagnosis.py --keep (the folder name is the results key)")
-    ap.add_argument("--profile", type=_profile, action="append", default=None,
+    ap.add_argument("--profile", type=profile_arg, action="append", default=None,
                     help="name=param:value[,...] tracker overrides, or linear_share (the "
                          "bundle's linear evidence weight; repeatable; default: the cautious "
                          f"profile of bench_diagnosis, {ALT_PROFILE})")

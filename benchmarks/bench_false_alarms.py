@@ -48,6 +48,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import bench_diagnosis as bd  # noqa: E402  (the sibling script: same streams and scorer)
+from bench_diagnosis_profiles import profile_arg  # noqa: E402  (the same --profile syntax)
 
 TUNE_SEED = 7
 ROUGH_SEED = 9004
@@ -163,10 +164,12 @@ def main() -> int:
     ap.add_argument("--diagnosis", action="append", default=[], metavar="NAME=VALUE",
                     help="a fault-state parameter set over each bundle's own, e.g. "
                          "unsteady_hold_s=0.5 (repeatable; docs/diagnosis.md)")
-    ap.add_argument("--profile", action="append", default=[], metavar="NAME:K=V[,K=V]",
+    ap.add_argument("--profile", type=profile_arg, action="append", default=[],
+                    metavar="NAME=K:V[,K:V]",
                     help="also measure every bundle with these fault-state parameters over "
                          "its own (and --diagnosis), on the same walks, as '<bundle> NAME' "
-                         "(repeatable), e.g. hold1:unsteady_hold_s=1.0")
+                         "(repeatable; as bench_diagnosis_profiles.py), e.g. "
+                         "hold1=unsteady_hold_s:1.0")
     ap.add_argument("--quick", action="store_true", help="small smoke run (not for the README)")
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results"
                                           / "false_alarms.json"),
@@ -184,13 +187,11 @@ def main() -> int:
     try:
         overrides = diagnosis_overrides(args)
         profiles: dict[str, dict[str, float]] = {"": overrides}
-        for spec in args.profile:
-            name, sep, kv = spec.partition(":")
-            if not sep or not name.strip() or not kv or " " in name:
-                raise ConfigError(f"--profile wants NAME:K=V[,K=V], got {spec!r}")
-            if name in profiles:
-                raise ConfigError(f"--profile {name} given twice")
-            one = argparse.Namespace(diagnosis=kv.split(","))
+        for name, over in args.profile:
+            if name in profiles or not name.strip():
+                raise ConfigError(f"--profile name {name!r}: empty or given twice")
+            # The names and ranges stage 1's --diagnosis accepts, checked by its own parser.
+            one = argparse.Namespace(diagnosis=[f"{k}={v!r}" for k, v in over.items()])
             profiles[name] = {**overrides, **diagnosis_overrides(one)}
     except ConfigError as exc:
         ap.error(str(exc))
