@@ -19,7 +19,10 @@ from support import PYTHON, free_port, stop_process, wait_port
 from hexfault.runtime import acl, pki, zconf
 from hexfault.runtime.service import ServiceRuntime
 
-LIFETIME_S = 4.0
+LIFETIME_S = 6.0
+"""The robot certificate's lifetime, s: its TLS session and service must be up well within it
+(under a loaded 2-core CI run the set-up took so long with 4 s that fewer than 20 samples went
+out before expiry)."""
 
 
 def test_an_expired_certificate_loses_its_link(tmp_path):
