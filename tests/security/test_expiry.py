@@ -44,14 +44,16 @@ def test_an_expired_certificate_loses_its_link(tmp_path):
         return zconf.open_raw(zconf.make_config(connect=[ep],
                                                 tls=zconf.TlsFiles(i.ca, i.cert, i.key)))
 
-    got: list[float] = []
+    got: list[float] = []  # when each sample that arrived was sent (monotonic s)
     lock = threading.Lock()
+
+    def on_sample(s: zenoh.Sample) -> None:
+        with lock:
+            got.append(float(s.payload.to_bytes()))
     try:
         wait_port(port, proc=router)
         obs = session("recorder", "recorder")
-        sub = obs.declare_subscriber("hexfault/r1/fault",
-                                     lambda s: (lock.acquire(), got.append(time.monotonic()),
-                                                lock.release()))
+        sub = obs.declare_subscriber("hexfault/r1/fault", on_sample)
         pki.issue(d, "robot", "r1", lifetime=dt.timedelta(seconds=LIFETIME_S))
         expires = time.monotonic() + LIFETIME_S
         robot = session("robot", "r1")
@@ -59,8 +61,11 @@ def test_an_expired_certificate_loses_its_link(tmp_path):
         assert rt.state == "ok" and rt.snapshot()["router_links"] == 1
         pub = robot.declare_publisher("hexfault/r1/fault")
         while time.monotonic() < expires + 2.0:
-            pub.put(b"x")
+            pub.put(repr(time.monotonic()).encode())
             time.sleep(0.05)
+        time.sleep(0.5)  # samples sent before expiry may still be on their way
+        # By send time, not arrival: on a loaded machine a sample sent while the certificate
+        # was valid can arrive after expiry, and it is no breach; one sent after it is.
         with lock:
             before = [t for t in got if t < expires - 0.5]
             after = [t for t in got if t > expires + 0.5]
@@ -79,7 +84,7 @@ def test_an_expired_certificate_loses_its_link(tmp_path):
         n0 = len(got)
         deadline = time.monotonic() + 5
         while len(got) == n0 and time.monotonic() < deadline:
-            pub.put(b"y")
+            pub.put(repr(time.monotonic()).encode())
             time.sleep(0.05)
         assert len(got) > n0
         pub.undeclare()
