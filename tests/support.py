@@ -15,8 +15,10 @@ import sys
 import textwrap
 import threading
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 PYTHON = sys.executable
 REPO = Path(__file__).resolve().parents[1]
@@ -48,13 +50,21 @@ class StallMeter:
                 self.frozen.append((last + self.tick_s, now))
             last = now
 
-    def __enter__(self) -> StallMeter:
+    def start(self) -> StallMeter:
         self._thread.start()
         return self
 
-    def __exit__(self, *exc: object) -> None:
+    def stop(self) -> None:
+        """Stop watching; idempotent."""
         self._stop.set()
-        self._thread.join(timeout=2.0)
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+
+    def __enter__(self) -> StallMeter:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
 
     def frozen_s(self, a: float, b: float) -> float:
         """Seconds of ``[a, b]`` (monotonic s) during which this process was frozen."""
@@ -63,6 +73,20 @@ class StallMeter:
     def gap_s(self, a: float, b: float) -> float:
         """The silence between arrivals at ``a`` and ``b`` less the time frozen in it, s."""
         return (b - a) - self.frozen_s(a, b)
+
+    def explains(self, wall_ns: int, before_s: float = 1.5, after_s: float = 0.2) -> bool:
+        """Whether this process was frozen within ``before_s`` (s) before or ``after_s`` after
+        the wall-clock time ``wall_ns`` (``time.time_ns()``, as payloads carry it).
+
+        A stage-2 deadline (50 ms) missed then says nothing about the services: the whole VM
+        stopped, and the backlog it left takes a moment to clear (hence 1.5 s before).
+        """
+        t = wall_ns / 1e9 - (time.time() - time.monotonic())
+        return self.frozen_s(t - before_s, t + after_s) > 0.0
+
+    def unexplained(self, decisions: Iterable[Any]) -> list[Any]:
+        """The degraded decisions among ``decisions`` that no freeze of this process explains."""
+        return [d for d in decisions if d.degraded and not self.explains(d.t_decided_ns)]
 
 
 def free_port() -> int:

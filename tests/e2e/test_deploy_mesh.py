@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from support import PYTHON, REPO, Router, free_port, stop_process, wait_port
+from support import PYTHON, REPO, Router, StallMeter, free_port, stop_process, wait_port
 
 from hexfault.cli import build_parser
 from hexfault.runtime import keys, messages, zconf
@@ -335,6 +335,7 @@ def test_real_stage1_at_site_a_escalates_to_real_stage2_at_site_b(default_model,
                                  values=[float(v) for v in values],
                                  t_ingest_ns=time.time_ns()).to_bytes()
 
+    meter = StallMeter().start()  # when this VM stopped during the run
     try:
         b = _start_router_with("site-b-router.json5", pb, connect=[a.endpoint])
         # As the systemd units run them, with the test's loopback endpoints replacing the
@@ -391,6 +392,7 @@ def test_real_stage1_at_site_a_escalates_to_real_stage2_at_site_b(default_model,
         pub.undeclare()
         sub.undeclare()
     finally:
+        meter.stop()
         if session is not None:
             session.close()
         codes = [stop_process(p) for p in reversed(procs)]
@@ -404,8 +406,9 @@ def test_real_stage1_at_site_a_escalates_to_real_stage2_at_site_b(default_model,
     assert codes == [0] * len(procs), (codes, service_logs)
     got = decisions["r1"]
     assert sorted(d.seq for d in got) == list(range(len(x))), (len(got), service_logs)
-    degraded = [(d.seq, d.reason) for d in got if d.degraded]
-    assert not degraded, f"degraded decisions: {degraded}"
+    # No stage-2 deadline missed across the mesh, unless this VM had just stopped.
+    degraded = [(d.seq, d.reason) for d in meter.unexplained(got)]
+    assert not degraded, f"degraded decisions: {degraded} (VM stops: {meter.frozen})"
     stage2 = [d for d in got if d.stage == 2]
     assert stage2, f"no decision with stage == 2 (stages {[d.stage for d in got]})"
     # The worker at site B answered exactly the vectors the bundle escalates.

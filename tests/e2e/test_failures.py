@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from support import PYTHON, Router, start_router, stop_process
+from support import PYTHON, Router, StallMeter, start_router, stop_process
 
 from hexfault.inference.bundle import load_stage2
 from hexfault.runtime import keys, zconf
@@ -193,12 +193,14 @@ def test_two_workers_answer_each_escalation_once(small_model, router_proc, tmp_p
     ]
     session = _session(ep)
     col = _Collector(session)
+    meter = StallMeter()
     try:
         _wait_tokens(session, {keys.alive("stage1", "r1"), keys.alive("stage2", "wa"),
                                keys.alive("stage2", "wb")})
         time.sleep(0.3)
-        _feed(session, rows, range(300), period_s=0.005)
-        assert _wait_for(lambda: len(col.decisions) >= 300)
+        with meter:
+            _feed(session, rows, range(300), period_s=0.005)
+            assert _wait_for(lambda: len(col.decisions) >= 300)
         time.sleep(0.6)  # one more health period of every service
         c1 = col.counters("stage1", "r1")
         ca, cb = col.counters("stage2", "wa"), col.counters("stage2", "wb")
@@ -209,10 +211,12 @@ def test_two_workers_answer_each_escalation_once(small_model, router_proc, tmp_p
     assert codes == [0, 0, 0]
     assert Counter(d.seq for d in col.decisions) == Counter(range(300))
     assert c1["escalated"] > 50
-    assert not any(d.degraded for d in col.decisions)
+    # No escalation missed its 50-ms deadline, unless this VM had just stopped (StallMeter).
+    assert not meter.unexplained(col.decisions), meter.frozen
+    late = sum(d.reason == "stage2-timeout" for d in col.decisions)
     # Each escalation reached exactly one worker and came back exactly once.
     assert ca.get("received", 0) + cb.get("received", 0) == c1["escalated"]
-    assert c1["decided_stage2"] == c1["escalated"]
+    assert c1["decided_stage2"] + late == c1["escalated"]
     assert c1.get("stage2_extra_replies", 0) == 0
 
 
@@ -327,6 +331,7 @@ def test_low_latency_mode_peers_with_two_workers(small_model, router_proc, tmp_p
     session = _session(ep)
     feeder = zconf.open_raw(zconf.make_config(mode="peer", connect=[ep]))
     col = _Collector(session)
+    meter = StallMeter()
     try:
         _wait_tokens(session, {keys.alive("stage1", "r1"), keys.alive("stage2", "wa"),
                                keys.alive("stage2", "wb")})
@@ -334,8 +339,9 @@ def test_low_latency_mode_peers_with_two_workers(small_model, router_proc, tmp_p
         assert _wait_for(lambda: len(list(feeder.info.peers_zid())) >= 3), \
             list(feeder.info.peers_zid())
         time.sleep(0.3)
-        _feed(feeder, rows, range(300), period_s=0.005)
-        assert _wait_for(lambda: len(col.decisions) >= 300)
+        with meter:
+            _feed(feeder, rows, range(300), period_s=0.005)
+            assert _wait_for(lambda: len(col.decisions) >= 300)
         time.sleep(0.6)
         c1 = col.counters("stage1", "r1")
         ca, cb = col.counters("stage2", "wa"), col.counters("stage2", "wb")
@@ -346,10 +352,12 @@ def test_low_latency_mode_peers_with_two_workers(small_model, router_proc, tmp_p
         codes = [stop_process(p) for p in procs]
     assert codes == [0, 0, 0]
     assert Counter(d.seq for d in col.decisions) == Counter(range(300))
-    assert not any(d.degraded for d in col.decisions)
+    # No escalation missed its 50-ms deadline, unless this VM had just stopped (StallMeter).
+    assert not meter.unexplained(col.decisions), meter.frozen
+    late = sum(d.reason == "stage2-timeout" for d in col.decisions)
     assert c1["escalated"] > 50
     assert ca.get("received", 0) + cb.get("received", 0) == c1["escalated"]
-    assert c1["decided_stage2"] == c1["escalated"]
+    assert c1["decided_stage2"] + late == c1["escalated"]
     assert c1.get("stage2_extra_replies", 0) == 0
     held = int(os.access("/dev/cpu_dma_latency", os.W_OK))
     assert c1["cpu_latency_held"] == ca["cpu_latency_held"] == held

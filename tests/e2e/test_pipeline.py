@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from support import PYTHON, free_port, start_router, stop_process
+from support import PYTHON, StallMeter, free_port, start_router, stop_process
 
 from hexfault.cli.logeval import evaluate, iter_raw, mcap_files
 from hexfault.runtime import keys, messages, zconf
@@ -42,24 +42,32 @@ def default_model() -> Path:
 
 
 @pytest.fixture(scope="module")
-def recording(default_model, tmp_path_factory) -> Path:
+def recorded(default_model, tmp_path_factory) -> tuple[Path, StallMeter]:
+    """The recording, and when this VM stopped while it was made (see StallMeter)."""
     rec = tmp_path_factory.mktemp("rec")
     port = free_port()
-    proc = subprocess.run(
-        [PYTHON, "-m", "hexfault", "up", "--listen", f"tcp/127.0.0.1:{port}", "--robots", "1",
-         "--fault", f"{FAULT_JOINT}@{ONSET_S}s", "--duration", str(DURATION_S), "--record",
-         str(rec), "--model", str(default_model), "--no-view"],
-        env=ENV, capture_output=True, text=True, timeout=120,
-    )
+    with StallMeter() as meter:
+        proc = subprocess.run(
+            [PYTHON, "-m", "hexfault", "up", "--listen", f"tcp/127.0.0.1:{port}", "--robots",
+             "1", "--fault", f"{FAULT_JOINT}@{ONSET_S}s", "--duration", str(DURATION_S),
+             "--record", str(rec), "--model", str(default_model), "--no-view"],
+            env=ENV, capture_output=True, text=True, timeout=120,
+        )
     assert proc.returncode == 0, proc.stderr[-3000:]
-    return rec
+    return rec, meter
+
+
+@pytest.fixture(scope="module")
+def recording(recorded) -> Path:
+    return recorded[0]
 
 
 def _messages(rec: Path) -> list[tuple[str, str, bytes]]:
     return [m for f in mcap_files([rec]) for m in iter_raw(f)]
 
 
-def test_fault_named_after_onset(recording):
+def test_fault_named_after_onset(recorded):
+    recording, meter = recorded
     rep = evaluate([recording])
     (r1,) = rep.robots
     assert r1.robot == "r1" and r1.decisions > 50
@@ -76,7 +84,8 @@ def test_fault_named_after_onset(recording):
     assert all(d.leg == 1 and d.segment == "coxa" for d in late if d.joint == FAULT_JOINT)
     # ... and says healthy before it.
     assert sum(not d.fault for d in early) / len(early) >= 0.7
-    assert not any(d.degraded for d in decisions)
+    # No stage-2 deadline missed, unless this VM had just stopped.
+    assert not meter.unexplained(decisions), meter.frozen
     # Stage 2 is part of the run: the default model escalates a fair share of samples.
     by_stage = Counter(d.stage for d in decisions)
     assert set(by_stage) <= {1, 2}, by_stage
@@ -147,7 +156,8 @@ def test_every_json_channel_parses_in_foxglove(recording):
         assert [json.loads(d) for d in docs] == [msgpack.unpackb(d) for d in originals], topic
 
 
-def test_replay_reproduces_decisions(recording, default_model, tmp_path):
+def test_replay_reproduces_decisions(recorded, default_model, tmp_path):
+    recording, live_meter = recorded
     recorded = {}
     for t, e, d in _messages(recording):
         if t == keys.fault("r1") and e == "msgpack":
@@ -183,6 +193,7 @@ def test_replay_reproduces_decisions(recording, default_model, tmp_path):
             replayed[d.seq] = d
 
     session = zconf.open_raw(zconf.make_config(connect=[ep]))
+    meter = StallMeter().start()  # when this VM stopped during the replay
     try:
         sub = session.declare_subscriber(keys.fault("r1"), on_fault)
         want = {keys.alive("stage2", "w1"), keys.alive("stage1", "r1"),
@@ -208,6 +219,7 @@ def test_replay_reproduces_decisions(recording, default_model, tmp_path):
         time.sleep(0.3)
         sub.undeclare()
     finally:
+        meter.stop()
         session.close()
         codes = [stop_process(p) for p in procs]
         stop_process(router.proc)
@@ -216,10 +228,18 @@ def test_replay_reproduces_decisions(recording, default_model, tmp_path):
     assert codes == [0, 0, 0]
     assert not duplicates, f"{len(duplicates)} decisions delivered twice: seq {duplicates[:10]}"
     assert sorted(replayed) == sorted(recorded)
+    # A stage-2 deadline missed while this VM was stopped (live or in the replay) gives that
+    # one sample stage 1's answer instead: not compared. Any other difference fails.
+    stopped = {seq for seq, d in recorded.items() if d.degraded and live_meter.explains(
+        d.t_decided_ns)} | {seq for seq, d in replayed.items() if d.degraded and meter.explains(
+        d.t_decided_ns)}
+    assert len(stopped) <= len(recorded) // 4, (len(stopped), meter.frozen)
     for seq, live in recorded.items():
         again = replayed[seq]
+        if seq in stopped:
+            continue
         assert (again.t, again.label, again.stage, again.confidence) == (
-            live.t, live.label, live.stage, live.confidence), seq
+            live.t, live.label, live.stage, live.confidence), (seq, again, live, meter.frozen)
 
 
 def test_replay_status_topic_reaches_a_status_watcher(recording):

@@ -33,30 +33,70 @@ def _forged(robot: str, n: int) -> bytes:
                                  theta=0.5, model="m", t_ingest_ns=time.time_ns()).to_bytes()
 
 
+PROBE = 1000  # seq of readiness probes; the counted decisions have seq 0..N-1
+N = 20
+
+
+def _wait(cond, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.05)
+    return cond()
+
+
 def _round(ep: str, d: Path, stolen: Path) -> tuple[int, int]:
-    """(r2 decisions forged with the stolen files that reached a recorder, r1's that did)."""
+    """(r2 decisions forged with the stolen files that reached a recorder, r1's that did).
+
+    Waits on what arrived, not on fixed sleeps: this VM sometimes stops for ~2 s, and a fixed
+    1-s sleep then lost one decision of each (19, 19). Both rounds run the same schedule, so the
+    round before revocation still shows the thief getting through.
+    """
     rec = pki.identity_paths(d, "recorder", "recorder")
     r1 = pki.identity_paths(d, "robot", "r1")
-    got: list[str] = []
+    got: list[tuple[str, int]] = []
+
+    def on_sample(s: zenoh.Sample) -> None:
+        got.append((str(s.key_expr), messages.Decision.from_bytes(s.payload.to_bytes()).seq))
+
+    def count(robot: str, probe: bool = False) -> int:
+        want = keys.fault(robot)
+        return sum(k == want and (seq == PROBE) == probe for k, seq in got)
+
     sessions = []
     try:
         sessions.append(rs := _session(ep, rec.ca, rec.cert, rec.key))
-        sub = rs.declare_subscriber(keys.ALL_FAULT, lambda s: got.append(str(s.key_expr)))
+        sub = rs.declare_subscriber(keys.ALL_FAULT, on_sample)
         # The stolen files still open a session: the CA signed them and nothing says otherwise.
         sessions.append(thief := _session(ep, rec.ca, stolen / "robot-r2.crt",
                                           stolen / "robot-r2.key"))
         sessions.append(own := _session(ep, r1.ca, r1.cert, r1.key))
-        time.sleep(1.0)
-        for n in range(20):
+
+        # Ready when r1's probes reach the recorder (the thief probes the same way; after
+        # revocation its probes are denied, so only r1's can say the routes are up).
+        def probe() -> bool:
+            thief.put(keys.fault("r2"), _forged("r2", PROBE))
+            own.put(keys.fault("r1"), _forged("r1", PROBE))
+            return count("r1", probe=True) > 0
+
+        assert _wait(probe, 20.0), "r1's probes never reached the recorder"
+        time.sleep(0.3)  # the thief's probes in flight
+        for n in range(N):
             thief.put(keys.fault("r2"), _forged("r2", n))
             own.put(keys.fault("r1"), _forged("r1", n))
             time.sleep(0.02)
-        time.sleep(1.0)
+        # r1's decisions went out interleaved with the thief's: once all of r1's are in, the
+        # thief's would be too; 2 s more cover the other session's path (and make the round
+        # after revocation, where none may come, 2 s longer).
+        _wait(lambda: count("r1") >= N, 20.0)
+        _wait(lambda: count("r2") >= N, 2.0)
+        time.sleep(0.2)  # nothing beyond N may come either
         sub.undeclare()
     finally:
         for s in reversed(sessions):
             s.close()
-    return got.count(keys.fault("r2")), got.count(keys.fault("r1"))
+    return count("r2"), count("r1")
 
 
 def test_a_revoked_certificate_is_shut_out_after_rerender_and_restart(tmp_path):
@@ -88,7 +128,7 @@ def test_a_revoked_certificate_is_shut_out_after_rerender_and_restart(tmp_path):
     finally:
         stop_process(rt)
     # Before: the stolen certificate is r2's, and r2 may forge r2's decisions (the test can fail).
-    assert before == (20, 20), before
+    assert before == (N, N), before
 
     r = _cli("certs", "revoke", "--pki", str(d), "robot-r2")
     assert r.returncode == 0, r.stderr
@@ -100,4 +140,4 @@ def test_a_revoked_certificate_is_shut_out_after_rerender_and_restart(tmp_path):
         after = _round(ep, d, stolen)
     finally:
         stop_process(rt)
-    assert after == (0, 20), after
+    assert after == (0, N), after

@@ -13,7 +13,7 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-from support import PYTHON, free_port
+from support import PYTHON, StallMeter, free_port
 
 from hexfault.cli.logeval import evaluate, iter_raw, mcap_files
 from hexfault.runtime import keys, messages
@@ -37,6 +37,7 @@ def test_up_secure_runs_the_pipeline_and_refuses_r2_and_the_viewer(tmp_path):
          str(DURATION_S), "--record", str(rec), "--model", str(model), "--no-view"],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     attackers: dict[str, subprocess.Popen] = {}
+    meter = StallMeter().start()  # when this VM stopped during the run
     try:
         deadline = time.monotonic() + 60
         while not (pki_dir / "viewer-viewer.key").exists() and time.monotonic() < deadline:
@@ -55,6 +56,7 @@ def test_up_secure_runs_the_pipeline_and_refuses_r2_and_the_viewer(tmp_path):
             results[who] = json.loads(out.strip().splitlines()[-1])
         _, err = up.communicate(timeout=90)
     finally:
+        meter.stop()
         for p in [up, *attackers.values()]:
             if p.poll() is None:
                 p.kill()
@@ -82,6 +84,7 @@ def test_up_secure_runs_the_pipeline_and_refuses_r2_and_the_viewer(tmp_path):
     decisions = [messages.Decision.from_bytes(d) for t, e, d in msgs
                  if t == keys.fault("r1") and e == "msgpack"]
     assert Counter(d.stage for d in decisions)[2] > 0, "stage 2 never answered under mTLS"
-    assert not any(d.degraded for d in decisions)
+    # No stage-2 deadline missed under mTLS, unless this VM had just stopped.
+    assert not meter.unexplained(decisions), meter.frozen
     rep = evaluate([rec])
     assert {r.robot for r in rep.robots} == {"r1", "r2"}

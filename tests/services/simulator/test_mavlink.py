@@ -13,6 +13,7 @@ import time
 
 import numpy as np
 import pytest
+from support import StallMeter
 
 from hexfault.errors import DataFormatError
 from hexfault.runtime.mavlink import TelemetryReader
@@ -48,36 +49,47 @@ def test_sim_process_sends_mavlink_at_the_requested_rate(tmp_path) -> None:
     arrivals: list[float] = []
     boot_ms: list[int] = []
     deadline = time.monotonic() + 60
-    try:
-        while time.monotonic() < deadline:
-            msg = rx.recv_match(blocking=True, timeout=0.5)
-            if msg is None:
-                if proc.poll() is not None:
-                    break
-                continue
-            mtype = msg.get_type()
-            counts[mtype] = counts.get(mtype, 0) + 1
-            assert msg.get_srcSystem() == 7
-            if mtype == "ATTITUDE":
-                arrivals.append(time.monotonic())
-                boot_ms.append(msg.time_boot_ms)
-            if mtype == "HEARTBEAT":
-                assert msg.type == mavutil.mavlink.MAV_TYPE_GROUND_QUADRUPED
-            if mtype == "NAMED_VALUE_FLOAT":
-                assert msg.name == "gait_ph" and 0.0 <= msg.value < 1.0
-        out, err = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        rx.close()
+    with StallMeter() as meter:
+        try:
+            while time.monotonic() < deadline:
+                msg = rx.recv_match(blocking=True, timeout=0.5)
+                if msg is None:
+                    if proc.poll() is not None:
+                        break
+                    continue
+                mtype = msg.get_type()
+                counts[mtype] = counts.get(mtype, 0) + 1
+                assert msg.get_srcSystem() == 7
+                if mtype == "ATTITUDE":
+                    arrivals.append(time.monotonic())
+                    boot_ms.append(msg.time_boot_ms)
+                if mtype == "HEARTBEAT":
+                    assert msg.type == mavutil.mavlink.MAV_TYPE_GROUND_QUADRUPED
+                if mtype == "NAMED_VALUE_FLOAT":
+                    assert msg.name == "gait_ph" and 0.0 <= msg.value < 1.0
+            out, err = proc.communicate(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            rx.close()
     assert proc.returncode == 0, err
     # MAVLink 2 frames of exactly the documented messages; ground truth is not in there.
     assert set(counts) == {"HEARTBEAT", "ATTITUDE", "LOCAL_POSITION_NED", "NAMED_VALUE_FLOAT"}
     assert counts["ATTITUDE"] >= 140 and counts["LOCAL_POSITION_NED"] == counts["ATTITUDE"]
     assert counts["HEARTBEAT"] >= 3
     assert np.all(np.diff(boot_ms) == 20)  # 50 Hz in the robot's clock
-    wall_rate = (len(arrivals) - 1) / (arrivals[-1] - arrivals[0])
-    assert 45 <= wall_rate <= 55, wall_rate  # and in real time
+    # And in real time: each sample arrives when the robot's clock says, give or take 0.3 s
+    # (the old 45-55 Hz band over 3 s). Lateness is measured against the earliest arrival;
+    # time this process itself was frozen just before an arrival explains that much lateness
+    # (this VM sometimes stops for ~2 s, and the sim then catches up in a burst). Sending
+    # unpaced makes the first sample ~3 s "late"; a sim drifting to 40 Hz makes the last 0.75 s.
+    arr = np.asarray(arrivals)
+    late = (arr - np.asarray(boot_ms) / 1000.0)
+    late -= late.min()
+    unexplained = [lk - meter.frozen_s(a - lk, a) for a, lk in zip(arr, late, strict=True)]
+    worst = int(np.argmax(unexplained))
+    wall_rate = (len(arr) - 1) / (arr[-1] - arr[0])
+    assert unexplained[worst] <= 0.3, (worst, unexplained[worst], wall_rate, meter.frozen)
     records = [json.loads(line) for line in truth.read_text().splitlines()]
     assert records[0]["label"] == -1 and records[0]["onset"] == 1.5
     change = [r for r in records if r["label"] == 7]
