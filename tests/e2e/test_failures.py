@@ -214,8 +214,11 @@ def test_two_workers_answer_each_escalation_once(small_model, router_proc, tmp_p
     # No escalation missed its 50-ms deadline, unless this VM had just stopped (StallMeter).
     assert not meter.unexplained(col.decisions), meter.frozen
     late = sum(d.reason == "stage2-timeout" for d in col.decisions)
-    # Each escalation reached exactly one worker and came back exactly once.
-    assert ca.get("received", 0) + cb.get("received", 0) == c1["escalated"]
+    # Each escalation reached exactly one worker and came back exactly once; one that timed
+    # out while the VM stood still may have expired before it reached any (late is 0 on a
+    # run without a stop, and this is then an equality).
+    received = ca.get("received", 0) + cb.get("received", 0)
+    assert c1["escalated"] - late <= received <= c1["escalated"], (received, late, c1)
     assert c1["decided_stage2"] + late == c1["escalated"]
     assert c1.get("stage2_extra_replies", 0) == 0
 
@@ -356,7 +359,9 @@ def test_low_latency_mode_peers_with_two_workers(small_model, router_proc, tmp_p
     assert not meter.unexplained(col.decisions), meter.frozen
     late = sum(d.reason == "stage2-timeout" for d in col.decisions)
     assert c1["escalated"] > 50
-    assert ca.get("received", 0) + cb.get("received", 0) == c1["escalated"]
+    # As in test_two_workers_answer_each_escalation_once: an equality unless the VM stopped.
+    received = ca.get("received", 0) + cb.get("received", 0)
+    assert c1["escalated"] - late <= received <= c1["escalated"], (received, late, c1)
     assert c1["decided_stage2"] + late == c1["escalated"]
     assert c1.get("stage2_extra_replies", 0) == 0
     held = int(os.access("/dev/cpu_dma_latency", os.W_OK))

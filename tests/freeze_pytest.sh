@@ -1,0 +1,24 @@
+#!/usr/bin/env bash
+# Run pytest on the given tests while the whole process tree stops now and then, the way this
+# project's shared VM stops for ~2 s at times (host CPU steal). A timing test that passes here
+# tells a stopped machine from a slow service (tests/support.py StallMeter); one that fails
+# here would flake in CI. Not part of `make test`.
+#
+#   tests/freeze_pytest.sh tests/e2e/test_failures.py -k two_workers
+#
+# Environment: FREEZE_AFTER_S (default 4: let the processes start), FREEZE_S (0.6), RUN_S
+# (0.5: between stops), FREEZES (25).
+set -u
+cd "$(dirname "$0")/.."
+py=.venv/bin/python
+[ -x "$py" ] || py=python3
+setsid "$py" -m pytest -q -p no:cacheprovider "$@" &
+pid=$!
+sleep "${FREEZE_AFTER_S:-4}"
+for _ in $(seq 1 "${FREEZES:-25}"); do
+  kill -STOP -- "-$pid" 2>/dev/null || break
+  sleep "${FREEZE_S:-0.6}"
+  kill -CONT -- "-$pid" 2>/dev/null
+  sleep "${RUN_S:-0.5}"
+done
+wait "$pid"
