@@ -2,7 +2,8 @@
 # Run pytest on the given tests while the whole process tree stops now and then, the way this
 # project's shared VM stops for ~2 s at times (host CPU steal). A timing test that passes here
 # tells a stopped machine from a slow service (tests/support.py StallMeter); one that fails
-# here would flake in CI. Not part of `make test`.
+# here would flake in CI. Not part of `make test`. A test that stops its own children
+# (test_isolation's stalled consumer) fails here by design: the SIGCONT resumes them too.
 #
 #   tests/freeze_pytest.sh tests/e2e/test_failures.py -k two_workers
 #

@@ -100,6 +100,7 @@ class RobotNetns:
 ROBOT_WATCHER = textwrap.dedent("""
     import json, sys, threading, time
     from hexfault.runtime.service import install_signal_handlers
+    from hexfault.shutdown import wait_stop
     stop = threading.Event()
     install_signal_handlers(stop)  # not Event.set in a handler: it can deadlock
     from hexfault.runtime import keys, messages, zconf
@@ -134,11 +135,14 @@ ROBOT_WATCHER = textwrap.dedent("""
             s.put(keys.fault("r2"), d.to_bytes())
         seen["r2_replies"] = sum(r.ok is not None for r in s.get(keys.escalation("r2"),
                                                                  timeout=2))
-        stop.wait(a["seconds"])
+        wait_stop(stop, a["seconds"])  # sliced: a SIGTERM while stopped still ends it
         with lock:
             text = json.dumps(seen)
-    open(a["out"], "w").write(text)
-    print("done", flush=True)
+        # Written before the session closes: a close that hangs on a disturbed link (the
+        # test's stop then kills this process) must not lose what was seen.
+        with open(a["out"], "w") as fh:
+            fh.write(text)
+        print("done", flush=True)
 """)
 
 

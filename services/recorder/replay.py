@@ -33,6 +33,7 @@ from hexfault.recorder import info as mcap_info
 from hexfault.recorder.config import ReplayConfig
 from hexfault.runtime import keys, recording, zconf
 from hexfault.runtime.service import install_signal_handlers
+from hexfault.shutdown import wait_stop
 
 log = logging.getLogger("hexfault.replay")
 
@@ -122,7 +123,8 @@ def replay(cfg: ReplayConfig, session: zenoh.Session, stop: threading.Event,
                         assert pass_start_wall is not None
                         due = pass_start_wall + (msg.log_time - first_log) / 1e9 / cfg.rate
                         delay = due - time.monotonic()
-                        if delay > 0 and stop.wait(delay):
+                        # Sliced: a gap in the log must not delay a SIGTERM.
+                        if delay > 0 and wait_stop(stop, delay):
                             break
                     pub = publishers.get(key)
                     if pub is None:

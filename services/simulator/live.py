@@ -28,6 +28,7 @@ import numpy as np
 
 from hexfault.closing import Closing
 from hexfault.errors import ConfigError
+from hexfault.shutdown import wait_stop
 from hexfault.simulator.config import LiveSimConfig
 from hexfault.simulator.sim import HexapodSim, Telemetry, observe
 from hexfault.telemetry import TelemetrySample
@@ -169,7 +170,7 @@ def run_live(
         if config.speed > 0:
             delay = wall0 + t / config.speed - time.monotonic()
             if delay > 0:
-                if stop.wait(delay):
+                if wait_stop(stop, delay):  # sliced: see wait_stop
                     break
             elif delay < -0.1:
                 stats.late_ticks += 1

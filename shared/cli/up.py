@@ -446,6 +446,21 @@ class LiveView:
         return "\n".join(lines)
 
 
+def rough_ground_hint(config: UpConfig) -> str | None:
+    """A hint for a run on rough ground without a hold on unsteady decisions (None otherwise).
+
+    Healthy walks on bumps are where decisions look most like faults; the hold removed the
+    default model's false declarations there (README section 7, *A robot healthy for hours on
+    rough ground*). It is not the default because it costs time to declare on flat ground too.
+    """
+    if config.terrain != "rough" or any(d.partition("=")[0].strip() == "unsteady_hold_s"
+                                        for d in config.diagnosis):
+        return None
+    return ("rough ground: the fault state runs without a hold on unsteady decisions; "
+            "--diagnosis unsteady_hold_s=0.5 removed the default model's 2 false "
+            "declarations in 20 rough robot-hours (README section 7, rough-hours)")
+
+
 def main(config: UpConfig) -> int:
     """Run the pipeline until Ctrl-C/SIGTERM or ``duration_s``; 0 when all stopped cleanly."""
     from hexfault.simulator.cli import parse_fault
@@ -571,6 +586,9 @@ def main(config: UpConfig) -> int:
             order = [[f"sim-{r}" for r in ln.robots], [f"featurizer-{r}" for r in ln.robots],
                      [f"stage1-{r}" for r in ln.robots], ["stage2"], ["recorder", "foxglove"],
                      ["router"]]
+            hint = rough_ground_hint(config)
+            if hint is not None:
+                log.warning(hint)
             log.info("pipeline up: %d robot(s), router %s, logs in %s", len(ln.robots),
                      config.listen, log_dir)
             if config.foxglove_port is not None:
@@ -711,7 +729,7 @@ def build_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--terrain", choices=("flat", "rough"), default="flat",
                         help="every robot's ground (default flat). rough: smooth 2-3 cm bumps "
                         "that never end (hexfault sim --terrain rough), where healthy walks "
-                        "look most like faults")
+                        "look most like faults: add --diagnosis unsteady_hold_s=0.5 there")
     parser.add_argument("--no-view", action="store_true", help="no live terminal view")
     parser.add_argument("--low-latency", action="store_true",
                         help="featurizer, stage 1 and stage 2 as Zenoh peers linked directly "

@@ -141,6 +141,10 @@ def install_signal_handlers(stop: threading.Event,
     ``stop`` is set, and ``on_signal(signum)`` (default: an INFO log line) called, on a helper
     thread a moment after the signal, not inside the handler: setting an event from a signal
     handler can deadlock the process (:class:`_SignalRelay`).
+
+    Wait on ``stop`` in short slices (``while not stop.wait(0.2)``, or
+    :func:`hexfault.shutdown.wait_stop`), never in one long wait: a signal the kernel hands to
+    another thread runs its handler only when the main thread next runs Python code.
     """
     global _relay
     with _relay_lock:

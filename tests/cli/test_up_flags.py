@@ -7,7 +7,7 @@ import argparse
 
 import pytest
 
-from hexfault.cli.up import build_parser, config_from_args
+from hexfault.cli.up import build_parser, config_from_args, rough_ground_hint
 from hexfault.errors import ConfigError
 
 
@@ -53,3 +53,11 @@ def test_terrain_reaches_the_config_and_the_robots_runs():
     assert rough.terrain == "rough" and rough.endless
     flat = sim_config(top.parse_args(["sim"])).live.run
     assert flat.terrain == "flat" and not flat.endless
+
+
+def test_rough_ground_without_the_hold_gets_a_hint():
+    assert rough_ground_hint(_config()) is None
+    assert rough_ground_hint(_config("--terrain", "rough", "--diagnosis",
+                                     "unsteady_hold_s=0.5")) is None
+    hint = rough_ground_hint(_config("--terrain", "rough", "--diagnosis", "change_weight=4"))
+    assert hint is not None and "--diagnosis unsteady_hold_s=0.5" in hint

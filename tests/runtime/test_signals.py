@@ -72,3 +72,56 @@ def test_a_forked_child_still_stops_on_sigterm() -> None:
     proc = subprocess.run([sys.executable, "-c", FORKED], capture_output=True, text=True,
                           timeout=30)
     assert proc.returncode == 0, (proc.returncode, proc.stderr[-2000:])
+
+
+# argv[1]: "sliced" waits with hexfault.shutdown.wait_stop, "long" with one stop.wait(60).
+WAITER = """
+import sys, threading
+from hexfault.runtime.service import install_signal_handlers
+from hexfault.shutdown import wait_stop
+stop = threading.Event()
+install_signal_handlers(stop)
+print("ready", flush=True)
+if sys.argv[1] == "sliced":
+    wait_stop(stop, 60.0)
+else:
+    stop.wait(60.0)
+print("stopped", flush=True)
+"""
+
+
+def _ignored_while_stopped(mode: str, n: int = 16) -> int:
+    """How many of ``n`` waiting processes, sent SIGTERM while stopped (SIGSTOP, then
+    SIGCONT), were still running 2 s later."""
+    procs = [subprocess.Popen([sys.executable, "-c", WAITER, mode], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for _ in range(n)]
+    try:
+        for p in procs:
+            assert p.stdout is not None
+            assert p.stdout.readline().strip() == "ready", p.stderr.read() if p.stderr else ""
+        time.sleep(0.3)
+        for p in procs:
+            p.send_signal(signal.SIGSTOP)
+            p.send_signal(signal.SIGTERM)  # pending until SIGCONT, then any thread may take it
+        time.sleep(0.2)
+        for p in procs:
+            p.send_signal(signal.SIGCONT)
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline and any(p.poll() is None for p in procs):
+            time.sleep(0.05)
+        return sum(p.poll() is None for p in procs)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+            p.wait()
+
+
+def test_sigterm_to_a_stopped_process_is_not_held_up_by_a_long_wait() -> None:
+    """A SIGTERM that arrives while the process is stopped is taken by whichever thread runs
+    first on SIGCONT; if that is not the main thread, a main thread in one long ``wait`` runs
+    the handler only when the wait ends. ``wait_stop`` waits in 0.2-s slices."""
+    assert _ignored_while_stopped("sliced") == 0
+    # The control: the same processes in one long wait miss it (3 of 10 measured), so the
+    # check above can fail.
+    assert _ignored_while_stopped("long") > 0
