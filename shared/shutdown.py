@@ -22,13 +22,14 @@ def wait_stop(stop: threading.Event, seconds: float) -> bool:
     the kernel hands to another thread (zenoh's, the signal relay's: it does so when the
     signal arrives while the process is stopped, e.g. SIGSTOP or a debugger) does not wake a
     main thread blocked in one long ``Event.wait``, so the handler, and the shutdown, waited
-    for the whole timeout: measured, 3 of 10 processes in ``stop.wait(300)`` ignored a SIGTERM
-    sent while they were stopped, and none did with these slices.
+    for the whole timeout: measured, 4-14 of 16 processes in ``stop.wait(60)`` ignored a
+    SIGTERM sent while they were stopped, and none did with these slices
+    (``tests/runtime/test_signals.py``).
     """
     deadline = time.monotonic() + seconds
     while True:
         left = deadline - time.monotonic()
-        if left <= 0:
+        if not left > 0:  # also NaN: return at once, as stop.wait(nan) does
             return stop.is_set()
         if stop.wait(min(left, STOP_SLICE_S)):
             return True

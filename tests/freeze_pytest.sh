@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Run pytest on the given tests while the whole process tree stops now and then, the way this
+# Run pytest on the given tests while its process group (the tests and the processes they start,
+# not children that start sessions of their own, as `hexfault up`'s do) stops now and then, as this
 # project's shared VM stops for ~2 s at times (host CPU steal). A timing test that passes here
 # tells a stopped machine from a slow service (tests/support.py StallMeter); one that fails
 # here would flake in CI. Not part of `make test`. A test that stops its own children

@@ -85,8 +85,13 @@ class StallMeter:
         return self.frozen_s(t - before_s, t + after_s) > 0.0
 
     def unexplained(self, decisions: Iterable[Any]) -> list[Any]:
-        """The degraded decisions among ``decisions`` that no freeze of this process explains."""
-        return [d for d in decisions if d.degraded and not self.explains(d.t_decided_ns)]
+        """The degraded decisions among ``decisions`` that no freeze of this process explains.
+
+        Only a missed deadline (``stage2-timeout``) can be the machine's doing: a decision
+        degraded for another reason (no worker, a worker's error) is never excused.
+        """
+        return [d for d in decisions if d.degraded and not (
+            d.reason == "stage2-timeout" and self.explains(d.t_decided_ns))]
 
 
 def free_port() -> int:

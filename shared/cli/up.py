@@ -453,8 +453,14 @@ def rough_ground_hint(config: UpConfig) -> str | None:
     default model's false declarations there (README section 7, *A robot healthy for hours on
     rough ground*). It is not the default because it costs time to declare on flat ground too.
     """
-    if config.terrain != "rough" or any(d.partition("=")[0].strip() == "unsteady_hold_s"
-                                        for d in config.diagnosis):
+    if config.terrain != "rough":
+        return None
+    hold = 0.0  # the default; the last NAME=VALUE wins, as in stage 1
+    for d in config.diagnosis:
+        name, _, value = d.partition("=")
+        if name.strip() == "unsteady_hold_s":
+            hold = float(value)  # checked by diagnosis_overrides before this runs
+    if hold > 0:
         return None
     return ("rough ground: the fault state runs without a hold on unsteady decisions; "
             "--diagnosis unsteady_hold_s=0.5 removed the default model's 2 false "

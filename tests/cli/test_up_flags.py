@@ -61,3 +61,7 @@ def test_rough_ground_without_the_hold_gets_a_hint():
                                      "unsteady_hold_s=0.5")) is None
     hint = rough_ground_hint(_config("--terrain", "rough", "--diagnosis", "change_weight=4"))
     assert hint is not None and "--diagnosis unsteady_hold_s=0.5" in hint
+    # An explicit 0, or a later 0 overriding a hold, is no hold.
+    assert rough_ground_hint(_config("--terrain", "rough", "--diagnosis", "unsteady_hold_s=0"))
+    assert rough_ground_hint(_config("--terrain", "rough", "--diagnosis", "unsteady_hold_s=1",
+                                     "--diagnosis", "unsteady_hold_s=0"))

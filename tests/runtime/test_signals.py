@@ -13,6 +13,8 @@ import subprocess
 import sys
 import time
 
+from support import StallMeter
+
 # The tightest loop a service can have: the main thread is almost always inside stop.wait.
 CHILD = """
 import sys, threading
@@ -106,9 +108,12 @@ def _ignored_while_stopped(mode: str, n: int = 16) -> int:
         time.sleep(0.2)
         for p in procs:
             p.send_signal(signal.SIGCONT)
-        deadline = time.monotonic() + 2.0
-        while time.monotonic() < deadline and any(p.poll() is None for p in procs):
-            time.sleep(0.05)
+        # 2 s of time this process was not frozen itself (a stopped VM is not a lost signal).
+        with StallMeter() as meter:
+            t0 = time.monotonic()
+            while (meter.gap_s(t0, time.monotonic()) < 2.0
+                   and any(p.poll() is None for p in procs)):
+                time.sleep(0.05)
         return sum(p.poll() is None for p in procs)
     finally:
         for p in procs:
@@ -122,6 +127,6 @@ def test_sigterm_to_a_stopped_process_is_not_held_up_by_a_long_wait() -> None:
     first on SIGCONT; if that is not the main thread, a main thread in one long ``wait`` runs
     the handler only when the wait ends. ``wait_stop`` waits in 0.2-s slices."""
     assert _ignored_while_stopped("sliced") == 0
-    # The control: the same processes in one long wait miss it (3 of 10 measured), so the
-    # check above can fail.
+    # The control: the same processes in one long wait miss it (4-14 of 16 in six runs
+    # here), so the check above can fail.
     assert _ignored_while_stopped("long") > 0

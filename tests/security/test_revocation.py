@@ -46,8 +46,9 @@ def _wait(cond, timeout_s: float) -> bool:
     return cond()
 
 
-def _round(ep: str, d: Path, stolen: Path) -> tuple[int, int]:
-    """(r2 decisions forged with the stolen files that reached a recorder, r1's that did).
+def _round(ep: str, d: Path, stolen: Path) -> tuple[int, int, int]:
+    """(r2 decisions forged with the stolen files that reached a recorder, r1's that did, the
+    thief's readiness probes that did).
 
     Waits on what arrived, not on fixed sleeps: this VM sometimes stops for ~2 s, and a fixed
     1-s sleep then lost one decision of each (19, 19). Both rounds run the same schedule, so the
@@ -96,7 +97,7 @@ def _round(ep: str, d: Path, stolen: Path) -> tuple[int, int]:
     finally:
         for s in reversed(sessions):
             s.close()
-    return count("r2"), count("r1")
+    return count("r2"), count("r1"), count("r2", probe=True)
 
 
 def test_a_revoked_certificate_is_shut_out_after_rerender_and_restart(tmp_path):
@@ -128,7 +129,7 @@ def test_a_revoked_certificate_is_shut_out_after_rerender_and_restart(tmp_path):
     finally:
         stop_process(rt)
     # Before: the stolen certificate is r2's, and r2 may forge r2's decisions (the test can fail).
-    assert before == (N, N), before
+    assert before[:2] == (N, N) and before[2] > 0, before
 
     r = _cli("certs", "revoke", "--pki", str(d), "robot-r2")
     assert r.returncode == 0, r.stderr
@@ -140,4 +141,4 @@ def test_a_revoked_certificate_is_shut_out_after_rerender_and_restart(tmp_path):
         after = _round(ep, d, stolen)
     finally:
         stop_process(rt)
-    assert after == (0, N), after
+    assert after == (0, N, 0), after  # not even a probe
