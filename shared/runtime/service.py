@@ -227,6 +227,7 @@ class ServiceRuntime(Closing):
         self._lock = threading.Lock()
         self._state = "starting"
         self._expectations: dict[str, _Expectation] = {}
+        self._watchdog_lock = threading.Lock()
         self._tracked: list[Any] = []
         self._closed = False
         self._closing = threading.Event()
@@ -412,6 +413,13 @@ class ServiceRuntime(Closing):
 
     def check_watchdog(self) -> list[str]:
         """Evaluate every expectation now; return the ``what`` of each silent one."""
+        # One caller at a time (the health thread and a service's own loop both call this):
+        # a flag set by one caller whose log line the other has not written yet must not let
+        # the second return as if the silence were already reported.
+        with self._watchdog_lock:
+            return self._check_watchdog()
+
+    def _check_watchdog(self) -> list[str]:
         now = time.monotonic()
         silent = []
         for exp in list(self._expectations.values()):

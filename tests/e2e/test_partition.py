@@ -55,7 +55,9 @@ def test_decisions_made_during_a_router_outage_reach_the_recording(tmp_path, sec
         time.sleep(4.0)
         router.send_signal(signal.SIGKILL)  # the link fails for everyone
         router.wait(5)
+        dead_ns = time.time_ns()
         time.sleep(2.0)
+        restart_ns = time.time_ns()  # until now no router ran: nothing could pass live
         router = _router(router_argv, port, log)  # back on the same port
         out, err = publisher.communicate(timeout=60)
         assert publisher.returncode == 0, err[-2000:]
@@ -69,15 +71,20 @@ def test_decisions_made_during_a_router_outage_reach_the_recording(tmp_path, sec
                 stop_process(p)
         log.close()
     msgs = [m for f in mcap_files([rec_dir]) for m in iter_raw(f)]
-    seqs = [messages.Decision.from_bytes(d).seq for t, e, d in msgs
-            if t == keys.fault("r1") and e == "msgpack"]
+    decisions = [messages.Decision.from_bytes(d) for t, e, d in msgs
+                 if t == keys.fault("r1") and e == "msgpack"]
+    seqs = [d.seq for d in decisions]
     health = [messages.Health.from_bytes(d).counters for t, e, d in msgs
               if t == keys.health("recorder", "recorder") and e == "msgpack"]
     rc = health[-1]
     missing = sorted(set(range(published)) - set(seqs))
     assert len(seqs) == len(set(seqs)), "a decision was recorded twice"
     assert missing == [], f"{len(missing)} of {published} decisions lost: {missing[:10]}, {rc}"
-    # ~20 decisions were made while the router was down: they came back by recovery.
-    assert rc["recovered_decisions"] >= 10 and rc["lost_decisions"] == 0, rc
+    # Those made while no router ran (about 20; fewer if this VM stopped then) can only have
+    # come back by recovery.
+    during = sum(dead_ns <= d.t_decided_ns <= restart_ns for d in decisions)
+    assert during >= 3, during
+    assert rc["recovered_decisions"] >= during and rc["lost_decisions"] == 0, (during, rc)
     print(f"\n{'secure' if secure else 'lab'}: published {published}, recorded {len(seqs)}, "
-          f"recovered {rc['recovered_decisions']}, lost {rc['lost_decisions']}", file=sys.stderr)
+          f"made with no router {during}, recovered {rc['recovered_decisions']}, "
+          f"lost {rc['lost_decisions']}", file=sys.stderr)
