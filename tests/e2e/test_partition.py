@@ -80,9 +80,10 @@ def test_decisions_made_during_a_router_outage_reach_the_recording(tmp_path, sec
     missing = sorted(set(range(published)) - set(seqs))
     assert len(seqs) == len(set(seqs)), "a decision was recorded twice"
     assert missing == [], f"{len(missing)} of {published} decisions lost: {missing[:10]}, {rc}"
-    # Those made while no router ran (about 20; fewer if this VM stopped then) can only have
-    # come back by recovery.
-    during = sum(dead_ns <= d.t_decided_ns <= restart_ns for d in decisions)
+    # Those made while no router ran (about 15 up to 0.5 s before the restart; fewer if this
+    # VM stopped then) can only have come back by recovery. The 0.5 s: a decision stamped just
+    # before the restart may be put, and pass live, once the new router is up.
+    during = sum(dead_ns <= d.t_decided_ns <= restart_ns - 500_000_000 for d in decisions)
     assert during >= 3, during
     assert rc["recovered_decisions"] >= during and rc["lost_decisions"] == 0, (during, rc)
     print(f"\n{'secure' if secure else 'lab'}: published {published}, recorded {len(seqs)}, "
