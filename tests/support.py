@@ -15,7 +15,7 @@ import sys
 import textwrap
 import threading
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -84,14 +84,26 @@ class StallMeter:
         t = wall_ns / 1e9 - (time.time() - time.monotonic())
         return self.frozen_s(t - before_s, t + after_s) > 0.0
 
-    def unexplained(self, decisions: Iterable[Any]) -> list[Any]:
-        """The degraded decisions among ``decisions`` that no freeze of this process explains.
+    def excused(self, decision: Any) -> bool:
+        """Whether ``decision`` missed its stage-2 deadline (``stage2-timeout``) just after
+        this process was frozen. Only a missed deadline can be the machine's doing: a decision
+        degraded for another reason (no worker, a worker's error) is never excused."""
+        return (decision.degraded and decision.reason == "stage2-timeout"
+                and self.explains(decision.t_decided_ns))
 
-        Only a missed deadline (``stage2-timeout``) can be the machine's doing: a decision
-        degraded for another reason (no worker, a worker's error) is never excused.
-        """
-        return [d for d in decisions if d.degraded and not (
-            d.reason == "stage2-timeout" and self.explains(d.t_decided_ns))]
+    def unexplained(self, decisions: Iterable[Any]) -> list[Any]:
+        """The degraded decisions among ``decisions`` that :meth:`excused` does not excuse."""
+        return [d for d in decisions if d.degraded and not self.excused(d)]
+
+
+def wait_for(pred: Callable[[], bool], timeout: float = 10.0) -> bool:
+    """Poll ``pred`` every 50 ms until it is true or ``timeout`` (s) has passed; its last value."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(0.05)
+    return pred()
 
 
 def free_port() -> int:

@@ -455,12 +455,11 @@ def rough_ground_hint(config: UpConfig) -> str | None:
     """
     if config.terrain != "rough":
         return None
-    hold = 0.0  # the default; the last NAME=VALUE wins, as in stage 1
-    for d in config.diagnosis:
-        name, _, value = d.partition("=")
-        if name.strip() == "unsteady_hold_s":
-            hold = float(value)  # checked by diagnosis_overrides before this runs
-    if hold > 0:
+    from hexfault.stage1.cli import diagnosis_overrides
+
+    # Parsed as every stage 1 will parse it (the last NAME=VALUE wins); 0 is the default.
+    given = diagnosis_overrides(argparse.Namespace(diagnosis=config.diagnosis))
+    if given.get("unsteady_hold_s", 0.0) > 0:
         return None
     return ("rough ground: the fault state runs without a hold on unsteady decisions; "
             "--diagnosis unsteady_hold_s=0.5 removed the default model's 2 false "

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from support import PYTHON, Router, StallMeter, start_router, stop_process
+from support import PYTHON, Router, StallMeter, start_router, stop_process, wait_for
 
 from hexfault.inference.bundle import load_stage2
 from hexfault.runtime import keys, zconf
@@ -112,15 +112,6 @@ def _feed(session: zenoh.Session, rows: np.ndarray, seqs: range, robot: str = "r
     pub.undeclare()
 
 
-def _wait_for(pred, timeout: float = 10.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.05)
-    return pred()
-
-
 def test_stage2_killed_then_replaced(small_model, router_proc, tmp_path):
     """Kill the only worker mid-run: decisions go on, degraded; a new worker: stage 2 again."""
     model, rows = small_model
@@ -144,12 +135,12 @@ def test_stage2_killed_then_replaced(small_model, router_proc, tmp_path):
             _wait_tokens(session, {keys.alive("stage2", "w2")})
             time.sleep(0.3)  # stage 1's liveliness subscriber sees the new token
             _feed(session, rows, range(300, 450))
-            assert _wait_for(lambda: len(col.decisions) >= 450)
+            assert wait_for(lambda: len(col.decisions) >= 450)
         finally:
             assert stop_process(w2) == 0
         # The worker's last health, published as it stops, has its final counters (a periodic
         # one read earlier could be a reply behind).
-        assert _wait_for(lambda: col.health.get(keys.health("stage2", "w2")) is not None
+        assert wait_for(lambda: col.health.get(keys.health("stage2", "w2")) is not None
                          and col.health[keys.health("stage2", "w2")].state == "stopped")
         c2 = col.counters("stage2", "w2")
         assert stop_process(s1) == 0
@@ -182,6 +173,22 @@ def test_stage2_killed_then_replaced(small_model, router_proc, tmp_path):
     assert c2["published"] == sum(d.stage == 2 for d in back)
 
 
+def _assert_each_escalation_answered_once(decisions: list[Decision], meter: StallMeter,
+                                          c1: dict[str, int],
+                                          workers: list[dict[str, int]]) -> None:
+    """Stage 1's counters ``c1`` and the workers': every escalation reached exactly one worker
+    and came back exactly once, and none missed its 50-ms deadline unless this VM had just
+    stopped (:meth:`StallMeter.unexplained`). One that timed out while the VM stood still may
+    have expired before it reached any worker; on a run without a stop ``late`` is 0 and these
+    are equalities."""
+    assert not meter.unexplained(decisions), meter.frozen
+    late = sum(d.reason == "stage2-timeout" for d in decisions)
+    received = sum(w.get("received", 0) for w in workers)
+    assert c1["escalated"] - late <= received <= c1["escalated"], (received, late, c1)
+    assert c1["decided_stage2"] + late == c1["escalated"]
+    assert c1.get("stage2_extra_replies", 0) == 0
+
+
 def test_two_workers_answer_each_escalation_once(small_model, router_proc, tmp_path):
     model, rows = small_model
     ep = router_proc.endpoint
@@ -200,7 +207,7 @@ def test_two_workers_answer_each_escalation_once(small_model, router_proc, tmp_p
         time.sleep(0.3)
         with meter:
             _feed(session, rows, range(300), period_s=0.005)
-            assert _wait_for(lambda: len(col.decisions) >= 300)
+            assert wait_for(lambda: len(col.decisions) >= 300)
         time.sleep(0.6)  # one more health period of every service
         c1 = col.counters("stage1", "r1")
         ca, cb = col.counters("stage2", "wa"), col.counters("stage2", "wb")
@@ -211,16 +218,7 @@ def test_two_workers_answer_each_escalation_once(small_model, router_proc, tmp_p
     assert codes == [0, 0, 0]
     assert Counter(d.seq for d in col.decisions) == Counter(range(300))
     assert c1["escalated"] > 50
-    # No escalation missed its 50-ms deadline, unless this VM had just stopped (StallMeter).
-    assert not meter.unexplained(col.decisions), meter.frozen
-    late = sum(d.reason == "stage2-timeout" for d in col.decisions)
-    # Each escalation reached exactly one worker and came back exactly once; one that timed
-    # out while the VM stood still may have expired before it reached any (late is 0 on a
-    # run without a stop, and this is then an equality).
-    received = ca.get("received", 0) + cb.get("received", 0)
-    assert c1["escalated"] - late <= received <= c1["escalated"], (received, late, c1)
-    assert c1["decided_stage2"] + late == c1["escalated"]
-    assert c1.get("stage2_extra_replies", 0) == 0
+    _assert_each_escalation_answered_once(col.decisions, meter, c1, [ca, cb])
 
 
 def test_garbage_on_every_input_key(small_model, router_proc, tmp_path):
@@ -289,7 +287,7 @@ def test_garbage_on_every_input_key(small_model, router_proc, tmp_path):
                     keys.ESCALATION))
         # After all that, a good vector still gets its decision.
         _feed(session, rows, range(100, 110))
-        assert _wait_for(lambda: len(col.decisions) >= 10)
+        assert wait_for(lambda: len(col.decisions) >= 10)
         time.sleep(0.6)
         cf = col.counters("featurizer", "r1")
         c1 = col.counters("stage1", "s1")
@@ -339,12 +337,12 @@ def test_low_latency_mode_peers_with_two_workers(small_model, router_proc, tmp_p
         _wait_tokens(session, {keys.alive("stage1", "r1"), keys.alive("stage2", "wa"),
                                keys.alive("stage2", "wb")})
         # Gossip links the feeder to the three service peers directly.
-        assert _wait_for(lambda: len(list(feeder.info.peers_zid())) >= 3), \
+        assert wait_for(lambda: len(list(feeder.info.peers_zid())) >= 3), \
             list(feeder.info.peers_zid())
         time.sleep(0.3)
         with meter:
             _feed(feeder, rows, range(300), period_s=0.005)
-            assert _wait_for(lambda: len(col.decisions) >= 300)
+            assert wait_for(lambda: len(col.decisions) >= 300)
         time.sleep(0.6)
         c1 = col.counters("stage1", "r1")
         ca, cb = col.counters("stage2", "wa"), col.counters("stage2", "wb")
@@ -355,15 +353,8 @@ def test_low_latency_mode_peers_with_two_workers(small_model, router_proc, tmp_p
         codes = [stop_process(p) for p in procs]
     assert codes == [0, 0, 0]
     assert Counter(d.seq for d in col.decisions) == Counter(range(300))
-    # No escalation missed its 50-ms deadline, unless this VM had just stopped (StallMeter).
-    assert not meter.unexplained(col.decisions), meter.frozen
-    late = sum(d.reason == "stage2-timeout" for d in col.decisions)
     assert c1["escalated"] > 50
-    # As in test_two_workers_answer_each_escalation_once: an equality unless the VM stopped.
-    received = ca.get("received", 0) + cb.get("received", 0)
-    assert c1["escalated"] - late <= received <= c1["escalated"], (received, late, c1)
-    assert c1["decided_stage2"] + late == c1["escalated"]
-    assert c1.get("stage2_extra_replies", 0) == 0
+    _assert_each_escalation_answered_once(col.decisions, meter, c1, [ca, cb])
     held = int(os.access("/dev/cpu_dma_latency", os.W_OK))
     assert c1["cpu_latency_held"] == ca["cpu_latency_held"] == held
 

@@ -158,11 +158,11 @@ def test_every_json_channel_parses_in_foxglove(recording):
 
 def test_replay_reproduces_decisions(recorded, default_model, tmp_path):
     recording, live_meter = recorded
-    recorded = {}
+    live_by_seq = {}
     for t, e, d in _messages(recording):
         if t == keys.fault("r1") and e == "msgpack":
             dec = messages.Decision.from_bytes(d)
-            recorded[dec.seq] = dec
+            live_by_seq[dec.seq] = dec
     router = start_router()
     ep = router.endpoint
     logs = []
@@ -214,7 +214,7 @@ def test_replay_reproduces_decisions(recorded, default_model, tmp_path):
         )
         assert rp.returncode == 0, rp.stderr[-2000:]
         deadline = time.monotonic() + 10
-        while len(replayed) < len(recorded) and time.monotonic() < deadline:
+        while len(replayed) < len(live_by_seq) and time.monotonic() < deadline:
             time.sleep(0.1)
         time.sleep(0.3)
         sub.undeclare()
@@ -227,14 +227,13 @@ def test_replay_reproduces_decisions(recorded, default_model, tmp_path):
             fh.close()
     assert codes == [0, 0, 0]
     assert not duplicates, f"{len(duplicates)} decisions delivered twice: seq {duplicates[:10]}"
-    assert sorted(replayed) == sorted(recorded)
+    assert sorted(replayed) == sorted(live_by_seq)
     # A stage-2 deadline missed while this VM was stopped (live or in the replay) gives that
     # one sample stage 1's answer instead: not compared. Any other difference fails.
-    stopped = {seq for seq, d in recorded.items() if d.degraded and live_meter.explains(
-        d.t_decided_ns)} | {seq for seq, d in replayed.items() if d.degraded and meter.explains(
-        d.t_decided_ns)}
-    assert len(stopped) <= len(recorded) // 4, (len(stopped), meter.frozen)
-    for seq, live in recorded.items():
+    stopped = ({seq for seq, d in live_by_seq.items() if live_meter.excused(d)}
+               | {seq for seq, d in replayed.items() if meter.excused(d)})
+    assert len(stopped) <= len(live_by_seq) // 4, (len(stopped), meter.frozen)
+    for seq, live in live_by_seq.items():
         again = replayed[seq]
         if seq in stopped:
             continue

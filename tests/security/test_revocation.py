@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 import zenoh
-from support import PYTHON, free_port, stop_process, wait_port
+from support import PYTHON, free_port, stop_process, wait_for, wait_port
 
 from hexfault.runtime import keys, messages, pki, zconf
 
@@ -35,15 +35,6 @@ def _forged(robot: str, n: int) -> bytes:
 
 PROBE = 1000  # seq of readiness probes; the counted decisions have seq 0..N-1
 N = 20
-
-
-def _wait(cond, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.05)
-    return cond()
 
 
 def _round(ep: str, d: Path, stolen: Path) -> tuple[int, int, int]:
@@ -81,7 +72,7 @@ def _round(ep: str, d: Path, stolen: Path) -> tuple[int, int, int]:
             own.put(keys.fault("r1"), _forged("r1", PROBE))
             return count("r1", probe=True) > 0
 
-        assert _wait(probe, 20.0), "r1's probes never reached the recorder"
+        assert wait_for(probe, 20.0), "r1's probes never reached the recorder"
         time.sleep(0.3)  # the thief's probes in flight
         for n in range(N):
             thief.put(keys.fault("r2"), _forged("r2", n))
@@ -90,8 +81,8 @@ def _round(ep: str, d: Path, stolen: Path) -> tuple[int, int, int]:
         # r1's decisions went out interleaved with the thief's: once all of r1's are in, the
         # thief's would be too; 2 s more cover the other session's path (and make the round
         # after revocation, where none may come, 2 s longer).
-        _wait(lambda: count("r1") >= N, 20.0)
-        _wait(lambda: count("r2") >= N, 2.0)
+        wait_for(lambda: count("r1") >= N, 20.0)
+        wait_for(lambda: count("r2") >= N, 2.0)
         time.sleep(0.2)  # nothing beyond N may come either
         sub.undeclare()
     finally:
