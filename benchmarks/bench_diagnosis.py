@@ -67,6 +67,15 @@ on|off`` overrides the default model's recipe. ``results/diagnosis_mirror.json``
 --mirrored-transplant-only --out benchmarks/results/diagnosis_mirror_aug.json`` (its
 unmirrored row ``4+30h+aug8`` is in ``diagnosis.json``).
 
+``--mine N`` also trains TSRF on every ``--runs-per-class`` set with the hard healthy rows
+of a pool of N more healthy walks of the training seed (``hexfault train --healthy-pool``,
+``hexfault.method.mining``): rows ``<n>+mine<N>``, ``<n>+mine<N>+lda<K>`` and, with
+``--mirror``, ``<n>+mine<N>+mirror+lda<K>`` (``--mine-keys`` picks some).
+``results/diagnosis_mined.json`` is ``--runs-per-class 10 4 --models TSRF --extra-healthy 0
+--augment 0 --lda-components 18 --no-default-model --mine 300 --mined-only --out
+benchmarks/results/diagnosis_mined.json``; ``results/diagnosis_mined_mirror.json`` the same
+with ``--mirror --mine-keys 10+mine300+mirror+lda18,4+mine300+mirror+lda18``.
+
 ``--add-mode MODE`` also trains TSRF on the largest locked set plus ``--add-runs`` walks per
 joint of another fault mode (new walks of the training seed): that mode's walks of the
 unseen set are then seen, so read its ``by_mode`` figures. ``results/diagnosis_weak.json`` is
@@ -475,6 +484,19 @@ def main() -> int:
     ap.add_argument("--mirrored-transplant-only", action="store_true",
                     help="with --mirror and --augment: train and measure only the mirrored "
                          "transplant rows (the others are in an earlier results file)")
+    ap.add_argument("--mine", type=int, default=0, metavar="N",
+                    help="also train TSRF on every --runs-per-class set with the hard healthy "
+                         "rows of a pool of N more healthy walks of the training seed, rows at "
+                         "10 Hz (hexfault train --healthy-pool; rows '<n>+mine<N>', "
+                         "'<n>+mine<N>+lda<K>' with --lda-components K, and with --mirror "
+                         "'<n>+mine<N>+mirror+lda<K>'; 0 = not)")
+    ap.add_argument("--mine-keys", default=None, metavar="KEYS",
+                    help="with --mine: train and measure only these mined rows, "
+                         "comma-separated (e.g. '10+mine300+mirror+lda18', a row --mirror "
+                         "adds)")
+    ap.add_argument("--mined-only", action="store_true",
+                    help="with --mine: train and measure only the mined rows (the others are "
+                         "in an earlier results file)")
     ap.add_argument("--default-mirror", choices=("on", "off"), default=None,
                     help="the default model's mirror augmentation instead of its recipe's")
     ap.add_argument("--default-lda-components", type=int, default=None, metavar="K",
@@ -515,6 +537,23 @@ def main() -> int:
         ap.error(f"--add-mode must be one of {', '.join(m for m in FAULT_MODES if m != 'locked')}")
     if args.add_runs < 1:
         ap.error("--add-runs must be >= 1")
+    # --mine's checks before minutes of simulation.
+    if args.mine < 0:
+        ap.error("--mine must be >= 0")
+    if (args.mined_only or args.mine_keys) and not args.mine:
+        ap.error("--mined-only and --mine-keys need --mine N")
+    if args.mined_only and args.mirror and args.augment and args.extra_healthy:
+        ap.error("--mined-only measures the mined rows only: leave out --augment or "
+                 "--extra-healthy (the mirrored transplant rows)")
+    if args.mine_keys:
+        known = {f"{rpc}+mine{args.mine}" + ("+mirror" if mir else "") + (f"+lda{k}" if k else "")
+                 for rpc in args.runs_per_class
+                 for mir, k in [(False, k) for k in {0, args.lda_components}]
+                 + ([(True, args.lda_components)] if args.mirror else [])}
+        unknown = sorted(set(args.mine_keys.split(",")) - known)
+        if unknown:
+            ap.error(f"--mine-keys: no such mined row {', '.join(unknown)}; these flags give "
+                     f"{', '.join(sorted(known))}")
     for flag, v in (("--default-runs-per-class", args.default_runs_per_class),
                     ("--default-healthy-runs", args.default_healthy_runs)):
         if v is not None and v < 1:
@@ -552,7 +591,7 @@ def main() -> int:
         return simulate_runs(more, TRAIN_INTERVAL_S, jobs=args.jobs, progress=True)
 
     def fit_and_measure(key: str, runs: list[Any], source: str, augment: int = 0,
-                        lda: int = 0, mirror: bool = False
+                        lda: int = 0, mirror: bool = False, pool: Any = None
                         ) -> tuple[dict[str, Any], dict[str, Any], Any, Path]:
         """Train the TSRF bundle ``tsrf-<key>`` on ``runs`` as hexfault train does, measure
         it on the evaluation streams and store the result under ``key``: ``(result, training
@@ -563,7 +602,7 @@ def main() -> int:
         m = train_bundle(ds, path, feature_set="extended", seed=0, n_estimators=args.trees,
                          sample_interval_s=TRAIN_INTERVAL_S, n_jobs=args.jobs, augment=augment,
                          linear_share=args.linear_evidence, linear_gate=args.linear_gate,
-                         lda_components=lda, mirror=mirror)
+                         lda_components=lda, mirror=mirror, healthy_pool=pool)
         fit_s = time.perf_counter() - t0
         print(f"trained TSRF on {source} ({len(ds)} rows) in {fit_s:.0f} s", flush=True)
         r = evaluate(path, streams, tracker)
@@ -571,12 +610,52 @@ def main() -> int:
         r["theta"] = m["theta"]
         r["lda_components"] = lda
         r["mirror"] = m["mirror"]
+        r["mining"] = m["mining"]
         results[key] = r
         return r, m, ds, path
 
-    only = args.mirrored_transplant_only
-    if only and not (args.mirror and args.augment and args.extra_healthy):
+    def print_variant(key: str, r: dict[str, Any]) -> None:
+        """One progress line with a variant's headline figures."""
+        ep, h, un = r["episodes"], r["healthy"], r["unseen"]
+        print(f"  {key}: episodes right {ep['right_share']:.3f}, wrong "
+              f"{ep['wrong_joint_share']:.3f}, never {ep['never_share']:.3f}; latency "
+              f"median {ep['latency_median_s']} s p90 {ep['latency_p90_s']} s; false "
+              f"declarations {h['false_declarations']} in {h['robot_hours']:.1f} h; per "
+              f"decision {r['per_decision']['accuracy_fault_walks']:.3f}; unseen good "
+              f"{un['unknown_or_right_leg_share']:.3f} wrong "
+              f"{un['confident_wrong_joint_share']:.3f}", flush=True)
+
+    only = args.mirrored_transplant_only or args.mined_only
+    if args.mirrored_transplant_only and not (args.mirror and args.augment and args.extra_healthy):
         ap.error("--mirrored-transplant-only needs --mirror, --augment K and --extra-healthy N")
+    if args.mine:
+        # Cheap healthy hours: walks of the training seed after every other training walk's
+        # indices, rows at the decision rate (the bursts that become false faults last ~1 s).
+        pool_specs = [sp for sp in run_specs("realistic", max_rpc + args.extra_healthy
+                                             + args.mine, DURATION_S, TRAIN_SEED,
+                                             labels=(-1,))
+                      if sp.index >= max_rpc + args.extra_healthy]
+        pool_specs = [dataclasses.replace(sp, run_id=100000 + k)
+                      for k, sp in enumerate(pool_specs)]
+        t0 = time.perf_counter()
+        pool_ds = rows_to_dataset(simulate_runs(pool_specs, DECISION_INTERVAL_S, jobs=args.jobs,
+                                                progress=True),
+                                  source=f"simulator realistic seed={TRAIN_SEED} healthy pool")
+        print(f"healthy pool: {args.mine} walks, {len(pool_ds)} rows in "
+              f"{time.perf_counter() - t0:.0f} s", flush=True)
+        wanted = set(args.mine_keys.split(",")) if args.mine_keys else None
+        for rpc in args.runs_per_class:
+            for mir, lda in [(False, lda) for lda in sorted({0, args.lda_components})] + (
+                    [(True, args.lda_components)] if args.mirror else []):
+                key = f"{rpc}+mine{args.mine}" + ("+mirror" if mir else "") + (
+                    f"+lda{lda}" if lda else "")
+                if wanted is not None and key not in wanted:
+                    continue
+                r, m, _, _ = fit_and_measure(
+                    key, locked_runs(rpc), f"simulator realistic seed={TRAIN_SEED} rpc={rpc}",
+                    lda=lda, mirror=mir, pool=pool_ds)
+                print(f"  {key}: {m['mining']['rows_added']} hard healthy rows", flush=True)
+                print_variant(key, r)
     for rpc in [] if only else args.runs_per_class:
         r, _, ds, path = fit_and_measure(
             str(rpc), locked_runs(rpc), f"simulator realistic seed={TRAIN_SEED} rpc={rpc}")
@@ -610,17 +689,6 @@ def main() -> int:
                       f"{o['episodes']['wrong_joint_share']:.3f}, latency median "
                       f"{o['episodes']['latency_median_s']} s; false declarations "
                       f"{o['healthy']['false_declarations']}", flush=True)
-    def print_variant(key: str, r: dict[str, Any]) -> None:
-        """One progress line with a variant's headline figures."""
-        ep, h, un = r["episodes"], r["healthy"], r["unseen"]
-        print(f"  {key}: episodes right {ep['right_share']:.3f}, wrong "
-              f"{ep['wrong_joint_share']:.3f}, never {ep['never_share']:.3f}; latency "
-              f"median {ep['latency_median_s']} s p90 {ep['latency_p90_s']} s; false "
-              f"declarations {h['false_declarations']} in {h['robot_hours']:.1f} h; per "
-              f"decision {r['per_decision']['accuracy_fault_walks']:.3f}; unseen good "
-              f"{un['unknown_or_right_leg_share']:.3f} wrong "
-              f"{un['confident_wrong_joint_share']:.3f}", flush=True)
-
     if args.lda_components and not only:
         for rpc in args.runs_per_class:
             key = f"{rpc}+lda{args.lda_components}"

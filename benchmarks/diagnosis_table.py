@@ -7,7 +7,8 @@ every figure comes from the results file, none is typed by hand (``diagnosis.jso
 defaults; ``diagnosis_linear.json``: with the linear evidence model;
 ``diagnosis_change.json``: with the change score; ``diagnosis_weak.json``: with weak walks
 in the training data, and that mode's walks read apart; ``diagnosis_mirror.json``: with the
-left-right mirror images).
+left-right mirror images; ``diagnosis_mined.json``: with the hard healthy rows of a pool of
+healthy walks).
 """
 
 from __future__ import annotations
@@ -80,8 +81,9 @@ def rows(doc: dict[str, Any]) -> list[tuple[str, dict[str, Any]]]:
             names[key] = (f"TSRF, {rpc} runs/class + {added[len(mode):]} {mode} walks per "
                           "joint")
         elif "+" in key:
-            # "10+lda18", "10+30h+aug8", "4+mirror+lda18", "4+30h+aug8+mirror+lda18": the
-            # discriminant directions, more healthy runs, the transplant, the mirror.
+            # "10+lda18", "10+30h+aug8", "4+mirror+lda18", "4+30h+aug8+mirror+lda18",
+            # "10+mine300": the discriminant directions, more healthy runs, the transplant,
+            # the mirror, the hard healthy rows of a pool.
             rpc, *parts = key.split("+")
             opts = {p.rstrip("0123456789"): p[len(p.rstrip("0123456789")):] for p in parts}
             healthy = next((p[:-1] for p in parts if p.endswith("h") and p[:-1].isdigit()),
@@ -90,7 +92,9 @@ def rows(doc: dict[str, Any]) -> list[tuple[str, dict[str, Any]]]:
                                     if "lda" in opts else "")
                           + (" + mirror" if "mirror" in opts else "") + f", {rpc} runs/class"
                           + (f" + {healthy} more healthy runs" if healthy else "")
-                          + (f", transplant onto {opts['aug']}" if "aug" in opts else ""))
+                          + (f", transplant onto {opts['aug']}" if "aug" in opts else "")
+                          + (f", hard healthy rows of {opts['mine']} pool walks"
+                             if "mine" in opts else ""))
         out.append((names.get(key, key), r))
         if "cautious_profile" in r:
             out.append((f"{names.get(key, key)}, cautious profile", r["cautious_profile"]))

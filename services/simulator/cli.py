@@ -151,10 +151,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "double: the class's joint and a second one drawn from the seed, both locked; "
         "short-tibia: the class's leg gets a tibia half as long (Label = that leg's tibia)",
     )
-    p.add_argument(
+    only = p.add_mutually_exclusive_group()
+    only.add_argument(
         "--no-healthy", action="store_true",
         help="leave out the healthy runs (class -1): 18 classes, e.g. for an unseen-mode set",
     )  # fmt: skip
+    only.add_argument(
+        "--healthy-only", action="store_true",
+        help="only the healthy runs (class -1), e.g. a pool for hexfault train --healthy-pool "
+        "(use another --seed than the training data's, so the walks are new)",
+    )
     p.add_argument("--jobs", type=_positive(int), default=2, help="worker processes (default 2)")
     p.add_argument(
         "--raw", default=None, help="also save full-rate telemetry of every run to this .npz"
@@ -252,9 +258,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         raw_out=args.raw,
         healthy=not args.no_healthy,
+        faults=not args.healthy_only,
     )
     path = write_csv(args.out, ds)
-    n_classes = 18 if args.no_healthy else 19
+    n_classes = 18 if args.no_healthy else 1 if args.healthy_only else 19
     run_modes = {}
     for r, mode in zip(ds.run.tolist(), ds.extra["fault_mode"].tolist(), strict=True):
         run_modes[r] = mode

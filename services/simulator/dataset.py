@@ -178,6 +178,7 @@ def simulate_dataset(
     progress: bool = True,
     raw_out: str | Path | None = None,
     healthy: bool = True,
+    faults: bool = True,
 ) -> Dataset:
     """Simulate a whole data set (19 classes x ``runs_per_class`` runs) and return it.
 
@@ -186,13 +187,17 @@ def simulate_dataset(
     ``fault_modes=UNSEEN_FAULT_MODES, healthy=False`` gives a set of only the modes a
     ``locked``-trained model never saw (open-set evaluation; ``hexfault simulate
     --fault-modes unseen --no-healthy``). ``healthy=False`` leaves out the healthy class
-    (18 classes). ``raw_out`` saves the full-rate telemetry of every run to an ``.npz``
+    (18 classes); ``faults=False`` keeps only it (a healthy pool for ``hexfault train
+    --healthy-pool``: ``hexfault simulate --healthy-only``). ``raw_out`` saves the full-rate
+    telemetry of every run to an ``.npz``
     (``run<id>_block`` in :data:`hexfault.features.extended.BLOCK_FIELDS` order and
     ``run<id>_label``). Run ids are the same with or without the healthy runs.
     """
     if not (sample_interval_s > 0):
         raise ConfigError(f"sample interval must be > 0 s, got {sample_interval_s}")
-    labels = tuple(range(-1 if healthy else 0, N_JOINTS))
+    if not (healthy or faults):
+        raise ConfigError("a data set needs the healthy runs or the fault runs (or both)")
+    labels = tuple(range(-1 if healthy else 0, N_JOINTS if faults else 0))
     specs = run_specs(preset, runs_per_class, duration_s, seed, tuple(fault_modes), labels)
     jobs = max(1, min(jobs, os.cpu_count() or 1, len(specs)))
     results = simulate_runs(

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import hashlib
 import io
 import logging
@@ -39,7 +40,9 @@ from hexfault.method.dataset import (
     write_csv,
 )
 from hexfault.method.evaluation import PROTOCOLS, metrics, run_benchmark
+from hexfault.method.mining import MiningReport
 from hexfault.method.tsrf import TwoStageRandomForest
+from hexfault.vocab import HEALTHY
 
 log = logging.getLogger("hexfault.cli.method")
 
@@ -202,6 +205,8 @@ def train_bundle(
     linear_share: float | None = None,
     linear_gate: float | None = LINEAR_GATE,
     lda_components: int = 0,
+    healthy_pool: Dataset | None = None,
+    mine_below: float | None = None,
     progress: bool = False,
 ) -> dict[str, Any]:
     """Fit TSRF on all of ``ds`` and save a bundle at ``out``; return the training metrics.
@@ -224,6 +229,16 @@ def train_bundle(
     data set's healthy runs before fitting (``hexfault.method.augment``; ``extended`` features
     only). The added rows train the forests only: the training metrics, the healthy reference
     and the novelty score are computed on the rows of ``ds``.
+
+    ``healthy_pool`` (a data set of healthy walking only, the same feature columns) adds the
+    pool rows a first forest on the training rows is unsure of (P(healthy) below
+    ``mine_below``, default :data:`hexfault.method.mining.DEFAULT_BELOW`) to the forests'
+    healthy rows (:mod:`hexfault.method.mining`), after the transplant and before the mirror
+    (so the mirror mirrors them too); the bundle's fault state then weighs each decision at
+    :data:`~hexfault.method.mining.MINED_EVIDENCE_WEIGHT` (when at least one row was added).
+    Like the transplant's, the mined rows train the forests only (not the linear evidence,
+    healthy reference, novelty or change scales); each pool walk is a run of its own there, so
+    the whole-run validation split that calibrates theta holds out pool walks too.
 
     ``mirror`` adds the left-right mirror image of every training row (after the transplant,
     so its rows are mirrored too; :mod:`hexfault.method.mirror`; ``extended`` features only):
@@ -258,16 +273,26 @@ def train_bundle(
     if max_rounds is not None:
         params["max_rounds"] = max_rounds
     model = make_model("TSRF", random_state=seed, **params)
+    # The cheap refusals first, before the transplant, the mining forest or the fit.
+    if group_validation and ds.run is None:
+        raise DataFormatError(f"{ds.source}: --group-validation needs a run column")
+    if mirror:
+        _check_mirror_features(feature_set)
+    if mine_below is not None and healthy_pool is None:
+        raise ConfigError("--mine-below needs --healthy-pool (the healthy walks to mine)")
+    pool_x = None if healthy_pool is None else _pool_matrix(healthy_pool, feature_set)
     t0 = time.perf_counter()
     x_fit, y_fit, run_fit, transplant = x, ds.labels, ds.run, None
     if augment:
         x_fit, y_fit, run_fit, transplant = _transplanted(ds, x, feature_set, augment, seed)
+    mining = None
+    if healthy_pool is not None and pool_x is not None:
+        x_fit, y_fit, run_fit, mining = _mined(x_fit, y_fit, run_fit, healthy_pool, pool_x,
+                                               mine_below, seed, n_jobs)
     mirrored = None
     if mirror:
         x_fit, y_fit, run_fit, mirrored = _mirrored(x_fit, y_fit, run_fit, feature_set)
     fit_params: dict[str, Any] = {}
-    if group_validation and ds.run is None:
-        raise DataFormatError(f"{ds.source}: --group-validation needs a run column")
     if group_validation is not False and ds.run is not None:
         fit_params["clf__groups"] = run_fit
         # Held-out runs calibrate theta; the shipped stage 1 then learns from every run (with
@@ -318,9 +343,14 @@ def train_bundle(
         "augmentation": None if transplant is None else transplant.as_dict(),
         # How many mirrored rows trained the forests (None: no mirror).
         "mirror": mirrored,
+        # The hard healthy rows mined from --healthy-pool (None: no pool), and which pool.
+        "mining": None if mining is None else {
+            **mining.as_dict(), "pool_source": healthy_pool.source if healthy_pool else None,
+            "pool_sha256": healthy_pool.sha256 if healthy_pool else None},
     }
     result["augmentation"] = extra["augmentation"]
     result["mirror"] = mirrored
+    result["mining"] = extra["mining"]
     if progress:
         log.info("fitting the fault-state model (novelty, change score%s)",
                  ", linear evidence" if linear_share > 0 else "")
@@ -332,7 +362,7 @@ def train_bundle(
 
         linear_extra = mirror_rows(x, ds.labels, feature_columns(feature_set))
     diag = _fit_diagnosis(ds, x, feature_columns(feature_set), seed, linear_share, linear_gate,
-                          linear_extra)
+                          linear_extra, mined=mining is not None and mining.rows_added > 0)
     if diag is not None:
         extra["diagnosis"] = diag
     save_bundle(
@@ -375,17 +405,73 @@ def _transplanted(ds: Dataset, x: np.ndarray, feature_set: str, copies: int,
             np.concatenate([ds.run, ra]), report)
 
 
-def _mirrored(x: np.ndarray, y: np.ndarray, run: np.ndarray | None, feature_set: str
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, dict[str, int]]:
-    """``x``'s rows plus their left-right mirror images: ``(x, labels, run, report)``."""
-    from hexfault.method.mirror import mirror_rows
+def _pool_matrix(pool: Dataset, feature_set: str) -> np.ndarray:
+    """The ``--healthy-pool`` rows' feature matrix; a missing column names the pool file."""
+    try:
+        return feature_matrix(pool, feature_set)
+    except DataFormatError as exc:
+        raise DataFormatError(f"--healthy-pool {pool.source}: {exc}") from exc
 
+
+MINED_SHARE_WARN = 0.2
+"""Warn when more than this share of the pool is added: then it is not the hard rows but most
+of the pool (a first forest that doubts nearly every healthy row), which buries the fault rows
+under the healthy class."""
+
+
+def _mined(x: np.ndarray, y: np.ndarray, run: np.ndarray | None, pool: Dataset,
+           pool_x: np.ndarray, below: float | None, seed: int, n_jobs: int | None
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, MiningReport]:
+    """``x``'s rows plus the hard healthy rows of ``pool``: ``(x, labels, run, report)``."""
+    from hexfault.method.mining import DEFAULT_BELOW, MINED_EVIDENCE_WEIGHT, mine_hard_healthy
+
+    idx, report = mine_hard_healthy(
+        x, y, pool_x, pool_labels=pool.labels, pool_run=pool.run,
+        below=DEFAULT_BELOW if below is None else below, seed=seed, n_jobs=n_jobs)
+    log.info("hard healthy rows: %d of the pool's %d rows (P(healthy) < %g) added as healthy",
+             report.rows_added, report.pool_rows, report.below)
+    if report.rows_added == 0:
+        log.warning("--healthy-pool %s: no row below P(healthy) %g; the forests train as "
+                    "without a pool (and the fault state keeps evidence_weight 2)",
+                    pool.source, report.below)
+    elif report.rows_added > MINED_SHARE_WARN * report.pool_rows:
+        log.warning("--healthy-pool %s: %d of its %d rows added (more than %.0f %%): the first "
+                    "forest doubts most healthy rows, so this adds healthy walking wholesale "
+                    "and the fault state weighs each decision at evidence_weight %g; a lower "
+                    "--mine-below or other features may suit better", pool.source,
+                    report.rows_added, report.pool_rows, 100 * MINED_SHARE_WARN,
+                    MINED_EVIDENCE_WEIGHT)
+    if run is None:
+        run_new = None
+    else:
+        # Integer run codes (the loader accepts text ids too), the pool's walks after the
+        # data's own, so a whole-run split never mixes a pool walk with a training run (a
+        # pool without a run column is one walk).
+        codes = np.unique(run, return_inverse=True)[1].astype(np.int64)
+        base = int(codes.max()) + 1 if codes.size else 0
+        pool_run = (np.zeros(len(pool_x), dtype=np.int64) if pool.run is None
+                    else np.unique(pool.run, return_inverse=True)[1].astype(np.int64))
+        run_new = np.concatenate([codes, base + pool_run[idx]])
+    return (np.vstack([x, pool_x[idx]]),
+            np.concatenate([y, np.full(idx.size, HEALTHY, dtype=y.dtype)]), run_new, report)
+
+
+def _check_mirror_features(feature_set: str) -> None:
+    """Refuse ``--mirror`` on features it is not sound for."""
     if feature_set != "extended":
         raise ConfigError(
             f"--mirror needs the extended features (gait statistics in the robot's own frame); "
             f"the {feature_set!r} columns hold absolute positions, and a mirrored position is "
             "another place, not another walk"
         )
+
+
+def _mirrored(x: np.ndarray, y: np.ndarray, run: np.ndarray | None, feature_set: str
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, dict[str, int]]:
+    """``x``'s rows plus their left-right mirror images: ``(x, labels, run, report)``."""
+    from hexfault.method.mirror import mirror_rows
+
+    _check_mirror_features(feature_set)
     xm, ym = mirror_rows(x, y, feature_columns(feature_set))
     log.info("left-right mirror: +%d rows (joint j's rows also train joint (j + 9) mod 18)",
              len(ym))
@@ -404,15 +490,21 @@ def default_linear_share(feature_set: str) -> float:
 def _fit_diagnosis(ds: Dataset, x: np.ndarray, columns: list[str], seed: int,
                    linear_share: float = 0.0,
                    linear_gate: float | None = LINEAR_GATE,
-                   linear_extra: tuple[np.ndarray, np.ndarray] | None = None
-                   ) -> dict[str, Any] | None:
+                   linear_extra: tuple[np.ndarray, np.ndarray] | None = None,
+                   mined: bool = False) -> dict[str, Any] | None:
     """The fault-state layer's model (``extra.diagnosis``), or None if the data cannot give
-    one (a class with no rows): the bundle then works without novelty and evidence."""
+    one (a class with no rows): the bundle then works without novelty and evidence.
+    ``mined``: the forests learnt hard healthy rows, so the stored tracker defaults weigh each
+    decision at :data:`~hexfault.method.mining.MINED_EVIDENCE_WEIGHT`."""
     from hexfault.diagnosis import TrackerParams, fit_diagnosis
+    from hexfault.method.mining import MINED_EVIDENCE_WEIGHT
 
+    tracker = TrackerParams()
+    if mined:
+        tracker = dataclasses.replace(tracker, evidence_weight=MINED_EVIDENCE_WEIGHT)
     try:
         dm = fit_diagnosis(x, ds.labels, ds.run, list(columns),
-                           params=TrackerParams().to_dict(), seed=seed,
+                           params=tracker.to_dict(), seed=seed,
                            linear_share=linear_share, t=ds.t, linear_gate=linear_gate,
                            linear_extra=linear_extra)
     except ConfigError as exc:
@@ -450,6 +542,17 @@ def _warn_paper_features_on_extended_data(ds: Dataset, feature_set: str) -> None
     )
 
 
+def _load_pool(path: Path | None) -> Dataset | None:
+    """The ``--healthy-pool`` data set (None without one). A file with a ``Label`` column
+    must label every row healthy (the miner checks); one without it (a robot's own log, header
+    starting with ``X``) is taken as healthy walking."""
+    if path is None:
+        return None
+    pool = load_csv(path, labels_optional=True)
+    log.info("healthy pool %s: %d rows", path, len(pool))
+    return pool
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     """Train TSRF on a CSV and save a model bundle."""
     _check_train_out(args.out)
@@ -472,6 +575,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         linear_share=args.linear_evidence,
         linear_gate=args.linear_gate,
         lda_components=args.lda_components,
+        healthy_pool=_load_pool(args.healthy_pool),
+        mine_below=args.mine_below,
         progress=True,
     )
     aug = res["augmentation"]
@@ -480,6 +585,12 @@ def _cmd_train(args: argparse.Namespace) -> int:
         print(f"fault transplant: {aug['fault_runs']} fault runs onto {each} healthy runs each "
               f"(of {aug['donor_runs']}), {aug['rows_added']} rows added; "
               f"{aug['skipped_runs']} fault runs had no healthy rows before onset")
+    mined = res["mining"]
+    if mined is not None:
+        print(f"hard healthy rows: {mined['rows_added']} of the pool's {mined['pool_rows']} rows "
+              f"(P(healthy) < {mined['below']:g}) added as healthy"
+              + ("" if mined["runs_with_rows"] is None else
+                 f", from {mined['runs_with_rows']} of its {mined['pool_runs']} runs"))
     if res["mirror"] is not None:
         print(f"left-right mirror: {res['mirror']['rows_added']} rows added (joint j's rows "
               "also train joint (j + 9) mod 18)")
@@ -719,6 +830,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "copy, rows within 1.5 s of onset left out. Needs --features extended and run and t "
         "columns. 0 = off. More walks declared and sooner, but more false declarations "
         "(README section 7); see docs/method.md#fault-transplant",
+    )
+    p.add_argument(
+        "--healthy-pool", type=Path, default=None, metavar="CSV",
+        help="hard healthy rows: a CSV of healthy walking only (the same format and feature "
+        "columns; without a Label column it is taken as healthy), e.g. hexfault simulate "
+        "--healthy-only or logged hours of healthy robots. A first forest (100 trees) on --data "
+        "scores every row, and the rows whose P(healthy) is below --mine-below are added to "
+        "the forests' healthy rows: the bursts that become false faults. The bundle's fault "
+        "state then weighs each decision at evidence_weight 3 instead of 2. For 10 or more "
+        "runs per class (docs/method.md#hard-healthy-rows)",
+    )
+    p.add_argument(
+        "--mine-below", type=float, default=None, metavar="P",
+        help="with --healthy-pool: keep pool rows whose P(healthy) is below P, 0 < P <= 1 "
+        "(default 0.5, chosen on the tuning seeds against 0.3 and 0.7)",
     )
     p.add_argument(
         "--mirror", action="store_true",

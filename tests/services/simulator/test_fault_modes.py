@@ -178,3 +178,21 @@ def test_live_sim_takes_two_joints_and_writes_them_to_truth(tmp_path: Path) -> N
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert bad.returncode == 2 and "double mode" in bad.stderr
+
+
+def test_healthy_only_data_set_is_a_pool_of_healthy_walks(tmp_path: Path) -> None:
+    out = tmp_path / "pool.csv"
+    p = subprocess.run(
+        [sys.executable, "-m", "hexfault", "simulate", "--out", str(out), "--runs-per-class",
+         "3", "--duration", "5", "--sample-interval", "0.5", "--seed", "5", "--healthy-only",
+         "--no-progress"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    assert "3 runs (none 3)" in p.stdout, p.stdout
+    ds = load_csv(out)
+    assert set(ds.labels.tolist()) == {-1} and np.unique(ds.run).size == 3
+    both = subprocess.run(
+        [sys.executable, "-m", "hexfault", "simulate", "--out", str(tmp_path / "x.csv"),
+         "--healthy-only", "--no-healthy"], capture_output=True, text=True, timeout=60)
+    assert both.returncode == 2 and "not allowed with argument" in both.stderr
