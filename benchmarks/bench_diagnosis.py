@@ -424,6 +424,21 @@ def tracker_cost(bundle_path: Path, n: int = 20000) -> dict[str, float]:
             "regularity_us": float(np.median(reg)) if reg else None}
 
 
+def mined_variants(args: argparse.Namespace) -> list[tuple[str, int, bool, int]]:
+    """The ``--mine`` rows these flags train, in order: ``(key, runs per class, mirror,
+    discriminant directions)``; the mirrored row only with ``--mirror``."""
+    out = []
+    for rpc in args.runs_per_class:
+        combos = [(False, lda) for lda in sorted({0, args.lda_components})]
+        if args.mirror:
+            combos.append((True, args.lda_components))
+        for mir, lda in combos:
+            key = f"{rpc}+mine{args.mine}" + ("+mirror" if mir else "") + (
+                f"+lda{lda}" if lda else "")
+            out.append((key, rpc, mir, lda))
+    return out
+
+
 def main() -> int:
     from hexfault.argtypes import positive_or_off
     from hexfault.diagnosis.model import LINEAR_SHARE
@@ -546,10 +561,7 @@ def main() -> int:
         ap.error("--mined-only measures the mined rows only: leave out --augment or "
                  "--extra-healthy (the mirrored transplant rows)")
     if args.mine_keys:
-        known = {f"{rpc}+mine{args.mine}" + ("+mirror" if mir else "") + (f"+lda{k}" if k else "")
-                 for rpc in args.runs_per_class
-                 for mir, k in [(False, k) for k in {0, args.lda_components}]
-                 + ([(True, args.lda_components)] if args.mirror else [])}
+        known = {key for key, *_ in mined_variants(args)}
         unknown = sorted(set(args.mine_keys.split(",")) - known)
         if unknown:
             ap.error(f"--mine-keys: no such mined row {', '.join(unknown)}; these flags give "
@@ -644,18 +656,14 @@ def main() -> int:
         print(f"healthy pool: {args.mine} walks, {len(pool_ds)} rows in "
               f"{time.perf_counter() - t0:.0f} s", flush=True)
         wanted = set(args.mine_keys.split(",")) if args.mine_keys else None
-        for rpc in args.runs_per_class:
-            for mir, lda in [(False, lda) for lda in sorted({0, args.lda_components})] + (
-                    [(True, args.lda_components)] if args.mirror else []):
-                key = f"{rpc}+mine{args.mine}" + ("+mirror" if mir else "") + (
-                    f"+lda{lda}" if lda else "")
-                if wanted is not None and key not in wanted:
-                    continue
-                r, m, _, _ = fit_and_measure(
-                    key, locked_runs(rpc), f"simulator realistic seed={TRAIN_SEED} rpc={rpc}",
-                    lda=lda, mirror=mir, pool=pool_ds)
-                print(f"  {key}: {m['mining']['rows_added']} hard healthy rows", flush=True)
-                print_variant(key, r)
+        for key, rpc, mir, lda in mined_variants(args):
+            if wanted is not None and key not in wanted:
+                continue
+            r, m, _, _ = fit_and_measure(
+                key, locked_runs(rpc), f"simulator realistic seed={TRAIN_SEED} rpc={rpc}",
+                lda=lda, mirror=mir, pool=pool_ds)
+            print(f"  {key}: {m['mining']['rows_added']} hard healthy rows", flush=True)
+            print_variant(key, r)
     for rpc in [] if only else args.runs_per_class:
         r, _, ds, path = fit_and_measure(
             str(rpc), locked_runs(rpc), f"simulator realistic seed={TRAIN_SEED} rpc={rpc}")

@@ -285,10 +285,12 @@ def train_bundle(
     x_fit, y_fit, run_fit, transplant = x, ds.labels, ds.run, None
     if augment:
         x_fit, y_fit, run_fit, transplant = _transplanted(ds, x, feature_set, augment, seed)
-    mining = None
-    if healthy_pool is not None and pool_x is not None:
-        x_fit, y_fit, run_fit, mining = _mined(x_fit, y_fit, run_fit, healthy_pool, pool_x,
+    mining: dict[str, Any] | None = None  # the bundle's extra.mining
+    if healthy_pool is not None:
+        x_fit, y_fit, run_fit, report = _mined(x_fit, y_fit, run_fit, healthy_pool, pool_x,
                                                mine_below, seed, n_jobs)
+        mining = {**report.as_dict(), "pool_source": healthy_pool.source,
+                  "pool_sha256": healthy_pool.sha256}
     mirrored = None
     if mirror:
         x_fit, y_fit, run_fit, mirrored = _mirrored(x_fit, y_fit, run_fit, feature_set)
@@ -344,9 +346,7 @@ def train_bundle(
         # How many mirrored rows trained the forests (None: no mirror).
         "mirror": mirrored,
         # The hard healthy rows mined from --healthy-pool (None: no pool), and which pool.
-        "mining": None if mining is None else {
-            **mining.as_dict(), "pool_source": healthy_pool.source if healthy_pool else None,
-            "pool_sha256": healthy_pool.sha256 if healthy_pool else None},
+        "mining": mining,
     }
     result["augmentation"] = extra["augmentation"]
     result["mirror"] = mirrored
@@ -362,7 +362,7 @@ def train_bundle(
 
         linear_extra = mirror_rows(x, ds.labels, feature_columns(feature_set))
     diag = _fit_diagnosis(ds, x, feature_columns(feature_set), seed, linear_share, linear_gate,
-                          linear_extra, mined=mining is not None and mining.rows_added > 0)
+                          linear_extra, mined=mining is not None and mining["rows_added"] > 0)
     if diag is not None:
         extra["diagnosis"] = diag
     save_bundle(

@@ -112,10 +112,7 @@ def mine_hard_healthy(
                 f"row {int(bad[0])})")
     if not np.any(labels == HEALTHY):
         raise DataFormatError("hard healthy rows need a healthy class in the training data")
-    if not np.all(np.isfinite(pool_x)):
-        keep_finite = np.all(np.isfinite(pool_x), axis=1)
-    else:
-        keep_finite = np.ones(len(pool_x), dtype=bool)
+    keep_finite = np.all(np.isfinite(pool_x), axis=1)
     forest = RandomForestClassifier(n_estimators=n_estimators, n_jobs=n_jobs,
                                     random_state=seed).fit(x, labels)
     healthy_col = list(forest.classes_).index(HEALTHY)
