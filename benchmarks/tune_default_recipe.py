@@ -65,12 +65,24 @@ VARIANTS: dict[str, dict[str, Any]] = {
                             "lda_components": 18, "mirror": True},
     "20x30s+lda18+mirror": {"runs_per_class": 20, "duration_s": 30.0, "healthy_runs": 60,
                             "lda_components": 18, "mirror": True},
+    "20x30s+lda18+pool60": {"runs_per_class": 20, "duration_s": 30.0, "healthy_runs": 60,
+                            "lda_components": 18, "pool_runs": 60,
+                            "pool_sample_interval_s": 0.1},
+    "20x30s+lda18+pool120": {"runs_per_class": 20, "duration_s": 30.0, "healthy_runs": 60,
+                             "lda_components": 18, "pool_runs": 120,
+                             "pool_sample_interval_s": 0.1},
+    "20x30s+lda18+h20+pool80": {"runs_per_class": 20, "duration_s": 30.0, "healthy_runs": 20,
+                                "lda_components": 18, "pool_runs": 80,
+                                "pool_sample_interval_s": 0.1},
 }
 """Candidate recipes: each overrides ``RECIPE``. The 12-run one was the default until
 2026-12-17 14:30 UTC, the 16-run one until 17:30 UTC, then the 16-run one with 18
 discriminant directions (``16x30s+lda18``) until 2026-12-17 20:52 UTC, then
 ``20x30s+lda18``; the first four have no directions, as when they were measured. The
-``+mirror`` ones add the left-right mirror images (``hexfault train --mirror``)."""
+``+mirror`` ones add the left-right mirror images (``hexfault train --mirror``). The
+``+poolN`` ones mine the hard healthy rows (``hexfault train --healthy-pool``) from N more
+healthy walks of the training seed sampled at 10 Hz; ``h20`` trains on no extra healthy walks
+(20, the healthy class's), so its pool replaces them."""
 
 
 def tuning_streams(locked_per_joint: int, early_per_joint: int, healthy: int,
@@ -154,6 +166,8 @@ def main() -> int:
         recipe = {**RECIPE, **VARIANTS[name]}
         if args.quick:  # a smoke run: tiny data sets, the same code path
             recipe.update(runs_per_class=1, duration_s=8.0, healthy_runs=2, n_estimators=5)
+            if recipe.get("pool_runs"):
+                recipe["pool_runs"] = 2
         path = workdir / name
         t0 = time.perf_counter()
         train_default_model(path, recipe, progress=True, jobs=args.jobs)

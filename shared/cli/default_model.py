@@ -32,6 +32,7 @@ from typing import Any
 from hexfault import __version__
 from hexfault.diagnosis.model import LINEAR_SHARE
 from hexfault.errors import BundleError
+from hexfault.method.mining import DEFAULT_BELOW
 
 log = logging.getLogger("hexfault.cli.default_model")
 
@@ -62,9 +63,11 @@ runs per class (more walks named, sooner, no false declaration), the directions 
 of 227 of 234 walks named right, sooner), then 20 rather than 16 runs per class (231 instead
 of 229, and 17 instead of 14 of the 18 joints right within 3 s on every walk with the fault at
 5 s, no false declaration in 9.8 h; 124 s instead of 102 s to train on the 2-core Intel Xeon
-VM). 24 runs per class took 172 s there and was no better. Measured:
+VM). 24 runs per class took 172 s there and was no better. Hard healthy rows from a pool of
+60-120 more healthy walks (``pool_runs``, :func:`simulate_pool`) made as many or more false
+declarations in 39.3 tuning hours and took 153-197 s, so the recipe has no pool. Measured:
 benchmarks/results/measurements.md#default-model-recipe, #default-model-16,
-#discriminant-directions and #default-model-20."""
+#discriminant-directions, #default-model-20 and #default-model-pool."""
 
 
 def cache_root() -> Path:
@@ -80,17 +83,23 @@ def recipe_id(recipe: dict[str, Any] | None = None) -> str:
     from hexfault.diagnosis import DIAGNOSIS_VERSION, TrackerParams
     from hexfault.features.paper import FEATURE_SCHEMA_VERSION
     from hexfault.features.streaming import columns_of
+    from hexfault.method.mining import MINED_EVIDENCE_WEIGHT, MINING_TREES
     from hexfault.simulator import DATA_VERSION
 
     r = recipe or RECIPE
     # The diagnosis model (novelty, healthy reference) is part of the bundle: a new version
     # of it needs a new model too. So do new tracker defaults: the bundle stores the ones it
     # was trained with, and stage 1 runs with those.
-    text = json.dumps({"recipe": r, "version": __version__, "simulator_data": DATA_VERSION,
-                       "columns": list(columns_of(r["feature_set"])),
-                       "diagnosis": DIAGNOSIS_VERSION,
-                       "tracker": TrackerParams().to_dict(),
-                       "feature_schema": FEATURE_SCHEMA_VERSION}, sort_keys=True)
+    key: dict[str, Any] = {"recipe": r, "version": __version__, "simulator_data": DATA_VERSION,
+                           "columns": list(columns_of(r["feature_set"])),
+                           "diagnosis": DIAGNOSIS_VERSION,
+                           "tracker": TrackerParams().to_dict(),
+                           "feature_schema": FEATURE_SCHEMA_VERSION}
+    if r.get("pool_runs"):
+        # The miner's forest and a mined bundle's evidence weight shape the model too (only
+        # then: a recipe without a pool keeps the folder it had).
+        key["mining"] = [MINING_TREES, MINED_EVIDENCE_WEIGHT]
+    text = json.dumps(key, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
@@ -150,6 +159,30 @@ def simulate_recipe(r: dict[str, Any], progress: bool = True, jobs: int = 2) -> 
                                           f"rpc={rpc} healthy={max(n_healthy, rpc)}")
 
 
+def simulate_pool(r: dict[str, Any], progress: bool = True, jobs: int = 2) -> Any:
+    """The recipe's healthy pool for the hard healthy rows (None if ``pool_runs`` is 0).
+
+    ``pool_runs`` healthy walks of ``duration_s``, the indices after the recipe's healthy
+    runs (other walks than the training ones, same seed), sampled every
+    ``pool_sample_interval_s``: the simulation costs the same per walk whatever the row
+    interval, and a denser pool gives the first forest more of the short bursts to find."""
+    from hexfault.simulator.dataset import rows_to_dataset, simulate_runs
+    from hexfault.simulator.presets import run_specs
+
+    n_pool = int(r.get("pool_runs", 0))
+    if n_pool <= 0:
+        return None
+    rpc, dur, seed = int(r["runs_per_class"]), float(r["duration_s"]), int(r["seed"])
+    first = max(int(r.get("healthy_runs", rpc)), rpc)
+    specs = [s for s in run_specs(r["preset"], first + n_pool, dur, seed, tuple(r["fault_modes"]),
+                                  labels=(-1,)) if s.index >= first]
+    interval = float(r.get("pool_sample_interval_s", r["sample_interval_s"]))
+    jobs = max(1, min(jobs, os.cpu_count() or 1, len(specs)))
+    results = simulate_runs(specs, interval, jobs=jobs, progress=progress)
+    return rows_to_dataset(results, source=f"simulator {r['preset']} seed={seed} healthy pool "
+                                          f"runs {first}-{first + n_pool - 1}")
+
+
 def train_default_model(
     out: Path, recipe: dict[str, Any] | None = None, progress: bool = True, jobs: int = 2
 ) -> dict[str, Any]:
@@ -159,9 +192,11 @@ def train_default_model(
     r = dict(recipe or RECIPE)
     t0 = time.monotonic()
     ds = simulate_recipe(r, progress=progress, jobs=jobs)
+    pool = simulate_pool(r, progress=progress, jobs=jobs)
     t_sim = time.monotonic() - t0
-    log.info("simulated %d rows in %.1f s; training TSRF (%d trees, %s features)", len(ds),
-             t_sim, r["n_estimators"], r["feature_set"])
+    log.info("simulated %d rows%s in %.1f s; training TSRF (%d trees, %s features)", len(ds),
+             "" if pool is None else f" and a healthy pool of {len(pool)}", t_sim,
+             r["n_estimators"], r["feature_set"])
     metrics = train_bundle(
         ds, out, feature_set=r["feature_set"], seed=int(r["seed"]),
         n_estimators=int(r["n_estimators"]), sample_interval_s=float(r["sample_interval_s"]),
@@ -169,6 +204,8 @@ def train_default_model(
         linear_share=float(r.get("linear_share", 0.0)),
         lda_components=int(r.get("lda_components", 0)),
         mirror=bool(r.get("mirror", False)),
+        healthy_pool=pool,
+        mine_below=None if pool is None else float(r.get("mine_below", DEFAULT_BELOW)),
     )
     log.info("default model trained in %.1f s total (validation gated accuracy %.3f)",
              time.monotonic() - t0, metrics["validation"]["gated_accuracy"])

@@ -45,3 +45,49 @@ def test_recipe_weighs_the_measured_linear_evidence() -> None:
     assert RECIPE["linear_share"] == LINEAR_SHARE == default_linear_share("extended")
     assert default_linear_share("paper") == default_linear_share("paper+physics") == 0.0
     assert recipe_id({**RECIPE, "linear_share": 0.3}) != recipe_id()
+
+
+_TINY = {"preset": "realistic", "runs_per_class": 1, "duration_s": 4.0, "healthy_runs": 2,
+         "sample_interval_s": 0.5, "seed": 0, "fault_modes": ["locked"]}
+
+
+def test_pool_is_other_healthy_walks_at_its_own_interval() -> None:
+    """The recipe's healthy pool is the walks after its healthy runs (never a training walk),
+    sampled at ``pool_sample_interval_s``; no ``pool_runs``, no pool."""
+    from hexfault.cli.default_model import simulate_pool, simulate_recipe
+    from hexfault.features.extended import EXTENDED_COLUMNS
+
+    assert simulate_pool(_TINY, progress=False, jobs=1) is None
+    recipe = {**_TINY, "pool_runs": 2, "pool_sample_interval_s": 0.1}
+    pool = simulate_pool(recipe, progress=False, jobs=1)
+    ds = simulate_recipe(recipe, progress=False, jobs=1)
+    assert np.all(pool.labels == -1) and np.unique(pool.run).size == 2
+    assert "runs 2-3" in pool.source
+    # Five times the rows per walk of the 0.5-s training rows (same walk length).
+    per_walk = len(pool) / 2
+    train_per_walk = np.mean([np.sum(ds.run == r) for r in np.unique(ds.run)])
+    assert per_walk > 3 * train_per_walk
+    px = np.column_stack([pool.extra[c] for c in EXTENDED_COLUMNS])
+    tx = np.column_stack([ds.extra[c] for c in EXTENDED_COLUMNS])
+    finite = np.isfinite(px).all(axis=1)
+    # Other walks: no pool row is a training row.
+    assert not (px[finite][:, None, :] == tx[None, :, :]).all(axis=2).any()
+
+
+def test_pool_recipe_trains_a_mined_bundle_and_has_its_own_id(tmp_path) -> None:  # noqa: ANN001
+    import json
+
+    from hexfault.cli.default_model import recipe_id, train_default_model
+    from hexfault.method.mining import MINED_EVIDENCE_WEIGHT
+
+    recipe = {**_TINY, "feature_set": "extended", "n_estimators": 5, "duration_s": 8.0,
+              "pool_runs": 3, "pool_sample_interval_s": 0.1, "mine_below": 0.9}
+    assert recipe_id(recipe) != recipe_id({**recipe, "pool_runs": 0})
+    train_default_model(tmp_path / "m", recipe, progress=False, jobs=1)
+    man = json.loads((tmp_path / "m" / "manifest.json").read_text())
+    mining = man["extra"]["mining"]
+    assert mining["below"] == 0.9 and mining["pool_runs"] == 3
+    assert "healthy pool runs 2-4" in mining["pool_source"]
+    # 5 trees on 8-s walks doubt many healthy rows: some are added, so the weight is raised.
+    assert 0 < mining["rows_added"] < mining["pool_rows"]
+    assert man["extra"]["diagnosis"]["params"]["evidence_weight"] == MINED_EVIDENCE_WEIGHT
