@@ -170,12 +170,13 @@ def main() -> int:
                 recipe["pool_runs"] = 2
         path = workdir / name
         t0 = time.perf_counter()
-        train_default_model(path, recipe, progress=True, jobs=args.jobs)
+        metrics = train_default_model(path, recipe, progress=True, jobs=args.jobs)
         train_s = time.perf_counter() - t0
         mid = bd.evaluate(path, {"fault": streams["mid"], "healthy": streams["healthy"],
                                  "unseen": streams["unseen"]})
         early = bd.evaluate(path, {"fault": streams["early"], "healthy": [], "unseen": []})
-        results[name] = {"recipe": recipe, "train_s": train_s, **summary(mid, early)}
+        results[name] = {"recipe": recipe, "train_s": train_s, **summary(mid, early),
+                         "mining": metrics.get("mining")}
         r = results[name]
         print(f"  {name}: trained in {train_s:.0f} s; mid-walk {r['mid_walk']['outcomes']}, "
               f"onset 5 s {r['onset_5s']['outcomes']} "

@@ -27,12 +27,14 @@ import os
 import time
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from hexfault import __version__
 from hexfault.diagnosis.model import LINEAR_SHARE
 from hexfault.errors import BundleError
-from hexfault.method.mining import DEFAULT_BELOW
+
+if TYPE_CHECKING:
+    from hexfault.method.dataset import Dataset
 
 log = logging.getLogger("hexfault.cli.default_model")
 
@@ -63,7 +65,13 @@ runs per class (more walks named, sooner, no false declaration), the directions 
 of 227 of 234 walks named right, sooner), then 20 rather than 16 runs per class (231 instead
 of 229, and 17 instead of 14 of the 18 joints right within 3 s on every walk with the fault at
 5 s, no false declaration in 9.8 h; 124 s instead of 102 s to train on the 2-core Intel Xeon
-VM). 24 runs per class took 172 s there and was no better. Hard healthy rows from a pool of
+VM). 24 runs per class took 172 s there and was no better.
+
+Optional keys, measured but not in the recipe: ``pool_runs`` (healthy walks whose hard rows
+are mined, :func:`simulate_pool`), ``pool_sample_interval_s`` (their row interval, s; default
+``sample_interval_s``) and ``mine_below`` (default
+:data:`hexfault.method.mining.DEFAULT_BELOW`), as ``hexfault train --healthy-pool``; also
+``augment`` and ``mirror``. Hard healthy rows from a pool of
 60-120 more healthy walks (``pool_runs``, :func:`simulate_pool`) made as many or more false
 declarations in 39.3 tuning hours and took 153-197 s, so the recipe has no pool. Measured:
 benchmarks/results/measurements.md#default-model-recipe, #default-model-16,
@@ -83,7 +91,7 @@ def recipe_id(recipe: dict[str, Any] | None = None) -> str:
     from hexfault.diagnosis import DIAGNOSIS_VERSION, TrackerParams
     from hexfault.features.paper import FEATURE_SCHEMA_VERSION
     from hexfault.features.streaming import columns_of
-    from hexfault.method.mining import MINED_EVIDENCE_WEIGHT, MINING_TREES
+    from hexfault.method import mining
     from hexfault.simulator import DATA_VERSION
 
     r = recipe or RECIPE
@@ -98,7 +106,8 @@ def recipe_id(recipe: dict[str, Any] | None = None) -> str:
     if r.get("pool_runs"):
         # The miner's forest and a mined bundle's evidence weight shape the model too (only
         # then: a recipe without a pool keeps the folder it had).
-        key["mining"] = [MINING_TREES, MINED_EVIDENCE_WEIGHT]
+        key["mining"] = [mining.MINING_TREES, mining.MINED_EVIDENCE_WEIGHT,
+                         float(r.get("mine_below", mining.DEFAULT_BELOW))]
     text = json.dumps(key, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
@@ -159,7 +168,9 @@ def simulate_recipe(r: dict[str, Any], progress: bool = True, jobs: int = 2) -> 
                                           f"rpc={rpc} healthy={max(n_healthy, rpc)}")
 
 
-def simulate_pool(r: dict[str, Any], progress: bool = True, jobs: int = 2) -> Any:
+def simulate_pool(
+    r: dict[str, Any], progress: bool = True, jobs: int = 2
+) -> Dataset | None:
     """The recipe's healthy pool for the hard healthy rows (None if ``pool_runs`` is 0).
 
     ``pool_runs`` healthy walks of ``duration_s``, the indices after the recipe's healthy
@@ -186,7 +197,8 @@ def simulate_pool(r: dict[str, Any], progress: bool = True, jobs: int = 2) -> An
 def train_default_model(
     out: Path, recipe: dict[str, Any] | None = None, progress: bool = True, jobs: int = 2
 ) -> dict[str, Any]:
-    """Simulate the recipe's data set and train/save the bundle at ``out``; return metrics."""
+    """Simulate the recipe's data set (and its healthy pool, if it has ``pool_runs``) and
+    train/save the bundle at ``out``; return the training metrics."""
     from hexfault.cli.method import train_bundle
 
     r = dict(recipe or RECIPE)
@@ -204,8 +216,8 @@ def train_default_model(
         linear_share=float(r.get("linear_share", 0.0)),
         lda_components=int(r.get("lda_components", 0)),
         mirror=bool(r.get("mirror", False)),
-        healthy_pool=pool,
-        mine_below=None if pool is None else float(r.get("mine_below", DEFAULT_BELOW)),
+        # Without a pool a mine_below is refused by train_bundle, as by hexfault train.
+        healthy_pool=pool, mine_below=r.get("mine_below"),
     )
     log.info("default model trained in %.1f s total (validation gated accuracy %.3f)",
              time.monotonic() - t0, metrics["validation"]["gated_accuracy"])

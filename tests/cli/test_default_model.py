@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 
@@ -74,20 +76,37 @@ def test_pool_is_other_healthy_walks_at_its_own_interval() -> None:
     assert not (px[finite][:, None, :] == tx[None, :, :]).all(axis=2).any()
 
 
-def test_pool_recipe_trains_a_mined_bundle_and_has_its_own_id(tmp_path) -> None:  # noqa: ANN001
+def test_pool_recipe_id_follows_the_miner_and_leaves_poolless_recipes_alone(monkeypatch) -> None:
+    """A pool recipe's cache folder changes with the miner's constants (they shape the
+    model); a recipe without a pool, as ``RECIPE``, keeps the folder it had before pools."""
+    from hexfault.cli.default_model import RECIPE, recipe_id
+    from hexfault.method import mining
+
+    pooled = {**RECIPE, "pool_runs": 60, "pool_sample_interval_s": 0.1}
+    before, plain = recipe_id(pooled), recipe_id()
+    for name, value in (("MINING_TREES", 50), ("MINED_EVIDENCE_WEIGHT", 2.5),
+                        ("DEFAULT_BELOW", 0.4)):
+        with monkeypatch.context() as m:
+            m.setattr(mining, name, value)
+            assert recipe_id(pooled) != before, name
+            assert recipe_id() == plain, name
+    assert recipe_id(pooled) == before
+
+
+def test_pool_recipe_trains_a_mined_bundle(tmp_path: Path) -> None:
     import json
 
-    from hexfault.cli.default_model import recipe_id, train_default_model
+    from hexfault.cli.default_model import train_default_model
     from hexfault.method.mining import MINED_EVIDENCE_WEIGHT
 
     recipe = {**_TINY, "feature_set": "extended", "n_estimators": 5, "duration_s": 8.0,
               "pool_runs": 3, "pool_sample_interval_s": 0.1, "mine_below": 0.9}
-    assert recipe_id(recipe) != recipe_id({**recipe, "pool_runs": 0})
     train_default_model(tmp_path / "m", recipe, progress=False, jobs=1)
     man = json.loads((tmp_path / "m" / "manifest.json").read_text())
     mining = man["extra"]["mining"]
     assert mining["below"] == 0.9 and mining["pool_runs"] == 3
     assert "healthy pool runs 2-4" in mining["pool_source"]
-    # 5 trees on 8-s walks doubt many healthy rows: some are added, so the weight is raised.
+    # The miner (always MINING_TREES trees) trained on 19 walks of 8 s doubts many healthy
+    # rows at mine_below 0.9: some are added, so the bundle's evidence weight is raised.
     assert 0 < mining["rows_added"] < mining["pool_rows"]
     assert man["extra"]["diagnosis"]["params"]["evidence_weight"] == MINED_EVIDENCE_WEIGHT
