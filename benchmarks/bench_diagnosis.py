@@ -594,13 +594,16 @@ def main() -> int:
         return [r for s, r in zip(specs, train_runs, strict=True) if s.index < rpc]
 
     def more_walks(n: int, first_id: int, labels: tuple[int, ...],
-                   modes: tuple[str, ...] = ("locked",)) -> list[Any]:
+                   modes: tuple[str, ...] = ("locked",), skip: int = 0,
+                   interval_s: float = TRAIN_INTERVAL_S) -> list[Any]:
         """``n`` new walks per label of the training seed (the indices after the largest
-        locked set's), with fresh run ids from ``first_id``."""
-        more = [s for s in run_specs("realistic", max_rpc + n, DURATION_S, TRAIN_SEED, modes,
-                                     labels=labels) if s.index >= max_rpc]
+        locked set's, and after ``skip`` more), with fresh run ids from ``first_id``, rows
+        every ``interval_s``."""
+        start = max_rpc + skip
+        more = [s for s in run_specs("realistic", start + n, DURATION_S, TRAIN_SEED, modes,
+                                     labels=labels) if s.index >= start]
         more = [dataclasses.replace(s, run_id=first_id + k) for k, s in enumerate(more)]
-        return simulate_runs(more, TRAIN_INTERVAL_S, jobs=args.jobs, progress=True)
+        return simulate_runs(more, interval_s, jobs=args.jobs, progress=True)
 
     def fit_and_measure(key: str, runs: list[Any], source: str, augment: int = 0,
                         lda: int = 0, mirror: bool = False, pool: Any = None
@@ -643,15 +646,9 @@ def main() -> int:
     if args.mine:
         # Cheap healthy hours: walks of the training seed after every other training walk's
         # indices, rows at the decision rate (the bursts that become false faults last ~1 s).
-        pool_specs = [sp for sp in run_specs("realistic", max_rpc + args.extra_healthy
-                                             + args.mine, DURATION_S, TRAIN_SEED,
-                                             labels=(-1,))
-                      if sp.index >= max_rpc + args.extra_healthy]
-        pool_specs = [dataclasses.replace(sp, run_id=100000 + k)
-                      for k, sp in enumerate(pool_specs)]
         t0 = time.perf_counter()
-        pool_ds = rows_to_dataset(simulate_runs(pool_specs, DECISION_INTERVAL_S, jobs=args.jobs,
-                                                progress=True),
+        pool_ds = rows_to_dataset(more_walks(args.mine, 100000, (-1,), skip=args.extra_healthy,
+                                             interval_s=DECISION_INTERVAL_S),
                                   source=f"simulator realistic seed={TRAIN_SEED} healthy pool")
         print(f"healthy pool: {args.mine} walks, {len(pool_ds)} rows in "
               f"{time.perf_counter() - t0:.0f} s", flush=True)

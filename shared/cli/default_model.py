@@ -147,7 +147,15 @@ def _usable(path: Path) -> bool:
     return True
 
 
-def simulate_recipe(r: dict[str, Any], progress: bool = True, jobs: int = 2) -> Any:
+def _healthy_specs(r: dict[str, Any], start: int, stop: int) -> list[Any]:
+    """The recipe's seeded healthy walks with indices ``start`` .. ``stop - 1`` (RunSpecs)."""
+    from hexfault.simulator.presets import run_specs
+
+    return [s for s in run_specs(r["preset"], stop, float(r["duration_s"]), int(r["seed"]),
+                                 tuple(r["fault_modes"]), labels=(-1,)) if s.index >= start]
+
+
+def simulate_recipe(r: dict[str, Any], progress: bool = True, jobs: int = 2) -> Dataset:
     """The recipe's training data set: 19 classes x ``runs_per_class`` runs, plus healthy runs
     up to ``healthy_runs`` in all (the next indices of the same seeded healthy walks, with run
     ids after every class's: a user has far more healthy walking than fault runs)."""
@@ -158,8 +166,7 @@ def simulate_recipe(r: dict[str, Any], progress: bool = True, jobs: int = 2) -> 
     specs = run_specs(r["preset"], rpc, dur, seed, tuple(r["fault_modes"]))
     n_healthy = int(r.get("healthy_runs", rpc))
     if n_healthy > rpc:
-        extra = [s for s in run_specs(r["preset"], n_healthy, dur, seed, tuple(r["fault_modes"]),
-                                      labels=(-1,)) if s.index >= rpc]
+        extra = _healthy_specs(r, rpc, n_healthy)
         first = max(s.run_id for s in specs) + 1
         specs += [dataclasses.replace(s, run_id=first + k) for k, s in enumerate(extra)]
     jobs = max(1, min(jobs, os.cpu_count() or 1, len(specs)))
@@ -178,15 +185,13 @@ def simulate_pool(
     ``pool_sample_interval_s``: the simulation costs the same per walk whatever the row
     interval, and a denser pool gives the first forest more of the short bursts to find."""
     from hexfault.simulator.dataset import rows_to_dataset, simulate_runs
-    from hexfault.simulator.presets import run_specs
 
     n_pool = int(r.get("pool_runs", 0))
     if n_pool <= 0:
         return None
-    rpc, dur, seed = int(r["runs_per_class"]), float(r["duration_s"]), int(r["seed"])
+    rpc, seed = int(r["runs_per_class"]), int(r["seed"])
     first = max(int(r.get("healthy_runs", rpc)), rpc)
-    specs = [s for s in run_specs(r["preset"], first + n_pool, dur, seed, tuple(r["fault_modes"]),
-                                  labels=(-1,)) if s.index >= first]
+    specs = _healthy_specs(r, first, first + n_pool)
     interval = float(r.get("pool_sample_interval_s", r["sample_interval_s"]))
     jobs = max(1, min(jobs, os.cpu_count() or 1, len(specs)))
     results = simulate_runs(specs, interval, jobs=jobs, progress=progress)
