@@ -273,6 +273,9 @@ def evaluate(scorer: Scorer | Path, streams: dict[str, list[dict[str, Any]]],
     per_joint: dict[int, dict[str, int]] = {}
     joint_lat: dict[int, list[float]] = {}
     correct = total = ev_correct = 0
+    # [right, decisions] per faulty walk: decisions of one walk are not independent (a walk the
+    # forest calls healthy is wrong for all of it), so the interval resamples whole walks.
+    walk_counts: list[list[int]] = []
     for st in streams["fault"]:
         changes, _, p1, reg, nov = run(st, "fault")
         d = first_declaration(changes)
@@ -289,6 +292,7 @@ def evaluate(scorer: Scorer | Path, streams: dict[str, list[dict[str, Any]]],
         pred = sc.predict(st["x"])
         correct += int(np.sum(pred == st["y"]))
         total += int(pred.size)
+        walk_counts.append([int(np.sum(pred == st["y"])), int(pred.size)])
         ev = sc.classes[np.argmax(dm.evidence(p1, st["x"], reg, nov), axis=1)]
         ev_correct += int(np.sum(ev == st["y"]))
     n = len(streams["fault"])
@@ -338,6 +342,8 @@ def evaluate(scorer: Scorer | Path, streams: dict[str, list[dict[str, Any]]],
         "beta": sc.beta,
         "accuracy_all_streams": (correct + h_correct) / max(total + h_total, 1),
         "accuracy_fault_walks": correct / max(total, 1),
+        # ``diagnosis_table.py --intervals`` turns these into a walk-bootstrap interval.
+        "fault_walk_decisions": walk_counts,
         # The argmax of what the fault state weighs (P1 blended with the linear evidence
         # model); equal to stage 1's own argmax when the bundle has no linear model.
         "evidence_accuracy_fault_walks": ev_correct / max(total, 1),

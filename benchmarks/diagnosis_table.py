@@ -2,7 +2,8 @@
 
 Run: ``.venv/bin/python benchmarks/diagnosis_table.py [results.json]`` and paste the output
 (``A.json --compare B.json``: the headline figures of the rows both files have, side by side;
-``A.json --intervals``: the headline shares and rates with their 95 % intervals);
+``A.json --intervals``: the headline shares and rates with their 95 % intervals, per decision
+with whole walks resampled);
 every figure comes from the results file, none is typed by hand (``diagnosis.json``: the
 defaults; ``diagnosis_linear.json``: with the linear evidence model;
 ``diagnosis_change.json``: with the change score; ``diagnosis_weak.json``: with weak walks
@@ -152,6 +153,34 @@ def poisson(k: int) -> tuple[float, float]:
             float(chi2.ppf(0.975, 2 * k + 2)) / 2)
 
 
+def walk_bootstrap(counts: list[list[int]], resamples: int = 2000, seed: int = 0
+                   ) -> tuple[float, float]:
+    """95 % percentile interval of the per-decision accuracy ``sum(right) / sum(decisions)``
+    with whole walks resampled (``counts``: ``[right, decisions]`` per walk): the decisions of
+    one walk are not independent, so a binomial interval over decisions would be far too
+    narrow. Seeded: the same counts give the same interval."""
+    import numpy as np
+
+    c = np.asarray(counts, dtype=np.float64).reshape(-1, 2)
+    if c.shape[0] == 0 or c[:, 1].sum() <= 0:
+        return 0.0, 1.0
+    idx = np.random.default_rng(seed).integers(0, c.shape[0], size=(resamples, c.shape[0]))
+    acc = c[idx, 0].sum(axis=1) / np.maximum(c[idx, 1].sum(axis=1), 1.0)
+    lo, hi = np.quantile(acc, [0.025, 0.975])
+    return float(lo), float(hi)
+
+
+def _decision_interval(d: dict[str, Any]) -> str:
+    """Per-decision accuracy with its walk-bootstrap interval (results files before
+    2026-12-18 17:45 UTC hold no per-walk counts: the accuracy alone)."""
+    acc = _pct(d["accuracy_fault_walks"])
+    counts = d.get("fault_walk_decisions")
+    if not counts:
+        return acc
+    lo, hi = walk_bootstrap(counts)
+    return f"{acc} ({100 * lo:.1f}-{100 * hi:.1f} %)"
+
+
 def intervals(doc: dict[str, Any]) -> None:
     """The headline shares and rates of every row with their 95 % intervals: what a set of this
     size can and cannot show."""
@@ -160,8 +189,8 @@ def intervals(doc: dict[str, Any]) -> None:
         return f"{k} of {n} ({100 * lo:.1f}-{100 * hi:.1f} %)"
 
     print("| model | episodes right | wrong joint | false declarations, per robot-hour "
-          "| unseen: unknown or right leg |")
-    print("|---|---|---|---|---|")
+          "| unseen: unknown or right leg | per decision (faulty walks) |")
+    print("|---|---|---|---|---|---|")
     for name, r in rows(doc):
         e, h, u = r["episodes"], r["healthy"], r["unseen"]
         n, nu = e["n"], u["n"]
@@ -170,10 +199,12 @@ def intervals(doc: dict[str, Any]) -> None:
         print(f"| {name} | {share(round(e['right_share'] * n), n)} | "
               f"{share(round(e['wrong_joint_share'] * n), n)} | {k_f} in {hours:.1f} h "
               f"({lo / hours:.2f}-{hi / hours:.2f}) | "
-              f"{share(round(u['unknown_or_right_leg_share'] * nu), nu)} |")
+              f"{share(round(u['unknown_or_right_leg_share'] * nu), nu)} | "
+              f"{_decision_interval(r['per_decision'])} |")
     n = next(r["episodes"]["n"] for _, r in rows(doc))
     need = next(m for m in range(1, 100_000) if wilson(m, m)[0] >= 0.99)
-    print(f"\n95 % intervals (Wilson for shares, exact Poisson for counts). Even {n} of {n} "
+    print(f"\n95 % intervals (Wilson for shares, exact Poisson for counts, whole walks "
+          f"resampled 2000 times for per decision). Even {n} of {n} "
           f"right would give a lower bound of {100 * wilson(n, n)[0]:.1f} %: showing >= 99 % "
           f"takes {need} walks without a miss.")
 

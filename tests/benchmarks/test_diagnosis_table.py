@@ -71,3 +71,35 @@ def test_a_results_file_without_a_cost_entry_prints() -> None:
                           str(RESULTS / "diagnosis_mirror_aug.json")],
                          capture_output=True, text=True, timeout=60, check=True).stdout
     assert "transplant onto 8" in out and "cost per decision" not in out
+
+
+def test_walk_bootstrap_resamples_whole_walks() -> None:
+    t = _module()
+    # Every walk equally good: every resample has the same accuracy.
+    assert t.walk_bootstrap([[90, 100]] * 20) == pytest.approx((0.9, 0.9))
+    # 19 walks all right and one all wrong (5 % of the decisions): decisions within a walk are
+    # not independent, so the interval is far wider than a binomial one over 2,000 decisions
+    # (about 94.0-96.0 %), and it holds the point estimate.
+    counts = [[100, 100]] * 19 + [[0, 100]]
+    lo, hi = t.walk_bootstrap(counts)
+    assert lo < 0.95 < hi
+    assert hi - lo > 2 * (t.wilson(1900, 2000)[1] - t.wilson(1900, 2000)[0])
+    assert hi == 1.0  # a resample without the bad walk
+    # Seeded: the same counts give the same interval; empty counts give the trivial interval.
+    assert t.walk_bootstrap(counts) == (lo, hi)
+    assert t.walk_bootstrap([]) == (0.0, 1.0)
+
+
+def test_intervals_print_a_per_decision_interval_when_the_file_has_walk_counts(
+        tmp_path: Path) -> None:
+    import json
+
+    doc = json.loads((RESULTS / "diagnosis_mirror_aug.json").read_text())
+    r = next(iter(doc["results"].values()))
+    r["per_decision"]["fault_walk_decisions"] = [[95, 100]] * 5 + [[100, 100]] * 5
+    path = tmp_path / "d.json"
+    path.write_text(json.dumps(doc))
+    out = subprocess.run([sys.executable, str(SCRIPT), str(path), "--intervals"],
+                         capture_output=True, text=True, timeout=60, check=True).stdout
+    lo, hi = _module().walk_bootstrap(r["per_decision"]["fault_walk_decisions"])
+    assert f"({100 * lo:.1f}-{100 * hi:.1f} %)" in out
