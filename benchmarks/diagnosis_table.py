@@ -172,7 +172,7 @@ def walk_bootstrap(counts: list[list[int]], resamples: int = 2000, seed: int = 0
 
 def _decision_interval(d: dict[str, Any]) -> str:
     """Per-decision accuracy with its walk-bootstrap interval (results files before
-    2026-12-18 17:45 UTC hold no per-walk counts: the accuracy alone)."""
+    2026-12-18 17:46 UTC hold no per-walk counts: the accuracy alone)."""
     acc = _pct(d["accuracy_fault_walks"])
     counts = d.get("fault_walk_decisions")
     if not counts:
