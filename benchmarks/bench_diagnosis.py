@@ -272,7 +272,7 @@ def evaluate(scorer: Scorer | Path, streams: dict[str, list[dict[str, Any]]],
     first_raw: list[float] = []
     per_joint: dict[int, dict[str, int]] = {}
     joint_lat: dict[int, list[float]] = {}
-    correct = total = ev_correct = 0
+    ev_correct = 0
     # [right, decisions] per faulty walk: decisions of one walk are not independent (a walk the
     # forest calls healthy is wrong for all of it), so the interval resamples whole walks.
     walk_counts: list[list[int]] = []
@@ -290,11 +290,11 @@ def evaluate(scorer: Scorer | Path, streams: dict[str, list[dict[str, Any]]],
         ok = np.flatnonzero((raw == st["label"]) & (st["t"] >= st["onset"]))
         first_raw.append(float(st["t"][ok[0]] - st["onset"]) if ok.size else float("inf"))
         pred = sc.predict(st["x"])
-        correct += int(np.sum(pred == st["y"]))
-        total += int(pred.size)
         walk_counts.append([int(np.sum(pred == st["y"])), int(pred.size)])
         ev = sc.classes[np.argmax(dm.evidence(p1, st["x"], reg, nov), axis=1)]
         ev_correct += int(np.sum(ev == st["y"]))
+    correct = sum(right for right, _ in walk_counts)
+    total = sum(n for _, n in walk_counts)
     n = len(streams["fault"])
     lat = np.asarray(latency)
     out["episodes"] = {

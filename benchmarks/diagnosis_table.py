@@ -153,7 +153,11 @@ def poisson(k: int) -> tuple[float, float]:
             float(chi2.ppf(0.975, 2 * k + 2)) / 2)
 
 
-def walk_bootstrap(counts: list[list[int]], resamples: int = 2000, seed: int = 0
+WALK_RESAMPLES = 2000
+"""Walk resamples of the per-decision interval."""
+
+
+def walk_bootstrap(counts: list[list[int]], resamples: int = WALK_RESAMPLES, seed: int = 0
                    ) -> tuple[float, float]:
     """95 % percentile interval of the per-decision accuracy ``sum(right) / sum(decisions)``
     with whole walks resampled (``counts``: ``[right, decisions]`` per walk): the decisions of
@@ -204,7 +208,7 @@ def intervals(doc: dict[str, Any]) -> None:
     n = next(r["episodes"]["n"] for _, r in rows(doc))
     need = next(m for m in range(1, 100_000) if wilson(m, m)[0] >= 0.99)
     print(f"\n95 % intervals (Wilson for shares, exact Poisson for counts, whole walks "
-          f"resampled 2000 times for per decision). Even {n} of {n} "
+          f"resampled {WALK_RESAMPLES} times for per decision). Even {n} of {n} "
           f"right would give a lower bound of {100 * wilson(n, n)[0]:.1f} %: showing >= 99 % "
           f"takes {need} walks without a miss.")
 

@@ -155,11 +155,21 @@ def _healthy_specs(r: dict[str, Any], start: int, stop: int) -> list[Any]:
                                  tuple(r["fault_modes"]), labels=(-1,)) if s.index >= start]
 
 
+def _simulate(specs: list[Any], interval_s: float, source: str, progress: bool, jobs: int
+              ) -> Dataset:
+    """Simulate ``specs`` on at most ``jobs`` processes (no more than cores or runs), rows every
+    ``interval_s`` (s), as one data set named ``source``."""
+    from hexfault.simulator.dataset import rows_to_dataset, simulate_runs
+
+    jobs = max(1, min(jobs, os.cpu_count() or 1, len(specs)))
+    return rows_to_dataset(simulate_runs(specs, interval_s, jobs=jobs, progress=progress),
+                           source=source)
+
+
 def simulate_recipe(r: dict[str, Any], progress: bool = True, jobs: int = 2) -> Dataset:
     """The recipe's training data set: 19 classes x ``runs_per_class`` runs, plus healthy runs
     up to ``healthy_runs`` in all (the next indices of the same seeded healthy walks, with run
     ids after every class's: a user has far more healthy walking than fault runs)."""
-    from hexfault.simulator.dataset import rows_to_dataset, simulate_runs
     from hexfault.simulator.presets import run_specs
 
     rpc, dur, seed = int(r["runs_per_class"]), float(r["duration_s"]), int(r["seed"])
@@ -169,10 +179,9 @@ def simulate_recipe(r: dict[str, Any], progress: bool = True, jobs: int = 2) -> 
         extra = _healthy_specs(r, rpc, n_healthy)
         first = max(s.run_id for s in specs) + 1
         specs += [dataclasses.replace(s, run_id=first + k) for k, s in enumerate(extra)]
-    jobs = max(1, min(jobs, os.cpu_count() or 1, len(specs)))
-    results = simulate_runs(specs, float(r["sample_interval_s"]), jobs=jobs, progress=progress)
-    return rows_to_dataset(results, source=f"simulator {r['preset']} seed={seed} "
-                                          f"rpc={rpc} healthy={max(n_healthy, rpc)}")
+    return _simulate(specs, float(r["sample_interval_s"]),
+                     f"simulator {r['preset']} seed={seed} rpc={rpc} "
+                     f"healthy={max(n_healthy, rpc)}", progress, jobs)
 
 
 def simulate_pool(
@@ -184,8 +193,6 @@ def simulate_pool(
     runs (other walks than the training ones, same seed), sampled every
     ``pool_sample_interval_s``: the simulation costs the same per walk whatever the row
     interval, and a denser pool gives the first forest more of the short bursts to find."""
-    from hexfault.simulator.dataset import rows_to_dataset, simulate_runs
-
     n_pool = int(r.get("pool_runs", 0))
     if n_pool <= 0:
         return None
@@ -193,10 +200,8 @@ def simulate_pool(
     first = max(int(r.get("healthy_runs", rpc)), rpc)
     specs = _healthy_specs(r, first, first + n_pool)
     interval = float(r.get("pool_sample_interval_s", r["sample_interval_s"]))
-    jobs = max(1, min(jobs, os.cpu_count() or 1, len(specs)))
-    results = simulate_runs(specs, interval, jobs=jobs, progress=progress)
-    return rows_to_dataset(results, source=f"simulator {r['preset']} seed={seed} healthy pool "
-                                          f"runs {first}-{first + n_pool - 1}")
+    return _simulate(specs, interval, f"simulator {r['preset']} seed={seed} healthy pool "
+                                      f"runs {first}-{first + n_pool - 1}", progress, jobs)
 
 
 def train_default_model(
