@@ -228,6 +228,10 @@ def train_default_model(
         mirror=bool(r.get("mirror", False)),
         # Without a pool a mine_below is refused by train_bundle, as by hexfault train.
         healthy_pool=pool, mine_below=r.get("mine_below"),
+        # The fit's phases at INFO (stage 1, the out-of-fold P1, each stage-2 round): after the
+        # simulation's bar, the forests take 1-2 minutes on 2 cores. Verbosity is not part of
+        # the model (TSRF's params hash leaves it out), so the bundle is the same.
+        progress=progress,
     )
     log.info("default model trained in %.1f s total (validation gated accuracy %.3f)",
              time.monotonic() - t0, metrics["validation"]["gated_accuracy"])

@@ -110,3 +110,27 @@ def test_pool_recipe_trains_a_mined_bundle(tmp_path: Path) -> None:
     # rows at mine_below 0.9: some are added, so the bundle's evidence weight is raised.
     assert 0 < mining["rows_added"] < mining["pool_rows"]
     assert man["extra"]["diagnosis"]["params"]["evidence_weight"] == MINED_EVIDENCE_WEIGHT
+
+
+def test_training_shows_the_fit_phases_and_the_same_model_either_way(tmp_path: Path,
+                                                                     caplog) -> None:
+    """After the simulation's progress bar, the first start's forests take 1-2 minutes:
+    with ``progress`` each phase of TSRF's fit is logged, and the bundle is byte-for-byte the
+    bundle trained quietly (verbosity is not part of the model)."""
+    import logging
+
+    from hexfault.cli.default_model import train_default_model
+
+    recipe = {**_TINY, "feature_set": "extended", "n_estimators": 5, "duration_s": 8.0}
+    with caplog.at_level(logging.INFO, logger="hexfault"):
+        train_default_model(tmp_path / "loud", recipe, progress=True, jobs=1)
+    phases = [r.getMessage() for r in caplog.records if r.name == "hexfault.method.tsrf"]
+    assert any("fitting stage 1" in m for m in phases), phases
+    assert any("stage-2 round 1" in m for m in phases), phases
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="hexfault"):
+        train_default_model(tmp_path / "quiet", recipe, progress=False, jobs=1)
+    assert not [r for r in caplog.records if r.name == "hexfault.method.tsrf"]
+    for part in ("stage1", "stage2"):
+        for f in sorted((tmp_path / "loud" / part).iterdir()):
+            assert f.read_bytes() == (tmp_path / "quiet" / part / f.name).read_bytes(), f
