@@ -82,7 +82,10 @@ discriminant directions (``16x30s+lda18``) until 2026-12-17 20:52 UTC, then
 ``+mirror`` ones add the left-right mirror images (``hexfault train --mirror``). The
 ``+poolN`` ones mine the hard healthy rows (``hexfault train --healthy-pool``) from N more
 healthy walks of the training seed sampled at 10 Hz; ``h20`` trains on no extra healthy walks
-(20, the healthy class's), so its pool replaces them."""
+(20, the healthy class's), so its pool replaces them. Since 2026-12-18 ``RECIPE`` caps stage 2
+at 2 feedback rounds (``max_rounds``), so every variant re-run now has that cap too; the
+results files before it were measured with TSRF's 5 (stage 1, theta and the fault state do not
+depend on it)."""
 
 
 def tuning_streams(locked_per_joint: int, early_per_joint: int, healthy: int,

@@ -53,6 +53,9 @@ RECIPE: dict[str, Any] = {
     "linear_share": LINEAR_SHARE,
     # Both forests also split on the 18 discriminant directions (TSRF's lda_components).
     "lda_components": 18,
+    # At most 2 feedback rounds for stage 2 (TSRF's default is 5): each round is a forest fit
+    # of about 11 s on the 2-core AMD EPYC VM, where the first start otherwise took 190 s.
+    "max_rounds": 2,
 }
 """What the default model is trained on and with (seeded: same recipe -> same model).
 
@@ -65,7 +68,12 @@ runs per class (more walks named, sooner, no false declaration), the directions 
 of 227 of 234 walks named right, sooner), then 20 rather than 16 runs per class (231 instead
 of 229, and 17 instead of 14 of the 18 joints right within 3 s on every walk with the fault at
 5 s, no false declaration in 9.8 h; 124 s instead of 102 s to train on the 2-core Intel Xeon
-VM). 24 runs per class took 172 s there and was no better.
+VM). 24 runs per class took 172 s there and was no better. Stage 2 has at most 2 feedback
+rounds instead of TSRF's 5 (since 2026-12-18): on the AMD EPYC VM the first start took 190 s,
+the 3-minute budget exceeded, and the kept round was the third (the best of rounds 0-2, the
+last two only confirmed it), so the bundle there is byte for byte the same with 2; stage 2 does
+not feed the fault state (P1 and the linear evidence do), only the published decisions of
+low-confidence rows.
 
 Optional keys, measured but not in the recipe: ``pool_runs`` (healthy walks whose hard rows
 are mined, :func:`simulate_pool`), ``pool_sample_interval_s`` (their row interval, s; default
@@ -226,6 +234,7 @@ def train_default_model(
         linear_share=float(r.get("linear_share", 0.0)),
         lda_components=int(r.get("lda_components", 0)),
         mirror=bool(r.get("mirror", False)),
+        max_rounds=None if r.get("max_rounds") is None else int(r["max_rounds"]),
         # Without a pool a mine_below is refused by train_bundle, as by hexfault train.
         healthy_pool=pool, mine_below=r.get("mine_below"),
         # The fit's phases at INFO (stage 1, the out-of-fold P1, each stage-2 round): after the

@@ -117,13 +117,19 @@ def test_training_shows_the_fit_phases_and_the_same_model_either_way(tmp_path: P
     """After the simulation's progress bar, the first start's forests take 1-2 minutes:
     with ``progress`` each phase of TSRF's fit is logged, and the bundle is byte-for-byte the
     bundle trained quietly (verbosity is not part of the model)."""
+    import json
     import logging
 
     from hexfault.cli.default_model import train_default_model
 
-    recipe = {**_TINY, "feature_set": "extended", "n_estimators": 5, "duration_s": 8.0}
+    recipe = {**_TINY, "feature_set": "extended", "n_estimators": 5, "duration_s": 8.0,
+              "max_rounds": 1}
     with caplog.at_level(logging.INFO, logger="hexfault"):
         train_default_model(tmp_path / "loud", recipe, progress=True, jobs=1)
+    # The recipe's cap on stage 2's feedback rounds reaches TSRF (RECIPE has 2).
+    man = json.loads((tmp_path / "loud" / "manifest.json").read_text())
+    assert man["extra"]["tsrf_params"]["max_rounds"] == 1
+    assert len(man["metrics"]["history"]) <= 2
     phases = [r.getMessage() for r in caplog.records if r.name == "hexfault.method.tsrf"]
     assert any("fitting stage 1" in m for m in phases), phases
     assert any("stage-2 round 1" in m for m in phases), phases
