@@ -53,8 +53,8 @@ RECIPE: dict[str, Any] = {
     "linear_share": LINEAR_SHARE,
     # Both forests also split on the 18 discriminant directions (TSRF's lda_components).
     "lda_components": 18,
-    # At most 2 feedback rounds for stage 2 (TSRF's default is 5): each round is a forest fit
-    # of about 11 s on the 2-core AMD EPYC VM, where the first start otherwise took 190 s.
+    # At most 2 feedback rounds for stage 2 (TSRF's default is 5), so at most 3 stage-2 fits
+    # of about 10 s each on the 2-core AMD EPYC VM, where the training job otherwise took 190 s.
     "max_rounds": 2,
 }
 """What the default model is trained on and with (seeded: same recipe -> same model).
@@ -69,11 +69,12 @@ of 227 of 234 walks named right, sooner), then 20 rather than 16 runs per class 
 of 229, and 17 instead of 14 of the 18 joints right within 3 s on every walk with the fault at
 5 s, no false declaration in 9.8 h; 124 s instead of 102 s to train on the 2-core Intel Xeon
 VM). 24 runs per class took 172 s there and was no better. Stage 2 has at most 2 feedback
-rounds instead of TSRF's 5 (since 2026-12-18): on the AMD EPYC VM the first start took 190 s,
-the 3-minute budget exceeded, and the kept round was the third (the best of rounds 0-2, the
-last two only confirmed it), so the bundle there is byte for byte the same with 2; stage 2 does
-not feed the fault state (P1 and the linear evidence do), only the published decisions of
-low-confidence rows.
+rounds instead of TSRF's 5 (since 2026-12-18), so at most 3 stage-2 fits: on the AMD EPYC VM
+the training job took 190 s, over the 3-minute budget; it made 5 stage-2 fits (patience 2
+stopped it) and kept the third, so with the cap its forests and fault-state model are byte
+for byte the same (the manifest differs: the cap, the round history, fit time, model id and
+creation time), in 162 s. Stage 2 does not feed the fault state (P1 and the linear evidence
+do), only the published decisions of low-confidence rows.
 
 Optional keys, measured but not in the recipe: ``pool_runs`` (healthy walks whose hard rows
 are mined, :func:`simulate_pool`), ``pool_sample_interval_s`` (their row interval, s; default
